@@ -1,0 +1,430 @@
+"""Compiled inner loops: the per-frame telemetry pass and the O(D) exit solver.
+
+Each kernel is a plain, typed Python function compiled with numba; the public modules call them
+through the typed aliases at the bottom and never expose them. Kernels report problems through
+integer codes (numba cannot raise rich exceptions cheaply); the callers turn codes into
+`models.errors` exceptions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import cast
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+# Telemetry sources (which columns define the TTC).
+SOURCE_POSITIONS = 0
+SOURCE_GAP = 1
+SOURCE_TTC = 2
+
+# Validation codes of count_trips: (field, reason) pairs, decoded in models.counting.
+OK = 0
+T_NOT_FINITE = 1
+T_NOT_INCREASING = 2
+X_FOLLOW_NOT_FINITE = 3
+V_FOLLOW_NOT_FINITE = 4
+V_FOLLOW_NEGATIVE = 5
+X_LEAD_INFINITE = 6
+V_LEAD_MISSING = 7
+V_LEAD_NOT_FINITE = 8
+V_LEAD_NEGATIVE = 9
+V_LEAD_WITHOUT_LEADER = 10
+LENGTH_MISSING = 11
+LENGTH_NOT_FINITE = 12
+LENGTH_NEGATIVE = 13
+GAP_INFINITE = 14
+TTC_INFINITE = 15
+TTC_NEGATIVE = 16
+
+# Per-trip summary columns written by count_trips.
+SUMMARY_SEGMENTS = 0
+SUMMARY_TRUNCATED_SEGMENTS = 1
+SUMMARY_CRASHES = 2
+SUMMARY_SKIPPED_FRAMES = 3
+SUMMARY_WIDTH = 4
+
+
+def _state_of_ttc_py(ttc: float, edges_ascending: NDArray[np.float64], D: int) -> int:
+    """D + 1 - (number of edges <= ttc): the binary search of StateSpace.state_of_ttc."""
+    lo = 0
+    hi = D + 1
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if edges_ascending[mid] <= ttc:
+            lo = mid + 1
+        else:
+            hi = mid
+    return D + 1 - lo
+
+
+def _frame_error_py(
+    source: int,
+    k: int,
+    x_follow: NDArray[np.float64],
+    v_follow: NDArray[np.float64],
+    x_lead: NDArray[np.float64],
+    v_lead: NDArray[np.float64],
+    length: NDArray[np.float64],
+    gap_in: NDArray[np.float64],
+    ttc_in: NDArray[np.float64],
+) -> int:
+    """Why frame k is invalid: the code of the first rule of SPEC section 1 it breaks.
+
+    Only called once the counting pass has found the frame invalid, so it may be slow.
+    """
+    if source == SOURCE_TTC:
+        ttc = ttc_in[k]
+        if math.isnan(ttc):
+            return OK
+        if math.isinf(ttc):
+            return TTC_INFINITE
+        if ttc < 0.0:
+            return TTC_NEGATIVE
+        return OK
+    vf = v_follow[k]
+    if not math.isfinite(vf):
+        return V_FOLLOW_NOT_FINITE
+    if vf < 0.0:
+        return V_FOLLOW_NEGATIVE
+    if source == SOURCE_POSITIONS:
+        xf = x_follow[k]
+        if not math.isfinite(xf):
+            return X_FOLLOW_NOT_FINITE
+        xl = x_lead[k]
+        if math.isnan(xl):
+            if not math.isnan(v_lead[k]):
+                return V_LEAD_WITHOUT_LEADER
+            return OK
+        if math.isinf(xl):
+            return X_LEAD_INFINITE
+        ln = length[k]
+        if math.isnan(ln):
+            return LENGTH_MISSING
+        if math.isinf(ln):
+            return LENGTH_NOT_FINITE
+        if ln < 0.0:
+            return LENGTH_NEGATIVE
+    else:
+        gap = gap_in[k]
+        if math.isnan(gap):
+            if not math.isnan(v_lead[k]):
+                return V_LEAD_WITHOUT_LEADER
+            return OK
+        if math.isinf(gap):
+            return GAP_INFINITE
+    vl = v_lead[k]
+    if math.isnan(vl):
+        return V_LEAD_MISSING
+    if math.isinf(vl):
+        return V_LEAD_NOT_FINITE
+    if vl < 0.0:
+        return V_LEAD_NEGATIVE
+    return OK
+
+
+def _count_trips_py(
+    source: int,
+    t: NDArray[np.float64],
+    x_follow: NDArray[np.float64],
+    v_follow: NDArray[np.float64],
+    x_lead: NDArray[np.float64],
+    v_lead: NDArray[np.float64],
+    length: NDArray[np.float64],
+    gap_in: NDArray[np.float64],
+    ttc_in: NDArray[np.float64],
+    trip_starts: NDArray[np.int64],
+    edges_ascending: NDArray[np.float64],
+    max_step_s: float,
+    counts: NDArray[np.int64],
+    state_frames: NDArray[np.int64],
+    summary: NDArray[np.int64],
+    min_ttc: NDArray[np.float64],
+    record_state0: bool,
+    state0_from: NDArray[np.int64],
+    state0_stays: NDArray[np.bool_],
+    error: NDArray[np.int64],
+) -> int:
+    """One pass over the frames of several trips: TTC, state, transition counts (SPEC 1, 5).
+
+    `trip_starts` holds the first frame of each trip and ends with the frame count. Outputs,
+    per trip: `counts` (n_trips x (D+3) x (D+3)), `state_frames` (frames per state 0..D+1),
+    `summary` (segments, truncated segments, crash events, skipped frames) and `min_ttc`.
+    With `record_state0`, each observation of state 0 that is followed by another frame of the
+    chain is written to `state0_from` (its frame index) and `state0_stays` (whether the next
+    state is 0), for per-frame densities; the return value is their number. On invalid input, `error` gets (code, frame index) and the
+    pass stops.
+    """
+    D = edges_ascending.shape[0] - 1
+    crash = D + 1
+    terminal = D + 2
+    n_obs = 0
+    for trip in range(trip_starts.shape[0] - 1):
+        begin = trip_starts[trip]
+        end = trip_starts[trip + 1]
+        trip_counts = counts[trip]
+        frames = state_frames[trip]
+        smallest = math.inf
+        previous = -1  # state of the previous frame of the chain; -1 at a segment start
+        skipping = False  # after a crash, until the next frame in state 0
+        segments = 0
+        truncated = 0
+        crashes = 0
+        skipped = 0
+        for k in range(begin, end):
+            tk = t[k]
+            if not math.isfinite(tk):
+                error[0] = T_NOT_FINITE
+                error[1] = k
+                return n_obs
+            if k > begin:
+                step = tk - t[k - 1]
+                if not step > 0.0:
+                    error[0] = T_NOT_INCREASING
+                    error[1] = k
+                    return n_obs
+                if step > max_step_s:
+                    # A gap in the frames ends the segment; the gap is not a transition.
+                    if previous == 0:
+                        trip_counts[0, terminal] += 1
+                    elif previous > 0:
+                        truncated += 1
+                    previous = -1
+                    segments += 1
+            else:
+                segments += 1
+            # TTC of the frame (SPEC section 1): +inf when not approaching, NaN when invalid.
+            # Written out here rather than called: a helper costs a factor of four.
+            if source == SOURCE_TTC:
+                ttc = ttc_in[k]
+                if ttc != ttc:
+                    ttc = math.inf  # null: not approaching
+                elif not 0.0 <= ttc < math.inf:
+                    ttc = math.nan
+            else:
+                vf = v_follow[k]
+                vl = v_lead[k]
+                if source == SOURCE_POSITIONS:
+                    xf = x_follow[k]
+                    xl = x_lead[k]
+                    ln = length[k]
+                    present = xl == xl  # a leader is present unless x_lead_m is null
+                    valid = -math.inf < xf < math.inf and (
+                        (-math.inf < xl < math.inf and 0.0 <= ln < math.inf) if present else True
+                    )
+                    gap = xl - xf - ln
+                else:
+                    gap = gap_in[k]
+                    present = gap == gap
+                    valid = -math.inf < gap < math.inf if present else True
+                valid = (
+                    valid
+                    and 0.0 <= vf < math.inf
+                    and (0.0 <= vl < math.inf if present else vl != vl)
+                )
+                if not valid:
+                    ttc = math.nan
+                elif not present:
+                    ttc = math.inf
+                elif gap <= 0.0:
+                    ttc = 0.0  # contact
+                else:
+                    closing = vf - vl
+                    ttc = gap / closing if closing > 0.0 else math.inf
+            if ttc != ttc:
+                error[0] = _frame_error(
+                    source, k, x_follow, v_follow, x_lead, v_lead, length, gap_in, ttc_in
+                )
+                error[1] = k
+                return n_obs
+            smallest = min(smallest, ttc)
+            state = _state_of_ttc(ttc, edges_ascending, D)
+            frames[state] += 1
+            if skipping:
+                if state != 0:
+                    skipped += 1
+                    continue
+                skipping = False  # the chain restarts here, without a transition into it
+                previous = 0
+                continue
+            if previous >= 0:
+                trip_counts[previous, state] += 1
+                if record_state0 and previous == 0:
+                    state0_from[n_obs] = k - 1
+                    state0_stays[n_obs] = state == 0
+                    n_obs += 1
+                if state == crash:
+                    crashes += 1
+                    skipping = True
+                    previous = -1
+                    continue
+            elif state == crash:
+                # A segment that opens in contact: no crash was observed; wait for state 0.
+                skipping = True
+                skipped += 1
+                continue
+            previous = state
+        if previous == 0:
+            trip_counts[0, terminal] += 1
+        elif previous > 0:
+            truncated += 1
+        summary[trip, SUMMARY_SEGMENTS] = segments
+        summary[trip, SUMMARY_TRUNCATED_SEGMENTS] = truncated
+        summary[trip, SUMMARY_CRASHES] = crashes
+        summary[trip, SUMMARY_SKIPPED_FRAMES] = skipped
+        min_ttc[trip] = smallest
+    return n_obs
+
+
+def _solve_exits_py(
+    up: NDArray[np.float64],
+    down: NDArray[np.float64],
+    h: NDArray[np.float64],
+    safe: NDArray[np.float64],
+    trip: NDArray[np.float64],
+    trip_accident: NDArray[np.float64],
+    visits: NDArray[np.float64],
+    accident_reachable: NDArray[np.bool_],
+    terminal_reachable: NDArray[np.bool_],
+) -> None:
+    """Exit quantities of a birth-death chain on 0..n-1 with exits at both ends (SPEC 4).
+
+    From state i the chain moves to i+1 with probability up[i] and to i-1 with down[i] (the
+    rest is staying); up[n-1] enters the accident state, down[0] the terminal state. Outputs,
+    per state: h (accident before terminal), safe (terminal before accident, computed as such
+    rather than as 1 - h), trip (expected steps to either exit), trip_accident (E[steps;
+    accident]), visits (expected visits when starting from state 0) and structural
+    reachability of each exit.
+
+    Every quantity is built from sums and products of non-negative numbers only, so each has a
+    relative error of a few n machine epsilons however small it is. The top-down sweep computes,
+    for the region {i..n-1}: a = P_i(accident before stepping below i), b = P_i(step below i
+    first), tau = E_i[steps until either], with the pivot z = down[i] + up[i] a[i+1], the
+    probability that a visit to i is its last one (GTH-style: never 1 - P_ii). The bottom-up
+    sweep then composes h(i) = a(i) + b(i) h(i-1) and its relatives.
+    """
+    n = up.shape[0]
+    a = np.empty(n + 1)
+    b = np.empty(n)
+    pivot = np.empty(n)
+    tau = np.empty(n + 1)
+    a[n] = 1.0
+    tau[n] = 0.0
+    for i in range(n - 1, -1, -1):
+        z = down[i] + up[i] * a[i + 1]
+        pivot[i] = z
+        if z > 0.0:
+            a[i] = up[i] * a[i + 1] / z
+            b[i] = down[i] / z
+            tau[i] = (1.0 + (up[i] * tau[i + 1] if up[i] > 0.0 else 0.0)) / z
+        else:  # absorbing trap: i is never left
+            a[i] = 0.0
+            b[i] = 0.0
+            tau[i] = math.inf
+    h_below = 0.0
+    safe_below = 1.0
+    trip_below = 0.0
+    for i in range(n):
+        h_i = a[i] + b[i] * h_below
+        h[i] = min(h_i, 1.0)
+        safe[i] = min(b[i] * safe_below, 1.0)
+        trip[i] = tau[i] + (b[i] * trip_below if b[i] > 0.0 else 0.0)
+        h_below = h_i
+        safe_below = safe[i]
+        trip_below = trip[i]
+    # E[steps; accident] is the expected trip length with reward h(i) per visit to i.
+    rho = np.empty(n + 1)
+    rho[n] = 0.0
+    for i in range(n - 1, -1, -1):
+        if pivot[i] > 0.0:
+            rho[i] = (h[i] + (up[i] * rho[i + 1] if up[i] > 0.0 else 0.0)) / pivot[i]
+        else:
+            rho[i] = 0.0 if h[i] == 0.0 else math.inf
+    below = 0.0
+    for i in range(n):
+        trip_accident[i] = rho[i] + (b[i] * below if b[i] > 0.0 else 0.0)
+        below = trip_accident[i]
+    # Visits from state 0: P_0(reach j) / P_j(no return), with e(j) = P_j(terminal before j+1).
+    reach = 1.0
+    e_below = 1.0
+    for j in range(n):
+        escape = up[j] * a[j + 1] + down[j] * e_below
+        if reach == 0.0:
+            visits[j] = 0.0
+        elif escape > 0.0:
+            visits[j] = reach / escape
+        else:
+            visits[j] = math.inf
+        z = up[j] + down[j] * e_below
+        if z > 0.0:
+            reach = reach * (up[j] / z)
+            e_below = down[j] * e_below / z
+        else:
+            reach = 0.0
+            e_below = 0.0
+    reachable = True
+    for i in range(n - 1, -1, -1):
+        reachable = reachable and up[i] > 0.0
+        accident_reachable[i] = reachable
+    reachable = True
+    for i in range(n):
+        reachable = reachable and down[i] > 0.0
+        terminal_reachable[i] = reachable
+
+
+def _simulate_paths_py(
+    up: NDArray[np.float64],
+    down: NDArray[np.float64],
+    n_paths: int,
+    seed: int,
+    max_steps: int,
+    states: NDArray[np.int64],
+    offsets: NDArray[np.int64],
+) -> int:
+    """Paths of the birth-death chain from state 0 until the accident (n) or terminal (n+1).
+
+    Writes the states of all paths into `states` back to back (each path starts with 0 and ends
+    with its exit state, or is cut after `max_steps` steps) and their starts into `offsets`;
+    returns the number of states written, or -1 if `states` is too small.
+    """
+    np.random.seed(seed)
+    n = up.shape[0]
+    accident = n
+    terminal = n + 1
+    position = 0
+    for path in range(n_paths):
+        offsets[path] = position
+        state = 0
+        if position >= states.shape[0]:
+            return -1
+        states[position] = 0
+        position += 1
+        for _ in range(max_steps):
+            u = np.random.random()
+            if u < up[state]:
+                state = state + 1
+            elif u < up[state] + down[state]:
+                state = state - 1 if state > 0 else terminal
+            if position >= states.shape[0]:
+                return -1
+            states[position] = state
+            position += 1
+            if state == accident or state == terminal:
+                break
+    offsets[n_paths] = position
+    return position
+
+
+_jit = numba.njit(cache=True, nogil=True)
+
+# Helpers first: the kernels resolve these globals when they compile, on first call.
+_inline = numba.njit(cache=True, nogil=True, inline="always")
+_state_of_ttc = _inline(_state_of_ttc_py)
+_frame_error = _jit(_frame_error_py)
+
+count_trips = cast(Callable[..., int], _jit(_count_trips_py))
+solve_exits = cast(Callable[..., None], _jit(_solve_exits_py))
+simulate_paths = cast(Callable[..., int], _jit(_simulate_paths_py))

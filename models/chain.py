@@ -1,0 +1,153 @@
+"""The risk chain of eq. 10-11 over states 0..D+1 and the terminal state T = D+2.
+
+With gamma = alpha + beta:
+
+    row 0                 stay p1, to 1 p2, to T p3
+    rows 1..c-1 (tension) to i-1 alpha, stay beta, to i+1 1-gamma
+    row c (conflict)      to c-1 gamma/2, stay 1-gamma, to c+1 gamma/2
+    rows c+1..D (relax.)  to i-1 1-gamma, stay beta, to i+1 alpha
+    rows D+1, T           absorbing
+
+with p1 = (1-p3) p0(k) and p2 = (1-p3)(1-p0(k)). On 0..D the chain is a birth-death chain whose
+only exits are 0 -> T and D -> D+1, so it is kept as two bands (`up`, `down`); the dense matrix
+is built only on request.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from models.errors import InvalidParameterError
+from models.states import StateSpace
+
+#: Rows of a transition matrix must sum to 1 within this (SPEC section 3).
+ROW_SUM_TOLERANCE = 1e-12
+
+
+def _require_probability(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise InvalidParameterError(name, value, "must be a probability in [0, 1]")
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class RiskChain:
+    """The extended transition matrix ED of eq. 11, validated.
+
+    Build it with `RiskChain.from_parameters`. `up[i]` and `down[i]` (i = 0..D) are the
+    probabilities of moving from i to i+1 and to i-1, where "i-1" of state 0 is the terminal
+    state and "i+1" of state D is the crash state.
+    """
+
+    space: StateSpace
+    alpha: float
+    beta: float
+    p1: float
+    p2: float
+    p3: float
+    up: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    down: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    stay: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        alpha = _require_probability("alpha", self.alpha)
+        beta = _require_probability("beta", self.beta)
+        gamma = alpha + beta
+        if gamma > 1.0 + ROW_SUM_TOLERANCE:
+            raise InvalidParameterError(
+                "beta", beta, f"alpha + beta = {gamma!r} exceeds 1 (alpha = {alpha!r})"
+            )
+        p1 = _require_probability("p1", self.p1)
+        p2 = _require_probability("p2", self.p2)
+        p3 = _require_probability("p3", self.p3)
+        if abs(p1 + p2 + p3 - 1.0) > ROW_SUM_TOLERANCE:
+            raise InvalidParameterError(
+                "p3", p3, f"row 0 sums to p1 + p2 + p3 = {p1 + p2 + p3!r}, not 1"
+            )
+        keep = max(0.0, 1.0 - gamma)
+        D, c = self.space.n_intervals, self.space.conflict_state
+        up = np.empty(D + 1)
+        down = np.empty(D + 1)
+        stay = np.empty(D + 1)
+        up[0], down[0], stay[0] = p2, p3, p1
+        up[1:c], down[1:c], stay[1:c] = keep, alpha, beta
+        up[c], down[c], stay[c] = 0.5 * gamma, 0.5 * gamma, keep
+        up[c + 1 :], down[c + 1 :], stay[c + 1 :] = alpha, keep, beta
+        for band in (up, down, stay):
+            band.flags.writeable = False
+        object.__setattr__(self, "up", up)
+        object.__setattr__(self, "down", down)
+        object.__setattr__(self, "stay", stay)
+
+    @classmethod
+    def from_parameters(
+        cls,
+        space: StateSpace,
+        *,
+        alpha: float,
+        beta: float,
+        p3: float,
+        p0: float | None = None,
+        p1: float | None = None,
+        p2: float | None = None,
+    ) -> RiskChain:
+        """Chain from alpha, beta, p3 and either p0 (free-driving probability) or p1 and p2."""
+        p3 = _require_probability("p3", p3)
+        if p0 is not None:
+            if p1 is not None or p2 is not None:
+                raise InvalidParameterError("p0", p0, "give either p0 or p1 and p2, not both")
+            p0 = _require_probability("p0", p0)
+            p1, p2 = (1.0 - p3) * p0, (1.0 - p3) * (1.0 - p0)
+        elif p1 is None or p2 is None:
+            raise InvalidParameterError("p0", None, "give p0, or both p1 and p2")
+        return cls(space=space, alpha=alpha, beta=beta, p1=p1, p2=p2, p3=p3)
+
+    @property
+    def gamma(self) -> float:
+        """gamma = alpha + beta."""
+        return self.alpha + self.beta
+
+    @property
+    def p0(self) -> float:
+        """P(stay in free driving | the trip goes on) = p1 / (p1 + p2); NaN when p3 = 1."""
+        moving = self.p1 + self.p2
+        return self.p1 / moving if moving > 0.0 else math.nan
+
+    def transition_matrix(self) -> NDArray[np.float64]:
+        """The (D+3) x (D+3) matrix ED of eq. 11, terminal state last."""
+        D = self.space.n_intervals
+        n = self.space.n_states
+        matrix = np.zeros((n, n))
+        rows = np.arange(D + 1)
+        matrix[rows, rows] = self.stay
+        matrix[rows, rows + 1] = self.up
+        matrix[rows[1:], rows[1:] - 1] = self.down[1:]
+        matrix[0, self.space.terminal_state] = self.down[0]
+        matrix[D + 1, D + 1] = 1.0
+        matrix[D + 2, D + 2] = 1.0
+        validate_transition_matrix(matrix)
+        return matrix
+
+
+def validate_transition_matrix(matrix: NDArray[np.float64]) -> None:
+    """Raise unless `matrix` is square with entries in [0, 1] and rows summing to 1 (1e-12)."""
+    if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1]:
+        raise InvalidParameterError("transition_matrix", matrix.shape, "must be square")
+    bad = np.argwhere(~((matrix >= 0.0) & (matrix <= 1.0)))
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        raise InvalidParameterError(
+            f"transition_matrix[{i}][{j}]", float(matrix[i, j]), "must lie in [0, 1]"
+        )
+    sums = matrix.sum(axis=1)
+    off = np.flatnonzero(np.abs(sums - 1.0) > ROW_SUM_TOLERANCE)
+    if off.size:
+        i = int(off[0])
+        raise InvalidParameterError(
+            f"transition_matrix[{i}]", float(sums[i]), "row must sum to 1 within 1e-12"
+        )

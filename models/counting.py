@@ -1,0 +1,492 @@
+"""Transition counts: the sufficient statistic of a vehicle (SPEC section 5).
+
+Per trip, frames come at the configured period with increasing timestamps; a step longer than
+1.5 frame periods splits the trip into segments, and the gap itself is not a transition.
+Consecutive frames of a segment count C[i, j] += 1 over the (D+3) x (D+3) states; a segment
+that ends in state 0 adds C[0, T] += 1, and one that ends in 1..D is *truncated* (no terminal
+transition). Entering D+1 is one crash event; the frames after it are skipped until the next
+frame in state 0, where the chain restarts without a transition into it (across segments too).
+A segment that opens in the crash state is skipped the same way, without a crash event, since
+the entry was not observed.
+
+Counts add: a vehicle's statistic is the sum over its trips. Alongside the matrix they keep the
+observations of state 0 keyed by traffic density (the data of the p0(k) fit): each transition
+out of state 0 that is not the trip's end is a stay (to 0) or a move (to 1..D+1). Densities are
+kept on a 0.01 veh/km grid, which bounds the table without changing any fit noticeably.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from models import _kernels
+from models.errors import ConfigMismatchError, InvalidParameterError, InvalidTelemetryError
+from models.states import StateSpace
+from models.telemetry import Telemetry
+
+#: Densities are stored as integers in units of 1 / DENSITY_SCALE veh/km.
+DENSITY_SCALE = 100
+
+#: A step longer than this many frame periods splits a trip into segments.
+SEGMENT_GAP_PERIODS = 1.5
+
+_ERRORS: dict[int, tuple[str, str]] = {
+    _kernels.T_NOT_FINITE: ("t_s", "must be a finite number"),
+    _kernels.T_NOT_INCREASING: ("t_s", "timestamps must increase strictly"),
+    _kernels.X_FOLLOW_NOT_FINITE: ("x_follow_m", "must be a finite number"),
+    _kernels.V_FOLLOW_NOT_FINITE: ("v_follow_mps", "must be a finite number"),
+    _kernels.V_FOLLOW_NEGATIVE: ("v_follow_mps", "speeds must be >= 0"),
+    _kernels.X_LEAD_INFINITE: ("x_lead_m", "must be finite, or null when there is no leader"),
+    _kernels.V_LEAD_MISSING: ("v_lead_mps", "is required when a leader is present"),
+    _kernels.V_LEAD_NOT_FINITE: ("v_lead_mps", "must be a finite number"),
+    _kernels.V_LEAD_NEGATIVE: ("v_lead_mps", "speeds must be >= 0"),
+    _kernels.V_LEAD_WITHOUT_LEADER: ("v_lead_mps", "must be null when there is no leader"),
+    _kernels.LENGTH_MISSING: ("length_m", "is required when a leader is present"),
+    _kernels.LENGTH_NOT_FINITE: ("length_m", "must be a finite number"),
+    _kernels.LENGTH_NEGATIVE: ("length_m", "must be >= 0"),
+    _kernels.GAP_INFINITE: ("gap_m", "must be finite, or null when there is no leader"),
+    _kernels.TTC_INFINITE: ("ttc_s", "must be finite, or null when not approaching"),
+    _kernels.TTC_NEGATIVE: ("ttc_s", "must be >= 0"),
+}
+
+
+def _readonly(array: NDArray[np.int64]) -> NDArray[np.int64]:
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class StateZeroObservations:
+    """Stays in and moves out of state 0, by traffic density (data of the p0(k) fit).
+
+    `density_keys` are sorted, distinct densities in units of 0.01 veh/km; observations made
+    without a density are kept apart in `unknown_stays` and `unknown_moves`.
+    """
+
+    density_keys: NDArray[np.int64]
+    stays: NDArray[np.int64]
+    moves: NDArray[np.int64]
+    unknown_stays: int = 0
+    unknown_moves: int = 0
+
+    @classmethod
+    def empty(cls) -> StateZeroObservations:
+        """No observations."""
+        nothing = _readonly(np.zeros(0, dtype=np.int64))
+        return cls(density_keys=nothing, stays=nothing, moves=nothing)
+
+    @classmethod
+    def at_density(
+        cls, stays: int, moves: int, density_veh_per_km: float | None
+    ) -> StateZeroObservations:
+        """`stays` and `moves` all observed at one density (None: unknown)."""
+        if density_veh_per_km is None:
+            nothing = _readonly(np.zeros(0, dtype=np.int64))
+            return cls(
+                density_keys=nothing,
+                stays=nothing,
+                moves=nothing,
+                unknown_stays=int(stays),
+                unknown_moves=int(moves),
+            )
+        key = density_key(density_veh_per_km)
+        return cls(
+            density_keys=_readonly(np.array([key], dtype=np.int64)),
+            stays=_readonly(np.array([stays], dtype=np.int64)),
+            moves=_readonly(np.array([moves], dtype=np.int64)),
+        )
+
+    @classmethod
+    def from_arrays(
+        cls, keys: NDArray[np.int64], stays: NDArray[np.bool_]
+    ) -> StateZeroObservations:
+        """Aggregate one observation per element: density key (-1: unknown) and stay flag."""
+        known = keys >= 0
+        unique, inverse = np.unique(keys[known], return_inverse=True)
+        stay_known = stays[known]
+        n_stays = np.bincount(inverse, weights=stay_known, minlength=unique.size)
+        n_all = np.bincount(inverse, minlength=unique.size)
+        return cls(
+            density_keys=_readonly(unique.astype(np.int64)),
+            stays=_readonly(n_stays.astype(np.int64)),
+            moves=_readonly((n_all - n_stays).astype(np.int64)),
+            unknown_stays=int(np.count_nonzero(stays[~known])),
+            unknown_moves=int(np.count_nonzero(~stays[~known])),
+        )
+
+    @property
+    def densities_veh_per_km(self) -> NDArray[np.float64]:
+        """The densities of `density_keys`, in veh/km."""
+        return self.density_keys / DENSITY_SCALE
+
+    @property
+    def total_stays(self) -> int:
+        """All stays, with and without a density."""
+        return int(self.stays.sum()) + self.unknown_stays
+
+    @property
+    def total_moves(self) -> int:
+        """All moves, with and without a density."""
+        return int(self.moves.sum()) + self.unknown_moves
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, StateZeroObservations):
+            return NotImplemented
+        return (
+            np.array_equal(self.density_keys, other.density_keys)
+            and np.array_equal(self.stays, other.stays)
+            and np.array_equal(self.moves, other.moves)
+            and (self.unknown_stays, self.unknown_moves)
+            == (other.unknown_stays, other.unknown_moves)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __add__(self, other: StateZeroObservations) -> StateZeroObservations:
+        keys = np.concatenate((self.density_keys, other.density_keys))
+        unique, inverse = np.unique(keys, return_inverse=True)
+        stays = np.bincount(
+            inverse, weights=np.concatenate((self.stays, other.stays)), minlength=unique.size
+        )
+        moves = np.bincount(
+            inverse, weights=np.concatenate((self.moves, other.moves)), minlength=unique.size
+        )
+        return StateZeroObservations(
+            density_keys=_readonly(unique.astype(np.int64)),
+            stays=_readonly(np.rint(stays).astype(np.int64)),
+            moves=_readonly(np.rint(moves).astype(np.int64)),
+            unknown_stays=self.unknown_stays + other.unknown_stays,
+            unknown_moves=self.unknown_moves + other.unknown_moves,
+        )
+
+
+def density_key(density_veh_per_km: float) -> int:
+    """A density (veh/km, finite, >= 0) on the 0.01 veh/km grid."""
+    if not (math.isfinite(density_veh_per_km) and density_veh_per_km >= 0.0):
+        raise InvalidParameterError(
+            "density_veh_per_km", density_veh_per_km, "must be a finite number >= 0"
+        )
+    return round(density_veh_per_km * DENSITY_SCALE)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TransitionCounts:
+    """Transition counts of one vehicle (or trip) under one state space; they add.
+
+    `matrix` is (D+3) x (D+3), terminal state last. `n_frames` counts the frames the counts
+    came from; for counts uploaded as a matrix it is the number of transitions out of 0..D.
+    """
+
+    space: StateSpace
+    matrix: NDArray[np.int64]
+    state0: StateZeroObservations
+    n_trips: int = 0
+    n_frames: int = 0
+
+    def __post_init__(self) -> None:
+        n = self.space.n_states
+        if self.matrix.shape != (n, n):
+            raise InvalidParameterError(
+                "transition_counts", self.matrix.shape, f"must be {n} x {n} for D = {n - 3}"
+            )
+        negative = np.argwhere(self.matrix < 0)
+        if negative.size:
+            i, j = (int(v) for v in negative[0])
+            raise InvalidParameterError(
+                f"transition_counts[{i}][{j}]", int(self.matrix[i, j]), "counts must be >= 0"
+            )
+        crash, terminal = self.space.crash_state, self.space.terminal_state
+        impossible = np.zeros((n, n), dtype=np.bool_)
+        impossible[crash, :] = True  # the crash state is absorbing: never left in the data
+        impossible[terminal, :] = True
+        impossible[1:, terminal] = True  # a trip ends from free driving only
+        bad = np.argwhere(impossible & (self.matrix != 0))
+        if bad.size:
+            i, j = (int(v) for v in bad[0])
+            raise InvalidParameterError(
+                f"transition_counts[{i}][{j}]",
+                int(self.matrix[i, j]),
+                "must be 0: the crash and terminal states are never left, and trips end "
+                "from state 0 only",
+            )
+        stays = int(self.matrix[0, 0])
+        moves = int(self.matrix[0, 1 : crash + 1].sum())
+        if (self.state0.total_stays, self.state0.total_moves) != (stays, moves):
+            raise InvalidParameterError(
+                "state0",
+                (self.state0.total_stays, self.state0.total_moves),
+                f"state-0 observations disagree with the matrix ({stays} stays, {moves} moves)",
+            )
+        self.matrix.flags.writeable = False
+
+    @classmethod
+    def zeros(cls, space: StateSpace) -> TransitionCounts:
+        """No data under `space`."""
+        n = space.n_states
+        return cls(
+            space=space, matrix=np.zeros((n, n), dtype=np.int64), state0=StateZeroObservations.empty()
+        )
+
+    @classmethod
+    def from_matrix(
+        cls,
+        space: StateSpace,
+        matrix: ArrayLike,
+        *,
+        n_trips: int = 0,
+        density_veh_per_km: float | None = None,
+    ) -> TransitionCounts:
+        """Counts given as a (D+3) x (D+3) matrix of non-negative integers."""
+        array = np.asarray(matrix)
+        if array.dtype.kind == "f":
+            if not np.all(np.isfinite(array)) or not np.all(array == np.rint(array)):
+                raise InvalidParameterError("transition_counts", "non-integer", "must be integers")
+        elif array.dtype.kind not in "iub":
+            raise InvalidParameterError("transition_counts", str(array.dtype), "must be integers")
+        counts = array.astype(np.int64)
+        if counts.ndim != 2:
+            raise InvalidParameterError("transition_counts", counts.shape, "must be a matrix")
+        if n_trips < 0:
+            raise InvalidParameterError("n_trips", n_trips, "must be >= 0")
+        crash = space.crash_state
+        stays, moves = 0, 0
+        if counts.shape == (space.n_states, space.n_states):
+            stays, moves = int(counts[0, 0]), int(counts[0, 1 : crash + 1].sum())
+        return cls(
+            space=space,
+            matrix=counts,
+            state0=StateZeroObservations.at_density(stays, moves, density_veh_per_km),
+            n_trips=n_trips,
+            n_frames=int(counts[: crash, :].sum()) if counts.shape[0] > crash else 0,
+        )
+
+    @classmethod
+    def from_paths(cls, space: StateSpace, paths: Sequence[ArrayLike]) -> TransitionCounts:
+        """Counts of state paths that carry their own exits (as `models.simulate` makes them).
+
+        Each path is a sequence of states 0..D+2; every consecutive pair is one transition.
+        """
+        n = space.n_states
+        matrix = np.zeros((n, n), dtype=np.int64)
+        for path in paths:
+            states = np.asarray(path, dtype=np.int64)
+            np.add.at(matrix, (states[:-1], states[1:]), 1)
+        crash = space.crash_state
+        state0 = StateZeroObservations.at_density(
+            int(matrix[0, 0]), int(matrix[0, 1 : crash + 1].sum()), None
+        )
+        n_frames = sum(len(np.asarray(p)) for p in paths)
+        return cls(space=space, matrix=matrix, state0=state0, n_trips=len(paths), n_frames=n_frames)
+
+    @property
+    def n_transitions(self) -> int:
+        """All counted transitions, terminal ones included."""
+        return int(self.matrix.sum())
+
+    @property
+    def n_crashes(self) -> int:
+        """Crash events: transitions into D+1."""
+        return int(self.matrix[:, self.space.crash_state].sum())
+
+    @property
+    def n_terminals(self) -> int:
+        """Trip (segment) ends observed from state 0."""
+        return int(self.matrix[0, self.space.terminal_state])
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, TransitionCounts):
+            return NotImplemented
+        return (
+            self.space == other.space
+            and np.array_equal(self.matrix, other.matrix)
+            and self.state0 == other.state0
+            and (self.n_trips, self.n_frames) == (other.n_trips, other.n_frames)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __add__(self, other: TransitionCounts) -> TransitionCounts:
+        if not isinstance(other, TransitionCounts):
+            return NotImplemented
+        if other.space != self.space:
+            raise ConfigMismatchError(
+                f"counts under {other.space} cannot be added to counts under {self.space}"
+            )
+        return TransitionCounts(
+            space=self.space,
+            matrix=self.matrix + other.matrix,
+            state0=self.state0 + other.state0,
+            n_trips=self.n_trips + other.n_trips,
+            n_frames=self.n_frames + other.n_frames,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class TripSummary:
+    """What one trip's telemetry gave: its counts and what the pass saw."""
+
+    counts: TransitionCounts
+    state_frames: NDArray[np.int64] = field(repr=False)
+    """Frames observed in each state 0..D+1 (all frames, skipped ones included)."""
+    n_segments: int
+    n_truncated_segments: int
+    n_skipped_frames: int
+    min_ttc_s: float
+    """Smallest TTC of the trip (0 at contact, +inf if never approaching)."""
+
+    @property
+    def n_frames(self) -> int:
+        """Frames of the trip."""
+        return self.counts.n_frames
+
+    @property
+    def n_crashes(self) -> int:
+        """Crash events of the trip."""
+        return self.counts.n_crashes
+
+    @property
+    def truncated(self) -> bool:
+        """Whether a segment ended outside state 0 and the crash: the trip's end is unseen."""
+        return self.n_truncated_segments > 0
+
+
+def count_trip(
+    telemetry: Telemetry,
+    space: StateSpace,
+    *,
+    density_veh_per_km: float | ArrayLike | None = None,
+) -> TripSummary:
+    """Count one trip's transitions in a single compiled pass (SPEC sections 1 and 5).
+
+    `density_veh_per_km` is the trip's traffic density, or one value per frame (NaN where
+    unknown), or None. Raises `InvalidTelemetryError` naming the field and frame of the first
+    bad value; nothing is counted then.
+    """
+    starts = np.array([0, telemetry.n_frames], dtype=np.int64)
+    return count_trips(telemetry, starts, space, density_veh_per_km=density_veh_per_km)[0]
+
+
+def count_trips(
+    telemetry: Telemetry,
+    trip_starts: ArrayLike,
+    space: StateSpace,
+    *,
+    density_veh_per_km: float | ArrayLike | None = None,
+) -> list[TripSummary]:
+    """Count the trips whose frames lie back to back in `telemetry`.
+
+    `trip_starts` is the first frame of each trip followed by the number of frames. Densities:
+    one for all trips, one per frame (NaN where unknown), or None. Frame indices in errors are
+    positions in `telemetry`.
+    """
+    starts = np.ascontiguousarray(trip_starts, dtype=np.int64)
+    n = telemetry.n_frames
+    if starts.ndim != 1 or starts.size < 2 or starts[0] != 0 or starts[-1] != n:
+        raise InvalidParameterError("trip_starts", starts.tolist()[:4], f"must run from 0 to {n}")
+    if np.any(np.diff(starts) <= 0):
+        raise InvalidParameterError("trip_starts", "non-increasing", "every trip needs a frame")
+    per_frame = _per_frame_density(density_veh_per_km, n)
+    n_trips = starts.size - 1
+    size = space.n_states
+    counts = np.zeros((n_trips, size, size), dtype=np.int64)
+    state_frames = np.zeros((n_trips, space.n_intervals + 2), dtype=np.int64)
+    summary = np.zeros((n_trips, _kernels.SUMMARY_WIDTH), dtype=np.int64)
+    min_ttc = np.full(n_trips, np.inf)
+    record = per_frame is not None
+    state0_from = np.empty(n if record else 0, dtype=np.int64)
+    state0_stays = np.empty(n if record else 0, dtype=np.bool_)
+    error = np.zeros(2, dtype=np.int64)
+    n_obs = _kernels.count_trips(
+        telemetry.source_code,
+        telemetry.t_s,
+        telemetry.x_follow_m,
+        telemetry.v_follow_mps,
+        telemetry.x_lead_m,
+        telemetry.v_lead_mps,
+        telemetry.length_m,
+        telemetry.gap_m,
+        telemetry.ttc_s,
+        starts,
+        np.ascontiguousarray(space.ttc_edges_s[::-1]),
+        SEGMENT_GAP_PERIODS * space.frame_period_s,
+        counts,
+        state_frames,
+        summary,
+        min_ttc,
+        record,
+        state0_from,
+        state0_stays,
+        error,
+    )
+    if error[0] != _kernels.OK:
+        field_name, reason = _ERRORS[int(error[0])]
+        raise InvalidTelemetryError(field_name, int(error[1]), reason)
+    if per_frame is not None:
+        trip_of_obs = np.searchsorted(starts, state0_from[:n_obs], side="right") - 1
+        bounds = np.searchsorted(trip_of_obs, np.arange(n_trips + 1), side="left")
+        keys = per_frame[state0_from[:n_obs]]
+        observations = [
+            StateZeroObservations.from_arrays(
+                keys[bounds[i] : bounds[i + 1]], state0_stays[bounds[i] : bounds[i + 1]]
+            )
+            for i in range(n_trips)
+        ]
+    else:
+        scalar = None if density_veh_per_km is None else float(density_veh_per_km)  # type: ignore[arg-type]
+        crash = space.crash_state
+        observations = [
+            StateZeroObservations.at_density(
+                int(counts[i, 0, 0]), int(counts[i, 0, 1 : crash + 1].sum()), scalar
+            )
+            for i in range(n_trips)
+        ]
+    frames_per_trip = np.diff(starts)
+    trips = []
+    for trip in range(n_trips):
+        trip_counts = TransitionCounts(
+            space=space,
+            matrix=counts[trip],
+            state0=observations[trip],
+            n_trips=1,
+            n_frames=int(frames_per_trip[trip]),
+        )
+        trips.append(
+            TripSummary(
+                counts=trip_counts,
+                state_frames=_readonly(state_frames[trip]),
+                n_segments=int(summary[trip, _kernels.SUMMARY_SEGMENTS]),
+                n_truncated_segments=int(summary[trip, _kernels.SUMMARY_TRUNCATED_SEGMENTS]),
+                n_skipped_frames=int(summary[trip, _kernels.SUMMARY_SKIPPED_FRAMES]),
+                min_ttc_s=float(min_ttc[trip]),
+            )
+        )
+    return trips
+
+
+def _per_frame_density(
+    density_veh_per_km: float | ArrayLike | None, n: int
+) -> NDArray[np.int64] | None:
+    """Per-frame density keys (-1 where unknown), or None for a scalar or no density."""
+    if density_veh_per_km is None or np.ndim(density_veh_per_km) == 0:
+        if density_veh_per_km is not None:
+            density_key(float(density_veh_per_km))  # type: ignore[arg-type]
+        return None
+    density = np.asarray(density_veh_per_km, dtype=np.float64)
+    if density.shape != (n,):
+        raise InvalidTelemetryError(
+            "density_veh_per_km", None, f"has {density.size} values but there are {n} frames"
+        )
+    bad = np.flatnonzero(np.isinf(density) | (density < 0.0))
+    if bad.size:
+        raise InvalidTelemetryError(
+            "density_veh_per_km", int(bad[0]), "must be a finite number >= 0, or null"
+        )
+    keys = np.full(n, -1, dtype=np.int64)
+    known = ~np.isnan(density)
+    keys[known] = np.rint(density[known] * DENSITY_SCALE).astype(np.int64)
+    return keys

@@ -1,0 +1,36 @@
+"""Domain errors of the risk model.
+
+They carry no HTTP: the service maps them to problem responses in one table. Each names the
+offending field (and, for telemetry, the frame index) so that a caller can fix its input.
+"""
+
+from __future__ import annotations
+
+
+class ModelError(ValueError):
+    """Base class of every error raised by `models`."""
+
+
+class InvalidParameterError(ModelError):
+    """A configuration value or a model parameter is out of its domain."""
+
+    def __init__(self, field: str, value: object, reason: str) -> None:
+        self.field = field
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field} = {value!r}: {reason}")
+
+
+class InvalidTelemetryError(ModelError):
+    """A telemetry column holds a value the model cannot use."""
+
+    def __init__(self, field: str, index: int | None, reason: str) -> None:
+        self.field = field
+        self.index = index
+        self.reason = reason
+        where = f"{field}[{index}]" if index is not None else field
+        super().__init__(f"{where}: {reason}")
+
+
+class ConfigMismatchError(ModelError):
+    """Two sets of counts were made under different state spaces and cannot be added."""

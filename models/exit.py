@@ -1,0 +1,161 @@
+"""Exit distribution and exit time of the risk chain (eq. 12-15, SPEC section 4).
+
+* h(x) = P_x(T_accident < T_terminal), with h(D+1) = 1 and h(T) = 0 (eq. 12-13).
+* The expected trip length t(x) = E_x[min(T_accident, T_terminal)] in frames.
+* g(x) = E_x(T_accident) (eq. 14-15). Eq. 14 has no finite solution while T is absorbing, so a
+  finished trip starts the next one (T -> 0 with probability 1) and g counts the frames until
+  the first accident over a sequence of trips. By the renewal argument
+
+      g(x) = t(x) + (1 - h(x)) (1 + g(0)),    g(0) = (t(0) + 1 - h(0)) / h(0),
+
+  which for x = 0 is Wald's identity over trips, g(0) = L / h(0) + 1 / h(0) - 1 with
+  L = t(0). The renewal system itself is near-singular when accidents are rare, so it is never
+  solved directly; h, 1 - h and t come from a subtraction-free O(D) elimination (see
+  `models._kernels.solve_exits`) that keeps every component to a few D machine epsilons
+  relative, even when h is far below 1e-50.
+
+Where the accident cannot be reached, h = 0 and g = +inf, and `accident_reachable` says so.
+Values below the float64 range (about 1e-308) flush to zero; reachability is decided from the
+structure of the chain, not from the numbers, so such an h is never mistaken for "unreachable".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from models import _kernels
+from models.chain import RiskChain
+from models.errors import InvalidParameterError
+
+
+@dataclass(frozen=True, slots=True)
+class ExitAnalysis:
+    """Exit quantities per state 0..D+2 (crash D+1 and terminal D+2 last).
+
+    Times are in frames; the `*_s` properties convert with the frame period.
+    """
+
+    frame_period_s: float
+    exit_probability: NDArray[np.float64]
+    """h(x) = P_x(accident before the trip ends)."""
+    safe_probability: NDArray[np.float64]
+    """P_x(the trip ends before an accident), computed directly, not as 1 - h."""
+    expected_trip_frames: NDArray[np.float64]
+    """t(x) = E_x[min(T_accident, T_terminal)]; 0 at the crash and terminal states."""
+    expected_exit_time_frames: NDArray[np.float64]
+    """g(x) = E_x[T_accident] over a sequence of trips (SPEC 4); +inf where unreachable."""
+    expected_accident_trip_frames: NDArray[np.float64]
+    """E_x[T_accident | T_accident < T_terminal]; NaN where h(x) = 0."""
+    expected_visits: NDArray[np.float64]
+    """Expected visits to each state per trip from state 0 (row 0 of the fundamental matrix);
+    the crash entry is h(0), the terminal entry 1 - h(0)."""
+    accident_reachable: NDArray[np.bool_]
+    """Whether the crash state can be reached from each state with positive probability."""
+    trip_terminates: NDArray[np.bool_]
+    """Whether from each state the trip ends (at T or in a crash) with probability 1."""
+
+    @property
+    def h0(self) -> float:
+        """h(0): probability that a trip from free driving ends in an accident."""
+        return float(self.exit_probability[0])
+
+    @property
+    def g0_frames(self) -> float:
+        """g(0) in frames."""
+        return float(self.expected_exit_time_frames[0])
+
+    @property
+    def g0_s(self) -> float:
+        """g(0) in seconds."""
+        return self.g0_frames * self.frame_period_s
+
+    @property
+    def expected_exit_time_s(self) -> NDArray[np.float64]:
+        """g(x) in seconds."""
+        return self.expected_exit_time_frames * self.frame_period_s
+
+    @property
+    def expected_trip_s(self) -> float:
+        """Expected trip length from state 0, in seconds."""
+        return float(self.expected_trip_frames[0]) * self.frame_period_s
+
+
+def exit_analysis(chain: RiskChain) -> ExitAnalysis:
+    """h, 1 - h, t, g and the occupancy of `chain` (eq. 12-15) in O(D)."""
+    return birth_death_exit_analysis(
+        chain.up, chain.down, frame_period_s=chain.space.frame_period_s
+    )
+
+
+def birth_death_exit_analysis(
+    up: ArrayLike, down: ArrayLike, *, frame_period_s: float = 1.0
+) -> ExitAnalysis:
+    """Exit analysis of any birth-death chain on 0..D with exits 0 -> T and D -> D+1.
+
+    `up[i]` is P(i -> i+1) (for i = D, the accident), `down[i]` is P(i -> i-1) (for i = 0, the
+    terminal state); what is left of each row is the probability of staying.
+    """
+    up_arr = np.ascontiguousarray(up, dtype=np.float64)
+    down_arr = np.ascontiguousarray(down, dtype=np.float64)
+    if up_arr.ndim != 1 or up_arr.shape != down_arr.shape or up_arr.size == 0:
+        raise InvalidParameterError(
+            "up", up_arr.shape, f"up and down must be equal, non-empty 1-D (down {down_arr.shape})"
+        )
+    for name, band in (("up", up_arr), ("down", down_arr)):
+        bad = np.flatnonzero(~((band >= 0.0) & (band <= 1.0)))
+        if bad.size:
+            i = int(bad[0])
+            raise InvalidParameterError(f"{name}[{i}]", float(band[i]), "must lie in [0, 1]")
+    out_of_row = np.flatnonzero(up_arr + down_arr > 1.0 + 1e-12)
+    if out_of_row.size:
+        i = int(out_of_row[0])
+        raise InvalidParameterError(
+            f"down[{i}]", float(down_arr[i]), f"up + down = {up_arr[i] + down_arr[i]!r} exceeds 1"
+        )
+    n = up_arr.size
+    h = np.empty(n)
+    safe = np.empty(n)
+    trip = np.empty(n)
+    trip_accident = np.empty(n)
+    visits = np.empty(n)
+    accident_reachable = np.empty(n, dtype=np.bool_)
+    terminal_reachable = np.empty(n, dtype=np.bool_)
+    _kernels.solve_exits(
+        up_arr,
+        down_arr,
+        h,
+        safe,
+        trip,
+        trip_accident,
+        visits,
+        accident_reachable,
+        terminal_reachable,
+    )
+    h0, safe0, trip0 = float(h[0]), float(safe[0]), float(trip[0])
+    # Renewal over trips (SPEC 4): g(0) = (t(0) + 1 - h(0)) / h(0), never via the singular system.
+    g0 = (trip0 + safe0) / h0 if h0 > 0.0 and math.isfinite(trip0) else math.inf
+    with np.errstate(invalid="ignore"):
+        g = np.where(safe > 0.0, trip + safe * (1.0 + g0), trip)
+        given_accident = np.where(h > 0.0, trip_accident / np.where(h > 0.0, h, 1.0), np.nan)
+    terminates = np.isfinite(trip)
+    return ExitAnalysis(
+        frame_period_s=frame_period_s,
+        exit_probability=_extend(h, crash=1.0, terminal=0.0),
+        safe_probability=_extend(safe, crash=0.0, terminal=1.0),
+        expected_trip_frames=_extend(trip, crash=0.0, terminal=0.0),
+        expected_exit_time_frames=_extend(g, crash=0.0, terminal=1.0 + g0),
+        expected_accident_trip_frames=_extend(given_accident, crash=0.0, terminal=math.nan),
+        expected_visits=_extend(visits, crash=h0, terminal=safe0),
+        accident_reachable=np.concatenate((accident_reachable, [True, False])),
+        trip_terminates=np.concatenate((terminates, [True, True])),
+    )
+
+
+def _extend(values: NDArray[np.float64], *, crash: float, terminal: float) -> NDArray[np.float64]:
+    extended = np.concatenate((values, [crash, terminal]))
+    extended.flags.writeable = False
+    return extended
