@@ -1,0 +1,136 @@
+"""The risk model: the TTA Markov chain of Yu, "Risk Measurement, Risk Entropy, and Autonomous
+Driving Risk Modeling", with every open point decided as in SPEC.md.
+
+Pure numpy/scipy (and numba for two inner loops); no web or database code. One concept per
+module, re-exported here:
+
+* `states`     the TTA state space (eq. 6-7)
+* `telemetry`  frames and their time-to-collision (eq. 1)
+* `counting`   transition counts, the sufficient statistic (SPEC 5)
+* `chain`      the transition matrix (eq. 10-11)
+* `exit`       exit distribution h and exit time g (eq. 12-15)
+* `fitting`    MLE of alpha, beta, p0(k), p3
+* `entropy`    risk entropy (eq. 5)
+* `premium`    frequency, compound Poisson moments, premium principles
+* `simulate`   Monte Carlo trips of the chain
+"""
+
+from models.chain import ROW_SUM_TOLERANCE, RiskChain, validate_transition_matrix
+from models.counting import (
+    DENSITY_SCALE,
+    SEGMENT_GAP_PERIODS,
+    StateZeroObservations,
+    TransitionCounts,
+    TripSummary,
+    count_trip,
+    count_trips,
+    density_key,
+)
+from models.entropy import (
+    RiskEntropy,
+    empirical_risk_entropy,
+    model_risk_entropy,
+    occupancy_entropy,
+)
+from models.errors import (
+    ConfigMismatchError,
+    InvalidParameterError,
+    InvalidTelemetryError,
+    ModelError,
+)
+from models.exit import ExitAnalysis, birth_death_exit_analysis, exit_analysis
+from models.fitting import (
+    CHI2_95,
+    AlphaBetaFit,
+    DirectionCounts,
+    P0Model,
+    ParameterEstimate,
+    RiskFit,
+    classify_transitions,
+    fit_alpha_beta,
+    fit_p0,
+    fit_p3,
+    fit_risk_model,
+)
+from models.premium import (
+    ClaimFrequency,
+    LossMoments,
+    PremiumBreakdown,
+    PremiumPrinciple,
+    TrafficExposure,
+    claim_frequency,
+    compound_poisson_moments,
+    price,
+    risk_premium,
+)
+from models.simulate import SimulatedTrips, simulate_trips
+from models.states import (
+    DEFAULT_CONFLICT_THRESHOLD_S,
+    DEFAULT_DEADLINE_S,
+    DEFAULT_DETECT_S,
+    DEFAULT_FRAME_PERIOD_S,
+    DEFAULT_SIGMA_S,
+    StateSpace,
+)
+from models.telemetry import Telemetry, TTCSource, time_to_accident, time_to_collision
+
+#: Version of the model's mathematics; quotes record it. Bump when any number can change.
+MODEL_VERSION = "1.0.0"
+
+__all__ = [
+    "CHI2_95",
+    "DEFAULT_CONFLICT_THRESHOLD_S",
+    "DEFAULT_DEADLINE_S",
+    "DEFAULT_DETECT_S",
+    "DEFAULT_FRAME_PERIOD_S",
+    "DEFAULT_SIGMA_S",
+    "DENSITY_SCALE",
+    "MODEL_VERSION",
+    "ROW_SUM_TOLERANCE",
+    "SEGMENT_GAP_PERIODS",
+    "AlphaBetaFit",
+    "ClaimFrequency",
+    "ConfigMismatchError",
+    "DirectionCounts",
+    "ExitAnalysis",
+    "InvalidParameterError",
+    "InvalidTelemetryError",
+    "LossMoments",
+    "ModelError",
+    "P0Model",
+    "ParameterEstimate",
+    "PremiumBreakdown",
+    "PremiumPrinciple",
+    "RiskChain",
+    "RiskEntropy",
+    "RiskFit",
+    "SimulatedTrips",
+    "StateSpace",
+    "StateZeroObservations",
+    "TTCSource",
+    "Telemetry",
+    "TrafficExposure",
+    "TransitionCounts",
+    "TripSummary",
+    "birth_death_exit_analysis",
+    "claim_frequency",
+    "classify_transitions",
+    "compound_poisson_moments",
+    "count_trip",
+    "count_trips",
+    "density_key",
+    "empirical_risk_entropy",
+    "exit_analysis",
+    "fit_alpha_beta",
+    "fit_p0",
+    "fit_p3",
+    "fit_risk_model",
+    "model_risk_entropy",
+    "occupancy_entropy",
+    "price",
+    "risk_premium",
+    "simulate_trips",
+    "time_to_accident",
+    "time_to_collision",
+    "validate_transition_matrix",
+]

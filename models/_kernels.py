@@ -155,8 +155,8 @@ def _count_trips_py(
     `summary` (segments, truncated segments, crash events, skipped frames) and `min_ttc`.
     With `record_state0`, each observation of state 0 that is followed by another frame of the
     chain is written to `state0_from` (its frame index) and `state0_stays` (whether the next
-    state is 0), for per-frame densities; the return value is their number. On invalid input, `error` gets (code, frame index) and the
-    pass stops.
+    state is 0), for per-frame densities; the return value is their number. On invalid input,
+    `error` gets (code, frame index) and the pass stops.
     """
     D = edges_ascending.shape[0] - 1
     crash = D + 1
@@ -390,7 +390,8 @@ def _simulate_paths_py(
     with its exit state, or is cut after `max_steps` steps) and their starts into `offsets`;
     returns the number of states written, or -1 if `states` is too small.
     """
-    np.random.seed(seed)
+    # numba's own Mersenne Twister, seeded per call: the legacy API is what it compiles.
+    np.random.seed(seed)  # noqa: NPY002
     n = up.shape[0]
     accident = n
     terminal = n + 1
@@ -403,7 +404,7 @@ def _simulate_paths_py(
         states[position] = 0
         position += 1
         for _ in range(max_steps):
-            u = np.random.random()
+            u = np.random.random()  # noqa: NPY002
             if u < up[state]:
                 state = state + 1
             elif u < up[state] + down[state]:
@@ -412,7 +413,7 @@ def _simulate_paths_py(
                 return -1
             states[position] = state
             position += 1
-            if state == accident or state == terminal:
+            if state in (accident, terminal):
                 break
     offsets[n_paths] = position
     return position

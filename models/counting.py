@@ -18,7 +18,6 @@ kept on a 0.01 veh/km grid, which bounds the table without changing any fit noti
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -229,7 +228,9 @@ class TransitionCounts:
         """No data under `space`."""
         n = space.n_states
         return cls(
-            space=space, matrix=np.zeros((n, n), dtype=np.int64), state0=StateZeroObservations.empty()
+            space=space,
+            matrix=np.zeros((n, n), dtype=np.int64),
+            state0=StateZeroObservations.empty(),
         )
 
     @classmethod
@@ -262,26 +263,8 @@ class TransitionCounts:
             matrix=counts,
             state0=StateZeroObservations.at_density(stays, moves, density_veh_per_km),
             n_trips=n_trips,
-            n_frames=int(counts[: crash, :].sum()) if counts.shape[0] > crash else 0,
+            n_frames=int(counts[:crash, :].sum()) if counts.shape[0] > crash else 0,
         )
-
-    @classmethod
-    def from_paths(cls, space: StateSpace, paths: Sequence[ArrayLike]) -> TransitionCounts:
-        """Counts of state paths that carry their own exits (as `models.simulate` makes them).
-
-        Each path is a sequence of states 0..D+2; every consecutive pair is one transition.
-        """
-        n = space.n_states
-        matrix = np.zeros((n, n), dtype=np.int64)
-        for path in paths:
-            states = np.asarray(path, dtype=np.int64)
-            np.add.at(matrix, (states[:-1], states[1:]), 1)
-        crash = space.crash_state
-        state0 = StateZeroObservations.at_density(
-            int(matrix[0, 0]), int(matrix[0, 1 : crash + 1].sum()), None
-        )
-        n_frames = sum(len(np.asarray(p)) for p in paths)
-        return cls(space=space, matrix=matrix, state0=state0, n_trips=len(paths), n_frames=n_frames)
 
     @property
     def n_transitions(self) -> int:

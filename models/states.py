@@ -135,15 +135,17 @@ class StateSpace:
                         f"(detect_s - deadline_s) / sigma_s = {float(ratio):.12g} "
                         "must be a whole number >= 1",
                     )
-            if D is not None and D != int(whole):
+            if D is not None and int(whole) != D:
                 raise InvalidParameterError(
                     "n_intervals", D, f"disagrees with sigma_s = {sigma_s} (gives {int(whole)})"
                 )
             D = int(whole)
         c = conflict_state
         if conflict_threshold_s is not None or c is None:
-            threshold = DEFAULT_CONFLICT_THRESHOLD_S if conflict_threshold_s is None else (
-                conflict_threshold_s
+            threshold = (
+                DEFAULT_CONFLICT_THRESHOLD_S
+                if conflict_threshold_s is None
+                else conflict_threshold_s
             )
             from_threshold = _conflict_state_for_threshold(
                 threshold, detect_s=detect_s, deadline_s=deadline_s, n_intervals=D

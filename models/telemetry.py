@@ -47,9 +47,7 @@ def _column(name: str, values: ArrayLike | None, n: int) -> NDArray[np.float64]:
     if column.ndim != 1:
         raise InvalidTelemetryError(name, None, "must be one-dimensional")
     if column.shape[0] != n:
-        raise InvalidTelemetryError(
-            name, None, f"has {column.shape[0]} values but t_s has {n}"
-        )
+        raise InvalidTelemetryError(name, None, f"has {column.shape[0]} values but t_s has {n}")
     return column
 
 
@@ -161,7 +159,9 @@ def time_to_collision(
     """
     if gap_m is None:
         if x_follow_m is None or x_lead_m is None or length_m is None:
-            raise InvalidTelemetryError("gap_m", None, "give gap_m or x_follow_m, x_lead_m, length_m")
+            raise InvalidTelemetryError(
+                "gap_m", None, "give gap_m or x_follow_m, x_lead_m, length_m"
+            )
         gap = (
             np.asarray(x_lead_m, dtype=np.float64)
             - np.asarray(x_follow_m, dtype=np.float64)

@@ -1,0 +1,90 @@
+"""Monte Carlo simulation of the risk chain: trips of states from free driving.
+
+A trip starts in state 0 and runs until it enters the crash state D+1 or the terminal state
+T = D+2. The same seed gives the same trips. Used to check the exit solver and the fit against
+simulation, and to make synthetic data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from models import _kernels
+from models.chain import RiskChain
+from models.counting import StateZeroObservations, TransitionCounts
+from models.errors import InvalidParameterError
+
+
+@dataclass(frozen=True, slots=True)
+class SimulatedTrips:
+    """Simulated trips back to back: trip i is `states[offsets[i]:offsets[i+1]]`."""
+
+    chain: RiskChain
+    states: NDArray[np.int64]
+    offsets: NDArray[np.int64]
+
+    @property
+    def n_trips(self) -> int:
+        """Number of trips."""
+        return int(self.offsets.size - 1)
+
+    def trip(self, index: int) -> NDArray[np.int64]:
+        """The states of trip `index`, from 0 to its exit state."""
+        return self.states[self.offsets[index] : self.offsets[index + 1]]
+
+    @property
+    def exit_states(self) -> NDArray[np.int64]:
+        """The last state of each trip: D+1 (crash), D+2 (terminal) or a cut-off state."""
+        return self.states[self.offsets[1:] - 1]
+
+    @property
+    def lengths(self) -> NDArray[np.int64]:
+        """Steps of each trip (transitions, the exit included)."""
+        return np.diff(self.offsets) - 1
+
+    def counts(self, *, density_veh_per_km: float | None = None) -> TransitionCounts:
+        """The transition counts of all trips, state-0 observations at one density."""
+        space = self.chain.space
+        n = space.n_states
+        pairs = np.ones(self.states.size, dtype=np.bool_)
+        pairs[self.offsets[1:] - 1] = False  # the last state of a trip starts no transition
+        sources = np.flatnonzero(pairs)
+        matrix = np.bincount(
+            self.states[sources] * n + self.states[sources + 1], minlength=n * n
+        ).reshape(n, n)
+        crash = space.crash_state
+        state0 = StateZeroObservations.at_density(
+            int(matrix[0, 0]), int(matrix[0, 1 : crash + 1].sum()), density_veh_per_km
+        )
+        return TransitionCounts(
+            space=space,
+            matrix=matrix.astype(np.int64),
+            state0=state0,
+            n_trips=self.n_trips,
+            n_frames=int(self.states.size),
+        )
+
+
+def simulate_trips(
+    chain: RiskChain, n_trips: int, *, seed: int, max_steps: int = 10_000_000
+) -> SimulatedTrips:
+    """Simulate `n_trips` trips of `chain` from state 0, each cut after `max_steps` steps."""
+    if n_trips < 1:
+        raise InvalidParameterError("n_trips", n_trips, "must be >= 1")
+    if max_steps < 1:
+        raise InvalidParameterError("max_steps", max_steps, "must be >= 1")
+    if not 0 <= seed < 2**32:
+        raise InvalidParameterError("seed", seed, "must lie in 0..2**32-1")
+    offsets = np.empty(n_trips + 1, dtype=np.int64)
+    capacity = max(1024, 64 * n_trips)
+    while True:
+        states = np.empty(capacity, dtype=np.int64)
+        written = _kernels.simulate_paths(
+            chain.up, chain.down, n_trips, seed, max_steps, states, offsets
+        )
+        if written >= 0:
+            return SimulatedTrips(chain=chain, states=states[:written], offsets=offsets)
+        capacity *= 4
