@@ -188,6 +188,8 @@ class TransitionCounts:
     n_frames: int = 0
 
     def __post_init__(self) -> None:
+        # A private, read-only copy: the caller's array stays theirs.
+        object.__setattr__(self, "matrix", np.array(self.matrix, dtype=np.int64))
         n = self.space.n_states
         if self.matrix.shape != (n, n):
             raise InvalidParameterError(

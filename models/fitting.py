@@ -251,12 +251,13 @@ class P0Model:
     def p0(self, density_veh_per_km: float | None = None) -> float:
         """p0 at a density; the slope is ignored when none is given or it was not fitted."""
         eta = self.intercept
-        if density_veh_per_km is not None and self.slope_identifiable:
+        if density_veh_per_km is not None:
             if not (math.isfinite(density_veh_per_km) and density_veh_per_km >= 0.0):
                 raise InvalidParameterError(
                     "density_veh_per_km", density_veh_per_km, "must be a finite number >= 0"
                 )
-            eta = eta + self.slope_per_veh_per_km * density_veh_per_km
+            if self.slope_identifiable:
+                eta = eta + self.slope_per_veh_per_km * density_veh_per_km
         return float(special.expit(eta))
 
 
