@@ -54,11 +54,15 @@ def main() -> None:
     count_rate = args.frames / count_s
     transitions = sum(s.counts.n_transitions for s in summaries)
     crashes = sum(s.n_crashes for s in summaries)
-    print(f"frames: {args.frames:,} in {args.trips:,} trips; {transitions:,} transitions, "
-          f"{crashes:,} crash events")
+    print(
+        f"frames: {args.frames:,} in {args.trips:,} trips; {transitions:,} transitions, "
+        f"{crashes:,} crash events"
+    )
     print(f"read pass (sum of 6 columns): {read_rate / 1e6:8.1f} M frames/s")
-    print(f"telemetry -> counts:          {count_rate / 1e6:8.1f} M frames/s "
-          f"({100 * count_rate / read_rate:.0f}% of the read pass; target >= 15%)")
+    print(
+        f"telemetry -> counts:          {count_rate / 1e6:8.1f} M frames/s "
+        f"({100 * count_rate / read_rate:.0f}% of the read pass; target >= 15%)"
+    )
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import argparse
 import statistics
 import time
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
@@ -35,8 +36,13 @@ def median_time(run: Callable[[], object], *, budget_s: float = 1.0) -> float:
 
 
 def chain_of_size(D: int) -> RiskChain:
-    space = StateSpace(frame_period_s=0.001, detect_s=0.8 + 0.002 * D, deadline_s=0.8,
-                       n_intervals=D, conflict_state=max(1, D // 4))
+    space = StateSpace(
+        frame_period_s=0.001,
+        detect_s=0.8 + 0.002 * D,
+        deadline_s=0.8,
+        n_intervals=D,
+        conflict_state=max(1, D // 4),
+    )
     return RiskChain.from_parameters(space, alpha=0.02, beta=0.34, p0=0.9, p3=0.01)
 
 
@@ -59,9 +65,9 @@ def main() -> None:
     print(f"{'D':>8} {'h + g (ms)':>12} {'dense (ms)':>12} {'speed-up':>9}")
     for D in args.sizes:
         chain = chain_of_size(D)
-        ours = median_time(lambda chain=chain: exit_analysis(chain))
-        if D <= args.dense_limit:
-            dense = median_time(lambda chain=chain: dense_solve(chain), budget_s=2.0)
+        ours = median_time(partial(exit_analysis, chain))
+        if args.dense_limit >= D:
+            dense = median_time(partial(dense_solve, chain), budget_s=2.0)
             print(f"{D:>8,} {ours * 1e3:>12.4f} {dense * 1e3:>12.3f} {dense / ours:>8.0f}x")
         else:
             print(f"{D:>8,} {ours * 1e3:>12.4f} {'(too big)':>12} {'':>9}")

@@ -16,7 +16,8 @@ def car_following_columns(
 
     The leader's speed, the closing speed and the gap are smoothed noise (first-order filters
     with time constants of seconds), tuned so that a few percent of the frames fall in the
-    risk states 1..D and contacts happen; about a tenth of the frames have no leader. Timestamps restart at 0 with every trip.
+    risk states 1..D and contacts happen; about a tenth of the frames have no leader.
+    Timestamps restart at 0 with every trip.
     """
     rng = np.random.default_rng(seed)
     starts = np.linspace(0, n_frames, n_trips + 1).astype(np.int64)
