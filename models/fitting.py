@@ -247,17 +247,25 @@ class P0Model:
     slope_se: float
     slope_identifiable: bool
     n_observations: int
+    reference_density_veh_per_km: float = math.nan
+    """The observation-weighted mean density of the data; p0() uses it when given no density.
+    NaN for an intercept-only fit, where density plays no part."""
 
     def p0(self, density_veh_per_km: float | None = None) -> float:
-        """p0 at a density; the slope is ignored when none is given or it was not fitted."""
+        """p0 at a density (veh/km); without one, at the data's reference density.
+
+        An intercept-only model ignores the density.
+        """
         eta = self.intercept
         if density_veh_per_km is not None:
             if not (math.isfinite(density_veh_per_km) and density_veh_per_km >= 0.0):
                 raise InvalidParameterError(
                     "density_veh_per_km", density_veh_per_km, "must be a finite number >= 0"
                 )
-            if self.slope_identifiable:
-                eta = eta + self.slope_per_veh_per_km * density_veh_per_km
+        elif self.slope_identifiable:
+            density_veh_per_km = self.reference_density_veh_per_km
+        if self.slope_identifiable and density_veh_per_km is not None:
+            eta = eta + self.slope_per_veh_per_km * density_veh_per_km
         return float(special.expit(eta))
 
 
@@ -281,6 +289,7 @@ def fit_p0(observations: StateZeroObservations) -> P0Model:
                 slope_se=math.sqrt(cov[1, 1]),
                 slope_identifiable=True,
                 n_observations=n,
+                reference_density_veh_per_km=float(np.average(k, weights=y1 + y0)),
             )
     intercept = float(special.logit(stays / n))
     se = math.sqrt(1.0 / stays + 1.0 / moves) if stays and moves else math.inf

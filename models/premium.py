@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from decimal import ROUND_HALF_EVEN, Decimal
+from decimal import ROUND_HALF_EVEN, Context, Decimal
 from typing import Literal
 
 from models.errors import InvalidParameterError
@@ -36,6 +36,8 @@ PremiumPrinciple = Literal["expected_value", "standard_deviation", "variance"]
 SHARE_TOLERANCE = 1e-9
 
 SECONDS_PER_HOUR = 3600.0
+
+_MONEY_DIGITS = 320
 
 
 def _require(name: str, value: float, *, low: float = 0.0, high: float = math.inf) -> float:
@@ -94,6 +96,8 @@ def claim_frequency(
         trips = _require("trips_per_year", trips_per_year)
     else:
         hours = _require("driving_hours_per_year", driving_hours_per_year)  # type: ignore[arg-type]
+        for index, item in enumerate(traffic):
+            _require(f"traffic[{index}].expected_trip_s", item.expected_trip_s)
         mean_trip_s = math.fsum(item.share * item.expected_trip_s for item in traffic)
         if not (math.isfinite(mean_trip_s) and mean_trip_s > 0.0):
             raise InvalidParameterError(
@@ -180,9 +184,11 @@ def price(
     premium = risk_premium(moments, principle=principle, loading=loading)
     gross = premium / (1.0 - ratio)
     quantum = Decimal(1).scaleb(-minor_unit_digits)
+    # Enough digits for any finite float to the minor unit (float64 tops out near 1.8e308).
+    context = Context(prec=_MONEY_DIGITS, rounding=ROUND_HALF_EVEN)
 
     def money(value: float) -> Decimal:
-        return Decimal(value).quantize(quantum, rounding=ROUND_HALF_EVEN)
+        return Decimal(value).quantize(quantum, context=context)
 
     pure, risk, total = money(moments.mean), money(premium), money(gross)
     return PremiumBreakdown(

@@ -59,12 +59,14 @@ class SimulatedTrips:
         state0 = StateZeroObservations.at_density(
             int(matrix[0, 0]), int(matrix[0, 1 : crash + 1].sum()), density_veh_per_km
         )
+        # T is where a trip ends, not a frame; the crash state is one (a frame in contact).
+        ended = int(np.count_nonzero(self.exit_states == space.terminal_state))
         return TransitionCounts(
             space=space,
             matrix=matrix.astype(np.int64),
             state0=state0,
             n_trips=self.n_trips,
-            n_frames=int(self.states.size),
+            n_frames=int(self.states.size) - ended,
         )
 
 
