@@ -84,6 +84,10 @@ class StateZeroObservations:
         cls, stays: int, moves: int, density_veh_per_km: float | None
     ) -> StateZeroObservations:
         """`stays` and `moves` all observed at one density (None: unknown)."""
+        if density_veh_per_km is not None:
+            density_key(density_veh_per_km)  # validates the density even with no observations
+        if stays == 0 and moves == 0:
+            return cls.empty()
         if density_veh_per_km is None:
             nothing = _readonly(np.zeros(0, dtype=np.int64))
             return cls(
@@ -247,8 +251,13 @@ class TransitionCounts:
         """Counts given as a (D+3) x (D+3) matrix of non-negative integers."""
         array = np.asarray(matrix)
         if array.dtype.kind == "f":
-            if not np.all(np.isfinite(array)) or not np.all(array == np.rint(array)):
-                raise InvalidParameterError("transition_counts", "non-integer", "must be integers")
+            with np.errstate(invalid="ignore"):
+                bad = np.argwhere(~(np.isfinite(array) & (array == np.rint(array))))
+            if bad.size:
+                where = "".join(f"[{int(v)}]" for v in bad[0])
+                raise InvalidParameterError(
+                    f"transition_counts{where}", float(array[tuple(bad[0])]), "must be an integer"
+                )
         elif array.dtype.kind not in "iub":
             raise InvalidParameterError("transition_counts", str(array.dtype), "must be integers")
         counts = array.astype(np.int64)

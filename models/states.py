@@ -121,6 +121,8 @@ class StateSpace:
             )
         span = _decimal(detect_s) - _decimal(deadline_s)
         D = n_intervals
+        if D is not None and (isinstance(D, bool) or not isinstance(D, int) or D < 1):
+            raise InvalidParameterError("n_intervals", D, "must be an integer >= 1")
         if sigma_s is not None or D is None:
             sigma = DEFAULT_SIGMA_S if sigma_s is None else sigma_s
             _require_positive_finite("sigma_s", sigma)
@@ -167,8 +169,10 @@ class StateSpace:
 
     @property
     def sigma_s(self) -> float:
-        """Interval width sigma = (detect - deadline) / D, in seconds."""
-        return (self.detect_s - self.deadline_s) / self.n_intervals
+        """Interval width sigma = (detect - deadline) / D, in seconds (decimal arithmetic)."""
+        with localcontext() as ctx:
+            ctx.prec = 50
+            return float((_decimal(self.detect_s) - _decimal(self.deadline_s)) / self.n_intervals)
 
     @property
     def crash_state(self) -> int:

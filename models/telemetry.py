@@ -173,7 +173,7 @@ def time_to_collision(
         raise InvalidTelemetryError("v_lead_mps", None, "both speeds are needed")
     closing = np.asarray(v_follow_mps, dtype=np.float64) - np.asarray(v_lead_mps, dtype=np.float64)
     no_leader = np.isnan(gap)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ttc = np.where(closing > 0.0, gap / closing, np.inf)
     ttc = np.where(gap <= 0.0, 0.0, ttc)
     return np.where(no_leader, np.inf, ttc)
