@@ -70,19 +70,25 @@ def mp_reference(up: NDArray[np.float64], down: NDArray[np.float64]) -> Referenc
         trip_accident = _mp_solve(u, d, n, rhs=h)
         visits = _mp_solve(u, d, n, rhs=[1] + [0] * (n - 1), transpose=True)
         # Eq. 14 with T -> 0: unknowns g(0..D), g(T); g(T) - g(0) = 1.
-        size = n + 1
-        matrix = mpmath.zeros(size, size)
-        for i in range(n):
-            matrix[i, i] = u[i] + d[i]
-            if i + 1 < n:
-                matrix[i, i + 1] = -u[i]
-            if i > 0:
-                matrix[i, i - 1] = -d[i]
+        matrix = _mp_generator(u, d, size=n + 1)
         matrix[0, n] = -d[0]
         matrix[n, n] = 1
         matrix[n, 0] = -1
-        g = list(mpmath.lu_solve(matrix, mpmath.matrix([1] * size)))
+        g = list(mpmath.lu_solve(matrix, mpmath.matrix([1] * (n + 1))))
         return Reference(h, safe, trip, trip_accident, visits, g)
+
+
+def _mp_generator(u: list[mpmath.mpf], d: list[mpmath.mpf], *, size: int) -> mpmath.matrix:
+    """I - Q of the transient states 0..n-1 (diagonal: total outflow), in a size x size matrix."""
+    n = len(u)
+    matrix = mpmath.zeros(size, size)
+    for i in range(n):
+        matrix[i, i] = u[i] + d[i]
+        if i + 1 < n:
+            matrix[i, i + 1] = -u[i]
+        if i > 0:
+            matrix[i, i - 1] = -d[i]
+    return matrix
 
 
 def _mp_solve(
@@ -93,13 +99,7 @@ def _mp_solve(
     rhs: Sequence[object],
     transpose: bool = False,
 ) -> list[mpmath.mpf]:
-    matrix = mpmath.zeros(n, n)
-    for i in range(n):
-        matrix[i, i] = u[i] + d[i]
-        if i + 1 < n:
-            matrix[i, i + 1] = -u[i]
-        if i > 0:
-            matrix[i, i - 1] = -d[i]
+    matrix = _mp_generator(u, d, size=n)
     if transpose:
         matrix = matrix.T
     return list(mpmath.lu_solve(matrix, mpmath.matrix(rhs)))
