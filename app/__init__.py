@@ -1,0 +1,1 @@
+"""The pricing service: a REST API around `models`, with its persistence."""

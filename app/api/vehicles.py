@@ -1,0 +1,121 @@
+"""A vehicle's data and profiles."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Path
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+from starlette.responses import Response
+
+from app.api.deps import BodyDep, IdempotencyDep, PageDep, SessionDep, SettingsDep, TenantDep
+from app.schemas.common import Page, Problem
+from app.schemas.profiles import ProfileOut
+from app.schemas.quotes import QuoteOut
+from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripRequest, TripResponse
+from app.services import ingest, profiles, quotes
+
+router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
+
+VehicleId = Annotated[
+    str,
+    Path(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:\-]+$",
+         description="The client's id of the vehicle (e.g. its VIN)."),
+]
+
+PROBLEMS: dict[int | str, dict[str, Any]] = {
+    status: {"model": Problem, "description": text}
+    for status, text in ((401, "Missing or unknown API key."), (404, "Not found."),
+                         (409, "Conflicts with stored data."), (413, "Body too large."),
+                         (422, "Invalid input; `errors` names the fields."))
+}
+
+TRIP_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/TripRequest"}}},
+    }
+}
+
+
+@router.post(
+    "/{vehicle_id}/trips",
+    operation_id="post_trip",
+    response_model=TripResponse,
+    status_code=201,
+    responses={200: {"model": TripResponse, "description": "Trip already recorded."}, **PROBLEMS},
+    openapi_extra=TRIP_BODY,
+)
+def post_trip(
+    vehicle_id: VehicleId,
+    body: BodyDep,
+    tenant: TenantDep,
+    session: SessionDep,
+    settings: SettingsDep,
+    idempotency: IdempotencyDep,
+) -> Response:
+    """Count one trip's telemetry, add it to the vehicle's counts and refit its profile."""
+    try:
+        request = TripRequest.model_validate_json(body)
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors(include_url=False)) from exc
+
+    def produce() -> tuple[int, TripResponse, dict[str, str]]:
+        posted = ingest.post_trip(session, tenant, vehicle_id, request, settings)
+        assert isinstance(posted.body, TripResponse)
+        return (201 if posted.created else 200), posted.body, {}
+
+    return idempotency.respond(session, tenant, produce)
+
+
+@router.post(
+    "/{vehicle_id}/state-counts",
+    operation_id="post_state_counts",
+    response_model=StateCountsResponse,
+    status_code=201,
+    responses={200: {"model": StateCountsResponse, "description": "Upload already recorded."},
+               **PROBLEMS},
+)
+def post_state_counts(
+    vehicle_id: VehicleId,
+    request: StateCountsRequest,
+    tenant: TenantDep,
+    session: SessionDep,
+    settings: SettingsDep,
+    idempotency: IdempotencyDep,
+) -> Response:
+    """Add aggregated transition counts to the vehicle and refit its profile."""
+
+    def produce() -> tuple[int, StateCountsResponse, dict[str, str]]:
+        posted = ingest.post_state_counts(session, tenant, vehicle_id, request, settings)
+        assert isinstance(posted.body, StateCountsResponse)
+        return (201 if posted.created else 200), posted.body, {}
+
+    return idempotency.respond(session, tenant, produce)
+
+
+@router.get("/{vehicle_id}/profile", operation_id="read_profile", response_model=ProfileOut,
+            responses=PROBLEMS)
+def read_profile(vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep) -> ProfileOut:
+    """The vehicle's latest risk profile."""
+    return profiles.read_latest_profile(session, tenant.id, vehicle_id)
+
+
+@router.get("/{vehicle_id}/profiles", operation_id="list_profiles",
+            response_model=Page[ProfileOut], responses=PROBLEMS)
+def list_profiles(
+    vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep, page: PageDep
+) -> Page[ProfileOut]:
+    """The vehicle's profile history, newest first."""
+    return profiles.list_profiles(session, tenant.id, vehicle_id, limit=page.limit,
+                                  cursor=page.cursor)
+
+
+@router.get("/{vehicle_id}/quotes", operation_id="list_vehicle_quotes",
+            response_model=Page[QuoteOut], responses=PROBLEMS)
+def list_vehicle_quotes(
+    vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep, page: PageDep
+) -> Page[QuoteOut]:
+    """The vehicle's quotes, newest first."""
+    return quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)

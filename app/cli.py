@@ -1,0 +1,90 @@
+"""`riskpricing`: serve, migrate, create a tenant, export the OpenAPI spec."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+OPENAPI_PATH = Path(__file__).resolve().parent.parent / "openapi" / "openapi.json"
+
+
+def openapi_document() -> str:
+    """The OpenAPI document of the app, as committed in openapi/openapi.json."""
+    from app.config import Settings
+    from app.main import create_app
+
+    spec = create_app(Settings(migrate_on_start=False)).openapi()
+    return json.dumps(spec, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="riskpricing", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    serve = commands.add_parser("serve", help="migrate the database, then serve HTTP")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--workers", type=int, default=1)
+    commands.add_parser("migrate", help="bring the database to the newest schema")
+    tenant = commands.add_parser("create-tenant", help="create a tenant and print its API key")
+    tenant.add_argument("name")
+    tenant.add_argument("--state-space", help="JSON state-space config for its new vehicles")
+    export = commands.add_parser("export-openapi", help="write the OpenAPI document")
+    export.add_argument("path", nargs="?", type=Path, default=OPENAPI_PATH)
+    args = parser.parse_args(argv)
+
+    if args.command == "export-openapi":
+        args.path.parent.mkdir(parents=True, exist_ok=True)
+        args.path.write_text(openapi_document(), encoding="utf-8")
+        print(f"wrote {args.path}")
+        return 0
+
+    from app.config import get_settings
+    from app.db.migrate import upgrade_to_head
+
+    settings = get_settings()
+    upgrade_to_head(settings.database_url)
+    if args.command == "migrate":
+        return 0
+    if args.command == "create-tenant":
+        return _create_tenant(args.name, args.state_space)
+    import uvicorn
+
+    uvicorn.run("app.main:app", host=args.host, port=args.port, workers=args.workers)
+    return 0
+
+
+def _create_tenant(name: str, state_space: str | None) -> int:
+    from app.config import get_settings
+    from app.db.engine import make_engine, make_session_factory
+    from app.errors import ServiceError
+    from app.schemas.common import StateSpaceConfig
+    from app.services.codec import space_from_config, space_to_json
+    from app.services.tenants import create_tenant
+
+    settings = get_settings()
+    config = None
+    if state_space:
+        try:
+            space = space_from_config(StateSpaceConfig.model_validate_json(state_space),
+                                      max_intervals=settings.max_intervals)
+        except (ValueError, ServiceError) as exc:
+            print(f"riskpricing: invalid --state-space: {exc}", file=sys.stderr)
+            return 2
+        config = space_to_json(space)
+    engine = make_engine(settings.database_url)
+    try:
+        with make_session_factory(engine).begin() as session:
+            _, key = create_tenant(session, name, state_space=config)
+    except ServiceError as exc:
+        print(f"riskpricing: {exc.detail}", file=sys.stderr)
+        return 1
+    finally:
+        engine.dispose()
+    print(f"tenant {name!r} created; its API key (shown only now):\n{key}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

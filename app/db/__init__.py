@@ -1,0 +1,1 @@
+"""Persistence: engine, ORM tables and repositories (which never commit)."""

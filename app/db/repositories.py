@@ -1,0 +1,140 @@
+"""Queries and inserts. Repositories flush when they must but never commit."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.orm import Session
+
+from app.db.base import utc_now
+from app.db.tables import (
+    ApiKey,
+    CountUpload,
+    IdempotencyRecord,
+    Quote,
+    RiskProfile,
+    Tenant,
+    Trip,
+    Vehicle,
+)
+
+
+def count_tenants(session: Session) -> int:
+    return int(session.scalar(select(func.count()).select_from(Tenant)) or 0)
+
+
+def get_tenant_by_name(session: Session, name: str) -> Tenant | None:
+    return session.scalar(select(Tenant).where(Tenant.name == name))
+
+
+def api_key_with_tenant(session: Session, key_sha256: str) -> tuple[ApiKey, Tenant] | None:
+    """The unrevoked key with this hash and its tenant."""
+    row = session.execute(
+        select(ApiKey, Tenant)
+        .join(Tenant, ApiKey.tenant_id == Tenant.id)
+        .where(ApiKey.key_sha256 == key_sha256, ApiKey.revoked_at.is_(None))
+    ).first()
+    return None if row is None else (row[0], row[1])
+
+
+def get_vehicle(session: Session, tenant_id: int, vehicle_id: str) -> Vehicle | None:
+    return session.scalar(
+        select(Vehicle).where(Vehicle.tenant_id == tenant_id, Vehicle.vehicle_id == vehicle_id)
+    )
+
+
+def lock_or_create_vehicle(
+    session: Session,
+    tenant_id: int,
+    vehicle_id: str,
+    *,
+    state_space: dict[str, Any],
+    counts: dict[str, Any],
+) -> Vehicle:
+    """The vehicle row, locked for this transaction, created (with the given state) if new.
+
+    Concurrent first posts for one vehicle both insert-or-ignore, then both lock the one row.
+    """
+    values = {
+        "tenant_id": tenant_id,
+        "vehicle_id": vehicle_id,
+        "state_space": state_space,
+        "counts": counts,
+        "profile_version": 0,
+        "created_at": utc_now(),
+        "updated_at": utc_now(),
+    }
+    dialect = session.get_bind().dialect.name
+    insert = pg_insert if dialect == "postgresql" else sqlite_insert
+    session.execute(
+        insert(Vehicle).values(**values).on_conflict_do_nothing(
+            index_elements=["tenant_id", "vehicle_id"]
+        )
+    )
+    vehicle = session.scalar(
+        select(Vehicle)
+        .where(Vehicle.tenant_id == tenant_id, Vehicle.vehicle_id == vehicle_id)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    )
+    assert vehicle is not None
+    return vehicle
+
+
+def get_trip(session: Session, vehicle_pk: int, trip_id: str) -> Trip | None:
+    return session.scalar(
+        select(Trip).where(Trip.vehicle_pk == vehicle_pk, Trip.trip_id == trip_id)
+    )
+
+
+def get_count_upload(session: Session, vehicle_pk: int, upload_id: str) -> CountUpload | None:
+    return session.scalar(
+        select(CountUpload).where(
+            CountUpload.vehicle_pk == vehicle_pk, CountUpload.upload_id == upload_id
+        )
+    )
+
+
+def get_profile(session: Session, vehicle_pk: int, version: int) -> RiskProfile | None:
+    return session.scalar(
+        select(RiskProfile).where(
+            RiskProfile.vehicle_pk == vehicle_pk, RiskProfile.version == version
+        )
+    )
+
+
+def list_profiles(
+    session: Session, vehicle_pk: int, *, before_version: int | None, limit: int
+) -> list[RiskProfile]:
+    query = select(RiskProfile).where(RiskProfile.vehicle_pk == vehicle_pk)
+    if before_version is not None:
+        query = query.where(RiskProfile.version < before_version)
+    return list(session.scalars(query.order_by(RiskProfile.version.desc()).limit(limit)))
+
+
+def get_quote(session: Session, tenant_id: int, quote_id: str) -> Quote | None:
+    return session.scalar(
+        select(Quote).where(Quote.tenant_id == tenant_id, Quote.quote_id == quote_id)
+    )
+
+
+def list_quotes(
+    session: Session, vehicle_pk: int, *, before_id: int | None, limit: int
+) -> list[Quote]:
+    query = select(Quote).where(Quote.vehicle_pk == vehicle_pk)
+    if before_id is not None:
+        query = query.where(Quote.id < before_id)
+    return list(session.scalars(query.order_by(Quote.id.desc()).limit(limit)))
+
+
+def get_idempotency_record(
+    session: Session, tenant_id: int, key: str
+) -> IdempotencyRecord | None:
+    return session.scalar(
+        select(IdempotencyRecord).where(
+            IdempotencyRecord.tenant_id == tenant_id, IdempotencyRecord.key == key
+        )
+    )

@@ -1,0 +1,125 @@
+"""The ORM tables. Quotes and profiles are immutable once written."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import JSON, ForeignKey, Index, Integer, LargeBinary, String, UniqueConstraint
+from sqlalchemy.orm import Mapped, mapped_column
+
+from app.db.base import Base, UTCDateTime, utc_now
+
+
+class Tenant(Base):
+    """An insurer: it owns vehicles, profiles and quotes, and holds API keys."""
+
+    __tablename__ = "tenants"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    state_space: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class ApiKey(Base):
+    """An API key, stored as the SHA-256 of the key; the key itself is never kept."""
+
+    __tablename__ = "api_keys"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    key_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    label: Mapped[str] = mapped_column(String(200), default="")
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
+
+
+class Vehicle(Base):
+    """A tenant's vehicle and its sufficient statistic: the summed transition counts."""
+
+    __tablename__ = "vehicles"
+    __table_args__ = (UniqueConstraint("tenant_id", "vehicle_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    vehicle_id: Mapped[str] = mapped_column(String(128))
+    state_space: Mapped[dict[str, Any]] = mapped_column(JSON)
+    counts: Mapped[dict[str, Any]] = mapped_column(JSON)
+    profile_version: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class Trip(Base):
+    """One trip's telemetry summary; (vehicle, trip_id) is unique, so a trip counts once."""
+
+    __tablename__ = "trips"
+    __table_args__ = (UniqueConstraint("vehicle_pk", "trip_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
+    trip_id: Mapped[str] = mapped_column(String(128))
+    content_sha256: Mapped[str] = mapped_column(String(64))
+    summary: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class CountUpload(Base):
+    """Aggregated counts posted for a vehicle; `upload_id`, when given, makes a retry safe."""
+
+    __tablename__ = "count_uploads"
+    __table_args__ = (UniqueConstraint("vehicle_pk", "upload_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
+    upload_id: Mapped[str | None] = mapped_column(String(128), default=None)
+    content_sha256: Mapped[str] = mapped_column(String(64))
+    counts: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class RiskProfile(Base):
+    """A fitted risk profile: one per refit, numbered per vehicle, never changed."""
+
+    __tablename__ = "risk_profiles"
+    __table_args__ = (UniqueConstraint("vehicle_pk", "version"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
+    version: Mapped[int] = mapped_column(Integer)
+    fitted_at: Mapped[datetime] = mapped_column(UTCDateTime)
+    model_version: Mapped[str] = mapped_column(String(32))
+    body: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class Quote(Base):
+    """An issued quote with its inputs, outputs, profile version and model version."""
+
+    __tablename__ = "quotes"
+    __table_args__ = (Index("ix_quotes_vehicle_pk_id", "vehicle_pk", "id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    quote_id: Mapped[str] = mapped_column(String(40), unique=True)
+    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
+    profile_version: Mapped[int] = mapped_column(Integer)
+    model_version: Mapped[str] = mapped_column(String(32))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    body: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class IdempotencyRecord(Base):
+    """The stored response of a POST made with an Idempotency-Key."""
+
+    __tablename__ = "idempotency_records"
+    __table_args__ = (UniqueConstraint("tenant_id", "key"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    key: Mapped[str] = mapped_column(String(255))
+    request_sha256: Mapped[str] = mapped_column(String(64))
+    status_code: Mapped[int] = mapped_column(Integer)
+    headers: Mapped[dict[str, str]] = mapped_column(JSON)
+    body: Mapped[bytes] = mapped_column(LargeBinary)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)

@@ -1,0 +1,166 @@
+"""Service errors and their RFC 9457 problem responses, mapped in one table.
+
+Services raise these (or the model's errors) with no HTTP in them; `install_handlers` turns
+each into `application/problem+json` with the offending fields named.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
+from models import ConfigMismatchError, InvalidParameterError, InvalidTelemetryError
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+PROBLEM_BASE = "https://riskpricing.dev/problems/"
+
+
+@dataclass(frozen=True)
+class FieldIssue:
+    """One offending field: dotted path, optional frame index, what is wrong."""
+
+    field: str
+    detail: str
+    index: int | None = None
+
+    def as_json(self) -> dict[str, Any]:
+        parts = [p for p in self.field.replace("[", ".").replace("]", "").split(".") if p]
+        if self.index is not None:
+            parts.append(str(self.index))
+        return {
+            "field": self.field,
+            "pointer": "/" + "/".join(parts),
+            "detail": self.detail,
+            "index": self.index,
+        }
+
+
+class ServiceError(Exception):
+    """Base of the service's errors."""
+
+    def __init__(self, detail: str, issues: list[FieldIssue] | None = None) -> None:
+        super().__init__(detail)
+        self.detail = detail
+        self.issues = issues or []
+
+
+class InvalidInput(ServiceError):
+    """A request that is well-formed but wrong (422)."""
+
+
+class NotFound(ServiceError):
+    """No such resource for this tenant (404)."""
+
+
+class Conflict(ServiceError):
+    """The request contradicts what is stored (409)."""
+
+
+class Unauthenticated(ServiceError):
+    """No or an unknown API key (401)."""
+
+
+class PayloadTooLarge(ServiceError):
+    """The body exceeds the configured limit (413)."""
+
+
+class NotPriceable(ServiceError):
+    """The profile cannot produce a premium as asked (422)."""
+
+
+# kind -> (status, slug, title)
+_PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
+    InvalidInput: (422, "invalid-input", "The request is invalid"),
+    NotFound: (404, "not-found", "Not found"),
+    Conflict: (409, "conflict", "Conflict with stored data"),
+    Unauthenticated: (401, "unauthenticated", "Missing or unknown API key"),
+    PayloadTooLarge: (413, "payload-too-large", "Request body too large"),
+    NotPriceable: (422, "not-priceable", "The profile cannot be priced as asked"),
+    InvalidParameterError: (422, "invalid-parameter", "A model parameter is out of its domain"),
+    InvalidTelemetryError: (422, "invalid-telemetry", "Telemetry the model cannot use"),
+    ConfigMismatchError: (409, "config-mismatch", "Counts under another state space"),
+    RequestValidationError: (422, "validation-error", "The request does not match its schema"),
+}
+
+
+def problem_response(
+    request: Request,
+    status: int,
+    slug: str,
+    title: str,
+    detail: str,
+    issues: list[FieldIssue] | None = None,
+    headers: dict[str, str] | None = None,
+) -> Response:
+    """A problem+json response."""
+    import orjson
+
+    body = {
+        "type": PROBLEM_BASE + slug,
+        "title": title,
+        "status": status,
+        "detail": detail,
+        "instance": request.url.path,
+        "errors": [issue.as_json() for issue in issues or []],
+    }
+    return Response(
+        orjson.dumps(body), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers
+    )
+
+
+def _issues_of(exc: Exception) -> list[FieldIssue]:
+    if isinstance(exc, ServiceError):
+        return exc.issues
+    if isinstance(exc, InvalidTelemetryError):
+        return [FieldIssue(exc.field, exc.reason, exc.index)]
+    if isinstance(exc, InvalidParameterError):
+        return [FieldIssue(exc.field, exc.reason)]
+    if isinstance(exc, RequestValidationError):
+        issues = []
+        for error in exc.errors():
+            location = [str(part) for part in error.get("loc", ()) if part != "body"]
+            field = ".".join(location) or "body"
+            issues.append(FieldIssue(field, str(error.get("msg", "invalid"))))
+        return issues
+    return []
+
+
+def _detail_of(exc: Exception) -> str:
+    if isinstance(exc, ServiceError):
+        return exc.detail
+    if isinstance(exc, RequestValidationError):
+        issues = _issues_of(exc)
+        first = issues[0] if issues else None
+        more = f" (and {len(issues) - 1} more)" if len(issues) > 1 else ""
+        return f"{first.field}: {first.detail}{more}" if first else "invalid request"
+    return str(exc)
+
+
+async def _handle(request: Request, exc: Exception) -> Response:
+    for kind, (status, slug, title) in _PROBLEMS.items():
+        if isinstance(exc, kind):
+            headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+            return problem_response(
+                request, status, slug, title, _detail_of(exc), _issues_of(exc), headers
+            )
+    raise exc  # pragma: no cover - only mapped kinds are registered
+
+
+async def _handle_http(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, StarletteHTTPException)
+    slug = {404: "not-found", 405: "method-not-allowed"}.get(exc.status_code, "http-error")
+    return problem_response(
+        request, exc.status_code, slug, str(exc.detail), str(exc.detail), headers=exc.headers
+    )
+
+
+def install_handlers(app: FastAPI) -> None:
+    """Register the problem handlers on `app`."""
+    for kind in _PROBLEMS:
+        app.add_exception_handler(kind, _handle)
+    app.add_exception_handler(StarletteHTTPException, _handle_http)

@@ -1,0 +1,136 @@
+"""The ASGI application: `app.main:app`, built by `create_app()`."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from app.api import health, model, quotes, vehicles
+from app.config import Settings, get_settings
+from app.db.engine import make_engine, make_session_factory
+from app.db.migrate import upgrade_to_head
+from app.errors import PayloadTooLarge, install_handlers
+from app.schemas.trips import TripRequest
+from app.services.tenants import bootstrap_first_tenant
+from models import MODEL_VERSION
+
+log = logging.getLogger("riskpricing")
+
+DESCRIPTION = """\
+Usage-based car-insurance pricing from car-following telemetry: the TTA Markov chain of
+Yu, *Risk Measurement, Risk Entropy, and Autonomous Driving Risk Modeling*.
+
+Post trips (or aggregated transition counts) for a vehicle; the service fits the error
+probability alpha, the delay probability beta, the free-driving probability p0(k) and the
+trip-end probability p3, solves the accident probability per trip h(0) and the expected time
+to an accident g(0), and prices quotes from them. Every `/v1` call needs an API key
+(`Authorization: Bearer <key>`); errors are RFC 9457 problem documents.
+"""
+
+
+class BodySizeLimit:
+    """Refuse bodies over `max_bytes`: by Content-Length up front, or while streaming."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", []):
+            if name == b"content-length" and value.isdigit() and int(value) > self.max_bytes:
+                await self._refuse(send)
+                return
+        seen = 0
+
+        async def limited() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise PayloadTooLarge(f"the body exceeds {self.max_bytes} bytes")
+            return message
+
+        await self.app(scope, limited, send)
+
+    async def _refuse(self, send: Send) -> None:
+        body = (
+            b'{"type":"https://riskpricing.dev/problems/payload-too-large",'
+            b'"title":"Request body too large","status":413,'
+            b'"detail":"the body exceeds ' + str(self.max_bytes).encode() + b' bytes",'
+            b'"instance":"","errors":[]}'
+        )
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/problem+json"),
+                                (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The service. Start-up migrates the database and creates the first tenant if needed."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if settings.migrate_on_start:
+            upgrade_to_head(settings.database_url)
+        engine = make_engine(settings.database_url,
+                             sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s)
+        app.state.engine = engine
+        app.state.sessions = make_session_factory(engine)
+        with app.state.sessions.begin() as session:
+            configured = settings.bootstrap_api_key
+            key = bootstrap_first_tenant(
+                session, configured.get_secret_value() if configured else None
+            )
+        if key is not None:
+            print(  # noqa: T201 - shown once, on purpose, where an operator looks
+                "riskpricing: created tenant 'default'; its API key (shown only now):\n"
+                f"  {key}",
+                file=sys.stderr,
+                flush=True,
+            )
+        yield
+        engine.dispose()
+
+    app = FastAPI(
+        title="riskpricing",
+        version=MODEL_VERSION,
+        summary="Risk priced from how a vehicle drives: the TTA Markov chain.",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.dependency_overrides[get_settings] = lambda: settings
+    install_handlers(app)
+    for router in (health.router, model.router, vehicles.router, quotes.router):
+        app.include_router(router)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, summary=app.summary,
+                                 description=app.description, routes=app.routes)
+            # The trips body is parsed by hand for speed; document it as a component.
+            trip = TripRequest.model_json_schema(ref_template="#/components/schemas/{model}",
+                                                 mode="validation")
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            components.update(trip.pop("$defs", {}))
+            components["TripRequest"] = trip
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+app = create_app()

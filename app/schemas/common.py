@@ -1,0 +1,120 @@
+"""Shared pieces of the contract: the state-space config, problems, pages."""
+
+from __future__ import annotations
+
+from typing import Annotated, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+from models import (
+    DEFAULT_CONFLICT_THRESHOLD_S,
+    DEFAULT_DEADLINE_S,
+    DEFAULT_DETECT_S,
+    DEFAULT_FRAME_PERIOD_S,
+)
+
+Identifier = Annotated[
+    str, StringConstraints(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:\-]+$")
+]
+"""Client-chosen identifiers (vehicle, trip, upload): 1-128 of A-Z a-z 0-9 . _ : -"""
+
+Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    """Unknown fields are errors: a misspelt option must not be silently ignored."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class StateSpaceConfig(Strict):
+    """The TTA state space (SPEC 2); every field has the paper's default."""
+
+    frame_period_s: float = Field(
+        DEFAULT_FRAME_PERIOD_S,
+        gt=0,
+        allow_inf_nan=False,
+        description="Frame period delta, seconds (the paper: 1/15 s, 15 frames per second).",
+    )
+    detect_s: float = Field(
+        DEFAULT_DETECT_S,
+        gt=0,
+        allow_inf_nan=False,
+        description="Thrd_detect, seconds: TTA <= -detect_s is free driving (state 0).",
+    )
+    deadline_s: float = Field(
+        DEFAULT_DEADLINE_S,
+        gt=0,
+        allow_inf_nan=False,
+        description="Thrd_deadline, seconds: TTA > -deadline_s is the crash state D+1.",
+    )
+    n_intervals: int | None = Field(
+        None,
+        ge=1,
+        description="D, the number of risk states between detect and deadline. "
+        "Give this or sigma_s; with neither, sigma_s = 0.2 s.",
+    )
+    sigma_s: float | None = Field(
+        None,
+        gt=0,
+        allow_inf_nan=False,
+        description="Interval width sigma, seconds; (detect_s - deadline_s) / sigma_s must be "
+        "a whole number.",
+    )
+    conflict_state: int | None = Field(
+        None,
+        ge=1,
+        description="The conflict state c (1..D). Give this or conflict_threshold_s.",
+    )
+    conflict_threshold_s: float | None = Field(
+        None,
+        gt=0,
+        allow_inf_nan=False,
+        description="TTC threshold of the conflict state, seconds: c is the state whose "
+        f"interval holds TTA = -threshold. Default {DEFAULT_CONFLICT_THRESHOLD_S} s.",
+    )
+
+
+class ResolvedStateSpace(BaseModel):
+    """A state space with every derived setting filled in."""
+
+    frame_period_s: float = Field(description="Frame period delta, seconds.")
+    detect_s: float = Field(description="Thrd_detect, seconds.")
+    deadline_s: float = Field(description="Thrd_deadline, seconds.")
+    n_intervals: int = Field(description="D, the number of risk states 1..D.")
+    sigma_s: float = Field(description="Interval width, seconds.")
+    conflict_state: int = Field(description="The conflict state c.")
+
+
+class FieldProblem(BaseModel):
+    """One thing wrong with a request."""
+
+    field: str = Field(description="Dotted path of the offending field, e.g. frames.x_lead_m.")
+    pointer: str = Field(description="JSON pointer to it in the request body.")
+    detail: str = Field(description="What is wrong.")
+    index: int | None = Field(None, description="Frame index, for telemetry columns.")
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem document (media type application/problem+json)."""
+
+    type: str = Field(description="URI identifying the kind of problem.")
+    title: str = Field(description="Short summary of the kind of problem.")
+    status: int = Field(description="HTTP status code.")
+    detail: str = Field(description="What went wrong with this request.")
+    instance: str = Field(description="The request path.")
+    errors: list[FieldProblem] = Field(
+        default_factory=list, description="The offending fields, when there are any."
+    )
+
+
+ItemT = TypeVar("ItemT")
+
+
+class Page(BaseModel, Generic[ItemT]):
+    """One page of a list, newest first."""
+
+    items: list[ItemT]
+    next_cursor: str | None = Field(
+        description="Pass as `cursor` to get the next page; null on the last page."
+    )

@@ -1,0 +1,71 @@
+"""A vehicle's fitted risk profile (SPEC 8)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+from pydantic import BaseModel, Field
+
+from app.schemas.common import ResolvedStateSpace
+
+
+class Interval(BaseModel):
+    """A 95% interval [low, high]."""
+
+    low: float
+    high: float
+
+
+class P0ModelOut(BaseModel):
+    """The fitted logistic model of p0 in traffic density."""
+
+    intercept: float | None = Field(
+        description="logit p0 at k = 0; null when every observation stayed (p0 = 1) or moved "
+        "(p0 = 0), see p0_at_reference."
+    )
+    slope_per_veh_per_km: float = Field(description="0 for an intercept-only fit.")
+    intercept_se: float | None
+    slope_se: float | None
+    slope_identifiable: bool = Field(
+        description="False for an intercept-only fit (no or one density, or separated data)."
+    )
+    reference_density_veh_per_km: float | None = Field(
+        description="Mean density of the data; quotes without traffic use it."
+    )
+    p0_at_reference: float = Field(description="p0 at the reference density.")
+    n_observations: int
+
+
+class ProfileOut(BaseModel):
+    """Risk profile of a vehicle: its counts, fitted parameters and what the chain says."""
+
+    vehicle_id: str
+    version: int = Field(description="1 for the first fit; every refit adds one.")
+    fitted_at: datetime
+    model_version: str
+    config: ResolvedStateSpace
+    transition_counts: list[list[int]] = Field(description="Summed (D+3) x (D+3) counts.")
+    n_frames: int
+    n_trips: int
+    n_crashes: int
+    identifiable: bool = Field(description="Whether the data determine every parameter.")
+    unidentifiable_parameters: list[str]
+    alpha: float | None = Field(description="Error probability; null if not identifiable.")
+    beta: float | None = Field(description="Delay probability; null if not identifiable.")
+    alpha_se: float | None
+    beta_se: float | None
+    alpha_ci95: Interval | None = Field(description="Profile-likelihood 95% interval.")
+    beta_ci95: Interval | None
+    non_adjacent_share: float | None = Field(
+        description="Share of transitions out of states 1..D jumping more than one state."
+    )
+    p0_model: P0ModelOut | None
+    p3: float | None = Field(description="P(trip ends) per frame in free driving.")
+    h0: float | None = Field(description="P(accident) per trip at the reference density.")
+    accident_reachable: bool | None
+    g0_s: float | None = Field(description="Expected time to the first accident, seconds.")
+    expected_trip_s: float | None = Field(description="Expected trip length, seconds.")
+    risk_entropy_s: float | None = Field(description="H(TTA) of the fitted chain, seconds.")
+    shannon_entropy_bits: float | None
+    empirical_risk_entropy_s: float | None = Field(description="H(TTA) of the data, seconds.")
+    empirical_shannon_entropy_bits: float | None

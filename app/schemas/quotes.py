@@ -1,0 +1,160 @@
+"""Quotes: a premium for a vehicle, from its latest profile, persisted as issued."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, Field, model_validator
+
+from app.schemas.common import Identifier, Probability, Strict
+
+
+class Exposure(Strict):
+    """How much the vehicle drives in a year: trips, or driving hours."""
+
+    trips_per_year: float | None = Field(None, ge=0, allow_inf_nan=False)
+    driving_hours_per_year: float | None = Field(
+        None,
+        ge=0,
+        allow_inf_nan=False,
+        description="Converted to trips through the expected trip length.",
+    )
+
+    @model_validator(mode="after")
+    def _one(self) -> Exposure:
+        if (self.trips_per_year is None) == (self.driving_hours_per_year is None):
+            raise ValueError("give exactly one of trips_per_year and driving_hours_per_year")
+        return self
+
+
+class TrafficItem(Strict):
+    """A share of the trips driven in given traffic (density, or flow and speed)."""
+
+    share: Probability = Field(description="Fraction of trips; shares sum to 1.")
+    density_veh_per_km: float | None = Field(None, ge=0, allow_inf_nan=False)
+    flow_veh_per_h: float | None = Field(
+        None, ge=0, allow_inf_nan=False, description="Flow q; density k = q / speed_km_per_h."
+    )
+    speed_km_per_h: float | None = Field(None, gt=0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _one(self) -> TrafficItem:
+        if (self.density_veh_per_km is None) == (self.flow_veh_per_h is None):
+            raise ValueError("give exactly one of density_veh_per_km and flow_veh_per_h")
+        if self.flow_veh_per_h is not None and self.speed_km_per_h is None:
+            raise ValueError("flow_veh_per_h needs speed_km_per_h")
+        return self
+
+    @property
+    def density(self) -> float:
+        """Density in veh/km."""
+        if self.density_veh_per_km is not None:
+            return self.density_veh_per_km
+        assert self.flow_veh_per_h is not None and self.speed_km_per_h is not None
+        return self.flow_veh_per_h / self.speed_km_per_h
+
+
+class Severity(Strict):
+    """Claim severity: mean and coefficient of variation, in the quote's currency."""
+
+    mean: float = Field(ge=0, allow_inf_nan=False)
+    cv: float = Field(0.0, ge=0, allow_inf_nan=False)
+
+
+class Pricing(Strict):
+    """Premium principle and loadings."""
+
+    principle: Literal["expected_value", "standard_deviation", "variance"] = "expected_value"
+    loading: float = Field(0.0, ge=0, allow_inf_nan=False, description="theta.")
+    expense_ratio: float = Field(
+        0.0, ge=0, lt=1, allow_inf_nan=False, description="Gross = risk premium / (1 - ratio)."
+    )
+    claims_per_crash: float = Field(
+        1.0, ge=0, allow_inf_nan=False, description="Calibration kappa."
+    )
+
+
+class Overrides(Strict):
+    """What-if parameters, e.g. a lower alpha after an autopilot upgrade."""
+
+    alpha: Probability | None = None
+    beta: Probability | None = None
+    conflict_state: int | None = Field(None, ge=1)
+    conflict_threshold_s: float | None = Field(None, gt=0, allow_inf_nan=False)
+
+
+class QuoteRequest(Strict):
+    """Everything a quote depends on besides the vehicle's profile."""
+
+    vehicle_id: Identifier
+    currency: str = Field(pattern=r"^[A-Z]{3}$", description="ISO 4217 code.")
+    exposure: Exposure
+    traffic: list[TrafficItem] | None = Field(
+        None,
+        min_length=1,
+        max_length=100,
+        description="Traffic profile; default: all trips at the profile's reference density.",
+    )
+    severity: Severity
+    pricing: Pricing = Field(default_factory=Pricing)
+    overrides: Overrides | None = None
+
+    model_config = {
+        "extra": "forbid",
+        "json_schema_extra": {
+            "examples": [
+                {
+                    "vehicle_id": "VIN-5YJ3E1EA7KF000001",
+                    "currency": "EUR",
+                    "exposure": {"driving_hours_per_year": 400},
+                    "traffic": [
+                        {"share": 0.7, "density_veh_per_km": 18},
+                        {"share": 0.3, "flow_veh_per_h": 1800, "speed_km_per_h": 40},
+                    ],
+                    "severity": {"mean": 4500, "cv": 1.2},
+                    "pricing": {
+                        "principle": "standard_deviation",
+                        "loading": 0.1,
+                        "expense_ratio": 0.25,
+                    },
+                }
+            ]
+        },
+    }
+
+
+class TrafficResult(BaseModel):
+    """What the chain says for one traffic item."""
+
+    share: float
+    density_veh_per_km: float
+    p0: float
+    h0: float = Field(description="P(accident) per trip in this traffic.")
+    expected_trip_s: float | None
+
+
+class QuoteOut(BaseModel):
+    """An issued quote: inputs, results and the versions it was computed with."""
+
+    quote_id: str
+    vehicle_id: str
+    profile_version: int
+    model_version: str
+    created_at: datetime
+    currency: str
+    exposure: Exposure
+    traffic: list[TrafficItem] | None
+    severity: Severity
+    pricing: Pricing
+    overrides: Overrides | None
+    trips_per_year: float
+    accidents_per_trip: float
+    expected_claims_per_year: float
+    aggregate_loss_mean: float
+    aggregate_loss_sd: float
+    traffic_results: list[TrafficResult]
+    pure_premium: str = Field(description="E[S], decimal string in the currency.")
+    risk_loading: str
+    expense_loading: str
+    gross_premium: str

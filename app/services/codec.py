@@ -1,0 +1,109 @@
+"""Model values to and from their stored JSON form, and model errors to request fields."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+from app.errors import FieldIssue, InvalidInput
+from app.schemas.common import ResolvedStateSpace, StateSpaceConfig
+from models import (
+    InvalidParameterError,
+    InvalidTelemetryError,
+    StateSpace,
+    StateZeroObservations,
+    TransitionCounts,
+)
+
+
+@contextmanager
+def fields_under(prefix: str) -> Iterator[None]:
+    """Re-raise model errors as InvalidInput whose field sits under `prefix` of the request."""
+    try:
+        yield
+    except InvalidTelemetryError as exc:
+        field = f"{prefix}.{exc.field}" if prefix else exc.field
+        raise InvalidInput(f"{field}[{exc.index}]: {exc.reason}" if exc.index is not None
+                           else f"{field}: {exc.reason}",
+                           [FieldIssue(field, exc.reason, exc.index)]) from exc
+    except InvalidParameterError as exc:
+        field = f"{prefix}.{exc.field}" if prefix else exc.field
+        raise InvalidInput(f"{field} = {exc.value!r}: {exc.reason}",
+                           [FieldIssue(field, exc.reason)]) from exc
+
+
+def finite_or_none(value: float) -> float | None:
+    """JSON has no inf or NaN: they become null (with a flag beside them in the contract)."""
+    return float(value) if math.isfinite(value) else None
+
+
+def space_from_config(config: StateSpaceConfig, *, max_intervals: int) -> StateSpace:
+    """The state space of a request's config, with errors under `config`."""
+    with fields_under("config"):
+        space = StateSpace.from_config(**config.model_dump())
+    if space.n_intervals > max_intervals:
+        raise InvalidInput(
+            f"config: D = {space.n_intervals} exceeds the service's limit of {max_intervals}",
+            [FieldIssue("config.n_intervals", f"must be <= {max_intervals}")],
+        )
+    return space
+
+
+def space_to_json(space: StateSpace) -> dict[str, Any]:
+    """The stored form of a state space."""
+    return {
+        "frame_period_s": space.frame_period_s,
+        "detect_s": space.detect_s,
+        "deadline_s": space.deadline_s,
+        "n_intervals": space.n_intervals,
+        "conflict_state": space.conflict_state,
+    }
+
+
+def space_from_json(data: dict[str, Any]) -> StateSpace:
+    """A stored state space."""
+    return StateSpace(**data)
+
+
+def resolved(space: StateSpace) -> ResolvedStateSpace:
+    """The state space as responses show it."""
+    return ResolvedStateSpace(sigma_s=space.sigma_s, **space_to_json(space))
+
+
+def counts_to_json(counts: TransitionCounts) -> dict[str, Any]:
+    """The stored form of transition counts (the space is stored beside them)."""
+    state0 = counts.state0
+    return {
+        "matrix": counts.matrix.tolist(),
+        "state0": {
+            "density_keys": state0.density_keys.tolist(),
+            "stays": state0.stays.tolist(),
+            "moves": state0.moves.tolist(),
+            "unknown_stays": state0.unknown_stays,
+            "unknown_moves": state0.unknown_moves,
+        },
+        "n_trips": counts.n_trips,
+        "n_frames": counts.n_frames,
+    }
+
+
+def counts_from_json(space: StateSpace, data: dict[str, Any]) -> TransitionCounts:
+    """Stored transition counts."""
+    state0 = data["state0"]
+    return TransitionCounts(
+        space=space,
+        matrix=np.array(data["matrix"], dtype=np.int64),
+        state0=StateZeroObservations(
+            density_keys=np.array(state0["density_keys"], dtype=np.int64),
+            stays=np.array(state0["stays"], dtype=np.int64),
+            moves=np.array(state0["moves"], dtype=np.int64),
+            unknown_stays=int(state0["unknown_stays"]),
+            unknown_moves=int(state0["unknown_moves"]),
+        ),
+        n_trips=int(data["n_trips"]),
+        n_frames=int(data["n_frames"]),
+    )

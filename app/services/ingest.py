@@ -1,0 +1,252 @@
+"""Posting data for a vehicle: one trip's telemetry, or aggregated state counts.
+
+Both lock the vehicle row for the transaction, add to its counts and refit its profile, so
+concurrent posts for one vehicle queue and lose nothing. A trip is recorded once per trip_id
+and a count upload once per upload_id: a retry returns what the first post did.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from app.config import Settings
+from app.db import repositories
+from app.db.base import utc_now
+from app.db.tables import CountUpload, Tenant, Trip, Vehicle
+from app.errors import Conflict, FieldIssue, InvalidInput
+from app.schemas.common import StateSpaceConfig
+from app.schemas.profiles import ProfileOut
+from app.schemas.trips import (
+    ColumnarFrames,
+    StateCountsRequest,
+    StateCountsResponse,
+    TripRequest,
+    TripResponse,
+    TripSummaryOut,
+)
+from app.services import profiles
+from app.services.codec import (
+    counts_from_json,
+    counts_to_json,
+    fields_under,
+    finite_or_none,
+    resolved,
+    space_from_config,
+    space_from_json,
+    space_to_json,
+)
+from models import StateSpace, Telemetry, TransitionCounts, count_trip
+
+COLUMNS = tuple(ColumnarFrames.model_fields)
+_PER_FRAME_DENSITY = "density_veh_per_km"
+
+
+@dataclass(frozen=True)
+class Posted:
+    """A use case's answer and whether it created something (201) or replayed (200)."""
+
+    body: TripResponse | StateCountsResponse
+    created: bool
+
+
+def default_space(tenant: Tenant, settings: Settings) -> StateSpace:
+    """The state space of a tenant's new vehicles: the tenant's own, or the service default."""
+    config = StateSpaceConfig.model_validate(tenant.state_space or {})
+    return space_from_config(config, max_intervals=settings.max_intervals)
+
+
+def _columns_of(frames: ColumnarFrames | list[Any]) -> tuple[dict[str, NDArray[np.float64]], str]:
+    """float64 columns (null -> NaN) and the request prefix for errors."""
+    if isinstance(frames, ColumnarFrames):
+        given = ((name, getattr(frames, name)) for name in COLUMNS)
+        return {
+            name: np.array(values, dtype=np.float64) for name, values in given if values is not None
+        }, "frames"
+    present = set().union(*(row.model_fields_set for row in frames)) if frames else {"t_s"}
+    columns = {
+        name: np.array([getattr(row, name) for row in frames], dtype=np.float64)
+        for name in COLUMNS
+        if name in present
+    }
+    return columns, "frames"
+
+
+def _content_sha256(request: TripRequest, columns: dict[str, NDArray[np.float64]]) -> str:
+    """A hash of what the trip says, independent of JSON formatting and of rows vs columns."""
+    digest = hashlib.sha256()
+    digest.update(repr((request.density_veh_per_km, request.flow_veh_per_h,
+                        request.speed_km_per_h)).encode())
+    for name in sorted(columns):
+        digest.update(name.encode())
+        digest.update(np.where(np.isnan(columns[name]), np.nan, columns[name]).tobytes())
+    return digest.hexdigest()
+
+
+def _trip_density(request: TripRequest, columns: dict[str, NDArray[np.float64]]) -> float | None:
+    if request.density_veh_per_km is not None:
+        return request.density_veh_per_km
+    if request.flow_veh_per_h is None:
+        return None
+    speed = request.speed_km_per_h
+    if speed is None:
+        follower = columns.get("v_follow_mps")
+        if follower is None or follower.size == 0:
+            raise InvalidInput(
+                "speed_km_per_h: needed to turn flow into density without v_follow_mps",
+                [FieldIssue("speed_km_per_h", "required with flow_veh_per_h and no speeds")],
+            )
+        speed = float(np.mean(follower)) * 3.6
+        if not speed > 0.0:
+            raise InvalidInput(
+                "speed_km_per_h: the trip's mean speed is 0, so flow gives no density",
+                [FieldIssue("speed_km_per_h", "required when the trip's mean speed is 0")],
+            )
+    return request.flow_veh_per_h / speed
+
+
+def post_trip(
+    session: Session, tenant: Tenant, vehicle_id: str, request: TripRequest, settings: Settings
+) -> Posted:
+    """Count one trip, add it to the vehicle's counts and refit its profile."""
+    columns, prefix = _columns_of(request.frames)
+    n_frames = columns["t_s"].size
+    if n_frames == 0 or n_frames > settings.max_frames_per_trip:
+        raise InvalidInput(
+            f"{prefix}.t_s: a trip needs 1 to {settings.max_frames_per_trip} frames",
+            [FieldIssue(f"{prefix}.t_s", f"needs 1 to {settings.max_frames_per_trip} frames")],
+        )
+    content = _content_sha256(request, columns)
+    per_frame = columns.pop(_PER_FRAME_DENSITY, None)
+    density = _trip_density(request, columns)
+    if per_frame is not None and density is not None:
+        raise InvalidInput(
+            "frames.density_veh_per_km: give a per-frame density or a trip density, not both",
+            [FieldIssue("frames.density_veh_per_km", "conflicts with the trip's density")],
+        )
+    with fields_under(prefix):
+        telemetry = Telemetry.from_columns(**columns)
+    space = default_space(tenant, settings)
+    vehicle = repositories.lock_or_create_vehicle(
+        session, tenant.id, vehicle_id,
+        state_space=space_to_json(space), counts=counts_to_json(TransitionCounts.zeros(space)),
+    )
+    existing = repositories.get_trip(session, vehicle.id, request.trip_id)
+    if existing is not None:
+        if existing.content_sha256 != content:
+            raise Conflict(
+                f"trip {request.trip_id!r} of vehicle {vehicle_id!r} was recorded with other "
+                "frames; post it under a new trip_id",
+                [FieldIssue("trip_id", "already recorded with different content")],
+            )
+        summary = TripSummaryOut.model_validate(existing.summary)
+        return Posted(TripResponse(trip=summary, duplicate=True,
+                                   profile=_latest(session, vehicle)), created=False)
+    space = space_from_json(vehicle.state_space)
+    with fields_under(prefix):
+        trip = count_trip(telemetry, space,
+                          density_veh_per_km=per_frame if per_frame is not None else density)
+    summary = TripSummaryOut(
+        trip_id=request.trip_id,
+        n_frames=trip.n_frames,
+        n_segments=trip.n_segments,
+        n_transitions=trip.counts.n_transitions,
+        n_crashes=trip.n_crashes,
+        truncated=trip.truncated,
+        n_truncated_segments=trip.n_truncated_segments,
+        n_skipped_frames=trip.n_skipped_frames,
+        min_ttc_s=finite_or_none(trip.min_ttc_s),
+        state_frames=trip.state_frames.tolist(),
+        density_veh_per_km=density,
+        transition_counts=trip.counts.matrix.tolist(),
+    )
+    session.add(Trip(vehicle_pk=vehicle.id, trip_id=request.trip_id, content_sha256=content,
+                     summary=summary.model_dump(mode="json")))
+    profile = _add_counts(session, vehicle, trip.counts)
+    return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
+
+
+def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int64]:
+    n = space.n_states
+    if request.transition_counts is not None:
+        rows = request.transition_counts
+        if len(rows) != n or any(len(row) != n for row in rows):
+            raise InvalidInput(
+                f"transition_counts: must be {n} x {n} for D = {space.n_intervals}",
+                [FieldIssue("transition_counts", f"must be {n} x {n}")],
+            )
+        return np.array(rows, dtype=np.int64)
+    matrix = np.zeros((n, n), dtype=np.int64)
+    assert request.transitions is not None
+    for index, item in enumerate(request.transitions):
+        for name, state in (("from", item.from_state), ("to", item.to_state)):
+            if state >= n:
+                raise InvalidInput(
+                    f"transitions[{index}].{name} = {state}: states run 0..{n - 1}",
+                    [FieldIssue(f"transitions[{index}].{name}", f"must be <= {n - 1}")],
+                )
+        matrix[item.from_state, item.to_state] += item.count
+    return matrix
+
+
+def post_state_counts(
+    session: Session,
+    tenant: Tenant,
+    vehicle_id: str,
+    request: StateCountsRequest,
+    settings: Settings,
+) -> Posted:
+    """Add aggregated counts (under their own config) to a vehicle and refit its profile."""
+    space = space_from_config(request.config, max_intervals=settings.max_intervals)
+    matrix = _matrix_of(request, space)
+    with fields_under(""):
+        counts = TransitionCounts.from_matrix(
+            space, matrix, n_trips=request.n_trips, density_veh_per_km=request.density_veh_per_km
+        )
+    content = hashlib.sha256(
+        repr((space_to_json(space), matrix.tolist(), request.n_trips,
+              request.density_veh_per_km)).encode()
+    ).hexdigest()
+    vehicle = repositories.lock_or_create_vehicle(
+        session, tenant.id, vehicle_id,
+        state_space=space_to_json(space), counts=counts_to_json(TransitionCounts.zeros(space)),
+    )
+    stored_space = space_from_json(vehicle.state_space)
+    if stored_space != space:
+        raise Conflict(
+            f"vehicle {vehicle_id!r} has counts under another config ({space_to_json(stored_space)})",
+            [FieldIssue("config", "differs from the config of the vehicle's counts")],
+        )
+    if request.upload_id is not None:
+        existing = repositories.get_count_upload(session, vehicle.id, request.upload_id)
+        if existing is not None:
+            if existing.content_sha256 != content:
+                raise Conflict(
+                    f"upload {request.upload_id!r} was recorded with other counts",
+                    [FieldIssue("upload_id", "already recorded with different content")],
+                )
+            return Posted(StateCountsResponse(duplicate=True, config=resolved(space),
+                                              profile=_latest(session, vehicle)), created=False)
+    session.add(CountUpload(vehicle_pk=vehicle.id, upload_id=request.upload_id,
+                            content_sha256=content, counts=counts_to_json(counts)))
+    profile = _add_counts(session, vehicle, counts)
+    return Posted(StateCountsResponse(duplicate=False, config=resolved(space), profile=profile),
+                  created=True)
+
+
+def _add_counts(session: Session, vehicle: Vehicle, counts: TransitionCounts) -> ProfileOut:
+    total = counts_from_json(counts.space, vehicle.counts) + counts
+    vehicle.counts = counts_to_json(total)
+    vehicle.updated_at = utc_now()
+    return profiles.refit(session, vehicle)
+
+
+def _latest(session: Session, vehicle: Vehicle) -> ProfileOut:
+    row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
+    assert row is not None
+    return ProfileOut.model_validate(row.body)

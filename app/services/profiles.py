@@ -1,0 +1,171 @@
+"""Risk profiles: fit a vehicle's counts and record every refit as a new version."""
+
+from __future__ import annotations
+
+import math
+from sqlalchemy.orm import Session
+
+from app.db import repositories
+from app.db.base import utc_now
+from app.db.tables import RiskProfile, Vehicle
+from app.errors import FieldIssue, InvalidInput, NotFound
+from app.schemas.common import Page
+from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
+from app.services.codec import counts_from_json, finite_or_none, resolved, space_from_json
+from models import (
+    MODEL_VERSION,
+    InvalidParameterError,
+    ParameterEstimate,
+    P0Model,
+    TransitionCounts,
+    empirical_risk_entropy,
+    exit_analysis,
+    fit_risk_model,
+    model_risk_entropy,
+)
+
+
+def _interval(estimate: ParameterEstimate) -> Interval | None:
+    if not estimate.identifiable:
+        return None
+    return Interval(low=estimate.ci95_low, high=estimate.ci95_high)
+
+
+def _p0_out(model: P0Model) -> P0ModelOut:
+    return P0ModelOut(
+        intercept=finite_or_none(model.intercept),
+        slope_per_veh_per_km=model.slope_per_veh_per_km,
+        intercept_se=finite_or_none(model.intercept_se),
+        slope_se=finite_or_none(model.slope_se),
+        slope_identifiable=model.slope_identifiable,
+        reference_density_veh_per_km=finite_or_none(model.reference_density_veh_per_km),
+        p0_at_reference=model.p0(),
+        n_observations=model.n_observations,
+    )
+
+
+def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -> ProfileOut:
+    """Fit `counts` and describe the result (SPEC 8 profile fields)."""
+    fit = fit_risk_model(counts)
+    space = counts.space
+    h0 = g0_s = trip_s = entropy_s = shannon = None
+    reachable = None
+    if fit.identifiable:
+        analysis = exit_analysis(fit.chain())
+        h0 = analysis.h0
+        reachable = bool(analysis.accident_reachable[0])
+        g0_s = finite_or_none(analysis.g0_s)
+        trip_s = finite_or_none(analysis.expected_trip_s)
+        try:
+            entropy = model_risk_entropy(space, analysis)
+            entropy_s, shannon = entropy.risk_entropy_s, entropy.shannon_entropy_bits
+        except InvalidParameterError:
+            pass  # trips may never end: no occupancy distribution
+    empirical_s = empirical_bits = None
+    if counts.n_transitions > 0:
+        empirical = empirical_risk_entropy(counts)
+        empirical_s, empirical_bits = empirical.risk_entropy_s, empirical.shannon_entropy_bits
+    return ProfileOut(
+        vehicle_id=vehicle.vehicle_id,
+        version=version,
+        fitted_at=utc_now(),
+        model_version=MODEL_VERSION,
+        config=resolved(space),
+        transition_counts=counts.matrix.tolist(),
+        n_frames=counts.n_frames,
+        n_trips=counts.n_trips,
+        n_crashes=counts.n_crashes,
+        identifiable=fit.identifiable,
+        unidentifiable_parameters=fit.unidentifiable_parameters(),
+        alpha=finite_or_none(fit.alpha.value),
+        beta=finite_or_none(fit.beta.value),
+        alpha_se=finite_or_none(fit.alpha.standard_error),
+        beta_se=finite_or_none(fit.beta.standard_error),
+        alpha_ci95=_interval(fit.alpha),
+        beta_ci95=_interval(fit.beta),
+        non_adjacent_share=finite_or_none(fit.non_adjacent_share),
+        p0_model=_p0_out(fit.p0_model) if fit.p0_model is not None else None,
+        p3=finite_or_none(fit.p3.value),
+        h0=h0,
+        accident_reachable=reachable,
+        g0_s=g0_s,
+        expected_trip_s=trip_s,
+        risk_entropy_s=entropy_s,
+        shannon_entropy_bits=shannon,
+        empirical_risk_entropy_s=empirical_s,
+        empirical_shannon_entropy_bits=empirical_bits,
+    )
+
+
+def refit(session: Session, vehicle: Vehicle) -> ProfileOut:
+    """Fit the vehicle's current counts and store the result as its next profile version."""
+    counts = counts_from_json(space_from_json(vehicle.state_space), vehicle.counts)
+    vehicle.profile_version += 1
+    profile = build_profile(vehicle, counts, version=vehicle.profile_version)
+    session.add(
+        RiskProfile(
+            vehicle_pk=vehicle.id,
+            version=profile.version,
+            fitted_at=profile.fitted_at,
+            model_version=profile.model_version,
+            body=profile.model_dump(mode="json"),
+        )
+    )
+    return profile
+
+
+def read_latest_profile(session: Session, tenant_id: int, vehicle_id: str) -> ProfileOut:
+    """The vehicle's newest profile."""
+    vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
+    if vehicle is None:
+        raise NotFound(f"vehicle {vehicle_id!r} not found")
+    row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
+    if row is None:
+        raise NotFound(f"vehicle {vehicle_id!r} has no profile yet")
+    return ProfileOut.model_validate(row.body)
+
+
+def list_profiles(
+    session: Session, tenant_id: int, vehicle_id: str, *, limit: int, cursor: str | None
+) -> Page[ProfileOut]:
+    """Profile history, newest first; the cursor is the last version seen."""
+    vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
+    if vehicle is None:
+        raise NotFound(f"vehicle {vehicle_id!r} not found")
+    before = decode_cursor(cursor)
+    rows = repositories.list_profiles(session, vehicle.id, before_version=before, limit=limit + 1)
+    items = [ProfileOut.model_validate(row.body) for row in rows[:limit]]
+    next_cursor = str(items[-1].version) if len(rows) > limit else None
+    return Page[ProfileOut](items=items, next_cursor=next_cursor)
+
+
+def decode_cursor(cursor: str | None) -> int | None:
+    """A page cursor: a positive integer position, or None for the first page."""
+    if cursor is None:
+        return None
+    if not cursor.isdigit() or len(cursor) > 18:
+        raise InvalidInput(
+            "cursor: not a cursor this service issued",
+            [FieldIssue("cursor", "not a cursor this service issued")],
+        )
+    return int(cursor)
+
+
+def p0_model_from(stored: P0ModelOut) -> P0Model:
+    """The model's P0Model back from a profile (an infinite intercept is stored as null)."""
+    intercept = stored.intercept
+    if intercept is None:
+        intercept = math.inf if stored.p0_at_reference >= 0.5 else -math.inf
+    return P0Model(
+        intercept=intercept,
+        slope_per_veh_per_km=stored.slope_per_veh_per_km,
+        intercept_se=math.nan if stored.intercept_se is None else stored.intercept_se,
+        slope_se=math.nan if stored.slope_se is None else stored.slope_se,
+        slope_identifiable=stored.slope_identifiable,
+        n_observations=stored.n_observations,
+        reference_density_veh_per_km=(
+            math.nan
+            if stored.reference_density_veh_per_km is None
+            else stored.reference_density_veh_per_km
+        ),
+    )
