@@ -1,0 +1,91 @@
+"""API keys, tenant isolation and the first-start bootstrap."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+from app.config import Settings
+from app.db.engine import make_engine, make_session_factory
+from app.db.tables import ApiKey
+from app.main import create_app
+from tests.app.conftest import ROOT, TenantKey
+from tests.app.trips import simulated_trips
+
+SOLVE = {"alpha": 0.02, "beta": 0.34, "p0": 0.9, "p3": 0.01}
+
+
+def test_every_v1_call_needs_a_valid_key(client: TestClient) -> None:
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic abc"}):
+        response = client.post("/v1/model/solve", json=SOLVE, headers=headers)
+        assert response.status_code == 401
+        assert response.headers["content-type"] == "application/problem+json"
+        assert response.headers["www-authenticate"] == "Bearer"
+    assert client.get("/v1/vehicles/x/profile").status_code == 401
+    assert client.get("/healthz").status_code == 200
+
+
+def test_another_tenants_data_answers_404(
+    client: TestClient, tenant: TenantKey, other_tenant: TenantKey
+) -> None:
+    body = simulated_trips(1, seed=4)[0]
+    assert client.post("/v1/vehicles/shared-vin/trips", json=body,
+                       headers=tenant.headers).status_code == 201
+    assert client.get("/v1/vehicles/shared-vin/profile",
+                      headers=other_tenant.headers).status_code == 404
+    quote = client.post("/v1/quotes", headers=tenant.headers, json={
+        "vehicle_id": "shared-vin", "currency": "EUR", "exposure": {"trips_per_year": 100},
+        "severity": {"mean": 1000}}).json()
+    assert client.get(f"/v1/quotes/{quote['quote_id']}",
+                      headers=other_tenant.headers).status_code == 404
+    # The same vehicle id is another vehicle for the other tenant.
+    assert client.post("/v1/vehicles/shared-vin/trips", json=body,
+                       headers=other_tenant.headers).status_code == 201
+
+
+def test_keys_are_stored_hashed(database_url: str, tenant: TenantKey) -> None:
+    engine = make_engine(database_url)
+    with make_session_factory(engine)() as session:
+        stored = list(session.scalars(select(ApiKey.key_sha256)))
+    engine.dispose()
+    assert tenant.key not in stored
+    assert all(len(value) == 64 for value in stored)
+
+
+def test_bootstrap_key_from_settings_works(client: TestClient) -> None:
+    response = client.post("/v1/model/solve", json=SOLVE,
+                           headers={"Authorization": "Bearer bootstrap-test-key"})
+    assert response.status_code == 200
+
+
+def test_first_start_without_a_key_generates_and_prints_one(tmp_path: object, capfd: object) -> None:
+    import pytest
+
+    assert isinstance(capfd, pytest.CaptureFixture)
+    url = f"sqlite:///{tmp_path}/fresh.db"
+    with TestClient(create_app(Settings(database_url=url))) as fresh:
+        printed = capfd.readouterr().err
+        key = printed.strip().splitlines()[-1].strip()
+        assert key.startswith("rpk_")
+        ok = fresh.post("/v1/model/solve", json=SOLVE, headers={"Authorization": f"Bearer {key}"})
+        assert ok.status_code == 200
+    with TestClient(create_app(Settings(database_url=url))):
+        assert "API key" not in capfd.readouterr().err  # printed once, never again
+
+
+def test_create_tenant_command_prints_a_working_key(tmp_path: object) -> None:
+    url = f"sqlite:///{tmp_path}/cli.db"
+    env = {"RISKPRICING_DATABASE_URL": url, "PATH": ""}
+    result = subprocess.run([sys.executable, "-m", "app.cli", "create-tenant", "acme"],
+                            cwd=ROOT, env=env, capture_output=True, text=True, check=True)
+    key = result.stdout.strip().splitlines()[-1]
+    again = subprocess.run([sys.executable, "-m", "app.cli", "create-tenant", "acme"],
+                           cwd=ROOT, env=env, capture_output=True, text=True)
+    assert again.returncode == 1 and "exists" in again.stderr
+    with TestClient(create_app(Settings(database_url=url))) as service:
+        response = service.post("/v1/model/solve", json=SOLVE,
+                                headers={"Authorization": f"Bearer {key}"})
+        assert response.status_code == 200
