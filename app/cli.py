@@ -67,8 +67,10 @@ def _create_tenant(name: str, state_space: str | None) -> int:
     config = None
     if state_space:
         try:
-            space = space_from_config(StateSpaceConfig.model_validate_json(state_space),
-                                      max_intervals=settings.max_intervals)
+            space = space_from_config(
+                StateSpaceConfig.model_validate_json(state_space),
+                max_intervals=settings.max_intervals,
+            )
         except (ValueError, ServiceError) as exc:
             print(f"riskpricing: invalid --state-space: {exc}", file=sys.stderr)
             return 2

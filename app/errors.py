@@ -49,38 +49,38 @@ class ServiceError(Exception):
         self.issues = issues or []
 
 
-class InvalidInput(ServiceError):
+class InvalidInputError(ServiceError):
     """A request that is well-formed but wrong (422)."""
 
 
-class NotFound(ServiceError):
+class NotFoundError(ServiceError):
     """No such resource for this tenant (404)."""
 
 
-class Conflict(ServiceError):
+class ConflictError(ServiceError):
     """The request contradicts what is stored (409)."""
 
 
-class Unauthenticated(ServiceError):
+class UnauthenticatedError(ServiceError):
     """No or an unknown API key (401)."""
 
 
-class PayloadTooLarge(ServiceError):
+class PayloadTooLargeError(ServiceError):
     """The body exceeds the configured limit (413)."""
 
 
-class NotPriceable(ServiceError):
+class NotPriceableError(ServiceError):
     """The profile cannot produce a premium as asked (422)."""
 
 
 # kind -> (status, slug, title)
 _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
-    InvalidInput: (422, "invalid-input", "The request is invalid"),
-    NotFound: (404, "not-found", "Not found"),
-    Conflict: (409, "conflict", "Conflict with stored data"),
-    Unauthenticated: (401, "unauthenticated", "Missing or unknown API key"),
-    PayloadTooLarge: (413, "payload-too-large", "Request body too large"),
-    NotPriceable: (422, "not-priceable", "The profile cannot be priced as asked"),
+    InvalidInputError: (422, "invalid-input", "The request is invalid"),
+    NotFoundError: (404, "not-found", "Not found"),
+    ConflictError: (409, "conflict", "ConflictError with stored data"),
+    UnauthenticatedError: (401, "unauthenticated", "Missing or unknown API key"),
+    PayloadTooLargeError: (413, "payload-too-large", "Request body too large"),
+    NotPriceableError: (422, "not-priceable", "The profile cannot be priced as asked"),
     InvalidParameterError: (422, "invalid-parameter", "A model parameter is out of its domain"),
     InvalidTelemetryError: (422, "invalid-telemetry", "Telemetry the model cannot use"),
     ConfigMismatchError: (409, "config-mismatch", "Counts under another state space"),
@@ -155,7 +155,12 @@ async def _handle_http(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     slug = {404: "not-found", 405: "method-not-allowed"}.get(exc.status_code, "http-error")
     return problem_response(
-        request, exc.status_code, slug, str(exc.detail), str(exc.detail), headers=exc.headers
+        request,
+        exc.status_code,
+        slug,
+        str(exc.detail),
+        str(exc.detail),
+        headers=dict(exc.headers) if exc.headers else None,
     )
 
 

@@ -16,7 +16,7 @@ from app.api import health, model, quotes, vehicles
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
 from app.db.migrate import upgrade_to_head
-from app.errors import PayloadTooLarge, install_handlers
+from app.errors import PayloadTooLargeError, install_handlers
 from app.schemas.trips import TripRequest
 from app.services.tenants import bootstrap_first_tenant
 from models import MODEL_VERSION
@@ -58,7 +58,7 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
-                    raise PayloadTooLarge(f"the body exceeds {self.max_bytes} bytes")
+                    raise PayloadTooLargeError(f"the body exceeds {self.max_bytes} bytes")
             return message
 
         await self.app(scope, limited, send)
@@ -70,9 +70,16 @@ class BodySizeLimit:
             b'"detail":"the body exceeds ' + str(self.max_bytes).encode() + b' bytes",'
             b'"instance":"","errors":[]}'
         )
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/problem+json"),
-                                (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/problem+json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 
@@ -84,8 +91,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.migrate_on_start:
             upgrade_to_head(settings.database_url)
-        engine = make_engine(settings.database_url,
-                             sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s)
+        engine = make_engine(
+            settings.database_url, sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s
+        )
         app.state.engine = engine
         app.state.sessions = make_session_factory(engine)
         with app.state.sessions.begin() as session:
@@ -94,9 +102,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 session, configured.get_secret_value() if configured else None
             )
         if key is not None:
-            print(  # noqa: T201 - shown once, on purpose, where an operator looks
-                "riskpricing: created tenant 'default'; its API key (shown only now):\n"
-                f"  {key}",
+            print(
+                f"riskpricing: created tenant 'default'; its API key (shown only now):\n  {key}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -118,11 +125,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            schema = get_openapi(title=app.title, version=app.version, summary=app.summary,
-                                 description=app.description, routes=app.routes)
+            schema = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                description=app.description,
+                routes=app.routes,
+            )
             # The trips body is parsed by hand for speed; document it as a component.
-            trip = TripRequest.model_json_schema(ref_template="#/components/schemas/{model}",
-                                                 mode="validation")
+            trip = TripRequest.model_json_schema(
+                ref_template="#/components/schemas/{model}", mode="validation"
+            )
             components = schema.setdefault("components", {}).setdefault("schemas", {})
             components.update(trip.pop("$defs", {}))
             components["TripRequest"] = trip

@@ -6,8 +6,9 @@ from alembic import context
 from sqlalchemy import text
 
 from app.config import get_settings
+from app.db import tables as _tables  # noqa: F401 - registers the tables
+from app.db.base import Base
 from app.db.engine import make_engine
-from app.db.tables import Base
 
 #: Any constant; serialises concurrent migrations of one PostgreSQL database.
 _ADVISORY_LOCK_ID = 7_302_118

@@ -18,7 +18,7 @@ from starlette.responses import Response
 from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.tables import IdempotencyRecord, Tenant
-from app.errors import Conflict, FieldIssue, InvalidInput
+from app.errors import ConflictError, FieldIssue, InvalidInputError
 from app.services.tenants import authenticate
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -86,28 +86,37 @@ class Idempotency:
             record = repositories.get_idempotency_record(session, tenant.id, self.key)
             if record is not None:
                 if record.request_sha256 != self.request_sha256:
-                    raise InvalidInput(
+                    raise InvalidInputError(
                         "Idempotency-Key was used before with a different request",
                         [FieldIssue("Idempotency-Key", "reused with a different request")],
                     )
-                return Response(record.body, status_code=record.status_code,
-                                media_type="application/json",
-                                headers={**record.headers, "Idempotent-Replayed": "true"})
+                return Response(
+                    record.body,
+                    status_code=record.status_code,
+                    media_type="application/json",
+                    headers={**record.headers, "Idempotent-Replayed": "true"},
+                )
         status, model, headers = produce()
         body = orjson.dumps(model.model_dump(mode="json"))
         if self.key is not None:
-            session.add(IdempotencyRecord(tenant_id=tenant.id, key=self.key,
-                                          request_sha256=self.request_sha256,
-                                          status_code=status, headers=headers, body=body))
+            session.add(
+                IdempotencyRecord(
+                    tenant_id=tenant.id,
+                    key=self.key,
+                    request_sha256=self.request_sha256,
+                    status_code=status,
+                    headers=headers,
+                    body=body,
+                )
+            )
             try:
                 session.flush()
             except IntegrityError as exc:
-                raise Conflict(
+                raise ConflictError(
                     "a request with this Idempotency-Key is being processed; retry it",
                     [FieldIssue("Idempotency-Key", "in use by a concurrent request")],
                 ) from exc
-        return Response(body, status_code=status, media_type="application/json",
-                        headers=headers)
+        return Response(body, status_code=status, media_type="application/json", headers=headers)
 
 
 async def idempotency(

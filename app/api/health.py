@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlalchemy import text
 from starlette.responses import Response
 
@@ -13,7 +13,9 @@ router = APIRouter(tags=["health"])
 
 
 class Health(BaseModel):
-    status: str
+    """Health of the process."""
+
+    status: str = Field(description="ok (alive) or ready (database reachable).")
 
 
 @router.get("/healthz", operation_id="healthz", response_model=Health)
@@ -33,7 +35,8 @@ def readyz(request: Request) -> Health | Response:
     try:
         with request.app.state.engine.connect() as connection:
             connection.execute(text("SELECT 1"))
-    except Exception as exc:  # noqa: BLE001 - any failure means "not ready"
-        return problem_response(request, 503, "not-ready", "Not ready",
-                                f"database unreachable: {type(exc).__name__}")
+    except Exception as exc:
+        return problem_response(
+            request, 503, "not-ready", "Not ready", f"database unreachable: {type(exc).__name__}"
+        )
     return Health(status="ready")

@@ -8,15 +8,16 @@ from fastapi import APIRouter, Path
 from starlette.responses import Response
 
 from app.api.deps import IdempotencyDep, SessionDep, TenantDep
-from app.api.vehicles import PROBLEMS
+from app.api.problems import PROBLEMS
 from app.schemas.quotes import QuoteOut, QuoteRequest
 from app.services import quotes
 
 router = APIRouter(prefix="/v1/quotes", tags=["quotes"])
 
 
-@router.post("", operation_id="create_quote", response_model=QuoteOut, status_code=201,
-             responses=PROBLEMS)
+@router.post(
+    "", operation_id="create_quote", response_model=QuoteOut, status_code=201, responses=PROBLEMS
+)
 def create_quote(
     request: QuoteRequest, tenant: TenantDep, session: SessionDep, idempotency: IdempotencyDep
 ) -> Response:
@@ -29,8 +30,7 @@ def create_quote(
     return idempotency.respond(session, tenant, produce)
 
 
-@router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut,
-            responses=PROBLEMS)
+@router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)
 def read_quote(
     quote_id: Annotated[str, Path(max_length=40, description="The quote's id.")],
     tenant: TenantDep,

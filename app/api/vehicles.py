@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Path
 from fastapi.exceptions import RequestValidationError
@@ -10,7 +10,8 @@ from pydantic import ValidationError
 from starlette.responses import Response
 
 from app.api.deps import BodyDep, IdempotencyDep, PageDep, SessionDep, SettingsDep, TenantDep
-from app.schemas.common import Page, Problem
+from app.api.problems import PROBLEMS
+from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripRequest, TripResponse
@@ -20,16 +21,13 @@ router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
 
 VehicleId = Annotated[
     str,
-    Path(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:\-]+$",
-         description="The client's id of the vehicle (e.g. its VIN)."),
+    Path(
+        min_length=1,
+        max_length=128,
+        pattern=r"^[A-Za-z0-9._:\-]+$",
+        description="The client's id of the vehicle (e.g. its VIN).",
+    ),
 ]
-
-PROBLEMS: dict[int | str, dict[str, Any]] = {
-    status: {"model": Problem, "description": text}
-    for status, text in ((401, "Missing or unknown API key."), (404, "Not found."),
-                         (409, "Conflicts with stored data."), (413, "Body too large."),
-                         (422, "Invalid input; `errors` names the fields."))
-}
 
 TRIP_BODY = {
     "requestBody": {
@@ -74,8 +72,10 @@ def post_trip(
     operation_id="post_state_counts",
     response_model=StateCountsResponse,
     status_code=201,
-    responses={200: {"model": StateCountsResponse, "description": "Upload already recorded."},
-               **PROBLEMS},
+    responses={
+        200: {"model": StateCountsResponse, "description": "Upload already recorded."},
+        **PROBLEMS,
+    },
 )
 def post_state_counts(
     vehicle_id: VehicleId,
@@ -95,25 +95,38 @@ def post_state_counts(
     return idempotency.respond(session, tenant, produce)
 
 
-@router.get("/{vehicle_id}/profile", operation_id="read_profile", response_model=ProfileOut,
-            responses=PROBLEMS)
+@router.get(
+    "/{vehicle_id}/profile",
+    operation_id="read_profile",
+    response_model=ProfileOut,
+    responses=PROBLEMS,
+)
 def read_profile(vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep) -> ProfileOut:
     """The vehicle's latest risk profile."""
     return profiles.read_latest_profile(session, tenant.id, vehicle_id)
 
 
-@router.get("/{vehicle_id}/profiles", operation_id="list_profiles",
-            response_model=Page[ProfileOut], responses=PROBLEMS)
+@router.get(
+    "/{vehicle_id}/profiles",
+    operation_id="list_profiles",
+    response_model=Page[ProfileOut],
+    responses=PROBLEMS,
+)
 def list_profiles(
     vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep, page: PageDep
 ) -> Page[ProfileOut]:
     """The vehicle's profile history, newest first."""
-    return profiles.list_profiles(session, tenant.id, vehicle_id, limit=page.limit,
-                                  cursor=page.cursor)
+    return profiles.list_profiles(
+        session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
+    )
 
 
-@router.get("/{vehicle_id}/quotes", operation_id="list_vehicle_quotes",
-            response_model=Page[QuoteOut], responses=PROBLEMS)
+@router.get(
+    "/{vehicle_id}/quotes",
+    operation_id="list_vehicle_quotes",
+    response_model=Page[QuoteOut],
+    responses=PROBLEMS,
+)
 def list_vehicle_quotes(
     vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep, page: PageDep
 ) -> Page[QuoteOut]:

@@ -70,9 +70,9 @@ def lock_or_create_vehicle(
     dialect = session.get_bind().dialect.name
     insert = pg_insert if dialect == "postgresql" else sqlite_insert
     session.execute(
-        insert(Vehicle).values(**values).on_conflict_do_nothing(
-            index_elements=["tenant_id", "vehicle_id"]
-        )
+        insert(Vehicle)
+        .values(**values)
+        .on_conflict_do_nothing(index_elements=["tenant_id", "vehicle_id"])
     )
     vehicle = session.scalar(
         select(Vehicle)
@@ -130,9 +130,7 @@ def list_quotes(
     return list(session.scalars(query.order_by(Quote.id.desc()).limit(limit)))
 
 
-def get_idempotency_record(
-    session: Session, tenant_id: int, key: str
-) -> IdempotencyRecord | None:
+def get_idempotency_record(session: Session, tenant_id: int, key: str) -> IdempotencyRecord | None:
     return session.scalar(
         select(IdempotencyRecord).where(
             IdempotencyRecord.tenant_id == tenant_id, IdempotencyRecord.key == key

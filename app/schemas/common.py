@@ -114,7 +114,7 @@ ItemT = TypeVar("ItemT")
 class Page(BaseModel, Generic[ItemT]):
     """One page of a list, newest first."""
 
-    items: list[ItemT]
+    items: list[ItemT] = Field(description="This page's items.")
     next_cursor: str | None = Field(
         description="Pass as `cursor` to get the next page; null on the last page."
     )

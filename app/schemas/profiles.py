@@ -12,8 +12,8 @@ from app.schemas.common import ResolvedStateSpace
 class Interval(BaseModel):
     """A 95% interval [low, high]."""
 
-    low: float
-    high: float
+    low: float = Field(description="Lower end.")
+    high: float = Field(description="Upper end.")
 
 
 class P0ModelOut(BaseModel):
@@ -24,8 +24,8 @@ class P0ModelOut(BaseModel):
         "(p0 = 0), see p0_at_reference."
     )
     slope_per_veh_per_km: float = Field(description="0 for an intercept-only fit.")
-    intercept_se: float | None
-    slope_se: float | None
+    intercept_se: float | None = Field(description="Standard error of the intercept.")
+    slope_se: float | None = Field(description="Standard error of the slope, per veh/km.")
     slope_identifiable: bool = Field(
         description="False for an intercept-only fit (no or one density, or separated data)."
     )
@@ -33,39 +33,43 @@ class P0ModelOut(BaseModel):
         description="Mean density of the data; quotes without traffic use it."
     )
     p0_at_reference: float = Field(description="p0 at the reference density.")
-    n_observations: int
+    n_observations: int = Field(description="Transitions out of state 0 fitted on.")
 
 
 class ProfileOut(BaseModel):
     """Risk profile of a vehicle: its counts, fitted parameters and what the chain says."""
 
-    vehicle_id: str
+    vehicle_id: str = Field(description="The client's id of the vehicle.")
     version: int = Field(description="1 for the first fit; every refit adds one.")
-    fitted_at: datetime
-    model_version: str
+    fitted_at: datetime = Field(description="When this version was fitted (UTC).")
+    model_version: str = Field(description="Version of the model's mathematics.")
     config: ResolvedStateSpace
     transition_counts: list[list[int]] = Field(description="Summed (D+3) x (D+3) counts.")
-    n_frames: int
-    n_trips: int
-    n_crashes: int
+    n_frames: int = Field(description="Frames behind the counts.")
+    n_trips: int = Field(description="Trips behind the counts.")
+    n_crashes: int = Field(description="Crash events observed.")
     identifiable: bool = Field(description="Whether the data determine every parameter.")
-    unidentifiable_parameters: list[str]
+    unidentifiable_parameters: list[str] = Field(
+        description="Parameters the data do not determine (alpha, beta, p0, p3)."
+    )
     alpha: float | None = Field(description="Error probability; null if not identifiable.")
     beta: float | None = Field(description="Delay probability; null if not identifiable.")
-    alpha_se: float | None
-    beta_se: float | None
+    alpha_se: float | None = Field(description="Standard error (observed information).")
+    beta_se: float | None = Field(description="Standard error (observed information).")
     alpha_ci95: Interval | None = Field(description="Profile-likelihood 95% interval.")
-    beta_ci95: Interval | None
+    beta_ci95: Interval | None = Field(description="Profile-likelihood 95% interval.")
     non_adjacent_share: float | None = Field(
         description="Share of transitions out of states 1..D jumping more than one state."
     )
-    p0_model: P0ModelOut | None
+    p0_model: P0ModelOut | None = Field(description="Null without transitions out of state 0.")
     p3: float | None = Field(description="P(trip ends) per frame in free driving.")
     h0: float | None = Field(description="P(accident) per trip at the reference density.")
-    accident_reachable: bool | None
+    accident_reachable: bool | None = Field(description="Whether h0 > 0 is possible at all.")
     g0_s: float | None = Field(description="Expected time to the first accident, seconds.")
     expected_trip_s: float | None = Field(description="Expected trip length, seconds.")
     risk_entropy_s: float | None = Field(description="H(TTA) of the fitted chain, seconds.")
-    shannon_entropy_bits: float | None
+    shannon_entropy_bits: float | None = Field(description="Entropy of the occupancy, bits.")
     empirical_risk_entropy_s: float | None = Field(description="H(TTA) of the data, seconds.")
-    empirical_shannon_entropy_bits: float | None
+    empirical_shannon_entropy_bits: float | None = Field(
+        description="Entropy of the data's occupancy, bits."
+    )

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.schemas.common import Identifier, Probability, Strict
 
@@ -13,7 +13,9 @@ from app.schemas.common import Identifier, Probability, Strict
 class Exposure(Strict):
     """How much the vehicle drives in a year: trips, or driving hours."""
 
-    trips_per_year: float | None = Field(None, ge=0, allow_inf_nan=False)
+    trips_per_year: float | None = Field(
+        None, ge=0, allow_inf_nan=False, description="Trips per year."
+    )
     driving_hours_per_year: float | None = Field(
         None,
         ge=0,
@@ -32,11 +34,15 @@ class TrafficItem(Strict):
     """A share of the trips driven in given traffic (density, or flow and speed)."""
 
     share: Probability = Field(description="Fraction of trips; shares sum to 1.")
-    density_veh_per_km: float | None = Field(None, ge=0, allow_inf_nan=False)
+    density_veh_per_km: float | None = Field(
+        None, ge=0, allow_inf_nan=False, description="Traffic density k, veh/km."
+    )
     flow_veh_per_h: float | None = Field(
         None, ge=0, allow_inf_nan=False, description="Flow q; density k = q / speed_km_per_h."
     )
-    speed_km_per_h: float | None = Field(None, gt=0, allow_inf_nan=False)
+    speed_km_per_h: float | None = Field(
+        None, gt=0, allow_inf_nan=False, description="Traffic speed v for the flow, km/h."
+    )
 
     @model_validator(mode="after")
     def _one(self) -> TrafficItem:
@@ -51,21 +57,31 @@ class TrafficItem(Strict):
         """Density in veh/km."""
         if self.density_veh_per_km is not None:
             return self.density_veh_per_km
-        assert self.flow_veh_per_h is not None and self.speed_km_per_h is not None
+        assert self.flow_veh_per_h is not None
+        assert self.speed_km_per_h is not None
         return self.flow_veh_per_h / self.speed_km_per_h
 
 
 class Severity(Strict):
     """Claim severity: mean and coefficient of variation, in the quote's currency."""
 
-    mean: float = Field(ge=0, allow_inf_nan=False)
-    cv: float = Field(0.0, ge=0, allow_inf_nan=False)
+    mean: float = Field(ge=0, allow_inf_nan=False, description="Mean claim, currency units.")
+    cv: float = Field(
+        0.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="Coefficient of variation of a claim (sd / mean).",
+    )
 
 
 class Pricing(Strict):
     """Premium principle and loadings."""
 
-    principle: Literal["expected_value", "standard_deviation", "variance"] = "expected_value"
+    principle: Literal["expected_value", "standard_deviation", "variance"] = Field(
+        "expected_value",
+        description="expected_value: (1+theta) E[S]; standard_deviation: E[S] + theta sd(S); "
+        "variance: E[S] + theta Var(S).",
+    )
     loading: float = Field(0.0, ge=0, allow_inf_nan=False, description="theta.")
     expense_ratio: float = Field(
         0.0, ge=0, lt=1, allow_inf_nan=False, description="Gross = risk premium / (1 - ratio)."
@@ -78,16 +94,18 @@ class Pricing(Strict):
 class Overrides(Strict):
     """What-if parameters, e.g. a lower alpha after an autopilot upgrade."""
 
-    alpha: Probability | None = None
-    beta: Probability | None = None
-    conflict_state: int | None = Field(None, ge=1)
-    conflict_threshold_s: float | None = Field(None, gt=0, allow_inf_nan=False)
+    alpha: Probability | None = Field(None, description="Error probability to use instead.")
+    beta: Probability | None = Field(None, description="Delay probability to use instead.")
+    conflict_state: int | None = Field(None, ge=1, description="Another conflict state c.")
+    conflict_threshold_s: float | None = Field(
+        None, gt=0, allow_inf_nan=False, description="Another conflict threshold, seconds."
+    )
 
 
 class QuoteRequest(Strict):
     """Everything a quote depends on besides the vehicle's profile."""
 
-    vehicle_id: Identifier
+    vehicle_id: Identifier = Field(description="The vehicle to price.")
     currency: str = Field(pattern=r"^[A-Z]{3}$", description="ISO 4217 code.")
     exposure: Exposure
     traffic: list[TrafficItem] | None = Field(
@@ -98,11 +116,11 @@ class QuoteRequest(Strict):
     )
     severity: Severity
     pricing: Pricing = Field(default_factory=Pricing)
-    overrides: Overrides | None = None
+    overrides: Overrides | None = Field(None, description="What-if parameters.")
 
-    model_config = {
-        "extra": "forbid",
-        "json_schema_extra": {
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
             "examples": [
                 {
                     "vehicle_id": "VIN-5YJ3E1EA7KF000001",
@@ -121,40 +139,40 @@ class QuoteRequest(Strict):
                 }
             ]
         },
-    }
+    )
 
 
 class TrafficResult(BaseModel):
     """What the chain says for one traffic item."""
 
-    share: float
-    density_veh_per_km: float
-    p0: float
+    share: float = Field(description="Fraction of trips.")
+    density_veh_per_km: float = Field(description="Density used, veh/km.")
+    p0: float = Field(description="Free-driving probability at that density.")
     h0: float = Field(description="P(accident) per trip in this traffic.")
-    expected_trip_s: float | None
+    expected_trip_s: float | None = Field(description="Expected trip length, seconds.")
 
 
 class QuoteOut(BaseModel):
     """An issued quote: inputs, results and the versions it was computed with."""
 
-    quote_id: str
-    vehicle_id: str
-    profile_version: int
-    model_version: str
-    created_at: datetime
-    currency: str
+    quote_id: str = Field(description="The quote's id.")
+    vehicle_id: str = Field(description="The vehicle priced.")
+    profile_version: int = Field(description="Version of the profile priced.")
+    model_version: str = Field(description="Version of the model's mathematics.")
+    created_at: datetime = Field(description="When the quote was issued (UTC).")
+    currency: str = Field(description="ISO 4217 code of the money fields.")
     exposure: Exposure
-    traffic: list[TrafficItem] | None
+    traffic: list[TrafficItem] | None = Field(description="The traffic profile, as given.")
     severity: Severity
     pricing: Pricing
-    overrides: Overrides | None
-    trips_per_year: float
-    accidents_per_trip: float
-    expected_claims_per_year: float
-    aggregate_loss_mean: float
-    aggregate_loss_sd: float
-    traffic_results: list[TrafficResult]
+    overrides: Overrides | None = Field(description="The what-if parameters, as given.")
+    trips_per_year: float = Field(description="Trips per year (from the exposure).")
+    accidents_per_trip: float = Field(description="sum of share x h0 over the traffic.")
+    expected_claims_per_year: float = Field(description="lambda = kappa x trips x accidents.")
+    aggregate_loss_mean: float = Field(description="E[S] per year, currency units.")
+    aggregate_loss_sd: float = Field(description="sd(S) per year, currency units.")
+    traffic_results: list[TrafficResult] = Field(description="The chain per traffic item.")
     pure_premium: str = Field(description="E[S], decimal string in the currency.")
-    risk_loading: str
-    expense_loading: str
-    gross_premium: str
+    risk_loading: str = Field(description="Risk premium minus E[S], decimal string.")
+    expense_loading: str = Field(description="Gross minus risk premium, decimal string.")
+    gross_premium: str = Field(description="Risk premium / (1 - expense ratio), decimal.")

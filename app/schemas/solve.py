@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.schemas.common import Probability, ResolvedStateSpace, StateSpaceConfig, Strict
 
@@ -31,13 +31,16 @@ class SolveRequest(Strict):
     )
     p3: Probability = Field(description="P(the trip ends) from free driving, per frame.")
 
-    model_config = {
-        "extra": "forbid",
-        "json_schema_extra": {
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
             "examples": [
                 {
-                    "config": {"frame_period_s": 0.0666667, "sigma_s": 0.2,
-                               "conflict_threshold_s": 1.4},
+                    "config": {
+                        "frame_period_s": 0.0666667,
+                        "sigma_s": 0.2,
+                        "conflict_threshold_s": 1.4,
+                    },
                     "alpha": 0.02,
                     "beta": 0.34,
                     "p0": 0.9,
@@ -45,7 +48,7 @@ class SolveRequest(Strict):
                 }
             ]
         },
-    }
+    )
 
     @model_validator(mode="after")
     def _one_p0(self) -> SolveRequest:
@@ -69,8 +72,8 @@ class SolveResponse(BaseModel):
     """The chain and its exit analysis. Values per state run over 0..D+2 (terminal last)."""
 
     config: ResolvedStateSpace
-    states: list[StateOut]
-    conflict_state: int
+    states: list[StateOut] = Field(description="States 0..D+2 with their TTA intervals.")
+    conflict_state: int = Field(description="The conflict state c.")
     p0: float = Field(description="The free-driving probability used.")
     transition_matrix: list[list[float]] = Field(description="(D+3) x (D+3), eq. 11.")
     h: list[float] = Field(description="P(accident before the trip ends) from each state.")

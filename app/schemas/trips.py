@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.schemas.common import Identifier, ResolvedStateSpace, StateSpaceConfig, Strict
 from app.schemas.profiles import ProfileOut
@@ -48,15 +48,17 @@ class ColumnarFrames(Strict):
 class FrameRow(Strict):
     """One frame, the same fields as the columns."""
 
-    t_s: Finite
-    x_follow_m: FiniteOrNull = None
-    v_follow_mps: FiniteOrNull = None
-    x_lead_m: FiniteOrNull = None
-    v_lead_mps: FiniteOrNull = None
-    length_m: FiniteOrNull = None
-    gap_m: FiniteOrNull = None
-    ttc_s: FiniteOrNull = None
-    density_veh_per_km: FiniteOrNull = None
+    t_s: Finite = Field(description="Timestamp, seconds.")
+    x_follow_m: FiniteOrNull = Field(None, description="Follower position, metres.")
+    v_follow_mps: FiniteOrNull = Field(None, description="Follower speed, m/s (>= 0).")
+    x_lead_m: FiniteOrNull = Field(None, description="Leader position, metres; null: none.")
+    v_lead_mps: FiniteOrNull = Field(None, description="Leader speed, m/s; null: no leader.")
+    length_m: FiniteOrNull = Field(
+        None, description="Length between the two reference points, metres."
+    )
+    gap_m: FiniteOrNull = Field(None, description="Bumper-to-bumper gap, metres; null: none.")
+    ttc_s: FiniteOrNull = Field(None, description="Reported TTC, seconds; null: not approaching.")
+    density_veh_per_km: FiniteOrNull = Field(None, description="Traffic density, veh/km.")
 
 
 class TripRequest(Strict):
@@ -83,9 +85,9 @@ class TripRequest(Strict):
         description="Columnar frames (preferred), or a list of row objects."
     )
 
-    model_config = {
-        "extra": "forbid",
-        "json_schema_extra": {
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
             "examples": [
                 {
                     "trip_id": "2026-12-14T08:02:11Z-0001",
@@ -101,7 +103,7 @@ class TripRequest(Strict):
                 }
             ]
         },
-    }
+    )
 
     @model_validator(mode="after")
     def _one_traffic_measure(self) -> TripRequest:
@@ -113,13 +115,13 @@ class TripRequest(Strict):
 class TripSummaryOut(BaseModel):
     """What one trip's telemetry gave."""
 
-    trip_id: str
+    trip_id: str = Field(description="The client's id of the trip.")
     n_frames: int = Field(description="Frames of the trip.")
     n_segments: int = Field(description="Segments after splitting at gaps > 1.5 frame periods.")
     n_transitions: int = Field(description="Transitions counted, terminal ones included.")
     n_crashes: int = Field(description="Crash events (entries into state D+1).")
     truncated: bool = Field(description="A segment ended outside state 0 and the crash state.")
-    n_truncated_segments: int
+    n_truncated_segments: int = Field(description="Segments that ended in states 1..D.")
     n_skipped_frames: int = Field(description="Frames skipped after crashes.")
     min_ttc_s: float | None = Field(description="Smallest TTC, seconds; null if never approaching.")
     state_frames: list[int] = Field(description="Frames observed in each state 0..D+1.")
@@ -141,11 +143,11 @@ class TripResponse(BaseModel):
 class Transition(Strict):
     """A sparse count: `count` transitions from state `from` to state `to`."""
 
-    from_state: int = Field(alias="from", ge=0)
-    to_state: int = Field(alias="to", ge=0)
-    count: int = Field(ge=0)
+    from_state: int = Field(alias="from", ge=0, description="State the transitions leave.")
+    to_state: int = Field(alias="to", ge=0, description="State they enter (D+2: terminal).")
+    count: int = Field(ge=0, description="Number of transitions.")
 
-    model_config = {"extra": "forbid", "populate_by_name": True}
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
 
 class StateCountsRequest(Strict):

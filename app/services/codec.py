@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from app.errors import FieldIssue, InvalidInput
+from app.errors import FieldIssue, InvalidInputError
 from app.schemas.common import ResolvedStateSpace, StateSpaceConfig
 from models import (
     InvalidParameterError,
@@ -22,18 +22,22 @@ from models import (
 
 @contextmanager
 def fields_under(prefix: str) -> Iterator[None]:
-    """Re-raise model errors as InvalidInput whose field sits under `prefix` of the request."""
+    """Re-raise model errors as InvalidInputError whose field sits under `prefix` of the request."""
     try:
         yield
     except InvalidTelemetryError as exc:
         field = f"{prefix}.{exc.field}" if prefix else exc.field
-        raise InvalidInput(f"{field}[{exc.index}]: {exc.reason}" if exc.index is not None
-                           else f"{field}: {exc.reason}",
-                           [FieldIssue(field, exc.reason, exc.index)]) from exc
+        raise InvalidInputError(
+            f"{field}[{exc.index}]: {exc.reason}"
+            if exc.index is not None
+            else f"{field}: {exc.reason}",
+            [FieldIssue(field, exc.reason, exc.index)],
+        ) from exc
     except InvalidParameterError as exc:
         field = f"{prefix}.{exc.field}" if prefix else exc.field
-        raise InvalidInput(f"{field} = {exc.value!r}: {exc.reason}",
-                           [FieldIssue(field, exc.reason)]) from exc
+        raise InvalidInputError(
+            f"{field} = {exc.value!r}: {exc.reason}", [FieldIssue(field, exc.reason)]
+        ) from exc
 
 
 def finite_or_none(value: float) -> float | None:
@@ -46,7 +50,7 @@ def space_from_config(config: StateSpaceConfig, *, max_intervals: int) -> StateS
     with fields_under("config"):
         space = StateSpace.from_config(**config.model_dump())
     if space.n_intervals > max_intervals:
-        raise InvalidInput(
+        raise InvalidInputError(
             f"config: D = {space.n_intervals} exceeds the service's limit of {max_intervals}",
             [FieldIssue("config.n_intervals", f"must be <= {max_intervals}")],
         )

@@ -19,7 +19,7 @@ from app.config import Settings
 from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import CountUpload, Tenant, Trip, Vehicle
-from app.errors import Conflict, FieldIssue, InvalidInput
+from app.errors import ConflictError, FieldIssue, InvalidInputError
 from app.schemas.common import StateSpaceConfig
 from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
@@ -80,8 +80,9 @@ def _columns_of(frames: ColumnarFrames | list[Any]) -> tuple[dict[str, NDArray[n
 def _content_sha256(request: TripRequest, columns: dict[str, NDArray[np.float64]]) -> str:
     """A hash of what the trip says, independent of JSON formatting and of rows vs columns."""
     digest = hashlib.sha256()
-    digest.update(repr((request.density_veh_per_km, request.flow_veh_per_h,
-                        request.speed_km_per_h)).encode())
+    digest.update(
+        repr((request.density_veh_per_km, request.flow_veh_per_h, request.speed_km_per_h)).encode()
+    )
     for name in sorted(columns):
         digest.update(name.encode())
         digest.update(np.where(np.isnan(columns[name]), np.nan, columns[name]).tobytes())
@@ -97,13 +98,13 @@ def _trip_density(request: TripRequest, columns: dict[str, NDArray[np.float64]])
     if speed is None:
         follower = columns.get("v_follow_mps")
         if follower is None or follower.size == 0:
-            raise InvalidInput(
+            raise InvalidInputError(
                 "speed_km_per_h: needed to turn flow into density without v_follow_mps",
                 [FieldIssue("speed_km_per_h", "required with flow_veh_per_h and no speeds")],
             )
         speed = float(np.mean(follower)) * 3.6
         if not speed > 0.0:
-            raise InvalidInput(
+            raise InvalidInputError(
                 "speed_km_per_h: the trip's mean speed is 0, so flow gives no density",
                 [FieldIssue("speed_km_per_h", "required when the trip's mean speed is 0")],
             )
@@ -117,7 +118,7 @@ def post_trip(
     columns, prefix = _columns_of(request.frames)
     n_frames = columns["t_s"].size
     if n_frames == 0 or n_frames > settings.max_frames_per_trip:
-        raise InvalidInput(
+        raise InvalidInputError(
             f"{prefix}.t_s: a trip needs 1 to {settings.max_frames_per_trip} frames",
             [FieldIssue(f"{prefix}.t_s", f"needs 1 to {settings.max_frames_per_trip} frames")],
         )
@@ -125,7 +126,7 @@ def post_trip(
     per_frame = columns.pop(_PER_FRAME_DENSITY, None)
     density = _trip_density(request, columns)
     if per_frame is not None and density is not None:
-        raise InvalidInput(
+        raise InvalidInputError(
             "frames.density_veh_per_km: give a per-frame density or a trip density, not both",
             [FieldIssue("frames.density_veh_per_km", "conflicts with the trip's density")],
         )
@@ -133,24 +134,30 @@ def post_trip(
         telemetry = Telemetry.from_columns(**columns)
     space = default_space(tenant, settings)
     vehicle = repositories.lock_or_create_vehicle(
-        session, tenant.id, vehicle_id,
-        state_space=space_to_json(space), counts=counts_to_json(TransitionCounts.zeros(space)),
+        session,
+        tenant.id,
+        vehicle_id,
+        state_space=space_to_json(space),
+        counts=counts_to_json(TransitionCounts.zeros(space)),
     )
     existing = repositories.get_trip(session, vehicle.id, request.trip_id)
     if existing is not None:
         if existing.content_sha256 != content:
-            raise Conflict(
+            raise ConflictError(
                 f"trip {request.trip_id!r} of vehicle {vehicle_id!r} was recorded with other "
                 "frames; post it under a new trip_id",
                 [FieldIssue("trip_id", "already recorded with different content")],
             )
         summary = TripSummaryOut.model_validate(existing.summary)
-        return Posted(TripResponse(trip=summary, duplicate=True,
-                                   profile=_latest(session, vehicle)), created=False)
+        return Posted(
+            TripResponse(trip=summary, duplicate=True, profile=_latest(session, vehicle)),
+            created=False,
+        )
     space = space_from_json(vehicle.state_space)
     with fields_under(prefix):
-        trip = count_trip(telemetry, space,
-                          density_veh_per_km=per_frame if per_frame is not None else density)
+        trip = count_trip(
+            telemetry, space, density_veh_per_km=per_frame if per_frame is not None else density
+        )
     summary = TripSummaryOut(
         trip_id=request.trip_id,
         n_frames=trip.n_frames,
@@ -165,8 +172,14 @@ def post_trip(
         density_veh_per_km=density,
         transition_counts=trip.counts.matrix.tolist(),
     )
-    session.add(Trip(vehicle_pk=vehicle.id, trip_id=request.trip_id, content_sha256=content,
-                     summary=summary.model_dump(mode="json")))
+    session.add(
+        Trip(
+            vehicle_pk=vehicle.id,
+            trip_id=request.trip_id,
+            content_sha256=content,
+            summary=summary.model_dump(mode="json"),
+        )
+    )
     profile = _add_counts(session, vehicle, trip.counts)
     return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
 
@@ -176,7 +189,7 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
     if request.transition_counts is not None:
         rows = request.transition_counts
         if len(rows) != n or any(len(row) != n for row in rows):
-            raise InvalidInput(
+            raise InvalidInputError(
                 f"transition_counts: must be {n} x {n} for D = {space.n_intervals}",
                 [FieldIssue("transition_counts", f"must be {n} x {n}")],
             )
@@ -186,7 +199,7 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
     for index, item in enumerate(request.transitions):
         for name, state in (("from", item.from_state), ("to", item.to_state)):
             if state >= n:
-                raise InvalidInput(
+                raise InvalidInputError(
                     f"transitions[{index}].{name} = {state}: states run 0..{n - 1}",
                     [FieldIssue(f"transitions[{index}].{name}", f"must be <= {n - 1}")],
                 )
@@ -209,34 +222,50 @@ def post_state_counts(
             space, matrix, n_trips=request.n_trips, density_veh_per_km=request.density_veh_per_km
         )
     content = hashlib.sha256(
-        repr((space_to_json(space), matrix.tolist(), request.n_trips,
-              request.density_veh_per_km)).encode()
+        repr(
+            (space_to_json(space), matrix.tolist(), request.n_trips, request.density_veh_per_km)
+        ).encode()
     ).hexdigest()
     vehicle = repositories.lock_or_create_vehicle(
-        session, tenant.id, vehicle_id,
-        state_space=space_to_json(space), counts=counts_to_json(TransitionCounts.zeros(space)),
+        session,
+        tenant.id,
+        vehicle_id,
+        state_space=space_to_json(space),
+        counts=counts_to_json(TransitionCounts.zeros(space)),
     )
     stored_space = space_from_json(vehicle.state_space)
     if stored_space != space:
-        raise Conflict(
-            f"vehicle {vehicle_id!r} has counts under another config ({space_to_json(stored_space)})",
+        raise ConflictError(
+            f"vehicle {vehicle_id!r} has counts under another config "
+            f"({space_to_json(stored_space)})",
             [FieldIssue("config", "differs from the config of the vehicle's counts")],
         )
     if request.upload_id is not None:
         existing = repositories.get_count_upload(session, vehicle.id, request.upload_id)
         if existing is not None:
             if existing.content_sha256 != content:
-                raise Conflict(
+                raise ConflictError(
                     f"upload {request.upload_id!r} was recorded with other counts",
                     [FieldIssue("upload_id", "already recorded with different content")],
                 )
-            return Posted(StateCountsResponse(duplicate=True, config=resolved(space),
-                                              profile=_latest(session, vehicle)), created=False)
-    session.add(CountUpload(vehicle_pk=vehicle.id, upload_id=request.upload_id,
-                            content_sha256=content, counts=counts_to_json(counts)))
+            return Posted(
+                StateCountsResponse(
+                    duplicate=True, config=resolved(space), profile=_latest(session, vehicle)
+                ),
+                created=False,
+            )
+    session.add(
+        CountUpload(
+            vehicle_pk=vehicle.id,
+            upload_id=request.upload_id,
+            content_sha256=content,
+            counts=counts_to_json(counts),
+        )
+    )
     profile = _add_counts(session, vehicle, counts)
-    return Posted(StateCountsResponse(duplicate=False, config=resolved(space), profile=profile),
-                  created=True)
+    return Posted(
+        StateCountsResponse(duplicate=False, config=resolved(space), profile=profile), created=True
+    )
 
 
 def _add_counts(session: Session, vehicle: Vehicle, counts: TransitionCounts) -> ProfileOut:

@@ -3,20 +3,21 @@
 from __future__ import annotations
 
 import math
+
 from sqlalchemy.orm import Session
 
 from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import RiskProfile, Vehicle
-from app.errors import FieldIssue, InvalidInput, NotFound
+from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.common import Page
 from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
 from app.services.codec import counts_from_json, finite_or_none, resolved, space_from_json
 from models import (
     MODEL_VERSION,
     InvalidParameterError,
-    ParameterEstimate,
     P0Model,
+    ParameterEstimate,
     TransitionCounts,
     empirical_risk_entropy,
     exit_analysis,
@@ -118,10 +119,10 @@ def read_latest_profile(session: Session, tenant_id: int, vehicle_id: str) -> Pr
     """The vehicle's newest profile."""
     vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
     if vehicle is None:
-        raise NotFound(f"vehicle {vehicle_id!r} not found")
+        raise NotFoundError(f"vehicle {vehicle_id!r} not found")
     row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
     if row is None:
-        raise NotFound(f"vehicle {vehicle_id!r} has no profile yet")
+        raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
     return ProfileOut.model_validate(row.body)
 
 
@@ -131,7 +132,7 @@ def list_profiles(
     """Profile history, newest first; the cursor is the last version seen."""
     vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
     if vehicle is None:
-        raise NotFound(f"vehicle {vehicle_id!r} not found")
+        raise NotFoundError(f"vehicle {vehicle_id!r} not found")
     before = decode_cursor(cursor)
     rows = repositories.list_profiles(session, vehicle.id, before_version=before, limit=limit + 1)
     items = [ProfileOut.model_validate(row.body) for row in rows[:limit]]
@@ -144,7 +145,7 @@ def decode_cursor(cursor: str | None) -> int | None:
     if cursor is None:
         return None
     if not cursor.isdigit() or len(cursor) > 18:
-        raise InvalidInput(
+        raise InvalidInputError(
             "cursor: not a cursor this service issued",
             [FieldIssue("cursor", "not a cursor this service issued")],
         )

@@ -13,11 +13,11 @@ from sqlalchemy.orm import Session
 from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import Quote, Tenant
-from app.errors import FieldIssue, NotFound, NotPriceable
+from app.errors import FieldIssue, NotFoundError, NotPriceableError
 from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut, QuoteRequest, TrafficResult
-from app.services.codec import fields_under, finite_or_none, space_from_json
+from app.services.codec import fields_under, finite_or_none
 from app.services.profiles import decode_cursor, p0_model_from
 from models import (
     MODEL_VERSION,
@@ -31,20 +31,44 @@ from models import (
 )
 
 #: ISO 4217 currencies whose minor unit is not the cent.
-MINOR_UNIT_DIGITS = {"BHD": 3, "IQD": 3, "JOD": 3, "JPY": 0, "KRW": 0, "KWD": 3, "OMR": 3,
-                     "TND": 3, "VND": 0, "CLP": 0, "ISK": 0, "UGX": 0, "XAF": 0, "XOF": 0}
+MINOR_UNIT_DIGITS = {
+    "BHD": 3,
+    "IQD": 3,
+    "JOD": 3,
+    "JPY": 0,
+    "KRW": 0,
+    "KWD": 3,
+    "OMR": 3,
+    "TND": 3,
+    "VND": 0,
+    "CLP": 0,
+    "ISK": 0,
+    "UGX": 0,
+    "XAF": 0,
+    "XOF": 0,
+}
 
 
 def _space_for(profile: ProfileOut, request: QuoteRequest) -> StateSpace:
     config = profile.config
-    base = {"frame_period_s": config.frame_period_s, "detect_s": config.detect_s,
-            "deadline_s": config.deadline_s, "n_intervals": config.n_intervals}
     overrides = request.overrides
     if overrides and (overrides.conflict_state or overrides.conflict_threshold_s):
         with fields_under("overrides"):
-            return StateSpace.from_config(**base, conflict_state=overrides.conflict_state,
-                                          conflict_threshold_s=overrides.conflict_threshold_s)
-    return StateSpace(**base, conflict_state=config.conflict_state)
+            return StateSpace.from_config(
+                frame_period_s=config.frame_period_s,
+                detect_s=config.detect_s,
+                deadline_s=config.deadline_s,
+                n_intervals=config.n_intervals,
+                conflict_state=overrides.conflict_state,
+                conflict_threshold_s=overrides.conflict_threshold_s,
+            )
+    return StateSpace(
+        frame_period_s=config.frame_period_s,
+        detect_s=config.detect_s,
+        deadline_s=config.deadline_s,
+        n_intervals=config.n_intervals,
+        conflict_state=config.conflict_state,
+    )
 
 
 def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
@@ -52,12 +76,15 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     overrides = request.overrides
     alpha = overrides.alpha if overrides and overrides.alpha is not None else profile.alpha
     beta = overrides.beta if overrides and overrides.beta is not None else profile.beta
-    missing = [name for name, value in (("alpha", alpha), ("beta", beta), ("p3", profile.p3))
-               if value is None]
+    missing = [
+        name
+        for name, value in (("alpha", alpha), ("beta", beta), ("p3", profile.p3))
+        if value is None
+    ]
     if profile.p0_model is None:
         missing.append("p0")
     if missing or alpha is None or beta is None or profile.p3 is None or profile.p0_model is None:
-        raise NotPriceable(
+        raise NotPriceableError(
             f"profile {profile.version} of {profile.vehicle_id!r} does not determine "
             f"{', '.join(missing)}: post more data"
             + (" or give overrides.alpha and overrides.beta" if "alpha" in missing else ""),
@@ -72,16 +99,24 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     for index, (share, density) in enumerate(zip(shares, densities, strict=True)):
         with fields_under(f"traffic[{index}]" if items else ""):
             p0 = p0_model.p0(density)
-            chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0,
-                                              p3=profile.p3)
+            chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=profile.p3)
         analysis = exit_analysis(chain)
         exposures.append(TrafficExposure(share, analysis.h0, analysis.expected_trip_s))
-        results.append(TrafficResult(
-            share=share,
-            density_veh_per_km=(density if density is not None
-                                else p0_model.reference_density_veh_per_km
-                                if p0_model.slope_identifiable else 0.0),
-            p0=p0, h0=analysis.h0, expected_trip_s=finite_or_none(analysis.expected_trip_s)))
+        results.append(
+            TrafficResult(
+                share=share,
+                density_veh_per_km=(
+                    density
+                    if density is not None
+                    else p0_model.reference_density_veh_per_km
+                    if p0_model.slope_identifiable
+                    else 0.0
+                ),
+                p0=p0,
+                h0=analysis.h0,
+                expected_trip_s=finite_or_none(analysis.expected_trip_s),
+            )
+        )
     with fields_under(""):
         frequency = claim_frequency(
             exposures,
@@ -131,15 +166,25 @@ def create_quote(session: Session, tenant: Tenant, request: QuoteRequest) -> Quo
     """Price the vehicle's latest profile and store the quote."""
     vehicle = repositories.get_vehicle(session, tenant.id, request.vehicle_id)
     if vehicle is None:
-        raise NotFound(f"vehicle {request.vehicle_id!r} not found",
-                       [FieldIssue("vehicle_id", "no such vehicle")])
+        raise NotFoundError(
+            f"vehicle {request.vehicle_id!r} not found",
+            [FieldIssue("vehicle_id", "no such vehicle")],
+        )
     row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
     if row is None:
-        raise NotFound(f"vehicle {request.vehicle_id!r} has no profile yet")
+        raise NotFoundError(f"vehicle {request.vehicle_id!r} has no profile yet")
     quote = compute_quote(ProfileOut.model_validate(row.body), request)
-    session.add(Quote(quote_id=quote.quote_id, tenant_id=tenant.id, vehicle_pk=vehicle.id,
-                      profile_version=quote.profile_version, model_version=quote.model_version,
-                      created_at=quote.created_at, body=quote.model_dump(mode="json")))
+    session.add(
+        Quote(
+            quote_id=quote.quote_id,
+            tenant_id=tenant.id,
+            vehicle_pk=vehicle.id,
+            profile_version=quote.profile_version,
+            model_version=quote.model_version,
+            created_at=quote.created_at,
+            body=quote.model_dump(mode="json"),
+        )
+    )
     return quote
 
 
@@ -147,7 +192,7 @@ def read_quote(session: Session, tenant: Tenant, quote_id: str) -> QuoteOut:
     """A stored quote, as issued."""
     row = repositories.get_quote(session, tenant.id, quote_id)
     if row is None:
-        raise NotFound(f"quote {quote_id!r} not found")
+        raise NotFoundError(f"quote {quote_id!r} not found")
     return QuoteOut.model_validate(row.body)
 
 
@@ -157,9 +202,10 @@ def list_quotes(
     """A vehicle's quotes, newest first."""
     vehicle = repositories.get_vehicle(session, tenant.id, vehicle_id)
     if vehicle is None:
-        raise NotFound(f"vehicle {vehicle_id!r} not found")
-    rows = repositories.list_quotes(session, vehicle.id, before_id=decode_cursor(cursor),
-                                    limit=limit + 1)
+        raise NotFoundError(f"vehicle {vehicle_id!r} not found")
+    rows = repositories.list_quotes(
+        session, vehicle.id, before_id=decode_cursor(cursor), limit=limit + 1
+    )
     items = [QuoteOut.model_validate(row.body) for row in rows[:limit]]
     next_cursor = str(rows[limit - 1].id) if len(rows) > limit else None
     return Page[QuoteOut](items=items, next_cursor=next_cursor)

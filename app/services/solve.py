@@ -19,8 +19,10 @@ from models import (
 def _state_kinds(space: StateSpace) -> list[str]:
     c = space.conflict_state
     kinds = ["free"]
-    kinds += ["tension" if i < c else "conflict" if i == c else "relaxation"
-              for i in range(1, space.n_intervals + 1)]
+    kinds += [
+        "tension" if i < c else "conflict" if i == c else "relaxation"
+        for i in range(1, space.n_intervals + 1)
+    ]
     return [*kinds, "crash", "terminal"]
 
 

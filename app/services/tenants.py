@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 
 from app.db import repositories
 from app.db.tables import ApiKey, Tenant
-from app.errors import Conflict, Unauthenticated
+from app.errors import ConflictError, UnauthenticatedError
 
 KEY_PREFIX = "rpk_"
 
@@ -35,7 +35,7 @@ def create_tenant(
 ) -> tuple[Tenant, str]:
     """A new tenant with one API key (generated unless given); returns the key in clear."""
     if repositories.get_tenant_by_name(session, name) is not None:
-        raise Conflict(f"a tenant named {name!r} exists already")
+        raise ConflictError(f"a tenant named {name!r} exists already")
     key = key or generate_key()
     tenant = Tenant(name=name, state_space=state_space)
     session.add(tenant)
@@ -46,15 +46,15 @@ def create_tenant(
 
 
 def authenticate(session: Session, key: str | None) -> Tenant:
-    """The tenant whose key this is; Unauthenticated otherwise."""
+    """The tenant whose key this is; UnauthenticatedError otherwise."""
     if not key:
-        raise Unauthenticated("send the API key as 'Authorization: Bearer <key>'")
+        raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
     digest = key_sha256(key)
     found = repositories.api_key_with_tenant(session, digest)
     # The row is found by the hash of the key, which a caller cannot steer byte by byte; the
     # final comparison is constant-time all the same.
     if found is None or not hmac.compare_digest(digest, found[0].key_sha256):
-        raise Unauthenticated("unknown or revoked API key")
+        raise UnauthenticatedError("unknown or revoked API key")
     return found[1]
 
 

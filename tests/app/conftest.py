@@ -41,12 +41,14 @@ def _postgres_available() -> str | None:
 
         with psycopg.connect(PG_ADMIN_URL, connect_timeout=3):
             return None
-    except Exception as exc:  # noqa: BLE001 - any failure means "not available"
+    except Exception as exc:
         return f"PostgreSQL at {PG_HOST}:5432 is not reachable ({type(exc).__name__}: {exc})"
 
 
 @pytest.fixture(scope="session", params=["sqlite", "postgresql"])
-def database_url(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def database_url(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[str]:
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path_factory.mktemp('sqlite') / 'riskpricing.db'}"
         return
@@ -69,8 +71,11 @@ def database_url(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPa
 
 @pytest.fixture(scope="session")
 def settings(database_url: str) -> Settings:
-    return Settings(database_url=database_url, bootstrap_api_key="bootstrap-test-key",
-                    max_body_bytes=8 * 1024 * 1024)
+    return Settings(
+        database_url=database_url,
+        bootstrap_api_key="bootstrap-test-key",
+        max_body_bytes=8 * 1024 * 1024,
+    )
 
 
 @pytest.fixture(scope="session")
@@ -127,12 +132,26 @@ class LiveServer:
 def live_server(settings: Settings, client: TestClient) -> Iterator[LiveServer]:
     """The app under a real uvicorn process, on the same database."""
     port = _free_port()
-    env = {**os.environ, "RISKPRICING_DATABASE_URL": settings.database_url,
-           "RISKPRICING_BOOTSTRAP_API_KEY": "unused-bootstrap-key"}
+    env = {
+        **os.environ,
+        "RISKPRICING_DATABASE_URL": settings.database_url,
+        "RISKPRICING_BOOTSTRAP_API_KEY": "unused-bootstrap-key",
+    }
     process = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "app.main:app", "--host", "127.0.0.1",
-         "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env=env,
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "app.main:app",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        cwd=ROOT,
+        env=env,
     )
     url = f"http://127.0.0.1:{port}"
     try:

@@ -32,18 +32,35 @@ def test_another_tenants_data_answers_404(
     client: TestClient, tenant: TenantKey, other_tenant: TenantKey
 ) -> None:
     body = simulated_trips(1, seed=4)[0]
-    assert client.post("/v1/vehicles/shared-vin/trips", json=body,
-                       headers=tenant.headers).status_code == 201
-    assert client.get("/v1/vehicles/shared-vin/profile",
-                      headers=other_tenant.headers).status_code == 404
-    quote = client.post("/v1/quotes", headers=tenant.headers, json={
-        "vehicle_id": "shared-vin", "currency": "EUR", "exposure": {"trips_per_year": 100},
-        "severity": {"mean": 1000}}).json()
-    assert client.get(f"/v1/quotes/{quote['quote_id']}",
-                      headers=other_tenant.headers).status_code == 404
+    assert (
+        client.post("/v1/vehicles/shared-vin/trips", json=body, headers=tenant.headers).status_code
+        == 201
+    )
+    assert (
+        client.get("/v1/vehicles/shared-vin/profile", headers=other_tenant.headers).status_code
+        == 404
+    )
+    quote = client.post(
+        "/v1/quotes",
+        headers=tenant.headers,
+        json={
+            "vehicle_id": "shared-vin",
+            "currency": "EUR",
+            "exposure": {"trips_per_year": 100},
+            "severity": {"mean": 1000},
+        },
+    ).json()
+    assert (
+        client.get(f"/v1/quotes/{quote['quote_id']}", headers=other_tenant.headers).status_code
+        == 404
+    )
     # The same vehicle id is another vehicle for the other tenant.
-    assert client.post("/v1/vehicles/shared-vin/trips", json=body,
-                       headers=other_tenant.headers).status_code == 201
+    assert (
+        client.post(
+            "/v1/vehicles/shared-vin/trips", json=body, headers=other_tenant.headers
+        ).status_code
+        == 201
+    )
 
 
 def test_keys_are_stored_hashed(database_url: str, tenant: TenantKey) -> None:
@@ -56,12 +73,15 @@ def test_keys_are_stored_hashed(database_url: str, tenant: TenantKey) -> None:
 
 
 def test_bootstrap_key_from_settings_works(client: TestClient) -> None:
-    response = client.post("/v1/model/solve", json=SOLVE,
-                           headers={"Authorization": "Bearer bootstrap-test-key"})
+    response = client.post(
+        "/v1/model/solve", json=SOLVE, headers={"Authorization": "Bearer bootstrap-test-key"}
+    )
     assert response.status_code == 200
 
 
-def test_first_start_without_a_key_generates_and_prints_one(tmp_path: object, capfd: object) -> None:
+def test_first_start_without_a_key_generates_and_prints_one(
+    tmp_path: object, capfd: object
+) -> None:
     import pytest
 
     assert isinstance(capfd, pytest.CaptureFixture)
@@ -79,13 +99,26 @@ def test_first_start_without_a_key_generates_and_prints_one(tmp_path: object, ca
 def test_create_tenant_command_prints_a_working_key(tmp_path: object) -> None:
     url = f"sqlite:///{tmp_path}/cli.db"
     env = {"RISKPRICING_DATABASE_URL": url, "PATH": ""}
-    result = subprocess.run([sys.executable, "-m", "app.cli", "create-tenant", "acme"],
-                            cwd=ROOT, env=env, capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli", "create-tenant", "acme"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     key = result.stdout.strip().splitlines()[-1]
-    again = subprocess.run([sys.executable, "-m", "app.cli", "create-tenant", "acme"],
-                           cwd=ROOT, env=env, capture_output=True, text=True)
-    assert again.returncode == 1 and "exists" in again.stderr
+    again = subprocess.run(
+        [sys.executable, "-m", "app.cli", "create-tenant", "acme"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert again.returncode == 1
+    assert "exists" in again.stderr
     with TestClient(create_app(Settings(database_url=url))) as service:
-        response = service.post("/v1/model/solve", json=SOLVE,
-                                headers={"Authorization": f"Bearer {key}"})
+        response = service.post(
+            "/v1/model/solve", json=SOLVE, headers={"Authorization": f"Bearer {key}"}
+        )
         assert response.status_code == 200

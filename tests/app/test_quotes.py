@@ -31,36 +31,50 @@ QUOTE: dict[str, Any] = {
 def vehicle(client: TestClient, tenant: TenantKey) -> dict[str, Any]:
     """A vehicle with four simulated trips; returns its profile."""
     for body in simulated_trips(4, seed=21, p3=0.05):
-        response = client.post("/v1/vehicles/car-q/trips",
-                               json={**body, "density_veh_per_km": 20.0}, headers=tenant.headers)
+        response = client.post(
+            "/v1/vehicles/car-q/trips",
+            json={**body, "density_veh_per_km": 20.0},
+            headers=tenant.headers,
+        )
         assert response.status_code == 201, response.text
-    profile: dict[str, Any] = client.get("/v1/vehicles/car-q/profile",
-                                         headers=tenant.headers).json()
+    profile: dict[str, Any] = client.get(
+        "/v1/vehicles/car-q/profile", headers=tenant.headers
+    ).json()
     return profile
 
 
 def expected_breakdown(profile: dict[str, Any], *, alpha: float | None = None) -> dict[str, str]:
     chain = RiskChain.from_parameters(
-        SPACE, alpha=profile["alpha"] if alpha is None else alpha, beta=profile["beta"],
-        p0=profile["p0_model"]["p0_at_reference"], p3=profile["p3"],
+        SPACE,
+        alpha=profile["alpha"] if alpha is None else alpha,
+        beta=profile["beta"],
+        p0=profile["p0_model"]["p0_at_reference"],
+        p3=profile["p3"],
     )
     analysis = exit_analysis(chain)
-    frequency = claim_frequency([TrafficExposure(1.0, analysis.h0, analysis.expected_trip_s)],
-                                driving_hours_per_year=400)
-    moments = compound_poisson_moments(frequency.expected_claims_per_year, severity_mean=4500,
-                                       severity_cv=1.2)
-    money = price(moments, principle="standard_deviation", loading=0.1, expense_ratio=0.25,
-                  currency="EUR")
-    return {"pure_premium": str(money.pure_premium), "risk_loading": str(money.risk_loading),
-            "expense_loading": str(money.expense_loading),
-            "gross_premium": str(money.gross_premium)}
+    frequency = claim_frequency(
+        [TrafficExposure(1.0, analysis.h0, analysis.expected_trip_s)], driving_hours_per_year=400
+    )
+    moments = compound_poisson_moments(
+        frequency.expected_claims_per_year, severity_mean=4500, severity_cv=1.2
+    )
+    money = price(
+        moments, principle="standard_deviation", loading=0.1, expense_ratio=0.25, currency="EUR"
+    )
+    return {
+        "pure_premium": str(money.pure_premium),
+        "risk_loading": str(money.risk_loading),
+        "expense_loading": str(money.expense_loading),
+        "gross_premium": str(money.gross_premium),
+    }
 
 
 def test_a_quote_prices_the_latest_profile(
     client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
 ) -> None:
-    response = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"},
-                           headers=tenant.headers)
+    response = client.post(
+        "/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"}, headers=tenant.headers
+    )
     assert response.status_code == 201, response.text
     quote = response.json()
     assert response.headers["location"] == f"/v1/quotes/{quote['quote_id']}"
@@ -70,14 +84,16 @@ def test_a_quote_prices_the_latest_profile(
     parts = [Decimal(quote[n]) for n in ("pure_premium", "risk_loading", "expense_loading")]
     assert sum(parts) == Decimal(quote["gross_premium"])
     stored = client.get(f"/v1/quotes/{quote['quote_id']}", headers=tenant.headers)
-    assert stored.status_code == 200 and stored.json() == quote
+    assert stored.status_code == 200
+    assert stored.json() == quote
 
 
 def test_a_lower_alpha_override_lowers_the_premium(
     client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
 ) -> None:
-    base = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"},
-                       headers=tenant.headers).json()
+    base = client.post(
+        "/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"}, headers=tenant.headers
+    ).json()
     upgraded = client.post(
         "/v1/quotes",
         json={**QUOTE, "vehicle_id": "car-q", "overrides": {"alpha": vehicle["alpha"] / 4}},
@@ -92,11 +108,14 @@ def test_a_lower_alpha_override_lowers_the_premium(
 def test_a_higher_conflict_threshold_override_lowers_the_claims(
     client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
 ) -> None:
-    lower = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q",
-                                            "overrides": {"conflict_threshold_s": 1.4}},
-                        headers=tenant.headers).json()
-    base = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"},
-                       headers=tenant.headers).json()
+    lower = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "car-q", "overrides": {"conflict_threshold_s": 1.4}},
+        headers=tenant.headers,
+    ).json()
+    base = client.post(
+        "/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"}, headers=tenant.headers
+    ).json()
     assert base["expected_claims_per_year"] < lower["expected_claims_per_year"]
 
 
@@ -120,14 +139,17 @@ def test_idempotency_key_replays_and_refuses_another_body(
 def test_quotes_list_newest_first_in_pages(
     client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
 ) -> None:
-    ids = [client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"},
-                       headers=tenant.headers).json()["quote_id"] for _ in range(5)]
+    ids = [
+        client.post(
+            "/v1/quotes", json={**QUOTE, "vehicle_id": "car-q"}, headers=tenant.headers
+        ).json()["quote_id"]
+        for _ in range(5)
+    ]
     seen: list[str] = []
     cursor = None
     while True:
         params = {"limit": 2, **({"cursor": cursor} if cursor else {})}
-        page = client.get("/v1/vehicles/car-q/quotes", params=params,
-                          headers=tenant.headers).json()
+        page = client.get("/v1/vehicles/car-q/quotes", params=params, headers=tenant.headers).json()
         seen += [q["quote_id"] for q in page["items"]]
         cursor = page["next_cursor"]
         if cursor is None:
@@ -138,33 +160,52 @@ def test_quotes_list_newest_first_in_pages(
 def test_traffic_profile_weights_the_accident_probability(
     client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
 ) -> None:
-    traffic = [{"share": 0.25, "density_veh_per_km": 10},
-               {"share": 0.75, "flow_veh_per_h": 1500, "speed_km_per_h": 50}]
-    quote = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q", "traffic": traffic,
-                                            "exposure": {"trips_per_year": 1000}},
-                        headers=tenant.headers).json()
+    traffic = [
+        {"share": 0.25, "density_veh_per_km": 10},
+        {"share": 0.75, "flow_veh_per_h": 1500, "speed_km_per_h": 50},
+    ]
+    quote = client.post(
+        "/v1/quotes",
+        json={
+            **QUOTE,
+            "vehicle_id": "car-q",
+            "traffic": traffic,
+            "exposure": {"trips_per_year": 1000},
+        },
+        headers=tenant.headers,
+    ).json()
     results = quote["traffic_results"]
     assert [r["density_veh_per_km"] for r in results] == [10, 30]
     accidents = 0.25 * results[0]["h0"] + 0.75 * results[1]["h0"]
     assert quote["accidents_per_trip"] == pytest.approx(accidents, rel=1e-12)
     assert quote["expected_claims_per_year"] == pytest.approx(1000 * accidents, rel=1e-12)
-    bad = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-q",
-                                          "traffic": [{"share": 0.5, "density_veh_per_km": 3}]},
-                      headers=tenant.headers)
+    bad = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "car-q", "traffic": [{"share": 0.5, "density_veh_per_km": 3}]},
+        headers=tenant.headers,
+    )
     assert bad.status_code == 422
     assert bad.json()["errors"][0]["field"] == "traffic"
 
 
 def test_unknown_vehicle_and_unidentifiable_profile(client: TestClient, tenant: TenantKey) -> None:
-    missing = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "nope"},
-                          headers=tenant.headers)
+    missing = client.post(
+        "/v1/quotes", json={**QUOTE, "vehicle_id": "nope"}, headers=tenant.headers
+    )
     assert missing.status_code == 404
     # Only free driving observed: alpha and beta are not identifiable.
-    counts = {"config": {}, "transitions": [{"from": 0, "to": 0, "count": 50},
-                                            {"from": 0, "to": 10, "count": 2}]}
-    assert client.post("/v1/vehicles/car-free/state-counts", json=counts,
-                       headers=tenant.headers).status_code == 201
-    refused = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "car-free"},
-                          headers=tenant.headers)
+    counts = {
+        "config": {},
+        "transitions": [{"from": 0, "to": 0, "count": 50}, {"from": 0, "to": 10, "count": 2}],
+    }
+    assert (
+        client.post(
+            "/v1/vehicles/car-free/state-counts", json=counts, headers=tenant.headers
+        ).status_code
+        == 201
+    )
+    refused = client.post(
+        "/v1/quotes", json={**QUOTE, "vehicle_id": "car-free"}, headers=tenant.headers
+    )
     assert refused.status_code == 422
     assert {e["field"] for e in refused.json()["errors"]} >= {"overrides.alpha", "overrides.beta"}

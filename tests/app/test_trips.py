@@ -16,7 +16,9 @@ def post(client: TestClient, tenant: TenantKey, vehicle: str, body: dict[str, ob
     return response.json()  # type: ignore[no-any-return]
 
 
-def test_trips_add_up_to_the_model_fit_of_the_same_frames(client: TestClient, tenant: TenantKey) -> None:
+def test_trips_add_up_to_the_model_fit_of_the_same_frames(
+    client: TestClient, tenant: TenantKey
+) -> None:
     bodies = simulated_trips(6, seed=11)
     for version, body in enumerate(bodies, start=1):
         answer = post(client, tenant, "car-1", body)
@@ -49,7 +51,9 @@ def test_rows_and_columns_count_the_same(client: TestClient, tenant: TenantKey) 
     assert by_rows["trip"] == by_columns["trip"]
 
 
-def test_the_same_trip_posted_again_is_not_counted_twice(client: TestClient, tenant: TenantKey) -> None:
+def test_the_same_trip_posted_again_is_not_counted_twice(
+    client: TestClient, tenant: TenantKey
+) -> None:
     body = simulated_trips(1, seed=7)[0]
     first = post(client, tenant, "car-dup", body)
     again = client.post("/v1/vehicles/car-dup/trips", json=body, headers=tenant.headers)
@@ -59,15 +63,18 @@ def test_the_same_trip_posted_again_is_not_counted_twice(client: TestClient, ten
     # The same frames as rows are the same trip too.
     frames = body["frames"]
     rows = [{"t_s": t, "ttc_s": v} for t, v in zip(frames["t_s"], frames["ttc_s"], strict=True)]
-    as_rows = client.post("/v1/vehicles/car-dup/trips", json={**body, "frames": rows},
-                          headers=tenant.headers)
-    assert as_rows.status_code == 200 and as_rows.json()["duplicate"] is True
+    as_rows = client.post(
+        "/v1/vehicles/car-dup/trips", json={**body, "frames": rows}, headers=tenant.headers
+    )
+    assert as_rows.status_code == 200
+    assert as_rows.json()["duplicate"] is True
     changed = {**body, "frames": {**frames, "t_s": [t * 1.01 for t in frames["t_s"]]}}
     conflict = client.post("/v1/vehicles/car-dup/trips", json=changed, headers=tenant.headers)
     assert conflict.status_code == 409
     assert conflict.json()["errors"][0]["field"] == "trip_id"
     profile = client.get("/v1/vehicles/car-dup/profile", headers=tenant.headers).json()
-    assert profile["version"] == 1 and profile["n_trips"] == 1
+    assert profile["version"] == 1
+    assert profile["n_trips"] == 1
 
 
 def test_bad_telemetry_names_field_and_frame_and_changes_nothing(
@@ -76,16 +83,36 @@ def test_bad_telemetry_names_field_and_frame_and_changes_nothing(
     post(client, tenant, "car-bad", simulated_trips(1, seed=3)[0])
     cases = [
         ({"t_s": [0.0, 0.1, 0.1], "ttc_s": [None, 2.0, 1.0]}, "frames.t_s", 2),
-        ({"t_s": [0.0, 0.1], "x_follow_m": [0, 1], "v_follow_mps": [10, -1],
-          "x_lead_m": [30, 30], "v_lead_mps": [5, 5], "length_m": [4, 4]}, "frames.v_follow_mps", 1),
-        ({"t_s": [0.0, 0.1], "gap_m": [10.0, None], "v_follow_mps": [5, 5],
-          "v_lead_mps": [4, 3]}, "frames.v_lead_mps", 1),
+        (
+            {
+                "t_s": [0.0, 0.1],
+                "x_follow_m": [0, 1],
+                "v_follow_mps": [10, -1],
+                "x_lead_m": [30, 30],
+                "v_lead_mps": [5, 5],
+                "length_m": [4, 4],
+            },
+            "frames.v_follow_mps",
+            1,
+        ),
+        (
+            {
+                "t_s": [0.0, 0.1],
+                "gap_m": [10.0, None],
+                "v_follow_mps": [5, 5],
+                "v_lead_mps": [4, 3],
+            },
+            "frames.v_lead_mps",
+            1,
+        ),
         ({"t_s": [0.0, 0.1], "ttc_s": [1.0, -0.5]}, "frames.ttc_s", 1),
     ]
     for frames, field, index in cases:
-        response = client.post("/v1/vehicles/car-bad/trips",
-                               json={"trip_id": f"bad-{field}", "frames": frames},
-                               headers=tenant.headers)
+        response = client.post(
+            "/v1/vehicles/car-bad/trips",
+            json={"trip_id": f"bad-{field}", "frames": frames},
+            headers=tenant.headers,
+        )
         assert response.status_code == 422, response.text
         assert response.headers["content-type"] == "application/problem+json"
         problem = response.json()
@@ -94,31 +121,45 @@ def test_bad_telemetry_names_field_and_frame_and_changes_nothing(
     for body, field in (
         ({"trip_id": "x", "frames": {"t_s": [0.0, "1"], "ttc_s": [1.0, 2.0]}}, "frames"),
         ({"trip_id": "x", "frames": {"t_s": [0.0], "ttc_s": [1.0]}, "colour": "red"}, "colour"),
-        ({"trip_id": "x", "frames": {"t_s": [0.0], "ttc_s": [1.0], "gap_m": [3.0]},
-          "density_veh_per_km": 5}, "frames.ttc_s"),
+        (
+            {
+                "trip_id": "x",
+                "frames": {"t_s": [0.0], "ttc_s": [1.0], "gap_m": [3.0]},
+                "density_veh_per_km": 5,
+            },
+            "frames.ttc_s",
+        ),
     ):
         response = client.post("/v1/vehicles/car-bad/trips", json=body, headers=tenant.headers)
         assert response.status_code == 422, response.text
         assert any(e["field"].startswith(field) for e in response.json()["errors"]), response.text
     profile = client.get("/v1/vehicles/car-bad/profile", headers=tenant.headers).json()
-    assert profile["version"] == 1 and profile["n_trips"] == 1
+    assert profile["version"] == 1
+    assert profile["n_trips"] == 1
 
 
 def test_flow_and_speed_give_the_density(client: TestClient, tenant: TenantKey) -> None:
     body = simulated_trips(1, seed=9)[0]
-    answer = post(client, tenant, "car-flow", {**body, "flow_veh_per_h": 1800, "speed_km_per_h": 60})
+    answer = post(
+        client, tenant, "car-flow", {**body, "flow_veh_per_h": 1800, "speed_km_per_h": 60}
+    )
     assert answer["trip"]["density_veh_per_km"] == 30.0
-    missing = client.post("/v1/vehicles/car-flow/trips",
-                          json={**body, "trip_id": "no-speed", "flow_veh_per_h": 1800},
-                          headers=tenant.headers)
+    missing = client.post(
+        "/v1/vehicles/car-flow/trips",
+        json={**body, "trip_id": "no-speed", "flow_veh_per_h": 1800},
+        headers=tenant.headers,
+    )
     assert missing.status_code == 422
     assert missing.json()["errors"][0]["field"] == "speed_km_per_h"
 
 
 def test_a_body_over_the_limit_is_refused(client: TestClient, tenant: TenantKey) -> None:
     huge = b'{"trip_id": "big", "frames": {"t_s": [' + b"0.0," * 3_000_000 + b"0.0]}}"
-    response = client.post("/v1/vehicles/car-big/trips", content=huge,
-                           headers={**tenant.headers, "Content-Type": "application/json"})
+    response = client.post(
+        "/v1/vehicles/car-big/trips",
+        content=huge,
+        headers={**tenant.headers, "Content-Type": "application/json"},
+    )
     assert response.status_code == 413
     assert response.headers["content-type"] == "application/problem+json"
     assert client.get("/v1/vehicles/car-big/profile", headers=tenant.headers).status_code == 404

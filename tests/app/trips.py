@@ -11,7 +11,9 @@ from models import RiskChain, StateSpace, simulate_trips
 SPACE = StateSpace.from_config()
 
 
-def ttc_of_states(states: np.ndarray[Any, np.dtype[np.int64]], space: StateSpace = SPACE) -> list[float | None]:
+def ttc_of_states(
+    states: np.ndarray[Any, np.dtype[np.int64]], space: StateSpace = SPACE
+) -> list[float | None]:
     """A TTC inside each state's interval (null for free driving, 0.1 s for the crash state)."""
     edges = space.ttc_edges_s
     values: list[float | None] = []
@@ -25,8 +27,15 @@ def ttc_of_states(states: np.ndarray[Any, np.dtype[np.int64]], space: StateSpace
     return values
 
 
-def simulated_trips(n_trips: int, *, seed: int, alpha: float = 0.1, beta: float = 0.3,
-                    p0: float = 0.9, p3: float = 0.02) -> list[dict[str, Any]]:
+def simulated_trips(
+    n_trips: int,
+    *,
+    seed: int,
+    alpha: float = 0.1,
+    beta: float = 0.3,
+    p0: float = 0.9,
+    p3: float = 0.02,
+) -> list[dict[str, Any]]:
     """Trip bodies (ttc_s source) whose frames follow the chain; the terminal state dropped."""
     chain = RiskChain.from_parameters(SPACE, alpha=alpha, beta=beta, p0=p0, p3=p3)
     simulated = simulate_trips(chain, n_trips, seed=seed)
@@ -36,9 +45,13 @@ def simulated_trips(n_trips: int, *, seed: int, alpha: float = 0.1, beta: float 
         if states[-1] == SPACE.terminal_state:
             states = states[:-1]
         period = SPACE.frame_period_s
-        bodies.append({
-            "trip_id": f"trip-{seed}-{index}",
-            "frames": {"t_s": [k * period for k in range(states.size)],
-                       "ttc_s": ttc_of_states(states)},
-        })
+        bodies.append(
+            {
+                "trip_id": f"trip-{seed}-{index}",
+                "frames": {
+                    "t_s": [k * period for k in range(states.size)],
+                    "ttc_s": ttc_of_states(states),
+                },
+            }
+        )
     return bodies
