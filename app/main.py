@@ -117,7 +117,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=DESCRIPTION,
         lifespan=lifespan,
     )
-    app.dependency_overrides[get_settings] = lambda: settings
+    app.state.settings = settings
     install_handlers(app)
     for router in (health.router, model.router, vehicles.router, quotes.router):
         app.include_router(router)

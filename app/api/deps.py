@@ -1,9 +1,10 @@
-"""Dependencies: settings, the per-request unit of work, the caller's tenant, idempotency."""
+"""Dependencies (all async, so they cost no thread hop), and the per-request unit of work."""
 
 from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -15,24 +16,51 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.config import Settings, get_settings
+from app.config import Settings
 from app.db import repositories
 from app.db.tables import IdempotencyRecord, Tenant
 from app.errors import ConflictError, FieldIssue, InvalidInputError
 from app.services.tenants import authenticate
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+async def app_settings(request: Request) -> Settings:
+    """The settings the app was created with."""
+    settings: Settings = request.app.state.settings
+    return settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
-    """One unit of work per request: commit on success, roll back on any error.
+SettingsDep = Annotated[Settings, Depends(app_settings)]
 
-    Declared with scope="function", so the commit happens before the response is sent: a
-    client never sees a success whose data was not stored.
+_bearer = HTTPBearer(auto_error=False, description="An API key: `Authorization: Bearer <key>`.")
+
+
+async def api_key(
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> str | None:
+    """The bearer token sent, if any; it is checked inside the unit of work."""
+    return credentials.credentials if credentials else None
+
+
+ApiKeyDep = Annotated[str | None, Depends(api_key)]
+
+
+@contextmanager
+def unit_of_work(request: Request, key: str | None) -> Iterator[tuple[Session, Tenant]]:
+    """One unit of work per request: authenticate, then commit on success, roll back on error.
+
+    Handlers are coroutines that run it inline and return inside it, so the commit happens
+    before the response is sent: a client never sees a success whose data was not stored.
+    Nothing in it awaits, so a worker's requests run their transactions one after another;
+    concurrency comes from more workers (processes), which the row locks (PostgreSQL) and
+    BEGIN IMMEDIATE (SQLite) keep correct. Running handlers in the thread pool instead was
+    measured at half the quote throughput (thread hops and GIL hand-offs cost more than the
+    short database waits they would overlap), and is why session and tenant are not
+    dependencies either.
     """
     session: Session = request.app.state.sessions()
     try:
-        yield session
+        tenant = authenticate(session, key)
+        yield session, tenant
         session.commit()
     except BaseException:
         session.rollback()
@@ -41,20 +69,16 @@ def get_session(request: Request) -> Iterator[Session]:
         session.close()
 
 
-SessionDep = Annotated[Session, Depends(get_session, scope="function")]
-
-_bearer = HTTPBearer(auto_error=False, description="An API key: `Authorization: Bearer <key>`.")
-
-
-def current_tenant(
-    session: SessionDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> Tenant:
-    """The tenant of the API key (401 without a valid one)."""
-    return authenticate(session, credentials.credentials if credentials else None)
-
-
-TenantDep = Annotated[Tenant, Depends(current_tenant)]
+def json_response(
+    model: BaseModel, status_code: int = 200, headers: dict[str, str] | None = None
+) -> Response:
+    """A model as a JSON response (orjson); the route's response_model documents the schema."""
+    return Response(
+        orjson.dumps(model.model_dump(mode="json")),
+        status_code=status_code,
+        media_type="application/json",
+        headers=headers,
+    )
 
 
 async def raw_body(request: Request) -> bytes:
@@ -97,7 +121,7 @@ class Idempotency:
                     headers={**record.headers, "Idempotent-Replayed": "true"},
                 )
         status, model, headers = produce()
-        body = orjson.dumps(model.model_dump(mode="json"))
+        response = json_response(model, status, headers)
         if self.key is not None:
             session.add(
                 IdempotencyRecord(
@@ -106,7 +130,7 @@ class Idempotency:
                     request_sha256=self.request_sha256,
                     status_code=status,
                     headers=headers,
-                    body=body,
+                    body=bytes(response.body),
                 )
             )
             try:
@@ -116,7 +140,7 @@ class Idempotency:
                     "a request with this Idempotency-Key is being processed; retry it",
                     [FieldIssue("Idempotency-Key", "in use by a concurrent request")],
                 ) from exc
-        return Response(body, status_code=status, media_type="application/json", headers=headers)
+        return response
 
 
 async def idempotency(
@@ -131,6 +155,8 @@ async def idempotency(
         ),
     ] = None,
 ) -> Idempotency:
+    if idempotency_key is None:
+        return Idempotency(None, "")  # nothing to compare with: skip hashing the body
     body = await request.body()
     digest = hashlib.sha256()
     digest.update(request.method.encode() + b" " + request.url.path.encode() + b"\n")
@@ -147,7 +173,7 @@ class PageParams:
     cursor: str | None
 
 
-def page_params(
+async def page_params(
     limit: Annotated[int, Query(ge=1, le=200, description="Items per page.")] = 50,
     cursor: Annotated[
         str | None, Query(max_length=32, description="next_cursor of the previous page.")

@@ -19,7 +19,7 @@ class Health(BaseModel):
 
 
 @router.get("/healthz", operation_id="healthz", response_model=Health)
-def healthz() -> Health:
+async def healthz() -> Health:
     """The process is up."""
     return Health(status="ok")
 
@@ -30,7 +30,7 @@ def healthz() -> Health:
     response_model=Health,
     responses={503: {"description": "The database is not reachable."}},
 )
-def readyz(request: Request) -> Health | Response:
+async def readyz(request: Request) -> Health | Response:
     """The service can reach its database."""
     try:
         with request.app.state.engine.connect() as connection:

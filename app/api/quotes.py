@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Request
 from starlette.responses import Response
 
-from app.api.deps import IdempotencyDep, SessionDep, TenantDep
+from app.api.deps import ApiKeyDep, IdempotencyDep, unit_of_work
 from app.api.problems import PROBLEMS
 from app.schemas.quotes import QuoteOut, QuoteRequest
 from app.services import quotes
@@ -18,23 +18,25 @@ router = APIRouter(prefix="/v1/quotes", tags=["quotes"])
 @router.post(
     "", operation_id="create_quote", response_model=QuoteOut, status_code=201, responses=PROBLEMS
 )
-def create_quote(
-    request: QuoteRequest, tenant: TenantDep, session: SessionDep, idempotency: IdempotencyDep
+async def create_quote(
+    body: QuoteRequest, request: Request, key: ApiKeyDep, idempotency: IdempotencyDep
 ) -> Response:
     """Price a vehicle from its latest profile and store the quote."""
+    with unit_of_work(request, key) as (session, tenant):
 
-    def produce() -> tuple[int, QuoteOut, dict[str, str]]:
-        quote = quotes.create_quote(session, tenant, request)
-        return 201, quote, {"Location": f"/v1/quotes/{quote.quote_id}"}
+        def produce() -> tuple[int, QuoteOut, dict[str, str]]:
+            quote = quotes.create_quote(session, tenant, body)
+            return 201, quote, {"Location": f"/v1/quotes/{quote.quote_id}"}
 
-    return idempotency.respond(session, tenant, produce)
+        return idempotency.respond(session, tenant, produce)
 
 
 @router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)
-def read_quote(
+async def read_quote(
     quote_id: Annotated[str, Path(max_length=40, description="The quote's id.")],
-    tenant: TenantDep,
-    session: SessionDep,
+    request: Request,
+    key: ApiKeyDep,
 ) -> QuoteOut:
     """A stored quote, as issued."""
-    return quotes.read_quote(session, tenant, quote_id)
+    with unit_of_work(request, key) as (session, tenant):
+        return quotes.read_quote(session, tenant, quote_id)

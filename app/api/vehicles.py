@@ -4,17 +4,15 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path
-from fastapi.exceptions import RequestValidationError
-from pydantic import ValidationError
+from fastapi import APIRouter, Path, Request
 from starlette.responses import Response
 
-from app.api.deps import BodyDep, IdempotencyDep, PageDep, SessionDep, SettingsDep, TenantDep
+from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep, unit_of_work
 from app.api.problems import PROBLEMS
 from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
-from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripRequest, TripResponse
+from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
 from app.services import ingest, profiles, quotes
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
@@ -45,26 +43,24 @@ TRIP_BODY = {
     responses={200: {"model": TripResponse, "description": "Trip already recorded."}, **PROBLEMS},
     openapi_extra=TRIP_BODY,
 )
-def post_trip(
+async def post_trip(
     vehicle_id: VehicleId,
     body: BodyDep,
-    tenant: TenantDep,
-    session: SessionDep,
+    request: Request,
+    key: ApiKeyDep,
     settings: SettingsDep,
     idempotency: IdempotencyDep,
 ) -> Response:
     """Count one trip's telemetry, add it to the vehicle's counts and refit its profile."""
-    try:
-        request = TripRequest.model_validate_json(body)
-    except ValidationError as exc:
-        raise RequestValidationError(exc.errors(include_url=False)) from exc
+    with unit_of_work(request, key) as (session, tenant):
+        trip = ingest.decode_trip(body)
 
-    def produce() -> tuple[int, TripResponse, dict[str, str]]:
-        posted = ingest.post_trip(session, tenant, vehicle_id, request, settings)
-        assert isinstance(posted.body, TripResponse)
-        return (201 if posted.created else 200), posted.body, {}
+        def produce() -> tuple[int, TripResponse, dict[str, str]]:
+            posted = ingest.post_trip(session, tenant, vehicle_id, trip, settings)
+            assert isinstance(posted.body, TripResponse)
+            return (201 if posted.created else 200), posted.body, {}
 
-    return idempotency.respond(session, tenant, produce)
+        return idempotency.respond(session, tenant, produce)
 
 
 @router.post(
@@ -77,22 +73,23 @@ def post_trip(
         **PROBLEMS,
     },
 )
-def post_state_counts(
+async def post_state_counts(
     vehicle_id: VehicleId,
-    request: StateCountsRequest,
-    tenant: TenantDep,
-    session: SessionDep,
+    body: StateCountsRequest,
+    request: Request,
+    key: ApiKeyDep,
     settings: SettingsDep,
     idempotency: IdempotencyDep,
 ) -> Response:
     """Add aggregated transition counts to the vehicle and refit its profile."""
+    with unit_of_work(request, key) as (session, tenant):
 
-    def produce() -> tuple[int, StateCountsResponse, dict[str, str]]:
-        posted = ingest.post_state_counts(session, tenant, vehicle_id, request, settings)
-        assert isinstance(posted.body, StateCountsResponse)
-        return (201 if posted.created else 200), posted.body, {}
+        def produce() -> tuple[int, StateCountsResponse, dict[str, str]]:
+            posted = ingest.post_state_counts(session, tenant, vehicle_id, body, settings)
+            assert isinstance(posted.body, StateCountsResponse)
+            return (201 if posted.created else 200), posted.body, {}
 
-    return idempotency.respond(session, tenant, produce)
+        return idempotency.respond(session, tenant, produce)
 
 
 @router.get(
@@ -101,9 +98,10 @@ def post_state_counts(
     response_model=ProfileOut,
     responses=PROBLEMS,
 )
-def read_profile(vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep) -> ProfileOut:
+async def read_profile(vehicle_id: VehicleId, request: Request, key: ApiKeyDep) -> ProfileOut:
     """The vehicle's latest risk profile."""
-    return profiles.read_latest_profile(session, tenant.id, vehicle_id)
+    with unit_of_work(request, key) as (session, tenant):
+        return profiles.read_latest_profile(session, tenant.id, vehicle_id)
 
 
 @router.get(
@@ -112,13 +110,14 @@ def read_profile(vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep) 
     response_model=Page[ProfileOut],
     responses=PROBLEMS,
 )
-def list_profiles(
-    vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep, page: PageDep
+async def list_profiles(
+    vehicle_id: VehicleId, request: Request, key: ApiKeyDep, page: PageDep
 ) -> Page[ProfileOut]:
     """The vehicle's profile history, newest first."""
-    return profiles.list_profiles(
-        session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
-    )
+    with unit_of_work(request, key) as (session, tenant):
+        return profiles.list_profiles(
+            session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
+        )
 
 
 @router.get(
@@ -127,8 +126,9 @@ def list_profiles(
     response_model=Page[QuoteOut],
     responses=PROBLEMS,
 )
-def list_vehicle_quotes(
-    vehicle_id: VehicleId, tenant: TenantDep, session: SessionDep, page: PageDep
+async def list_vehicle_quotes(
+    vehicle_id: VehicleId, request: Request, key: ApiKeyDep, page: PageDep
 ) -> Page[QuoteOut]:
     """The vehicle's quotes, newest first."""
-    return quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)
+    with unit_of_work(request, key) as (session, tenant):
+        return quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)

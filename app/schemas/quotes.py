@@ -146,7 +146,9 @@ class TrafficResult(BaseModel):
     """What the chain says for one traffic item."""
 
     share: float = Field(description="Fraction of trips.")
-    density_veh_per_km: float = Field(description="Density used, veh/km.")
+    density_veh_per_km: float | None = Field(
+        description="Density used, veh/km; null when p0 does not depend on density."
+    )
     p0: float = Field(description="Free-driving probability at that density.")
     h0: float = Field(description="P(accident) per trip in this traffic.")
     expected_trip_s: float | None = Field(description="Expected trip length, seconds.")

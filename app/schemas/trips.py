@@ -61,6 +61,21 @@ class FrameRow(Strict):
     density_veh_per_km: FiniteOrNull = Field(None, description="Traffic density, veh/km.")
 
 
+class TripFields(Strict):
+    """Everything of a trip request but its frames (which are decoded column by column)."""
+
+    trip_id: Identifier = Field(description="The client's id of the trip, unique per vehicle.")
+    density_veh_per_km: float | None = Field(None, ge=0, allow_inf_nan=False)
+    flow_veh_per_h: float | None = Field(None, ge=0, allow_inf_nan=False)
+    speed_km_per_h: float | None = Field(None, gt=0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _one_traffic_measure(self) -> TripFields:
+        if self.density_veh_per_km is not None and self.flow_veh_per_h is not None:
+            raise ValueError("give density_veh_per_km or flow_veh_per_h, not both")
+        return self
+
+
 class TripRequest(Strict):
     """One trip of one vehicle. Posting the same trip_id again does not count it twice."""
 

@@ -12,7 +12,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import orjson
+from fastapi.exceptions import RequestValidationError
 from numpy.typing import NDArray
+from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
 from app.config import Settings
@@ -24,9 +27,10 @@ from app.schemas.common import StateSpaceConfig
 from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
     ColumnarFrames,
+    FrameRow,
     StateCountsRequest,
     StateCountsResponse,
-    TripRequest,
+    TripFields,
     TripResponse,
     TripSummaryOut,
 )
@@ -61,27 +65,102 @@ def default_space(tenant: Tenant, settings: Settings) -> StateSpace:
     return space_from_config(config, max_intervals=settings.max_intervals)
 
 
-def _columns_of(frames: ColumnarFrames | list[Any]) -> tuple[dict[str, NDArray[np.float64]], str]:
-    """float64 columns (null -> NaN) and the request prefix for errors."""
-    if isinstance(frames, ColumnarFrames):
-        given = ((name, getattr(frames, name)) for name in COLUMNS)
-        return {
-            name: np.array(values, dtype=np.float64) for name, values in given if values is not None
-        }, "frames"
-    present = set().union(*(row.model_fields_set for row in frames)) if frames else {"t_s"}
-    columns = {
-        name: np.array([getattr(row, name) for row in frames], dtype=np.float64)
+#: Columns that may hold null (no leader, not approaching, unknown density).
+NULLABLE = frozenset(COLUMNS) - {"t_s", "x_follow_m", "v_follow_mps"}
+_NUMBER_TYPES = frozenset({float, int})
+_NUMBER_OR_NULL_TYPES = frozenset({float, int, type(None)})
+
+
+@dataclass(frozen=True)
+class DecodedTrip:
+    """A trip request: its fields, and its frames as float64 columns (null -> NaN)."""
+
+    fields: TripFields
+    columns: dict[str, NDArray[np.float64]]
+
+
+def decode_trip(body: bytes) -> DecodedTrip:
+    """Parse and validate a trip body (the TripRequest schema) with orjson and numpy.
+
+    Columnar frames skip per-element pydantic validation, which took longer than the rest of
+    the request: each column is type-checked in one pass and converted to float64 in another.
+    Row frames are validated row by row.
+    """
+    try:
+        document = orjson.loads(body)
+    except orjson.JSONDecodeError as exc:
+        raise InvalidInputError(f"body: not JSON ({exc})", [FieldIssue("body", str(exc))]) from exc
+    if not isinstance(document, dict):
+        raise InvalidInputError("body: must be an object", [FieldIssue("body", "not an object")])
+    if "frames" not in document:
+        raise InvalidInputError("frames: required", [FieldIssue("frames", "required")])
+    frames = document.pop("frames")
+    try:
+        fields = TripFields.model_validate(document)
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors(include_url=False)) from exc
+    if isinstance(frames, dict):
+        return DecodedTrip(fields, _decode_columns(frames))
+    if isinstance(frames, list):
+        return DecodedTrip(fields, _decode_rows(frames))
+    raise InvalidInputError(
+        "frames: must be an object of columns or a list of rows",
+        [FieldIssue("frames", "must be an object of columns or a list of rows")],
+    )
+
+
+def _decode_columns(frames: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
+    columns = {}
+    for name, values in frames.items():
+        field = f"frames.{name}"
+        if name not in COLUMNS:
+            raise InvalidInputError(
+                f"{field}: unknown column", [FieldIssue(field, f"unknown column; known: {COLUMNS}")]
+            )
+        if values is None:
+            continue
+        if not isinstance(values, list):
+            raise InvalidInputError(
+                f"{field}: must be a list", [FieldIssue(field, "must be a list")]
+            )
+        allowed = _NUMBER_OR_NULL_TYPES if name in NULLABLE else _NUMBER_TYPES
+        if not set(map(type, values)) <= allowed:
+            index = next(i for i, v in enumerate(values) if type(v) not in allowed)
+            what = "a number or null" if name in NULLABLE else "a number"
+            raise InvalidInputError(
+                f"{field}[{index}]: must be {what}", [FieldIssue(field, f"must be {what}", index)]
+            )
+        columns[name] = np.array(values, dtype=np.float64)
+    if "t_s" not in columns:
+        raise InvalidInputError("frames.t_s: required", [FieldIssue("frames.t_s", "required")])
+    return columns
+
+
+def _decode_rows(rows: list[Any]) -> dict[str, NDArray[np.float64]]:
+    parsed = []
+    for index, row in enumerate(rows):
+        try:
+            parsed.append(FrameRow.model_validate(row))
+        except ValidationError as exc:
+            error = exc.errors(include_url=False)[0]
+            field = ".".join(str(p) for p in error["loc"])
+            raise InvalidInputError(
+                f"frames[{index}].{field}: {error['msg']}",
+                [FieldIssue(f"frames[{index}].{field}", error["msg"])],
+            ) from exc
+    present = set().union(*(row.model_fields_set for row in parsed)) if parsed else {"t_s"}
+    return {
+        name: np.array([getattr(row, name) for row in parsed], dtype=np.float64)
         for name in COLUMNS
         if name in present
     }
-    return columns, "frames"
 
 
-def _content_sha256(request: TripRequest, columns: dict[str, NDArray[np.float64]]) -> str:
+def _content_sha256(fields: TripFields, columns: dict[str, NDArray[np.float64]]) -> str:
     """A hash of what the trip says, independent of JSON formatting and of rows vs columns."""
     digest = hashlib.sha256()
     digest.update(
-        repr((request.density_veh_per_km, request.flow_veh_per_h, request.speed_km_per_h)).encode()
+        repr((fields.density_veh_per_km, fields.flow_veh_per_h, fields.speed_km_per_h)).encode()
     )
     for name in sorted(columns):
         digest.update(name.encode())
@@ -89,7 +168,7 @@ def _content_sha256(request: TripRequest, columns: dict[str, NDArray[np.float64]
     return digest.hexdigest()
 
 
-def _trip_density(request: TripRequest, columns: dict[str, NDArray[np.float64]]) -> float | None:
+def _trip_density(request: TripFields, columns: dict[str, NDArray[np.float64]]) -> float | None:
     if request.density_veh_per_km is not None:
         return request.density_veh_per_km
     if request.flow_veh_per_h is None:
@@ -112,10 +191,11 @@ def _trip_density(request: TripRequest, columns: dict[str, NDArray[np.float64]])
 
 
 def post_trip(
-    session: Session, tenant: Tenant, vehicle_id: str, request: TripRequest, settings: Settings
+    session: Session, tenant: Tenant, vehicle_id: str, trip_request: DecodedTrip, settings: Settings
 ) -> Posted:
     """Count one trip, add it to the vehicle's counts and refit its profile."""
-    columns, prefix = _columns_of(request.frames)
+    request, prefix = trip_request.fields, "frames"
+    columns = dict(trip_request.columns)
     n_frames = columns["t_s"].size
     if n_frames == 0 or n_frames > settings.max_frames_per_trip:
         raise InvalidInputError(

@@ -7,6 +7,7 @@ those gives the same figures.
 from __future__ import annotations
 
 import uuid
+from functools import lru_cache
 
 from sqlalchemy.orm import Session
 
@@ -71,6 +72,15 @@ def _space_for(profile: ProfileOut, request: QuoteRequest) -> StateSpace:
     )
 
 
+@lru_cache(maxsize=16_384)
+def _exit_figures(
+    space: StateSpace, alpha: float, beta: float, p1: float, p2: float, p3: float
+) -> tuple[float, float]:
+    """h(0) and the expected trip length (s) of a chain: a pure function, so memoised."""
+    analysis = exit_analysis(RiskChain(space=space, alpha=alpha, beta=beta, p1=p1, p2=p2, p3=p3))
+    return analysis.h0, analysis.expected_trip_s
+
+
 def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     """The quote's figures from a profile and the request (pure: nothing stored)."""
     overrides = request.overrides
@@ -100,21 +110,21 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
         with fields_under(f"traffic[{index}]" if items else ""):
             p0 = p0_model.p0(density)
             chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=profile.p3)
-        analysis = exit_analysis(chain)
-        exposures.append(TrafficExposure(share, analysis.h0, analysis.expected_trip_s))
+        h0, trip_s = _exit_figures(
+            chain.space, chain.alpha, chain.beta, chain.p1, chain.p2, chain.p3
+        )
+        exposures.append(TrafficExposure(share, h0, trip_s))
         results.append(
             TrafficResult(
                 share=share,
                 density_veh_per_km=(
                     density
                     if density is not None
-                    else p0_model.reference_density_veh_per_km
-                    if p0_model.slope_identifiable
-                    else 0.0
+                    else finite_or_none(p0_model.reference_density_veh_per_km)
                 ),
                 p0=p0,
-                h0=analysis.h0,
-                expected_trip_s=finite_or_none(analysis.expected_trip_s),
+                h0=h0,
+                expected_trip_s=finite_or_none(trip_s),
             )
         )
     with fields_under(""):
@@ -162,6 +172,27 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     )
 
 
+#: Parsed profiles by (database, vehicle, version): a profile never changes once written.
+_PROFILES: dict[tuple[str, int, int], ProfileOut] = {}
+_PROFILE_CACHE_SIZE = 4096
+
+
+def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | None:
+    """The stored profile, read and parsed once per process."""
+    key = (str(session.get_bind().engine.url), vehicle_pk, version)
+    cached = _PROFILES.get(key)
+    if cached is not None:
+        return cached
+    row = repositories.get_profile(session, vehicle_pk, version)
+    if row is None:
+        return None
+    profile = ProfileOut.model_validate(row.body)
+    if len(_PROFILES) >= _PROFILE_CACHE_SIZE:
+        _PROFILES.pop(next(iter(_PROFILES)))
+    _PROFILES[key] = profile
+    return profile
+
+
 def create_quote(session: Session, tenant: Tenant, request: QuoteRequest) -> QuoteOut:
     """Price the vehicle's latest profile and store the quote."""
     vehicle = repositories.get_vehicle(session, tenant.id, request.vehicle_id)
@@ -170,10 +201,10 @@ def create_quote(session: Session, tenant: Tenant, request: QuoteRequest) -> Quo
             f"vehicle {request.vehicle_id!r} not found",
             [FieldIssue("vehicle_id", "no such vehicle")],
         )
-    row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
-    if row is None:
+    profile = _profile(session, vehicle.id, vehicle.profile_version)
+    if profile is None:
         raise NotFoundError(f"vehicle {request.vehicle_id!r} has no profile yet")
-    quote = compute_quote(ProfileOut.model_validate(row.body), request)
+    quote = compute_quote(profile, request)
     session.add(
         Quote(
             quote_id=quote.quote_id,

@@ -170,3 +170,27 @@ def test_tenant_state_space_is_used_for_new_vehicles(client: TestClient, tenant:
     answer = post(client, tenant, "car-default", body)
     assert answer["profile"]["config"]["n_intervals"] == StateSpace.from_config().n_intervals
     assert answer["profile"]["config"]["conflict_state"] == 2
+
+
+def test_malformed_trip_bodies_name_the_field(client: TestClient, tenant: TenantKey) -> None:
+    cases: list[tuple[bytes, str, int | None]] = [
+        (b"{not json", "body", None),
+        (b'{"trip_id": "x"}', "frames", None),
+        (b'{"trip_id": "x", "frames": {"t_s": [0, 1], "speed": [1, 2]}}', "frames.speed", None),
+        (b'{"trip_id": "x", "frames": {"t_s": [0, null], "ttc_s": [1, 2]}}', "frames.t_s", 1),
+        (b'{"trip_id": "x", "frames": {"t_s": [0, 1], "ttc_s": [1, true]}}', "frames.ttc_s", 1),
+        (b'{"trip_id": "x", "frames": {"t_s": [0, 1], "ttc_s": [1, 1e999]}}', "body", None),
+        (b'{"trip_id": "x", "frames": [{"t_s": 0}, {"t_s": "1"}]}', "frames[1].t_s", None),
+        (b'{"trip_id": "", "frames": {"t_s": [0]}}', "trip_id", None),
+    ]
+    for body, field, index in cases:
+        response = client.post(
+            "/v1/vehicles/car-m/trips",
+            content=body,
+            headers={**tenant.headers, "Content-Type": "application/json"},
+        )
+        assert response.status_code == 422, (body, response.text)
+        first = response.json()["errors"][0]
+        assert first["field"] == field, (body, first)
+        assert first["index"] == index, (body, first)
+    assert client.get("/v1/vehicles/car-m/profile", headers=tenant.headers).status_code == 404

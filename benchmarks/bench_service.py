@@ -1,0 +1,184 @@
+"""Load benchmark of the service on one uvicorn worker (SQLite, a fresh database).
+
+    python -m benchmarks.bench_service [--duration 10] [--connections 32] [--trips 10]
+
+Needs wrk (Debian: `apt-get install wrk`). Reports, in one run:
+
+* quotes per second and p50/p99 latency of POST /v1/quotes, beside a no-op FastAPI endpoint
+  in the same process (both with wrk, one thread, the same connection count);
+* frames per second of POST /v1/vehicles/{id}/trips with 100,000-frame columnar trips (sent
+  one after another), beside what orjson plus numpy decoding of the same bodies does alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import orjson
+
+from benchmarks.synthetic import car_following_columns
+
+KEY = "bench-key"
+QUOTE = {
+    "vehicle_id": "bench-car",
+    "currency": "EUR",
+    "exposure": {"driving_hours_per_year": 400},
+    "traffic": [{"share": 0.6, "density_veh_per_km": 15}, {"share": 0.4, "density_veh_per_km": 35}],
+    "severity": {"mean": 4500, "cv": 1.2},
+    "pricing": {"principle": "standard_deviation", "loading": 0.1, "expense_ratio": 0.25},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def trip_bodies(n_trips: int, frames: int) -> list[bytes]:
+    columns, starts = car_following_columns(n_trips * frames, n_trips, seed=1)
+    bodies = []
+    for i in range(n_trips):
+        part = {name: values[starts[i] : starts[i + 1]] for name, values in columns.items()}
+        frames_json = {
+            name: [None if np.isnan(v) else float(v) for v in values]
+            for name, values in part.items()
+        }
+        bodies.append(
+            orjson.dumps(
+                {"trip_id": f"bench-{i}", "density_veh_per_km": 20.0, "frames": frames_json}
+            )
+        )
+    return bodies
+
+
+def decode_only(body: bytes) -> int:
+    """orjson plus numpy: the floor of any JSON trip endpoint."""
+    document = orjson.loads(body)
+    arrays = {
+        name: np.array(values, dtype=np.float64) for name, values in document["frames"].items()
+    }
+    return int(arrays["t_s"].size)
+
+
+def wrk(
+    url: str, *, duration: int, connections: int, script: Path | None
+) -> tuple[float, str, str]:
+    command = ["wrk", "-t1", f"-c{connections}", f"-d{duration}s", "--latency"]
+    if script is not None:
+        command += ["-s", str(script)]
+    output = subprocess.run([*command, url], capture_output=True, text=True, check=True).stdout
+    rate = float(re.search(r"Requests/sec:\s+([\d.]+)", output).group(1))  # type: ignore[union-attr]
+    p50 = re.search(r"50%\s+(\S+)", output).group(1)  # type: ignore[union-attr]
+    p99 = re.search(r"99%\s+(\S+)", output).group(1)  # type: ignore[union-attr]
+    if "Non-2xx" in output:
+        raise RuntimeError("wrk saw errors:\n" + output)
+    return rate, p50, p99
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=int, default=10)
+    parser.add_argument("--connections", type=int, default=32)
+    parser.add_argument("--trips", type=int, default=10)
+    parser.add_argument("--frames", type=int, default=100_000)
+    args = parser.parse_args()
+    if shutil.which("wrk") is None:
+        sys.exit("wrk is needed: apt-get install wrk")
+
+    workdir = Path(tempfile.mkdtemp(prefix="riskpricing-bench-"))
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {
+        **os.environ,
+        "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / 'bench.db'}",
+        "RISKPRICING_BOOTSTRAP_API_KEY": KEY,
+    }
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "benchmarks.service_app:app",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+            "--log-level",
+            "warning",
+            "--no-access-log",
+        ],
+        env=env,
+    )
+    headers = {"Authorization": f"Bearer {KEY}"}
+    try:
+        for _ in range(300):
+            try:
+                if httpx.get(base + "/healthz").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        bodies = trip_bodies(args.trips, args.frames)
+        with httpx.Client(
+            base_url=base, headers={**headers, "Content-Type": "application/json"}, timeout=120
+        ) as http:
+            # Warm-up (compiles the kernels in the server) on another vehicle.
+            http.post("/v1/vehicles/warm-up/trips", content=bodies[0]).raise_for_status()
+            start = time.perf_counter()
+            for body in bodies:
+                http.post("/v1/vehicles/bench-car/trips", content=body).raise_for_status()
+            post_s = time.perf_counter() - start
+            http.post("/v1/quotes", json=QUOTE).raise_for_status()
+        start = time.perf_counter()
+        frames = sum(decode_only(body) for body in bodies)
+        decode_s = time.perf_counter() - start
+
+        script = workdir / "quote.lua"
+        script.write_text(
+            'wrk.method = "POST"\n'
+            f"wrk.body = {json.dumps(json.dumps(QUOTE))}\n"
+            'wrk.headers["Content-Type"] = "application/json"\n'
+            f'wrk.headers["Authorization"] = "Bearer {KEY}"\n'
+        )
+        noop = wrk(
+            base + "/noop", duration=args.duration, connections=args.connections, script=None
+        )
+        quotes = wrk(
+            base + "/v1/quotes", duration=args.duration, connections=args.connections, script=script
+        )
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+        shutil.rmtree(workdir, ignore_errors=True)
+
+    print(f"one uvicorn worker, SQLite, wrk -t1 -c{args.connections} -d{args.duration}s")
+    print(f"no-op endpoint:   {noop[0]:9.0f} req/s   p50 {noop[1]:>8}  p99 {noop[2]:>8}")
+    print(
+        f"POST /v1/quotes:  {quotes[0]:9.0f} req/s   p50 {quotes[1]:>8}  p99 {quotes[2]:>8}"
+        f"   ({100 * quotes[0] / noop[0]:.0f}% of the no-op rate; target >= 40%)"
+    )
+    post_rate, decode_rate = frames / post_s, frames / decode_s
+    print(
+        f"POST .../trips ({args.trips} trips of {args.frames:,} frames): "
+        f"{post_rate / 1e6:.2f} M frames/s"
+    )
+    print(
+        f"orjson + numpy decode of the same bodies: {decode_rate / 1e6:.2f} M frames/s "
+        f"(trips at {100 * post_rate / decode_rate:.0f}%; target >= 50%)"
+    )
+
+
+if __name__ == "__main__":
+    main()
