@@ -10,6 +10,7 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from sqlalchemy.exc import IntegrityError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api import health, model, quotes, vehicles
@@ -96,11 +97,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         app.state.engine = engine
         app.state.sessions = make_session_factory(engine)
-        with app.state.sessions.begin() as session:
-            configured = settings.bootstrap_api_key
-            key = bootstrap_first_tenant(
-                session, configured.get_secret_value() if configured else None
-            )
+        configured = settings.bootstrap_api_key
+        try:
+            with app.state.sessions.begin() as session:
+                key = bootstrap_first_tenant(
+                    session, configured.get_secret_value() if configured else None
+                )
+        except IntegrityError:
+            key = None  # another process of this service created the first tenant meanwhile
         if key is not None:
             print(
                 f"riskpricing: created tenant 'default'; its API key (shown only now):\n  {key}",
