@@ -19,7 +19,7 @@ from starlette.responses import Response
 from app.config import Settings
 from app.db import repositories
 from app.db.tables import IdempotencyRecord, Tenant
-from app.errors import ConflictError, FieldIssue, InvalidInputError
+from app.errors import ConflictError, FieldIssue, InvalidInputError, UnauthenticatedError
 from app.services.tenants import authenticate
 
 
@@ -37,8 +37,11 @@ _bearer = HTTPBearer(auto_error=False, description="An API key: `Authorization: 
 async def api_key(
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> str | None:
-    """The bearer token sent, if any; it is checked inside the unit of work."""
-    return credentials.credentials if credentials else None
+    """The bearer token sent: a missing one is refused at once (before the body is parsed),
+    a wrong one inside the unit of work."""
+    if credentials is None:
+        raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
+    return credentials.credentials
 
 
 ApiKeyDep = Annotated[str | None, Depends(api_key)]

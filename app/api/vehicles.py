@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
+from pydantic import BaseModel
+from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep, unit_of_work
+from app.api.deps import (
+    ApiKeyDep,
+    BodyDep,
+    Idempotency,
+    IdempotencyDep,
+    PageDep,
+    SettingsDep,
+    unit_of_work,
+)
 from app.api.problems import PROBLEMS
+from app.db.tables import Tenant
 from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
@@ -26,6 +38,23 @@ VehicleId = Annotated[
         description="The client's id of the vehicle (e.g. its VIN).",
     ),
 ]
+
+
+def _post(
+    request: Request,
+    key: str | None,
+    idempotency: Idempotency,
+    use_case: Callable[[Session, Tenant], ingest.Posted],
+) -> Response:
+    """Run a data-posting use case in a unit of work: 201 when it added data, 200 on a replay."""
+    with unit_of_work(request, key) as (session, tenant):
+
+        def produce() -> tuple[int, BaseModel, dict[str, str]]:
+            posted = use_case(session, tenant)
+            return (201 if posted.created else 200), posted.body, {}
+
+        return idempotency.respond(session, tenant, produce)
+
 
 TRIP_BODY = {
     "requestBody": {
@@ -52,15 +81,14 @@ async def post_trip(
     idempotency: IdempotencyDep,
 ) -> Response:
     """Count one trip's telemetry, add it to the vehicle's counts and refit its profile."""
-    with unit_of_work(request, key) as (session, tenant):
-        trip = ingest.decode_trip(body)
-
-        def produce() -> tuple[int, TripResponse, dict[str, str]]:
-            posted = ingest.post_trip(session, tenant, vehicle_id, trip, settings)
-            assert isinstance(posted.body, TripResponse)
-            return (201 if posted.created else 200), posted.body, {}
-
-        return idempotency.respond(session, tenant, produce)
+    return _post(
+        request,
+        key,
+        idempotency,
+        lambda session, tenant: ingest.post_trip(
+            session, tenant, vehicle_id, ingest.decode_trip(body), settings
+        ),
+    )
 
 
 @router.post(
@@ -82,14 +110,14 @@ async def post_state_counts(
     idempotency: IdempotencyDep,
 ) -> Response:
     """Add aggregated transition counts to the vehicle and refit its profile."""
-    with unit_of_work(request, key) as (session, tenant):
-
-        def produce() -> tuple[int, StateCountsResponse, dict[str, str]]:
-            posted = ingest.post_state_counts(session, tenant, vehicle_id, body, settings)
-            assert isinstance(posted.body, StateCountsResponse)
-            return (201 if posted.created else 200), posted.body, {}
-
-        return idempotency.respond(session, tenant, produce)
+    return _post(
+        request,
+        key,
+        idempotency,
+        lambda session, tenant: ingest.post_state_counts(
+            session, tenant, vehicle_id, body, settings
+        ),
+    )
 
 
 @router.get(

@@ -122,3 +122,15 @@ def test_create_tenant_command_prints_a_working_key(tmp_path: object) -> None:
             "/v1/model/solve", json=SOLVE, headers={"Authorization": f"Bearer {key}"}
         )
         assert response.status_code == 200
+
+
+def test_a_bad_body_without_a_key_is_a_401_not_a_422(client: TestClient) -> None:
+    response = client.post(
+        "/v1/vehicles/x/trips", content=b"{not json", headers={"Content-Type": "application/json"}
+    )
+    assert response.status_code == 401
+
+
+def test_a_bad_quote_without_a_key_is_a_401(client: TestClient) -> None:
+    response = client.post("/v1/quotes", json={"nonsense": True})
+    assert response.status_code == 401
