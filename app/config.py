@@ -21,8 +21,10 @@ class Settings(BaseSettings):
     )
     bootstrap_api_key: SecretStr | None = Field(
         None,
-        description="On a database without tenants, the first tenant gets this key; "
-        "without it a key is generated and printed once.",
+        min_length=32,
+        description="On a database without tenants, the first tenant gets this key (at least "
+        "32 characters: keys are stored as an unsalted hash); without it a key is generated "
+        "and printed once.",
     )
     migrate_on_start: bool = Field(True, description="Run Alembic migrations at start-up.")
     max_body_bytes: int = Field(
@@ -30,7 +32,7 @@ class Settings(BaseSettings):
     )
     max_frames_per_trip: int = Field(2_000_000, ge=1, description="Largest trip, in frames.")
     max_intervals: int = Field(
-        1_000, ge=1, description="Largest D accepted (counts are (D+3)^2 integers)."
+        200, ge=1, description="Largest D accepted (profiles carry (D+3)^2 counts)."
     )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."

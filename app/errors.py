@@ -6,6 +6,7 @@ each into `application/problem+json` with the offending fields named.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,6 +16,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
 from models import ConfigMismatchError, InvalidParameterError, InvalidTelemetryError
+
+log = logging.getLogger("riskpricing")
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_BASE = "https://riskpricing.dev/problems/"
@@ -77,7 +80,7 @@ class NotPriceableError(ServiceError):
 _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
     InvalidInputError: (422, "invalid-input", "The request is invalid"),
     NotFoundError: (404, "not-found", "Not found"),
-    ConflictError: (409, "conflict", "ConflictError with stored data"),
+    ConflictError: (409, "conflict", "Conflict with stored data"),
     UnauthenticatedError: (401, "unauthenticated", "Missing or unknown API key"),
     PayloadTooLargeError: (413, "payload-too-large", "Request body too large"),
     NotPriceableError: (422, "not-priceable", "The profile cannot be priced as asked"),
@@ -125,6 +128,8 @@ def _issues_of(exc: Exception) -> list[FieldIssue]:
         for error in exc.errors():
             location = [str(part) for part in error.get("loc", ()) if part != "body"]
             field = ".".join(location) or "body"
+            if error.get("type") == "json_invalid":
+                field = "body"  # its location is a character offset, not a field
             issues.append(FieldIssue(field, str(error.get("msg", "invalid"))))
         return issues
     return []
@@ -164,8 +169,20 @@ async def _handle_http(request: Request, exc: Exception) -> Response:
     )
 
 
+async def _handle_unexpected(request: Request, exc: Exception) -> Response:
+    log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+    return problem_response(
+        request,
+        500,
+        "internal-error",
+        "Internal error",
+        "the service failed to answer; nothing was stored",
+    )
+
+
 def install_handlers(app: FastAPI) -> None:
-    """Register the problem handlers on `app`."""
+    """Register the problem handlers on `app` (an unexpected error is a problem+json 500)."""
     for kind in _PROBLEMS:
         app.add_exception_handler(kind, _handle)
     app.add_exception_handler(StarletteHTTPException, _handle_http)
+    app.add_exception_handler(Exception, _handle_unexpected)

@@ -15,9 +15,9 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api import health, model, quotes, vehicles
 from app.config import Settings, get_settings
-from app.db.engine import make_engine, make_session_factory
+from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
-from app.errors import PayloadTooLargeError, install_handlers
+from app.errors import install_handlers
 from app.schemas.trips import TripRequest
 from app.services.tenants import bootstrap_first_tenant
 from models import MODEL_VERSION
@@ -52,17 +52,27 @@ class BodySizeLimit:
                 await self._refuse(send)
                 return
         seen = 0
+        refused = False
 
         async def limited() -> Message:
-            nonlocal seen
+            # Past the limit: answer 413 here, then tell the app the client went away.
+            nonlocal seen, refused
+            if refused:
+                return {"type": "http.disconnect"}
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
-                    raise PayloadTooLargeError(f"the body exceeds {self.max_bytes} bytes")
+                    refused = True
+                    await self._refuse(send)
+                    return {"type": "http.disconnect"}
             return message
 
-        await self.app(scope, limited, send)
+        async def guarded_send(message: Message) -> None:
+            if not refused:  # after a 413 the app has nothing more to say
+                await send(message)
+
+        await self.app(scope, limited, guarded_send)
 
     async def _refuse(self, send: Send) -> None:
         body = (
@@ -97,9 +107,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         app.state.engine = engine
         app.state.sessions = make_session_factory(engine)
+        app.state.write_sessions = make_session_factory(make_write_engine(engine))
         configured = settings.bootstrap_api_key
         try:
-            with app.state.sessions.begin() as session:
+            with app.state.write_sessions.begin() as session:
                 key = bootstrap_first_tenant(
                     session, configured.get_secret_value() if configured else None
                 )

@@ -30,7 +30,7 @@ import orjson
 
 from benchmarks.synthetic import car_following_columns
 
-KEY = "bench-key"
+KEY = "bench-key-0123456789abcdef0123456789"
 QUOTE = {
     "vehicle_id": "bench-car",
     "currency": "EUR",

@@ -18,6 +18,7 @@ module, re-exported here:
 from models.chain import ROW_SUM_TOLERANCE, RiskChain, validate_transition_matrix
 from models.counting import (
     DENSITY_SCALE,
+    MAX_DENSITY_VEH_PER_KM,
     SEGMENT_GAP_PERIODS,
     StateZeroObservations,
     TransitionCounts,
@@ -85,6 +86,7 @@ __all__ = [
     "DEFAULT_FRAME_PERIOD_S",
     "DEFAULT_SIGMA_S",
     "DENSITY_SCALE",
+    "MAX_DENSITY_VEH_PER_KM",
     "MODEL_VERSION",
     "ROW_SUM_TOLERANCE",
     "SEGMENT_GAP_PERIODS",

@@ -17,7 +17,6 @@ kept on a 0.01 veh/km grid, which bounds the table without changing any fit noti
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +29,10 @@ from models.telemetry import Telemetry
 
 #: Densities are stored as integers in units of 1 / DENSITY_SCALE veh/km.
 DENSITY_SCALE = 100
+
+#: Largest traffic density accepted, veh/km: far above any road's (about 200 per lane), and
+#: small enough for its grid key to fit an int64.
+MAX_DENSITY_VEH_PER_KM = 1e6
 
 #: A step longer than this many frame periods splits a trip into segments.
 SEGMENT_GAP_PERIODS = 1.5
@@ -170,9 +173,11 @@ class StateZeroObservations:
 
 def density_key(density_veh_per_km: float) -> int:
     """A density (veh/km, finite, >= 0) on the 0.01 veh/km grid."""
-    if not (math.isfinite(density_veh_per_km) and density_veh_per_km >= 0.0):
+    if not 0.0 <= density_veh_per_km <= MAX_DENSITY_VEH_PER_KM:
         raise InvalidParameterError(
-            "density_veh_per_km", density_veh_per_km, "must be a finite number >= 0"
+            "density_veh_per_km",
+            density_veh_per_km,
+            f"must be a number in [0, {MAX_DENSITY_VEH_PER_KM:g}]",
         )
     return round(density_veh_per_km * DENSITY_SCALE)
 
@@ -475,10 +480,14 @@ def _per_frame_density(
         raise InvalidTelemetryError(
             "density_veh_per_km", None, f"has {density.size} values but there are {n} frames"
         )
-    bad = np.flatnonzero(np.isinf(density) | (density < 0.0))
+    bad = np.flatnonzero(
+        ~np.isnan(density) & ~((density >= 0.0) & (density <= MAX_DENSITY_VEH_PER_KM))
+    )
     if bad.size:
         raise InvalidTelemetryError(
-            "density_veh_per_km", int(bad[0]), "must be a finite number >= 0, or null"
+            "density_veh_per_km",
+            int(bad[0]),
+            f"must be a number in [0, {MAX_DENSITY_VEH_PER_KM:g}], or null",
         )
     keys = np.full(n, -1, dtype=np.int64)
     known = ~np.isnan(density)

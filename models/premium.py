@@ -135,7 +135,12 @@ def compound_poisson_moments(
     lam = _require("expected_claims_per_year", expected_claims)
     mu = _require("severity.mean", severity_mean)
     cv = _require("severity.cv", severity_cv)
-    return LossMoments(mean=lam * mu, variance=lam * mu * mu * (1.0 + cv * cv))
+    moments = LossMoments(mean=lam * mu, variance=lam * mu * mu * (1.0 + cv * cv))
+    if not (math.isfinite(moments.mean) and math.isfinite(moments.variance)):
+        raise InvalidParameterError(
+            "severity", (lam, mu, cv), "the aggregate loss's moments overflow float64"
+        )
+    return moments
 
 
 def risk_premium(moments: LossMoments, *, principle: PremiumPrinciple, loading: float) -> float:
@@ -183,6 +188,8 @@ def price(
         raise InvalidParameterError("minor_unit_digits", minor_unit_digits, "must lie in 0..4")
     premium = risk_premium(moments, principle=principle, loading=loading)
     gross = premium / (1.0 - ratio)
+    if not math.isfinite(gross):
+        raise InvalidParameterError("loading", loading, f"the premium overflows float64 ({gross})")
     quantum = Decimal(1).scaleb(-minor_unit_digits)
     # Enough digits for any finite float to the minor unit (float64 tops out near 1.8e308).
     context = Context(prec=_MONEY_DIGITS, rounding=ROUND_HALF_EVEN)

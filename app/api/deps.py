@@ -48,7 +48,9 @@ ApiKeyDep = Annotated[str | None, Depends(api_key)]
 
 
 @contextmanager
-def unit_of_work(request: Request, key: str | None) -> Iterator[tuple[Session, Tenant]]:
+def unit_of_work(
+    request: Request, key: str | None, *, write: bool = False
+) -> Iterator[tuple[Session, Tenant]]:
     """One unit of work per request: authenticate, then commit on success, roll back on error.
 
     Handlers are coroutines that run it inline and return inside it, so the commit happens
@@ -58,9 +60,11 @@ def unit_of_work(request: Request, key: str | None) -> Iterator[tuple[Session, T
     BEGIN IMMEDIATE (SQLite) keep correct. Running handlers in the thread pool instead was
     measured at half the quote throughput (thread hops and GIL hand-offs cost more than the
     short database waits they would overlap), and is why session and tenant are not
-    dependencies either.
+    dependencies either. `write` marks a transaction that will write: on SQLite it takes the
+    write lock at its start, so that no read-modify-write loses an update.
     """
-    session: Session = request.app.state.sessions()
+    state = request.app.state
+    session: Session = (state.write_sessions if write else state.sessions)()
     try:
         tenant = authenticate(session, key)
         yield session, tenant

@@ -22,7 +22,7 @@ async def create_quote(
     body: QuoteRequest, request: Request, key: ApiKeyDep, idempotency: IdempotencyDep
 ) -> Response:
     """Price a vehicle from its latest profile and store the quote."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request, key, write=True) as (session, tenant):
 
         def produce() -> tuple[int, QuoteOut, dict[str, str]]:
             quote = quotes.create_quote(session, tenant, body)

@@ -47,7 +47,7 @@ def _post(
     use_case: Callable[[Session, Tenant], ingest.Posted],
 ) -> Response:
     """Run a data-posting use case in a unit of work: 201 when it added data, 200 on a replay."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request, key, write=True) as (session, tenant):
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:
             posted = use_case(session, tenant)

@@ -1,13 +1,15 @@
 """Engine and session factory for SQLite (embedded default) and PostgreSQL.
 
-On SQLite every transaction begins with BEGIN IMMEDIATE: it takes the database's single write
-lock up front, so concurrent read-modify-write requests queue (up to the busy timeout) instead
-of failing or losing an update. WAL journaling lets readers proceed meanwhile. On PostgreSQL,
+On SQLite every writing transaction begins with BEGIN IMMEDIATE: it takes the database's single
+write lock up front, so concurrent read-modify-write requests queue (up to the busy timeout)
+instead of failing or losing an update. Reads begin DEFERRED and, with WAL journaling, proceed
+meanwhile. On PostgreSQL,
 writers lock the vehicle row (SELECT ... FOR UPDATE) instead.
 """
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
@@ -24,15 +26,22 @@ def normalise_url(url: str) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
+#: Execution option naming how a SQLite transaction begins (DEFERRED or IMMEDIATE).
+SQLITE_BEGIN = "riskpricing_sqlite_begin"
+
+
 def make_engine(url: str, *, sqlite_busy_timeout_s: float = 30.0) -> Engine:
     """An engine for `url` with the per-backend settings described above."""
     url = normalise_url(url)
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite":
-        return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
+        return create_engine(
+            url, pool_pre_ping=True, pool_size=10, max_overflow=20, json_serializer=_strict_json
+        )
     in_memory = parsed.database in (None, "", ":memory:")
     kwargs: dict[str, Any] = {
-        "connect_args": {"check_same_thread": False, "timeout": sqlite_busy_timeout_s}
+        "connect_args": {"check_same_thread": False, "timeout": sqlite_busy_timeout_s},
+        "json_serializer": _strict_json,
     }
     if in_memory:
         kwargs["poolclass"] = StaticPool
@@ -52,9 +61,20 @@ def make_engine(url: str, *, sqlite_busy_timeout_s: float = 30.0) -> Engine:
 
     @event.listens_for(engine, "begin")
     def _on_begin(connection: Any) -> None:
-        connection.exec_driver_sql("BEGIN IMMEDIATE")
+        mode = connection.get_execution_options().get(SQLITE_BEGIN, "DEFERRED")
+        connection.exec_driver_sql(f"BEGIN {mode}")
 
     return engine
+
+
+def _strict_json(value: Any) -> str:
+    """JSON columns refuse NaN and infinity on every backend (SQLite would store them)."""
+    return json.dumps(value, allow_nan=False, separators=(",", ":"))
+
+
+def make_write_engine(engine: Engine) -> Engine:
+    """The same engine (and pool) whose SQLite transactions take the write lock up front."""
+    return engine.execution_options(**{SQLITE_BEGIN: "IMMEDIATE"})
 
 
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:

@@ -11,6 +11,7 @@ from models import (
     DEFAULT_DEADLINE_S,
     DEFAULT_DETECT_S,
     DEFAULT_FRAME_PERIOD_S,
+    MAX_DENSITY_VEH_PER_KM,
 )
 
 Identifier = Annotated[
@@ -19,6 +20,14 @@ Identifier = Annotated[
 """Client-chosen identifiers (vehicle, trip, upload): 1-128 of A-Z a-z 0-9 . _ : -"""
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+#: Largest count accepted in one upload: exact in float64 and far from int64 overflow.
+MAX_COUNT = 2**53
+
+Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
+
+Density = Annotated[float, Field(ge=0.0, le=MAX_DENSITY_VEH_PER_KM, allow_inf_nan=False)]
+"""A traffic density, veh/km."""
 
 
 class Strict(BaseModel):

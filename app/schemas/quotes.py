@@ -7,7 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.schemas.common import Identifier, Probability, Strict
+from app.schemas.common import Density, Identifier, Probability, Strict
+from models import MAX_DENSITY_VEH_PER_KM
 
 
 class Exposure(Strict):
@@ -34,9 +35,7 @@ class TrafficItem(Strict):
     """A share of the trips driven in given traffic (density, or flow and speed)."""
 
     share: Probability = Field(description="Fraction of trips; shares sum to 1.")
-    density_veh_per_km: float | None = Field(
-        None, ge=0, allow_inf_nan=False, description="Traffic density k, veh/km."
-    )
+    density_veh_per_km: Density | None = Field(None, description="Traffic density k, veh/km.")
     flow_veh_per_h: float | None = Field(
         None, ge=0, allow_inf_nan=False, description="Flow q; density k = q / speed_km_per_h."
     )
@@ -50,6 +49,8 @@ class TrafficItem(Strict):
             raise ValueError("give exactly one of density_veh_per_km and flow_veh_per_h")
         if self.flow_veh_per_h is not None and self.speed_km_per_h is None:
             raise ValueError("flow_veh_per_h needs speed_km_per_h")
+        if self.density > MAX_DENSITY_VEH_PER_KM:
+            raise ValueError(f"flow / speed gives a density above {MAX_DENSITY_VEH_PER_KM:g}")
         return self
 
     @property

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.schemas.common import Probability, ResolvedStateSpace, StateSpaceConfig, Strict
+from app.schemas.common import (
+    Density,
+    Probability,
+    ResolvedStateSpace,
+    StateSpaceConfig,
+    Strict,
+)
 
 
 class P0ModelIn(Strict):
@@ -26,8 +32,8 @@ class SolveRequest(Strict):
         None, description="P(stay in free driving | the trip goes on), at the traffic density."
     )
     p0_model: P0ModelIn | None = Field(None, description="p0 as a logistic function of density.")
-    density_veh_per_km: float | None = Field(
-        None, ge=0, allow_inf_nan=False, description="Traffic density k for p0_model, veh/km."
+    density_veh_per_km: Density | None = Field(
+        None, description="Traffic density k for p0_model, veh/km."
     )
     p3: Probability = Field(description="P(the trip ends) from free driving, per frame.")
 

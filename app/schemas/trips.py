@@ -6,7 +6,14 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.schemas.common import Identifier, ResolvedStateSpace, StateSpaceConfig, Strict
+from app.schemas.common import (
+    Count,
+    Density,
+    Identifier,
+    ResolvedStateSpace,
+    StateSpaceConfig,
+    Strict,
+)
 from app.schemas.profiles import ProfileOut
 
 FiniteOrNull = Annotated[float | None, Field(allow_inf_nan=False, strict=True)]
@@ -65,7 +72,7 @@ class TripFields(Strict):
     """Everything of a trip request but its frames (which are decoded column by column)."""
 
     trip_id: Identifier = Field(description="The client's id of the trip, unique per vehicle.")
-    density_veh_per_km: float | None = Field(None, ge=0, allow_inf_nan=False)
+    density_veh_per_km: Density | None = None
     flow_veh_per_h: float | None = Field(None, ge=0, allow_inf_nan=False)
     speed_km_per_h: float | None = Field(None, gt=0, allow_inf_nan=False)
 
@@ -80,8 +87,8 @@ class TripRequest(Strict):
     """One trip of one vehicle. Posting the same trip_id again does not count it twice."""
 
     trip_id: Identifier = Field(description="The client's id of the trip, unique per vehicle.")
-    density_veh_per_km: float | None = Field(
-        None, ge=0, allow_inf_nan=False, description="Traffic density of the trip, veh/km."
+    density_veh_per_km: Density | None = Field(
+        None, description="Traffic density of the trip, veh/km."
     )
     flow_veh_per_h: float | None = Field(
         None,
@@ -160,7 +167,7 @@ class Transition(Strict):
 
     from_state: int = Field(alias="from", ge=0, description="State the transitions leave.")
     to_state: int = Field(alias="to", ge=0, description="State they enter (D+2: terminal).")
-    count: int = Field(ge=0, description="Number of transitions.")
+    count: Count = Field(description="Number of transitions.")
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
@@ -172,13 +179,13 @@ class StateCountsRequest(Strict):
     upload_id: Identifier | None = Field(
         None, description="Optional id of this upload; posting it again counts nothing twice."
     )
-    transition_counts: list[list[int]] | None = Field(
+    transition_counts: list[list[Count]] | None = Field(
         None, description="(D+3) x (D+3) non-negative integers, terminal state last."
     )
     transitions: list[Transition] | None = Field(None, description="Sparse (from, to, count).")
-    n_trips: int = Field(0, ge=0, description="Trips the counts came from.")
-    density_veh_per_km: float | None = Field(
-        None, ge=0, allow_inf_nan=False, description="Traffic density of the data, veh/km."
+    n_trips: Count = Field(0, description="Trips the counts came from.")
+    density_veh_per_km: Density | None = Field(
+        None, description="Traffic density of the data, veh/km."
     )
 
     @model_validator(mode="after")

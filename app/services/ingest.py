@@ -45,9 +45,12 @@ from app.services.codec import (
     space_from_json,
     space_to_json,
 )
-from models import StateSpace, Telemetry, TransitionCounts, count_trip
+from models import MAX_DENSITY_VEH_PER_KM, StateSpace, Telemetry, TransitionCounts, count_trip
 
 COLUMNS = tuple(ColumnarFrames.model_fields)
+
+#: A vehicle's summed counts stay below this (int64 holds 2**63 - 1).
+_MAX_TOTAL = 2**62
 _PER_FRAME_DENSITY = "density_veh_per_km"
 
 
@@ -187,7 +190,13 @@ def _trip_density(request: TripFields, columns: dict[str, NDArray[np.float64]]) 
                 "speed_km_per_h: the trip's mean speed is 0, so flow gives no density",
                 [FieldIssue("speed_km_per_h", "required when the trip's mean speed is 0")],
             )
-    return request.flow_veh_per_h / speed
+    density = request.flow_veh_per_h / speed
+    if density > MAX_DENSITY_VEH_PER_KM:
+        raise InvalidInputError(
+            f"flow_veh_per_h: flow / speed = {density:g} veh/km is not a traffic density",
+            [FieldIssue("flow_veh_per_h", f"gives a density above {MAX_DENSITY_VEH_PER_KM:g}")],
+        )
+    return density
 
 
 def post_trip(
@@ -349,7 +358,14 @@ def post_state_counts(
 
 
 def _add_counts(session: Session, vehicle: Vehicle, counts: TransitionCounts) -> ProfileOut:
-    total = counts_from_json(counts.space, vehicle.counts) + counts
+    stored = counts_from_json(counts.space, vehicle.counts)
+    largest = int(stored.matrix.max()) + int(counts.matrix.max())
+    if largest > _MAX_TOTAL or stored.n_frames + counts.n_frames > _MAX_TOTAL:
+        raise InvalidInputError(
+            "transition_counts: the vehicle's totals would exceed 2**62",
+            [FieldIssue("transition_counts", "the vehicle's totals would overflow")],
+        )
+    total = stored + counts
     vehicle.counts = counts_to_json(total)
     vehicle.updated_at = utc_now()
     return profiles.refit(session, vehicle)

@@ -98,7 +98,13 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
             f"profile {profile.version} of {profile.vehicle_id!r} does not determine "
             f"{', '.join(missing)}: post more data"
             + (" or give overrides.alpha and overrides.beta" if "alpha" in missing else ""),
-            [FieldIssue(f"overrides.{name}", "not identifiable from the data") for name in missing],
+            [
+                FieldIssue(
+                    f"overrides.{name}" if name in ("alpha", "beta") else "vehicle_id",
+                    f"{name} is not identifiable from the vehicle's data",
+                )
+                for name in missing
+            ],
         )
     space = _space_for(profile, request)
     p0_model = p0_model_from(profile.p0_model)
@@ -109,6 +115,7 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     for index, (share, density) in enumerate(zip(shares, densities, strict=True)):
         with fields_under(f"traffic[{index}]" if items else ""):
             p0 = p0_model.p0(density)
+        with fields_under("overrides" if overrides else ""):
             chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=profile.p3)
         h0, trip_s = _exit_figures(
             chain.space, chain.alpha, chain.beta, chain.p1, chain.p2, chain.p3
@@ -139,6 +146,7 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
             severity_mean=request.severity.mean,
             severity_cv=request.severity.cv,
         )
+    with fields_under("pricing"):
         money = price(
             moments,
             principle=request.pricing.principle,

@@ -73,7 +73,7 @@ def database_url(
 def settings(database_url: str) -> Settings:
     return Settings(
         database_url=database_url,
-        bootstrap_api_key="bootstrap-test-key",
+        bootstrap_api_key="bootstrap-test-key-0123456789abcdef",
         max_body_bytes=8 * 1024 * 1024,
     )
 
@@ -135,7 +135,7 @@ def live_server(settings: Settings, client: TestClient) -> Iterator[LiveServer]:
     env = {
         **os.environ,
         "RISKPRICING_DATABASE_URL": settings.database_url,
-        "RISKPRICING_BOOTSTRAP_API_KEY": "unused-bootstrap-key",
+        "RISKPRICING_BOOTSTRAP_API_KEY": "unused-bootstrap-key-0123456789abcdef",
     }
     process = subprocess.Popen(
         [

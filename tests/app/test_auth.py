@@ -74,7 +74,9 @@ def test_keys_are_stored_hashed(database_url: str, tenant: TenantKey) -> None:
 
 def test_bootstrap_key_from_settings_works(client: TestClient) -> None:
     response = client.post(
-        "/v1/model/solve", json=SOLVE, headers={"Authorization": "Bearer bootstrap-test-key"}
+        "/v1/model/solve",
+        json=SOLVE,
+        headers={"Authorization": "Bearer bootstrap-test-key-0123456789abcdef"},
     )
     assert response.status_code == 200
 

@@ -15,7 +15,7 @@ from fractions import Fraction
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
@@ -370,7 +370,8 @@ def test_a_higher_conflict_threshold_lowers_h0_when_errors_are_rarer_than_intent
     alpha > 1 - gamma the drift of the relaxation rows reverses and it can fail, so the
     property is stated for the regime the paper describes.
     """
-    beta = beta_share * (1.0 - 2.0 * alpha)  # keeps alpha <= 1 - alpha - beta
+    beta = beta_share * (1.0 - 2.0 * alpha)  # alpha <= 1 - alpha - beta, up to rounding
+    assume(alpha <= 1.0 - alpha - beta)  # the regime, exactly as the chain's floats see it
     h0 = []
     for c in range(1, D + 1):
         space = StateSpace(

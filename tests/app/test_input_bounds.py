@@ -1,0 +1,152 @@
+"""Inputs at and beyond the bounds: each is a 4xx problem that names the field and stores nothing.
+
+Found in review: before the bounds, each of these was a 500, wrapped int64 counts or stored infinity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from tests.app.conftest import TenantKey
+from tests.app.trips import SPACE, simulated_trips
+
+FRAMES = 30
+T_S = [k * SPACE.frame_period_s for k in range(FRAMES)]
+
+
+def _trip(trip_id: str, **extra: Any) -> dict[str, Any]:
+    return {"trip_id": trip_id, "frames": {"t_s": T_S, "ttc_s": [None] * FRAMES}, **extra}
+
+
+def _problem_fields(response: Any) -> list[str]:
+    return [issue["field"] for issue in response.json()["errors"]]
+
+
+def test_huge_trip_density_is_a_422(client: TestClient, tenant: TenantKey) -> None:
+    # density_key() rounds 1e300 * 100 into an int64 array: OverflowError -> 500.
+    response = client.post(
+        "/v1/vehicles/rv-d1/trips",
+        json=_trip("a", density_veh_per_km=1e300),
+        headers=tenant.headers,
+    )
+    assert response.status_code == 422, response.text
+    assert client.get("/v1/vehicles/rv-d1/profile", headers=tenant.headers).status_code == 404
+
+
+def test_huge_state_count_density_is_a_422(client: TestClient, tenant: TenantKey) -> None:
+    body = {"transitions": [{"from": 0, "to": 0, "count": 5}], "density_veh_per_km": 1e300}
+    response = client.post("/v1/vehicles/rv-d2/state-counts", json=body, headers=tenant.headers)
+    assert response.status_code == 422, response.text
+
+
+def test_out_of_range_per_frame_density_is_not_silently_dropped(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    # np.rint(1e300 * 100).astype(int64) is INT64_MIN, i.e. "unknown density": in production
+    # a 201 with the densities silently dropped (under -W error the cast warning makes it a 500).
+    body = _trip("b")
+    body["frames"]["density_veh_per_km"] = [1e300] * FRAMES
+    response = client.post("/v1/vehicles/rv-d3/trips", json=body, headers=tenant.headers)
+    assert response.status_code == 422, response.text
+    assert "frames.density_veh_per_km" in _problem_fields(response)
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"transitions": [{"from": 0, "to": 0, "count": 2**70}]},
+        {"transition_counts": [[2**64] + [0] * 10] + [[0] * 11] * 10},
+        {"transitions": [{"from": 0, "to": 0, "count": 1}], "n_trips": 2**70},
+    ],
+)
+def test_counts_beyond_int64_are_a_422(
+    client: TestClient, tenant: TenantKey, body: dict[str, Any]
+) -> None:
+    response = client.post("/v1/vehicles/rv-c1/state-counts", json=body, headers=tenant.headers)
+    assert response.status_code == 422, response.text
+
+
+def test_one_upload_cannot_brick_a_vehicle(client: TestClient, tenant: TenantKey) -> None:
+    # A count of 2**63 - 1 is accepted; afterwards every trip wraps C[0,0] negative -> 422.
+    client.post(
+        "/v1/vehicles/rv-c2/state-counts",
+        json={"transitions": [{"from": 0, "to": 0, "count": 2**63 - 1}]},
+        headers=tenant.headers,
+    )
+    response = client.post("/v1/vehicles/rv-c2/trips", json=_trip("c"), headers=tenant.headers)
+    assert response.status_code == 201, response.text
+
+
+@pytest.fixture
+def priced_vehicle(client: TestClient, tenant: TenantKey) -> str:
+    for body in simulated_trips(4, seed=21, p3=0.05):
+        response = client.post("/v1/vehicles/rv-q/trips", json=body, headers=tenant.headers)
+        assert response.status_code == 201, response.text
+    return "rv-q"
+
+
+@pytest.mark.parametrize(
+    ("exposure", "severity", "pricing"),
+    [
+        # E[S] overflows: Decimal(inf).quantize -> InvalidOperation -> 500.
+        ({"trips_per_year": 1e300}, {"mean": 1e300, "cv": 1}, {}),
+        # Var[S] overflows: sd(S) = inf is dumped as null (SQLite stores 'Infinity',
+        # PostgreSQL refuses the JSON -> 500).
+        ({"trips_per_year": 1e200}, {"mean": 1e100, "cv": 1e100}, {}),
+    ],
+)
+def test_quote_overflow_is_a_422_and_not_stored(
+    client: TestClient,
+    tenant: TenantKey,
+    priced_vehicle: str,
+    exposure: dict[str, Any],
+    severity: dict[str, Any],
+    pricing: dict[str, Any],
+) -> None:
+    body = {
+        "vehicle_id": priced_vehicle,
+        "currency": "EUR",
+        "exposure": exposure,
+        "severity": severity,
+        "pricing": pricing,
+    }
+    response = client.post("/v1/quotes", json=body, headers=tenant.headers)
+    assert response.status_code == 422, response.text[:300]
+    listed = client.get(f"/v1/vehicles/{priced_vehicle}/quotes", headers=tenant.headers).json()
+    assert listed["items"] == []
+
+
+def test_override_errors_name_the_override(
+    client: TestClient, tenant: TenantKey, priced_vehicle: str
+) -> None:
+    body = {
+        "vehicle_id": priced_vehicle,
+        "currency": "EUR",
+        "exposure": {"trips_per_year": 100},
+        "severity": {"mean": 1000},
+        "overrides": {"alpha": 0.99},
+    }
+    response = client.post("/v1/quotes", json=body, headers=tenant.headers)
+    assert response.status_code == 422
+    # Reported as field "beta", pointer "/beta": neither exists in a quote request.
+    assert all(field.startswith("overrides.") for field in _problem_fields(response))
+
+
+def test_chunked_body_over_the_limit_is_a_413(client: TestClient, tenant: TenantKey) -> None:
+    def chunks() -> Iterator[bytes]:
+        yield b'{"vehicle_id": "x", "currency": "EUR", "pad": "'
+        for _ in range(9 * 1024):  # the test app's limit is 8 MiB
+            yield b"x" * 1024
+        yield b'"}'
+
+    response = client.post(
+        "/v1/quotes",
+        content=chunks(),
+        headers={**tenant.headers, "content-type": "application/json"},
+    )
+    # FastAPI turns the middleware's PayloadTooLargeError into "400 error parsing the body".
+    assert response.status_code == 413, response.text
