@@ -1,6 +1,6 @@
 """Inputs at and beyond the bounds: each is a 4xx problem that names the field and stores nothing.
 
-Found in review: before the bounds, each of these was a 500, wrapped int64 counts or stored infinity.
+Found in review: before the bounds each was a 500, wrapped int64 counts or stored infinity.
 """
 
 from __future__ import annotations
