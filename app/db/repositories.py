@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import bindparam, func, insert, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -30,20 +30,26 @@ def get_tenant_by_name(session: Session, name: str) -> Tenant | None:
     return session.scalar(select(Tenant).where(Tenant.name == name))
 
 
+# The hot lookups are built once, with bound parameters: building a statement costs more than
+# running it on SQLite.
+_KEY_WITH_TENANT = (
+    select(ApiKey, Tenant)
+    .join(Tenant, ApiKey.tenant_id == Tenant.id)
+    .where(ApiKey.key_sha256 == bindparam("digest"), ApiKey.revoked_at.is_(None))
+)
+_VEHICLE = select(Vehicle).where(
+    Vehicle.tenant_id == bindparam("tenant_id"), Vehicle.vehicle_id == bindparam("vehicle_id")
+)
+
+
 def api_key_with_tenant(session: Session, key_sha256: str) -> tuple[ApiKey, Tenant] | None:
     """The unrevoked key with this hash and its tenant."""
-    row = session.execute(
-        select(ApiKey, Tenant)
-        .join(Tenant, ApiKey.tenant_id == Tenant.id)
-        .where(ApiKey.key_sha256 == key_sha256, ApiKey.revoked_at.is_(None))
-    ).first()
+    row = session.execute(_KEY_WITH_TENANT, {"digest": key_sha256}).first()
     return None if row is None else (row[0], row[1])
 
 
 def get_vehicle(session: Session, tenant_id: int, vehicle_id: str) -> Vehicle | None:
-    return session.scalar(
-        select(Vehicle).where(Vehicle.tenant_id == tenant_id, Vehicle.vehicle_id == vehicle_id)
-    )
+    return session.scalar(_VEHICLE, {"tenant_id": tenant_id, "vehicle_id": vehicle_id})
 
 
 def lock_or_create_vehicle(
@@ -113,6 +119,11 @@ def list_profiles(
     if before_version is not None:
         query = query.where(RiskProfile.version < before_version)
     return list(session.scalars(query.order_by(RiskProfile.version.desc()).limit(limit)))
+
+
+def insert_quote(session: Session, **values: Any) -> None:
+    """Store a quote with one INSERT: quotes are never updated, so they need no unit of work."""
+    session.execute(insert(Quote), values)
 
 
 def get_quote(session: Session, tenant_id: int, quote_id: str) -> Quote | None:

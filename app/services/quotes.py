@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from app.db import repositories
 from app.db.base import utc_now
-from app.db.tables import Quote, Tenant
+from app.db.tables import Tenant
 from app.errors import FieldIssue, NotFoundError, NotPriceableError
 from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
@@ -213,16 +213,15 @@ def create_quote(session: Session, tenant: Tenant, request: QuoteRequest) -> Quo
     if profile is None:
         raise NotFoundError(f"vehicle {request.vehicle_id!r} has no profile yet")
     quote = compute_quote(profile, request)
-    session.add(
-        Quote(
-            quote_id=quote.quote_id,
-            tenant_id=tenant.id,
-            vehicle_pk=vehicle.id,
-            profile_version=quote.profile_version,
-            model_version=quote.model_version,
-            created_at=quote.created_at,
-            body=quote.model_dump(mode="json"),
-        )
+    repositories.insert_quote(
+        session,
+        quote_id=quote.quote_id,
+        tenant_id=tenant.id,
+        vehicle_pk=vehicle.id,
+        profile_version=quote.profile_version,
+        model_version=quote.model_version,
+        created_at=quote.created_at,
+        body=quote.model_dump(mode="json"),
     )
     return quote
 
