@@ -18,6 +18,7 @@ kept on a 0.01 veh/km grid, which bounds the table without changing any fit noti
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -387,84 +388,230 @@ def count_trips(
     n = telemetry.n_frames
     if starts.ndim != 1 or starts.size < 2 or starts[0] != 0 or starts[-1] != n:
         raise InvalidParameterError("trip_starts", starts.tolist()[:4], f"must run from 0 to {n}")
-    if np.any(np.diff(starts) <= 0):
+    sizes = np.diff(starts)
+    if np.any(sizes <= 0):
         raise InvalidParameterError("trip_starts", "non-increasing", "every trip needs a frame")
-    per_frame = _per_frame_density(density_veh_per_km, n)
-    n_trips = starts.size - 1
-    size = space.n_states
-    counts = np.zeros((n_trips, size, size), dtype=np.int64)
-    state_frames = np.zeros((n_trips, space.n_intervals + 2), dtype=np.int64)
-    summary = np.zeros((n_trips, _kernels.SUMMARY_WIDTH), dtype=np.int64)
-    min_ttc = np.full(n_trips, np.inf)
-    record = per_frame is not None
-    state0_from = np.empty(n if record else 0, dtype=np.int64)
-    state0_stays = np.empty(n if record else 0, dtype=np.bool_)
-    error = np.zeros(2, dtype=np.int64)
-    n_obs = _kernels.count_trips(
-        telemetry.source_code,
-        telemetry.t_s,
-        telemetry.x_follow_m,
-        telemetry.v_follow_mps,
-        telemetry.x_lead_m,
-        telemetry.v_lead_mps,
-        telemetry.length_m,
-        telemetry.gap_m,
-        telemetry.ttc_s,
-        starts,
-        np.ascontiguousarray(space.ttc_edges_s[::-1]),
-        SEGMENT_GAP_PERIODS * space.frame_period_s,
-        counts,
-        state_frames,
-        summary,
-        min_ttc,
-        record,
-        state0_from,
-        state0_stays,
-        error,
+    scalar = _scalar_density(density_veh_per_km)
+    counter = TripCounter(space, capacity=sizes.size)
+    trips = [counter.open() for _ in range(sizes.size)]
+    counter.add(
+        telemetry,
+        np.repeat(np.asarray(trips, dtype=np.int64), sizes),
+        density_veh_per_km=None if scalar is not None else density_veh_per_km,
     )
-    if error[0] != _kernels.OK:
-        field_name, reason = _ERRORS[int(error[0])]
-        raise InvalidTelemetryError(field_name, int(error[1]), reason)
-    if per_frame is not None:
-        trip_of_obs = np.searchsorted(starts, state0_from[:n_obs], side="right") - 1
-        bounds = np.searchsorted(trip_of_obs, np.arange(n_trips + 1), side="left")
-        keys = per_frame[state0_from[:n_obs]]
-        observations = [
-            StateZeroObservations.from_arrays(
-                keys[bounds[i] : bounds[i + 1]], state0_stays[bounds[i] : bounds[i + 1]]
-            )
-            for i in range(n_trips)
-        ]
-    else:
-        scalar = None if density_veh_per_km is None else float(density_veh_per_km)  # type: ignore[arg-type]
-        crash = space.crash_state
-        observations = [
-            StateZeroObservations.at_density(
-                int(counts[i, 0, 0]), int(counts[i, 0, 1 : crash + 1].sum()), scalar
-            )
-            for i in range(n_trips)
-        ]
-    frames_per_trip = np.diff(starts)
-    trips = []
-    for trip in range(n_trips):
-        trip_counts = TransitionCounts(
-            space=space,
-            matrix=counts[trip],
-            state0=observations[trip],
-            n_trips=1,
-            n_frames=int(frames_per_trip[trip]),
+    return [counter.finish(trip, density_veh_per_km=scalar) for trip in trips]
+
+
+def _scalar_density(density_veh_per_km: float | ArrayLike | None) -> float | None:
+    """The density if it is one number (validated), else None."""
+    if density_veh_per_km is None or np.ndim(density_veh_per_km) != 0:
+        return None
+    value = float(density_veh_per_km)  # type: ignore[arg-type]
+    density_key(value)
+    return value
+
+
+class TripCounter:
+    """Counts trips whose frames arrive in chunks, with rows of different trips interleaved.
+
+    Open a trip to get its index, `add` chunks of rows (each row naming its trip; a trip's rows
+    in time order), and `finish` each trip once its last row is in: the result is exactly what
+    `count_trip` gives for the trip's frames posted alone. Memory grows with the number of open
+    trips, not with the rows. `add` is atomic: on invalid input it raises and leaves every trip
+    as it was, so the caller can drop the bad trip's rows and add the chunk again.
+    """
+
+    def __init__(self, space: StateSpace, *, capacity: int = 16) -> None:
+        self.space = space
+        self._edges = np.ascontiguousarray(space.ttc_edges_s[::-1])
+        self._max_step_s = SEGMENT_GAP_PERIODS * space.frame_period_s
+        self._free: list[int] = []
+        self._size = 0
+        self._chunk = 0
+        self._allocate(max(1, capacity))
+
+    def _allocate(self, capacity: int) -> None:
+        n, old = self.space.n_states, self._size
+
+        def grow(array: NDArray[Any] | None, shape: tuple[int, ...], fill: Any) -> NDArray[Any]:
+            fresh = np.full((capacity, *shape), fill, dtype=type(fill))
+            if array is not None:
+                fresh[:old] = array[:old]
+            return fresh
+
+        self._carry = grow(getattr(self, "_carry", None), (_kernels.CARRY_WIDTH,), np.int64(0))
+        self._last_t = grow(getattr(self, "_last_t", None), (), np.float64(0.0))
+        self._counts = grow(getattr(self, "_counts", None), (n, n), np.int64(0))
+        self._state_frames = grow(getattr(self, "_state_frames", None), (n - 1,), np.int64(0))
+        self._summary = grow(
+            getattr(self, "_summary", None), (_kernels.SUMMARY_WIDTH,), np.int64(0)
         )
-        trips.append(
-            TripSummary(
-                counts=trip_counts,
-                state_frames=_readonly(state_frames[trip]),
-                n_segments=int(summary[trip, _kernels.SUMMARY_SEGMENTS]),
-                n_truncated_segments=int(summary[trip, _kernels.SUMMARY_TRUNCATED_SEGMENTS]),
-                n_skipped_frames=int(summary[trip, _kernels.SUMMARY_SKIPPED_FRAMES]),
-                min_ttc_s=float(min_ttc[trip]),
-            )
+        self._min_ttc = grow(getattr(self, "_min_ttc", None), (), np.float64(np.inf))
+        self._n_frames = grow(getattr(self, "_n_frames", None), (), np.int64(0))
+        self._last_key = grow(getattr(self, "_last_key", None), (), np.int64(-1))
+        observations: list[StateZeroObservations | None] = getattr(self, "_observations", [])
+        self._observations = observations + [None] * (capacity - len(observations))
+        self._capacity = capacity
+
+    def open(self) -> int:
+        """A fresh trip; returns its index."""
+        if self._free:
+            trip = self._free.pop()
+        else:
+            if self._size == self._capacity:
+                self._allocate(2 * self._capacity)
+            trip = self._size
+            self._size += 1
+        self._reset(trip)
+        return trip
+
+    def _reset(self, trip: int) -> None:
+        self._carry[trip] = 0
+        self._carry[trip, _kernels.CARRY_PREVIOUS] = -1
+        self._carry[trip, _kernels.CARRY_LAST_FRAME] = -1
+        self._carry[trip, _kernels.CARRY_CHUNK] = -1
+        self._last_t[trip] = 0.0
+        self._counts[trip] = 0
+        self._state_frames[trip] = 0
+        self._summary[trip] = 0
+        self._min_ttc[trip] = np.inf
+        self._n_frames[trip] = 0
+        self._last_key[trip] = -1
+        self._observations[trip] = None
+
+    def add(
+        self,
+        telemetry: Telemetry,
+        trip_of_row: ArrayLike,
+        *,
+        density_veh_per_km: ArrayLike | None = None,
+    ) -> None:
+        """Count a chunk of rows; `trip_of_row[k]` is the open trip of row k.
+
+        `density_veh_per_km` is one density per row (NaN where unknown), or None. Errors name
+        the row index within this chunk.
+        """
+        n = telemetry.n_frames
+        rows = np.ascontiguousarray(trip_of_row, dtype=np.int64)
+        if rows.shape != (n,):
+            raise InvalidParameterError("trip_of_row", rows.shape, f"needs one trip per row ({n})")
+        if n and (int(rows.min()) < 0 or int(rows.max()) >= self._size):
+            raise InvalidParameterError("trip_of_row", "out of range", "names no open trip")
+        per_frame = _per_frame_density(density_veh_per_km, n)
+        self._chunk += 1
+        room = min(n, self._size)
+        saved = (
+            np.empty((room, _kernels.CARRY_WIDTH), dtype=np.int64),
+            np.empty(room),
+            np.empty((room, *self._counts.shape[1:]), dtype=np.int64),
+            np.empty((room, self._state_frames.shape[1]), dtype=np.int64),
+            np.empty((room, _kernels.SUMMARY_WIDTH), dtype=np.int64),
+            np.empty(room),
+            np.empty(room, dtype=np.int64),
         )
-    return trips
+        touched = np.empty(room, dtype=np.int64)
+        record = per_frame is not None
+        state0_from = np.empty(n if record else 0, dtype=np.int64)
+        state0_to = np.empty(n if record else 0, dtype=np.int64)
+        state0_stays = np.empty(n if record else 0, dtype=np.bool_)
+        error = np.zeros(3, dtype=np.int64)
+        n_obs = _kernels.count_rows(
+            telemetry.source_code,
+            telemetry.t_s,
+            telemetry.x_follow_m,
+            telemetry.v_follow_mps,
+            telemetry.x_lead_m,
+            telemetry.v_lead_mps,
+            telemetry.length_m,
+            telemetry.gap_m,
+            telemetry.ttc_s,
+            rows,
+            self._edges,
+            self._max_step_s,
+            self._chunk,
+            self._carry,
+            self._last_t,
+            self._counts,
+            self._state_frames,
+            self._summary,
+            self._min_ttc,
+            self._n_frames,
+            touched,
+            *saved,
+            record,
+            state0_from,
+            state0_to,
+            state0_stays,
+            error,
+        )
+        touched = touched[: error[2]]
+        if error[0] != _kernels.OK:
+            for array, values in zip(self._state_arrays(), saved, strict=True):
+                array[touched] = values[: touched.size]
+            field_name, reason = _ERRORS[int(error[0])]
+            raise InvalidTelemetryError(field_name, int(error[1]), reason)
+        if per_frame is None:
+            return
+        source = state0_from[:n_obs]
+        trip_of_obs = rows[state0_to[:n_obs]]
+        keys = np.where(source >= 0, per_frame[np.maximum(source, 0)], self._last_key[trip_of_obs])
+        for trip in np.unique(trip_of_obs):
+            mine = trip_of_obs == trip
+            found = StateZeroObservations.from_arrays(keys[mine], state0_stays[:n_obs][mine])
+            previous = self._observations[trip]
+            self._observations[trip] = found if previous is None else previous + found
+        last_rows = self._carry[touched, _kernels.CARRY_LAST_FRAME]
+        self._last_key[touched] = per_frame[last_rows]
+
+    def _state_arrays(self) -> tuple[NDArray[Any], ...]:
+        """The per-trip arrays a chunk changes, in the kernel's `saved_*` order."""
+        return (
+            self._carry,
+            self._last_t,
+            self._counts,
+            self._state_frames,
+            self._summary,
+            self._min_ttc,
+            self._n_frames,
+        )
+
+    def finish(self, trip: int, *, density_veh_per_km: float | None = None) -> TripSummary:
+        """End a trip (terminal transition or truncation) and free its index.
+
+        `density_veh_per_km` is the trip's density for state-0 observations that had none.
+        """
+        _kernels.close_trips(
+            np.array([trip], dtype=np.int64), self._carry, self._counts, self._summary
+        )
+        matrix = self._counts[trip].copy()
+        crash = self.space.crash_state
+        stays, moves = int(matrix[0, 0]), int(matrix[0, 1 : crash + 1].sum())
+        found = self._observations[trip]
+        if found is None:
+            state0 = StateZeroObservations.at_density(stays, moves, density_veh_per_km)
+        else:
+            rest = StateZeroObservations.at_density(
+                stays - found.total_stays, moves - found.total_moves, density_veh_per_km
+            )
+            state0 = found + rest
+        summary = self._summary[trip]
+        result = TripSummary(
+            counts=TransitionCounts(
+                space=self.space,
+                matrix=matrix,
+                state0=state0,
+                n_trips=1,
+                n_frames=int(self._n_frames[trip]),
+            ),
+            state_frames=_readonly(self._state_frames[trip].copy()),
+            n_segments=int(summary[_kernels.SUMMARY_SEGMENTS]),
+            n_truncated_segments=int(summary[_kernels.SUMMARY_TRUNCATED_SEGMENTS]),
+            n_skipped_frames=int(summary[_kernels.SUMMARY_SKIPPED_FRAMES]),
+            min_ttc_s=float(self._min_ttc[trip]),
+        )
+        self._reset(trip)
+        self._free.append(trip)
+        return result
 
 
 def _per_frame_density(
@@ -472,8 +619,7 @@ def _per_frame_density(
 ) -> NDArray[np.int64] | None:
     """Per-frame density keys (-1 where unknown), or None for a scalar or no density."""
     if density_veh_per_km is None or np.ndim(density_veh_per_km) == 0:
-        if density_veh_per_km is not None:
-            density_key(float(density_veh_per_km))  # type: ignore[arg-type]
+        _scalar_density(density_veh_per_km)
         return None
     density = np.asarray(density_veh_per_km, dtype=np.float64)
     if density.shape != (n,):

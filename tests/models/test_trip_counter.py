@@ -1,0 +1,126 @@
+"""TripCounter: trips counted over chunks and interleaved rows equal trips counted alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.typing import NDArray
+
+from models import InvalidTelemetryError, StateSpace, Telemetry, TripSummary, count_trip
+from models.counting import TripCounter
+
+SPACE = StateSpace.from_config()
+PERIOD = SPACE.frame_period_s
+# TTC values that visit every state, contact and "not approaching" (NaN).
+TTC_VALUES = [np.nan, 3.0, 2.3, 2.1, 1.9, 1.7, 1.5, 1.3, 1.1, 0.9, 0.5, 0.0]
+
+
+@st.composite
+def trips(
+    draw: st.DrawFn,
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
+    """A few trips: (t_s, ttc_s, density) each, with time gaps and missing densities."""
+    result = []
+    for _ in range(draw(st.integers(1, 5))):
+        n = draw(st.integers(1, 40))
+        steps = draw(st.lists(st.sampled_from([1.0, 1.0, 1.0, 2.0]), min_size=n, max_size=n))
+        t = np.cumsum(np.array(steps) * PERIOD)
+        ttc = np.array(draw(st.lists(st.sampled_from(TTC_VALUES), min_size=n, max_size=n)))
+        density = np.array(
+            draw(st.lists(st.sampled_from([np.nan, 10.0, 25.5]), min_size=n, max_size=n))
+        )
+        result.append((t, ttc, density))
+    return result
+
+
+def alone(
+    t: NDArray[np.float64], ttc: NDArray[np.float64], density: NDArray[np.float64]
+) -> TripSummary:
+    return count_trip(Telemetry.from_columns(t, ttc_s=ttc), SPACE, density_veh_per_km=density)
+
+
+def assert_same(got: TripSummary, want: TripSummary) -> None:
+    assert got.counts == want.counts
+    np.testing.assert_array_equal(got.state_frames, want.state_frames)
+    assert (got.n_segments, got.n_truncated_segments, got.n_skipped_frames) == (
+        want.n_segments,
+        want.n_truncated_segments,
+        want.n_skipped_frames,
+    )
+    assert got.min_ttc_s == want.min_ttc_s
+
+
+@given(trips(), st.randoms(use_true_random=False), st.integers(1, 50))
+def test_interleaved_rows_in_chunks_count_as_each_trip_alone(
+    data: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
+    random: object,
+    chunk_rows: int,
+) -> None:
+    import random as random_module
+
+    assert isinstance(random, random_module.Random)
+    counter = TripCounter(SPACE, capacity=1)
+    ids = [counter.open() for _ in data]
+    # Interleave the trips' rows at random, each trip's rows kept in time order.
+    order = [i for i, (t, _, _) in enumerate(data) for _ in range(t.size)]
+    random.shuffle(order)
+    position = [0] * len(data)
+    rows = []
+    for i in order:
+        rows.append((i, position[i]))
+        position[i] += 1
+    for start in range(0, len(rows), chunk_rows):
+        chunk = rows[start : start + chunk_rows]
+        t = np.array([data[i][0][k] for i, k in chunk])
+        ttc = np.array([data[i][1][k] for i, k in chunk])
+        density = np.array([data[i][2][k] for i, k in chunk])
+        counter.add(
+            Telemetry.from_columns(t, ttc_s=ttc),
+            np.array([ids[i] for i, _ in chunk]),
+            density_veh_per_km=density,
+        )
+    for i, (t, ttc, density) in enumerate(data):
+        assert_same(counter.finish(ids[i]), alone(t, ttc, density))
+
+
+def test_a_bad_row_leaves_every_trip_as_it_was() -> None:
+    counter = TripCounter(SPACE)
+    first, second = counter.open(), counter.open()
+    t: NDArray[np.float64] = np.arange(6, dtype=np.float64) * PERIOD
+    counter.add(
+        Telemetry.from_columns(t[:3], ttc_s=[np.nan, 2.1, 1.9]), np.array([first, second, first])
+    )
+    bad = Telemetry.from_columns(t[3:], ttc_s=[1.7, -1.0, 2.3])
+    with pytest.raises(InvalidTelemetryError) as raised:
+        counter.add(bad, np.array([first, second, first]))
+    assert (raised.value.field, raised.value.index) == ("ttc_s", 1)
+    # Drop the bad trip's row and add the chunk again: as if the bad row had never come.
+    counter.add(Telemetry.from_columns(t[[3, 5]], ttc_s=[1.7, 2.3]), np.array([first, first]))
+    assert_same(
+        counter.finish(first),
+        alone(t[[0, 2, 3, 5]], np.array([np.nan, 1.9, 1.7, 2.3]), np.full(4, np.nan)),
+    )
+    assert_same(counter.finish(second), alone(t[[1]], np.array([2.1]), np.full(1, np.nan)))
+
+
+def test_finished_trips_free_their_index_for_a_fresh_trip() -> None:
+    counter = TripCounter(SPACE, capacity=1)
+    trip = counter.open()
+    counter.add(Telemetry.from_columns([0.0, PERIOD], ttc_s=[2.1, 1.9]), np.array([trip, trip]))
+    counter.finish(trip)
+    again = counter.open()
+    assert again == trip
+    counter.add(Telemetry.from_columns([0.0], ttc_s=[np.nan]), np.array([again]))
+    assert_same(
+        counter.finish(again, density_veh_per_km=12.0),
+        count_trip(Telemetry.from_columns([0.0], ttc_s=[np.nan]), SPACE, density_veh_per_km=12.0),
+    )
+
+
+def test_rows_must_name_open_trips() -> None:
+    counter = TripCounter(SPACE)
+    counter.open()
+    with pytest.raises(ValueError, match="trip_of_row"):
+        counter.add(Telemetry.from_columns([0.0], ttc_s=[1.0]), np.array([3]))
