@@ -428,6 +428,7 @@ class TripCounter:
         self._free: list[int] = []
         self._size = 0
         self._chunk = 0
+        self._densities_seen = False  # whether any chunk so far came with densities
         self._allocate(max(1, capacity))
 
     def _allocate(self, capacity: int) -> None:
@@ -451,6 +452,7 @@ class TripCounter:
         self._last_key = grow(getattr(self, "_last_key", None), (), np.int64(-1))
         observations: list[StateZeroObservations | None] = getattr(self, "_observations", [])
         self._observations = observations + [None] * (capacity - len(observations))
+        self._open = grow(getattr(self, "_open", None), (), np.bool_(False))
         self._capacity = capacity
 
     def open(self) -> int:
@@ -463,6 +465,7 @@ class TripCounter:
             trip = self._size
             self._size += 1
         self._reset(trip)
+        self._open[trip] = True
         return trip
 
     def _reset(self, trip: int) -> None:
@@ -498,6 +501,7 @@ class TripCounter:
         if n and (int(rows.min()) < 0 or int(rows.max()) >= self._size):
             raise InvalidParameterError("trip_of_row", "out of range", "names no open trip")
         per_frame = _per_frame_density(density_veh_per_km, n)
+        self._densities_seen = self._densities_seen or per_frame is not None
         self._chunk += 1
         room = min(n, self._size)
         saved = (
@@ -510,7 +514,9 @@ class TripCounter:
             np.empty(room, dtype=np.int64),
         )
         touched = np.empty(room, dtype=np.int64)
-        record = per_frame is not None
+        # Observations are kept per density once any chunk had densities; before, the
+        # trip's density (if any) is given to all of them at finish.
+        record = self._densities_seen
         state0_from = np.empty(n if record else 0, dtype=np.int64)
         state0_to = np.empty(n if record else 0, dtype=np.int64)
         state0_stays = np.empty(n if record else 0, dtype=np.bool_)
@@ -545,23 +551,31 @@ class TripCounter:
             error,
         )
         touched = touched[: error[2]]
-        if error[0] != _kernels.OK:
+        closed = touched[~self._open[touched]]
+        if error[0] != _kernels.OK or closed.size:
             for array, values in zip(self._state_arrays(), saved, strict=True):
                 array[touched] = values[: touched.size]
+            if closed.size:
+                raise InvalidParameterError("trip_of_row", int(closed[0]), "names no open trip")
             field_name, reason = _ERRORS[int(error[0])]
             raise InvalidTelemetryError(field_name, int(error[1]), reason)
-        if per_frame is None:
+        if not record:
             return
+        row_keys = per_frame if per_frame is not None else np.full(n, -1, dtype=np.int64)
         source = state0_from[:n_obs]
         trip_of_obs = rows[state0_to[:n_obs]]
-        keys = np.where(source >= 0, per_frame[np.maximum(source, 0)], self._last_key[trip_of_obs])
-        for trip in np.unique(trip_of_obs):
-            mine = trip_of_obs == trip
-            found = StateZeroObservations.from_arrays(keys[mine], state0_stays[:n_obs][mine])
+        keys = np.where(source >= 0, row_keys[np.maximum(source, 0)], self._last_key[trip_of_obs])
+        stays = state0_stays[:n_obs]
+        order = np.argsort(trip_of_obs, kind="stable")
+        trips, starts = np.unique(trip_of_obs[order], return_index=True)
+        ends = np.append(starts[1:], order.size)[: starts.size]
+        for trip, lo, hi in zip(trips.tolist(), starts.tolist(), ends.tolist(), strict=True):
+            mine = order[lo:hi]
+            found = StateZeroObservations.from_arrays(keys[mine], stays[mine])
             previous = self._observations[trip]
             self._observations[trip] = found if previous is None else previous + found
         last_rows = self._carry[touched, _kernels.CARRY_LAST_FRAME]
-        self._last_key[touched] = per_frame[last_rows]
+        self._last_key[touched] = row_keys[last_rows]
 
     def _state_arrays(self) -> tuple[NDArray[Any], ...]:
         """The per-trip arrays a chunk changes, in the kernel's `saved_*` order."""
@@ -580,6 +594,9 @@ class TripCounter:
 
         `density_veh_per_km` is the trip's density for state-0 observations that had none.
         """
+        if not (0 <= trip < self._size and self._open[trip]):
+            raise InvalidParameterError("trip", trip, "is not an open trip")
+        _scalar_density(density_veh_per_km)  # validated before anything changes
         _kernels.close_trips(
             np.array([trip], dtype=np.int64), self._carry, self._counts, self._summary
         )
@@ -590,10 +607,13 @@ class TripCounter:
         if found is None:
             state0 = StateZeroObservations.at_density(stays, moves, density_veh_per_km)
         else:
-            rest = StateZeroObservations.at_density(
-                stays - found.total_stays, moves - found.total_moves, density_veh_per_km
+            # Unrecorded observations, and recorded ones without a density, get the trip's.
+            known = StateZeroObservations(
+                density_keys=found.density_keys, stays=found.stays, moves=found.moves
             )
-            state0 = found + rest
+            state0 = known + StateZeroObservations.at_density(
+                stays - known.total_stays, moves - known.total_moves, density_veh_per_km
+            )
         summary = self._summary[trip]
         result = TripSummary(
             counts=TransitionCounts(
@@ -610,6 +630,7 @@ class TripCounter:
             min_ttc_s=float(self._min_ttc[trip]),
         )
         self._reset(trip)
+        self._open[trip] = False
         self._free.append(trip)
         return result
 
