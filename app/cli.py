@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _create_tenant(name: str, state_space: str | None) -> int:
     from app.config import get_settings
-    from app.db.engine import make_engine, make_session_factory
+    from app.db.engine import make_engine, make_session_factory, make_write_engine
     from app.errors import ServiceError
     from app.schemas.common import StateSpaceConfig
     from app.services.codec import space_from_config, space_to_json
@@ -75,7 +75,7 @@ def _create_tenant(name: str, state_space: str | None) -> int:
             print(f"riskpricing: invalid --state-space: {exc}", file=sys.stderr)
             return 2
         config = space_to_json(space)
-    engine = make_engine(settings.database_url)
+    engine = make_write_engine(make_engine(settings.database_url))
     try:
         with make_session_factory(engine).begin() as session:
             _, key = create_tenant(session, name, state_space=config)

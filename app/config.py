@@ -34,6 +34,20 @@ class Settings(BaseSettings):
     max_intervals: int = Field(
         200, ge=1, description="Largest D accepted (profiles carry (D+3)^2 counts)."
     )
+    batch_dir: str = Field(
+        "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."
+    )
+    max_batch_bytes: int = Field(
+        16 * 1024**3, ge=1024, description="Largest trip-log upload, in bytes (as sent)."
+    )
+    batch_chunk_rows: int = Field(
+        262_144, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
+    )
+    run_batch_worker: bool = Field(True, description="Run the batch worker in this process.")
+    batch_poll_s: float = Field(0.5, gt=0, description="How often an idle worker looks for jobs.")
+    batch_lease_s: float = Field(
+        60.0, gt=0, description="A running job untouched this long is taken over by a worker."
+    )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."
     )

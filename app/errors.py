@@ -72,6 +72,10 @@ class PayloadTooLargeError(ServiceError):
     """The body exceeds the configured limit (413)."""
 
 
+class UnsupportedMediaTypeError(ServiceError):
+    """A body in a format the endpoint does not read (415)."""
+
+
 class NotPriceableError(ServiceError):
     """The profile cannot produce a premium as asked (422)."""
 
@@ -84,6 +88,7 @@ _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
     UnauthenticatedError: (401, "unauthenticated", "Missing or unknown API key"),
     PayloadTooLargeError: (413, "payload-too-large", "Request body too large"),
     NotPriceableError: (422, "not-priceable", "The profile cannot be priced as asked"),
+    UnsupportedMediaTypeError: (415, "unsupported-media-type", "Unsupported media type"),
     InvalidParameterError: (422, "invalid-parameter", "A model parameter is out of its domain"),
     InvalidTelemetryError: (422, "invalid-telemetry", "Telemetry the model cannot use"),
     ConfigMismatchError: (409, "config-mismatch", "Counts under another state space"),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 import sys
 from collections.abc import AsyncIterator
@@ -13,12 +15,13 @@ from fastapi.openapi.utils import get_openapi
 from sqlalchemy.exc import IntegrityError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api import health, model, quotes, vehicles
+from app.api import batches, health, model, quotes, vehicles
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.errors import install_handlers
 from app.schemas.trips import TripRequest
+from app.services.batches import claim_job, process_job
 from app.services.tenants import bootstrap_first_tenant
 from models import MODEL_VERSION
 
@@ -39,12 +42,13 @@ to an accident g(0), and prices quotes from them. Every `/v1` call needs an API 
 class BodySizeLimit:
     """Refuse bodies over `max_bytes`: by Content-Length up front, or while streaming."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    def __init__(self, app: ASGIApp, max_bytes: int, exempt_path: str) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.exempt_path = exempt_path  # an upload endpoint with a limit of its own
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or scope["path"] == self.exempt_path:
             await self.app(scope, receive, send)
             return
         for name, value in scope.get("headers", []):
@@ -94,6 +98,27 @@ class BodySizeLimit:
         await send({"type": "http.response.body", "body": body})
 
 
+_WORKER_GRACE_S = 10.0
+
+
+async def _batch_worker(app: FastAPI, settings: Settings, stop: asyncio.Event) -> None:
+    """Claim and run batch jobs, one at a time, in a thread beside the event loop."""
+    sessions = app.state.write_sessions
+    while not stop.is_set():
+        try:
+            job = await asyncio.to_thread(claim_job, app.state.sessions, sessions, settings)
+            if job is None:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), settings.batch_poll_s)
+                continue
+            await asyncio.to_thread(process_job, sessions, job, settings)
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("batch worker")
+            await asyncio.sleep(settings.batch_poll_s)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service. Start-up migrates the database and creates the first tenant if needed."""
     settings = settings or get_settings()
@@ -116,6 +141,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 )
         except IntegrityError:
             key = None  # another process of this service created the first tenant meanwhile
+        stop = asyncio.Event()
+        worker = (
+            asyncio.create_task(_batch_worker(app, settings, stop))
+            if settings.run_batch_worker
+            else None
+        )
         if key is not None:
             print(
                 f"riskpricing: created tenant 'default'; its API key (shown only now):\n  {key}",
@@ -123,6 +154,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 flush=True,
             )
         yield
+        if worker is not None:
+            # Let the worker finish what it is doing; a job still running after the grace
+            # period is left to its lease, and another start takes it over.
+            stop.set()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(worker), _WORKER_GRACE_S)
         engine.dispose()
 
     app = FastAPI(
@@ -134,9 +171,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     install_handlers(app)
-    for router in (health.router, model.router, vehicles.router, quotes.router):
+    for router in (health.router, model.router, vehicles.router, quotes.router, batches.router):
         app.include_router(router)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes, exempt_path="/v1/batches")
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:

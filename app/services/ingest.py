@@ -269,7 +269,7 @@ def post_trip(
             summary=summary.model_dump(mode="json"),
         )
     )
-    profile = _add_counts(session, vehicle, trip.counts)
+    profile = add_counts(session, vehicle, trip.counts)
     return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
 
 
@@ -351,13 +351,14 @@ def post_state_counts(
             counts=counts_to_json(counts),
         )
     )
-    profile = _add_counts(session, vehicle, counts)
+    profile = add_counts(session, vehicle, counts)
     return Posted(
         StateCountsResponse(duplicate=False, config=resolved(space), profile=profile), created=True
     )
 
 
-def _add_counts(session: Session, vehicle: Vehicle, counts: TransitionCounts) -> ProfileOut:
+def add_counts(session: Session, vehicle: Vehicle, counts: TransitionCounts) -> ProfileOut:
+    """Add counts to the (locked) vehicle's and refit: its next profile version."""
     stored = counts_from_json(counts.space, vehicle.counts)
     largest = int(stored.matrix.max()) + int(counts.matrix.max())
     if largest > _MAX_TOTAL or stored.n_frames + counts.n_frames > _MAX_TOTAL:

@@ -25,7 +25,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.config import Settings
-from app.db.engine import make_engine, make_session_factory
+from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
 from app.services.tenants import create_tenant
 
@@ -95,7 +95,7 @@ class TenantKey:
 
 
 def new_tenant(database_url: str) -> TenantKey:
-    engine = make_engine(database_url)
+    engine = make_write_engine(make_engine(database_url))
     try:
         with make_session_factory(engine).begin() as session:
             name = f"tenant-{secrets.token_hex(6)}"

@@ -24,6 +24,8 @@ OPERATIONS = {
     ("get", "/v1/vehicles/{vehicle_id}/quotes"): "list_vehicle_quotes",
     ("post", "/v1/quotes"): "create_quote",
     ("get", "/v1/quotes/{quote_id}"): "read_quote",
+    ("post", "/v1/batches"): "create_batch",
+    ("get", "/v1/batches/{job_id}"): "read_batch",
 }
 
 

@@ -1,0 +1,35 @@
+"""Batch jobs: an uploaded trip log being ingested."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+
+class BatchJobOut(BaseModel):
+    """A batch job: status, progress while it runs, and its error report."""
+
+    job_id: str = Field(description="The job's id.")
+    status: Literal["queued", "running", "succeeded", "failed"] = Field(
+        description="queued, running, succeeded or failed."
+    )
+    file_format: str = Field(description="csv, ndjson or parquet.")
+    compressed: bool = Field(description="Whether the upload was gzip-compressed.")
+    strict: bool = Field(description="Whether one bad row fails the whole file.")
+    size_bytes: int = Field(description="Size of the upload as sent, bytes.")
+    content_sha256: str = Field(description="SHA-256 of the upload as sent.")
+    attempts: int = Field(description="How many times a worker has started the job.")
+    created_at: datetime = Field(description="When the upload was stored (UTC).")
+    started_at: datetime | None = Field(description="When a worker first started it.")
+    finished_at: datetime | None = Field(description="When it finished.")
+    progress: dict[str, Any] = Field(
+        description="bytes_read, rows_read, trips_seen, trips_failed, trips_applied, "
+        "trips_duplicate (already recorded: not counted again), vehicles_done, errors, "
+        "read_s and apply_s (seconds)."
+    )
+    errors: list[dict[str, Any]] = Field(
+        description="The first 1,000 problems: line (header = line 1 for CSV), vehicle_id, "
+        "trip_id, field and reason."
+    )

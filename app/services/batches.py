@@ -1,0 +1,590 @@
+"""Batch uploads of trip logs: stored durably, then ingested by a worker as a job.
+
+An upload is streamed to a file in `batch_dir` (hashed on the way, fsynced) before the job row
+is committed and the client gets its 202; nothing is held in memory. A worker claims queued jobs
+(on PostgreSQL with FOR UPDATE SKIP LOCKED, so several processes share the work; a job is
+leased, and a job whose lease ran out, because its worker died, is taken over) and reads the
+file in chunks with pyarrow. Rows are grouped by (vehicle, trip) into a `models.TripCounter`,
+which counts every trip exactly as if it had been posted alone however its rows are spread over
+chunks. A bad row fails its trip (its line goes to the error report) while the other trips go
+on; in strict mode it fails the job and nothing is applied. At the end each vehicle's new trips
+are applied in one transaction, with the same unique (vehicle, trip_id) rule as single posts,
+so an upload repeated, or a job retried after a crash, counts no trip twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import time
+import uuid
+from collections import defaultdict
+from collections.abc import AsyncIterator, Iterator
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pa_csv
+import pyarrow.json as pa_json
+import pyarrow.parquet as pq
+from sqlalchemy import Select, or_, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.config import Settings
+from app.db import repositories
+from app.db.base import utc_now
+from app.db.tables import BatchJob, Tenant, Trip
+from app.errors import FieldIssue, InvalidInputError, NotFoundError, PayloadTooLargeError
+from app.schemas.batches import BatchJobOut
+from app.schemas.trips import TripSummaryOut
+from app.services.codec import counts_to_json, finite_or_none, space_from_json, space_to_json
+from app.services.ingest import add_counts, default_space
+from models import (
+    InvalidTelemetryError,
+    Telemetry,
+    TransitionCounts,
+    TripCounter,
+    TripSummary,
+)
+
+log = logging.getLogger("riskpricing.batches")
+
+FORMATS = {
+    "text/csv": "csv",
+    "application/x-ndjson": "ndjson",
+    "application/vnd.apache.parquet": "parquet",
+}
+FLOAT_COLUMNS = (
+    "t_s",
+    "x_follow_m",
+    "v_follow_mps",
+    "x_lead_m",
+    "v_lead_mps",
+    "length_m",
+    "gap_m",
+    "ttc_s",
+    "density_veh_per_km",
+)
+KEY_COLUMNS = ("vehicle_id", "trip_id")
+#: The error report keeps this many entries; `errors` in the progress counts them all.
+MAX_REPORTED_ERRORS = 1000
+_KEY_SEPARATOR = "\x1f"
+
+
+def _job_out(job: BatchJob) -> BatchJobOut:
+    return BatchJobOut(
+        job_id=job.job_id,
+        status=job.status,
+        file_format=job.file_format,
+        compressed=job.compressed,
+        strict=job.strict,
+        size_bytes=job.size_bytes,
+        content_sha256=job.content_sha256,
+        attempts=job.attempts,
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+        progress=job.progress,
+        errors=job.errors,
+    )
+
+
+@dataclass(frozen=True)
+class StoredUpload:
+    """An upload on disk: where, how big, its hash."""
+
+    path: Path
+    size_bytes: int
+    content_sha256: str
+
+
+async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUpload:
+    """Stream the body to a new file in batch_dir, hashing it, and make it durable."""
+    directory = Path(settings.batch_dir)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"upload-{uuid.uuid4().hex}.part"
+    digest = hashlib.sha256()
+    size = 0
+    try:
+        with path.open("wb") as file:
+            async for chunk in chunks:
+                size += len(chunk)
+                if size > settings.max_batch_bytes:
+                    raise PayloadTooLargeError(
+                        f"the upload exceeds {settings.max_batch_bytes} bytes"
+                    )
+                digest.update(chunk)
+                file.write(chunk)
+            file.flush()
+            os.fsync(file.fileno())
+        final = path.with_suffix(".upload")
+        path.rename(final)
+        _fsync_directory(directory)
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+    if size == 0:
+        final.unlink(missing_ok=True)
+        raise InvalidInputError("body: the upload is empty", [FieldIssue("body", "empty")])
+    return StoredUpload(final, size, digest.hexdigest())
+
+
+def _fsync_directory(directory: Path) -> None:
+    descriptor = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def create_job(
+    session: Session,
+    tenant: Tenant,
+    upload: StoredUpload,
+    *,
+    file_format: str,
+    compressed: bool,
+    strict: bool,
+    idempotency_key: str | None,
+) -> tuple[BatchJobOut, bool]:
+    """The job of a stored upload; with a known Idempotency-Key, the existing job instead.
+
+    Returns the job and whether it is new. The same key with another file is a 422.
+    """
+    if idempotency_key is not None:
+        existing = session.scalar(
+            select(BatchJob).where(
+                BatchJob.tenant_id == tenant.id, BatchJob.idempotency_key == idempotency_key
+            )
+        )
+        if existing is not None:
+            upload.path.unlink(missing_ok=True)
+            if existing.content_sha256 != upload.content_sha256:
+                raise InvalidInputError(
+                    "Idempotency-Key was used before with a different upload",
+                    [FieldIssue("Idempotency-Key", "reused with a different upload")],
+                )
+            return _job_out(existing), False
+    job = BatchJob(
+        job_id="b_" + uuid.uuid4().hex,
+        tenant_id=tenant.id,
+        idempotency_key=idempotency_key,
+        status="queued",
+        file_format=file_format,
+        compressed=compressed,
+        strict=strict,
+        path=str(upload.path),
+        size_bytes=upload.size_bytes,
+        content_sha256=upload.content_sha256,
+        attempts=0,
+        progress=_empty_progress(),
+        errors=[],
+    )
+    session.add(job)
+    session.flush()
+    return _job_out(job), True
+
+
+def _empty_progress() -> dict[str, Any]:
+    return {
+        "bytes_read": 0,
+        "rows_read": 0,
+        "trips_seen": 0,
+        "trips_failed": 0,
+        "trips_applied": 0,
+        "trips_duplicate": 0,
+        "vehicles_done": 0,
+        "errors": 0,
+        "read_s": 0.0,
+        "apply_s": 0.0,
+    }
+
+
+def read_job(session: Session, tenant: Tenant, job_id: str) -> BatchJobOut:
+    """A job of this tenant."""
+    job = session.scalar(
+        select(BatchJob).where(BatchJob.tenant_id == tenant.id, BatchJob.job_id == job_id)
+    )
+    if job is None:
+        raise NotFoundError(f"batch job {job_id!r} not found")
+    return _job_out(job)
+
+
+def _claimable(now: datetime) -> Select[Any]:
+    return (
+        select(BatchJob)
+        .where(
+            or_(
+                BatchJob.status == "queued",
+                (BatchJob.status == "running") & (BatchJob.lease_until < now),
+            )
+        )
+        .order_by(BatchJob.id)
+        .limit(1)
+    )
+
+
+def claim_job(
+    read_sessions: sessionmaker[Session], sessions: sessionmaker[Session], settings: Settings
+) -> int | None:
+    """Lease the oldest queued job (or one whose worker's lease ran out); its primary key.
+
+    A plain read looks first, so an idle worker never takes SQLite's write lock.
+    """
+    with read_sessions.begin() as session:
+        if session.scalar(_claimable(utc_now())) is None:
+            return None
+    with sessions.begin() as session:
+        now = utc_now()
+        query = _claimable(now)
+        if session.get_bind().dialect.name == "postgresql":
+            query = query.with_for_update(skip_locked=True)
+        job = session.scalar(query)
+        if job is None:
+            return None
+        job.status = "running"
+        job.attempts += 1
+        job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
+        job.started_at = job.started_at or now
+        job.progress = _empty_progress()
+        job.errors = []
+        claimed: int = job.id
+        return claimed
+
+
+@dataclass
+class _Run:
+    """What a job has seen so far."""
+
+    progress: dict[str, Any] = field(default_factory=_empty_progress)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+
+    def error(self, **entry: Any) -> None:
+        self.progress["errors"] += 1
+        if len(self.errors) < MAX_REPORTED_ERRORS:
+            self.errors.append(entry)
+
+
+class _JobFailedError(Exception):
+    """Strict mode met a bad row, or the file cannot be read at all."""
+
+
+def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings) -> None:
+    """Ingest a claimed job's file and record the outcome (run in a worker thread)."""
+    with sessions.begin() as session:
+        job = session.get(BatchJob, job_pk)
+        assert job is not None
+        tenant = session.get(Tenant, job.tenant_id)
+        assert tenant is not None
+        path, file_format, compressed, strict = (
+            Path(job.path),
+            job.file_format,
+            job.compressed,
+            job.strict,
+        )
+        space = default_space(tenant, settings)
+        tenant_id, content = tenant.id, job.content_sha256
+    run = _Run()
+    status = "succeeded"
+    try:
+        started = time.perf_counter()
+        finished = _count_file(
+            path,
+            file_format,
+            compressed,
+            strict,
+            space,
+            settings,
+            run,
+            lambda: _save_progress(sessions, job_pk, run, settings),
+        )
+        run.progress["read_s"] = round(time.perf_counter() - started, 3)
+        if strict and run.progress["errors"]:
+            raise _JobFailedError("strict: the file has bad rows; nothing was applied")
+        started = time.perf_counter()
+        _apply(sessions, tenant_id, finished, content, run, settings)
+        run.progress["apply_s"] = round(time.perf_counter() - started, 3)
+    except _JobFailedError as exc:
+        status = "failed"
+        run.error(reason=str(exc))
+    except Exception as exc:
+        log.exception("batch job %s failed", job_pk)
+        status = "failed"
+        run.error(reason=f"the file could not be read: {type(exc).__name__}: {exc}")
+    with sessions.begin() as session:
+        job = session.get(BatchJob, job_pk)
+        assert job is not None
+        job.status = status
+        job.progress = run.progress
+        job.errors = run.errors
+        job.finished_at = utc_now()
+        job.lease_until = None
+    path.unlink(missing_ok=True)
+
+
+def _save_progress(
+    sessions: sessionmaker[Session], job_pk: int, run: _Run, settings: Settings
+) -> None:
+    with sessions.begin() as session:
+        job = session.get(BatchJob, job_pk)
+        assert job is not None
+        job.progress = dict(run.progress)
+        job.errors = list(run.errors)
+        job.lease_until = utc_now() + timedelta(seconds=settings.batch_lease_s)
+
+
+def _batches(
+    path: Path, file_format: str, compressed: bool, chunk_rows: int, tell: list[int]
+) -> Iterator[pa.RecordBatch]:
+    """The file's rows in record batches of about `chunk_rows`; `tell[0]` tracks bytes read."""
+    if file_format == "parquet":
+        if compressed:
+            raise _JobFailedError(
+                "gzip-compressed Parquet is not supported (Parquet compresses "
+                "its own pages): upload the file as it is"
+            )
+        parquet = pq.ParquetFile(path)
+        size = path.stat().st_size
+        for index, batch in enumerate(parquet.iter_batches(batch_size=chunk_rows)):
+            tell[0] = min(size, size * (index + 1) // max(1, parquet.num_row_groups))
+            yield batch
+        tell[0] = size
+        return
+    raw = pa.OSFile(str(path), "rb")
+    stream = pa.CompressedInputStream(raw, "gzip") if compressed else raw
+    block = max(1 << 20, chunk_rows * 64)
+    if file_format == "csv":
+        reader = pa_csv.open_csv(
+            stream,
+            read_options=pa_csv.ReadOptions(block_size=block),
+            convert_options=pa_csv.ConvertOptions(
+                column_types={
+                    **{name: pa.float64() for name in FLOAT_COLUMNS},
+                    **{name: pa.string() for name in KEY_COLUMNS},
+                },
+                strings_can_be_null=False,
+            ),
+        )
+    else:
+        reader = pa_json.open_json(
+            stream,
+            read_options=pa_json.ReadOptions(block_size=block),
+            parse_options=pa_json.ParseOptions(
+                explicit_schema=pa.schema(
+                    [(name, pa.string()) for name in KEY_COLUMNS]
+                    + [(name, pa.float64()) for name in FLOAT_COLUMNS]
+                )
+            ),
+        )
+    for batch in reader:
+        tell[0] = raw.tell()
+        yield batch
+    tell[0] = raw.tell()
+
+
+def _count_file(
+    path: Path,
+    file_format: str,
+    compressed: bool,
+    strict: bool,
+    space: Any,
+    settings: Settings,
+    run: _Run,
+    save_progress: Any,
+) -> dict[tuple[str, str], TripSummary]:
+    """Count every trip of the file; failed trips are reported and left out."""
+    counter = TripCounter(space)
+    index_of: dict[str, int] = {}
+    failed: set[str] = set()
+    line_offset = 2 if file_format == "csv" else 1  # the CSV header is line 1
+    tell = [0]
+    rows_before = 0
+    source: str | None = None
+    for batch in _batches(path, file_format, compressed, settings.batch_chunk_rows, tell):
+        names = set(batch.schema.names)
+        missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]
+        if missing:
+            raise _JobFailedError(f"the file has no column {', '.join(missing)}")
+        if source is None:
+            # The TTC source is the file's: a ttc_s column, else a gap_m column, else positions.
+            source = "ttc_s" if "ttc_s" in names else "gap_m" if "gap_m" in names else "positions"
+        keys = pc.binary_join_element_wise(
+            pc.cast(batch.column("vehicle_id"), pa.string()),
+            pc.cast(batch.column("trip_id"), pa.string()),
+            _KEY_SEPARATOR,
+        )
+        missing_key = np.asarray(keys.is_null().to_numpy(zero_copy_only=False), dtype=bool)
+        encoded = pc.dictionary_encode(pc.fill_null(keys, ""))
+        codes = np.asarray(encoded.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
+        lookup = np.empty(len(encoded.dictionary), dtype=np.int64)
+        for code, key in enumerate(encoded.dictionary.to_pylist()):
+            trip = index_of.get(key)
+            if trip is None and key not in failed:
+                trip = index_of[key] = counter.open()
+                run.progress["trips_seen"] += 1
+            lookup[code] = -1 if key in failed or trip is None else trip
+        rows = lookup[codes]
+        for position in np.flatnonzero(missing_key):
+            rows[position] = -1
+            run.error(
+                line=int(rows_before + line_offset + position),
+                reason="vehicle_id and trip_id are required",
+            )
+        columns = {name: _floats(batch, name) for name in FLOAT_COLUMNS if name in names}
+        _add_chunk(
+            counter,
+            columns,
+            rows,
+            rows >= 0,
+            source,
+            index_of,
+            failed,
+            run,
+            strict,
+            rows_before + line_offset,
+        )
+        rows_before += batch.num_rows
+        run.progress["rows_read"] = rows_before
+        run.progress["bytes_read"] = tell[0]
+        save_progress()
+    finished = {}
+    for key, trip in index_of.items():
+        vehicle_id, trip_id = key.split(_KEY_SEPARATOR, 1)
+        finished[(vehicle_id, trip_id)] = counter.finish(trip)
+    return finished
+
+
+def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray[Any, np.dtype[np.float64]]:
+    column = pc.cast(batch.column(name), pa.float64())
+    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float64)
+
+
+def _add_chunk(
+    counter: TripCounter,
+    columns: dict[str, np.ndarray[Any, np.dtype[np.float64]]],
+    rows: np.ndarray[Any, np.dtype[np.int64]],
+    keep: np.ndarray[Any, np.dtype[np.bool_]],
+    source: str,
+    index_of: dict[str, int],
+    failed: set[str],
+    run: _Run,
+    strict: bool,
+    first_line: int,
+) -> None:
+    """Add a chunk; a bad row fails its trip, whose rows are dropped before trying again."""
+    lines = np.arange(rows.size) + first_line
+    key_of_trip = {trip: key for key, trip in index_of.items()}
+    while True:
+        selected = {name: values[keep] for name, values in columns.items()}
+        wanted = {
+            "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
+            "gap_m": ("gap_m", "v_follow_mps", "v_lead_mps"),
+            "ttc_s": ("ttc_s",),
+        }[source]
+        present = {name: selected[name] for name in wanted if name in selected}
+        try:
+            telemetry = Telemetry.from_columns(selected["t_s"], **present)
+            counter.add(
+                telemetry, rows[keep], density_veh_per_km=selected.get("density_veh_per_km")
+            )
+            return
+        except InvalidTelemetryError as exc:
+            if exc.index is None:
+                raise _JobFailedError(f"{exc.field}: {exc.reason}") from exc
+            position = int(np.flatnonzero(keep)[exc.index])
+            trip = int(rows[position])
+            key = key_of_trip[trip]
+            vehicle_id, trip_id = key.split(_KEY_SEPARATOR, 1)
+            run.error(
+                line=int(lines[position]),
+                vehicle_id=vehicle_id,
+                trip_id=trip_id,
+                field=exc.field,
+                reason=exc.reason,
+            )
+            if strict:
+                raise _JobFailedError(
+                    f"line {int(lines[position])}: {exc.field}: {exc.reason}"
+                ) from exc
+            failed.add(key)
+            del index_of[key]
+            counter.finish(trip)  # frees its index; the trip is reported, not applied
+            run.progress["trips_failed"] += 1
+            keep = keep & (rows != trip)
+            key_of_trip.pop(trip)
+
+
+def _apply(
+    sessions: sessionmaker[Session],
+    tenant_id: int,
+    finished: dict[tuple[str, str], TripSummary],
+    content_sha256: str,
+    run: _Run,
+    settings: Settings,
+) -> None:
+    """Apply each vehicle's new trips in one transaction (and one refit)."""
+    by_vehicle: dict[str, list[tuple[str, TripSummary]]] = defaultdict(list)
+    for (vehicle_id, trip_id), summary in finished.items():
+        by_vehicle[vehicle_id].append((trip_id, summary))
+    for vehicle_id, trips in sorted(by_vehicle.items()):
+        with sessions.begin() as session:
+            tenant = session.get(Tenant, tenant_id)
+            assert tenant is not None
+            space = default_space(tenant, settings)
+            vehicle = repositories.lock_or_create_vehicle(
+                session,
+                tenant.id,
+                vehicle_id,
+                state_space=space_to_json(space),
+                counts=counts_to_json(TransitionCounts.zeros(space)),
+            )
+            stored_space = space_from_json(vehicle.state_space)
+            total: TransitionCounts | None = None
+            for trip_id, summary in trips:
+                if repositories.get_trip(session, vehicle.id, trip_id) is not None:
+                    run.progress["trips_duplicate"] += 1
+                    continue
+                if stored_space != summary.counts.space:
+                    run.error(
+                        vehicle_id=vehicle_id,
+                        trip_id=trip_id,
+                        reason="the vehicle's counts are under another state space",
+                    )
+                    continue
+                session.add(
+                    Trip(
+                        vehicle_pk=vehicle.id,
+                        trip_id=trip_id,
+                        content_sha256=hashlib.sha256(
+                            f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
+                        ).hexdigest(),
+                        summary=_summary_out(trip_id, summary).model_dump(mode="json"),
+                    )
+                )
+                total = summary.counts if total is None else total + summary.counts
+                run.progress["trips_applied"] += 1
+            if total is not None:
+                add_counts(session, vehicle, total)
+        run.progress["vehicles_done"] += 1
+
+
+def _summary_out(trip_id: str, trip: TripSummary) -> TripSummaryOut:
+    return TripSummaryOut(
+        trip_id=trip_id,
+        n_frames=trip.n_frames,
+        n_segments=trip.n_segments,
+        n_transitions=trip.counts.n_transitions,
+        n_crashes=trip.n_crashes,
+        truncated=trip.truncated,
+        n_truncated_segments=trip.n_truncated_segments,
+        n_skipped_frames=trip.n_skipped_frames,
+        min_ttc_s=finite_or_none(trip.min_ttc_s),
+        state_frames=trip.state_frames.tolist(),
+        density_veh_per_km=None,
+        transition_counts=trip.counts.matrix.tolist(),
+    )

@@ -1,0 +1,261 @@
+"""Batch uploads: formats, gzip, chunk boundaries, bad rows, re-uploads, crash and resume."""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from fastapi.testclient import TestClient
+
+from app.config import Settings
+from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.main import create_app
+from app.services.batches import claim_job
+from models import Telemetry, TransitionCounts, count_trip
+from tests.app.conftest import TenantKey, new_tenant
+from tests.app.trips import SPACE, simulated_trips
+
+COLUMNS = [
+    "vehicle_id",
+    "trip_id",
+    "t_s",
+    "x_follow_m",
+    "v_follow_mps",
+    "x_lead_m",
+    "v_lead_mps",
+    "length_m",
+    "ttc_s",
+]
+
+
+@pytest.fixture(scope="module")
+def batch_client(
+    settings: Settings, tmp_path_factory: pytest.TempPathFactory, client: TestClient
+) -> Iterator[TestClient]:
+    """The service with tiny chunks (every trip spans several) and a short lease."""
+    small = settings.model_copy(
+        update={
+            "batch_chunk_rows": 7,
+            "batch_lease_s": 1.0,
+            "batch_poll_s": 0.05,
+            "batch_dir": str(tmp_path_factory.mktemp("spool")),
+        }
+    )
+    with TestClient(create_app(small), raise_server_exceptions=False) as test_client:
+        yield test_client
+
+
+def log_rows(seed: int) -> tuple[list[dict[str, Any]], dict[tuple[str, str], TransitionCounts]]:
+    """Interleaved rows of several vehicles' simulated trips, and each trip's counts alone."""
+    rows, expected = [], {}
+    streams: list[list[dict[str, Any]]] = []
+    for vehicle in ("veh-1", "veh-2"):
+        for body in simulated_trips(3, seed=seed + len(streams)):
+            frames = body["frames"]
+            key = (vehicle, body["trip_id"])
+            ttc = np.array([np.nan if v is None else v for v in frames["ttc_s"]])
+            expected[key] = count_trip(
+                Telemetry.from_columns(frames["t_s"], ttc_s=ttc), SPACE
+            ).counts
+            streams.append(
+                [
+                    {"vehicle_id": vehicle, "trip_id": body["trip_id"], "t_s": t, "ttc_s": v}
+                    for t, v in zip(frames["t_s"], frames["ttc_s"], strict=True)
+                ]
+            )
+    rng = np.random.default_rng(seed)
+    while any(streams):
+        live = [s for s in streams if s]
+        rows.append(live[int(rng.integers(len(live)))].pop(0))
+    return rows, expected
+
+
+def as_csv(rows: list[dict[str, Any]]) -> bytes:
+    lines = [",".join(COLUMNS)]
+    for row in rows:
+        lines.append(",".join("" if row.get(c) is None else str(row[c]) for c in COLUMNS))
+    return ("\n".join(lines) + "\n").encode()
+
+
+def as_ndjson(rows: list[dict[str, Any]]) -> bytes:
+    return b"".join(json.dumps(row).encode() + b"\n" for row in rows)
+
+
+def as_parquet(rows: list[dict[str, Any]]) -> bytes:
+    table = pa.table(
+        {
+            "vehicle_id": [r["vehicle_id"] for r in rows],
+            "trip_id": [r["trip_id"] for r in rows],
+            "t_s": pa.array([r["t_s"] for r in rows], pa.float64()),
+            "ttc_s": pa.array([r["ttc_s"] for r in rows], pa.float64()),
+        }
+    )
+    sink = io.BytesIO()
+    pq.write_table(table, sink, row_group_size=11)
+    return sink.getvalue()
+
+
+def upload(
+    client: TestClient, tenant: TenantKey, body: bytes, media: str, **headers: str
+) -> dict[str, Any]:
+    response = client.post(
+        "/v1/batches", content=body, headers={**tenant.headers, "Content-Type": media, **headers}
+    )
+    assert response.status_code in (200, 202), response.text
+    assert response.headers["location"] == f"/v1/batches/{response.json()['job_id']}"
+    return response.json()  # type: ignore[no-any-return]
+
+
+def wait(client: TestClient, tenant: TenantKey, job_id: str) -> dict[str, Any]:
+    for _ in range(400):
+        job: dict[str, Any] = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
+        if job["status"] in ("succeeded", "failed"):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} did not finish: {job}")
+
+
+def profile_counts(client: TestClient, tenant: TenantKey, vehicle: str) -> list[list[int]]:
+    profile = client.get(f"/v1/vehicles/{vehicle}/profile", headers=tenant.headers).json()
+    return profile["transition_counts"]  # type: ignore[no-any-return]
+
+
+@pytest.mark.parametrize(
+    ("media", "encode", "gzipped"),
+    [
+        ("text/csv", as_csv, False),
+        ("text/csv", as_csv, True),
+        ("application/x-ndjson", as_ndjson, False),
+        ("application/x-ndjson", as_ndjson, True),
+        ("application/vnd.apache.parquet", as_parquet, False),
+    ],
+)
+def test_every_format_counts_each_trip_as_if_posted_alone(
+    batch_client: TestClient, tenant: TenantKey, media: str, encode: Any, gzipped: bool
+) -> None:
+    rows, expected = log_rows(seed=61)
+    body = encode(rows)
+    headers = {"Content-Encoding": "gzip"} if gzipped else {}
+    job = wait(
+        batch_client,
+        tenant,
+        upload(batch_client, tenant, gzip.compress(body) if gzipped else body, media, **headers)[
+            "job_id"
+        ],
+    )
+    assert job["status"] == "succeeded", job["errors"]
+    assert job["progress"]["trips_applied"] == len(expected)
+    assert job["progress"]["rows_read"] == len(rows)
+    for vehicle in ("veh-1", "veh-2"):
+        total = sum(
+            (c for (v, _), c in expected.items() if v == vehicle), TransitionCounts.zeros(SPACE)
+        )
+        assert profile_counts(batch_client, tenant, vehicle) == total.matrix.tolist()
+
+
+def test_bad_rows_fail_their_trip_with_the_line_and_good_trips_apply(
+    batch_client: TestClient, tenant: TenantKey
+) -> None:
+    rows, expected = log_rows(seed=71)
+    bad_at = 10
+    bad = dict(rows[bad_at], ttc_s=-1.0)
+    rows[bad_at] = bad
+    job = wait(
+        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    )
+    assert job["status"] == "succeeded"
+    assert job["errors"][0]["line"] == bad_at + 2  # header is line 1
+    assert (job["errors"][0]["vehicle_id"], job["errors"][0]["trip_id"]) == (
+        bad["vehicle_id"],
+        bad["trip_id"],
+    )
+    assert job["progress"]["trips_failed"] == 1
+    assert job["progress"]["trips_applied"] == len(expected) - 1
+
+
+def test_strict_mode_rejects_the_whole_file(batch_client: TestClient, tenant: TenantKey) -> None:
+    rows, _ = log_rows(seed=81)
+    rows[5] = dict(rows[5], ttc_s=-2.0)
+    response = batch_client.post(
+        "/v1/batches?strict=true",
+        content=as_csv(rows),
+        headers={**tenant.headers, "Content-Type": "text/csv"},
+    )
+    job = wait(batch_client, tenant, response.json()["job_id"])
+    assert job["status"] == "failed"
+    assert job["progress"]["trips_applied"] == 0
+    assert batch_client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
+
+
+def test_the_same_file_again_counts_nothing_twice(
+    batch_client: TestClient, tenant: TenantKey
+) -> None:
+    rows, expected = log_rows(seed=91)
+    body = as_csv(rows)
+    first = wait(batch_client, tenant, upload(batch_client, tenant, body, "text/csv")["job_id"])
+    counts = profile_counts(batch_client, tenant, "veh-1")
+    again = wait(batch_client, tenant, upload(batch_client, tenant, body, "text/csv")["job_id"])
+    assert first["status"] == again["status"] == "succeeded"
+    assert again["progress"]["trips_duplicate"] == len(expected)
+    assert profile_counts(batch_client, tenant, "veh-1") == counts
+    keyed = upload(batch_client, tenant, body, "text/csv", **{"Idempotency-Key": "log-1"})
+    assert (
+        upload(batch_client, tenant, body, "text/csv", **{"Idempotency-Key": "log-1"})["job_id"]
+        == keyed["job_id"]
+    )
+    other = batch_client.post(
+        "/v1/batches",
+        content=body + b"veh-9,t,0,,,,,,\n",
+        headers={**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": "log-1"},
+    )
+    assert other.status_code == 422
+
+
+def test_a_job_whose_worker_died_is_taken_over_with_the_same_result(
+    batch_client: TestClient, settings: Settings, tenant: TenantKey
+) -> None:
+    rows, expected = log_rows(seed=101)
+    # Stop this app's worker from seeing the job by claiming it first, as a worker that then
+    # dies would: the lease (1 s here) runs out and the live worker takes the job over.
+    engine = make_engine(settings.database_url)
+    sessions = make_session_factory(make_write_engine(engine))
+    job_id = upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    claim_job(
+        make_session_factory(engine), sessions, settings.model_copy(update={"batch_lease_s": 1.0})
+    )
+    engine.dispose()
+    job = wait(batch_client, tenant, job_id)
+    assert job["status"] == "succeeded"
+    assert job["attempts"] >= 1
+    total = sum(
+        (c for (v, _), c in expected.items() if v == "veh-2"), TransitionCounts.zeros(SPACE)
+    )
+    assert profile_counts(batch_client, tenant, "veh-2") == total.matrix.tolist()
+
+
+def test_uploads_need_a_key_a_known_format_and_stay_in_their_tenant(
+    batch_client: TestClient, tenant: TenantKey, database_url: str
+) -> None:
+    assert (
+        batch_client.post(
+            "/v1/batches", content=b"x", headers={"Content-Type": "text/csv"}
+        ).status_code
+        == 401
+    )
+    wrong = batch_client.post(
+        "/v1/batches", content=b"x", headers={**tenant.headers, "Content-Type": "application/pdf"}
+    )
+    assert wrong.status_code == 415
+    job = upload(batch_client, tenant, as_csv(log_rows(seed=3)[0]), "text/csv")
+    other = new_tenant(database_url)
+    assert (
+        batch_client.get(f"/v1/batches/{job['job_id']}", headers=other.headers).status_code == 404
+    )
