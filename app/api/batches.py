@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Request
+from starlette.datastructures import UploadFile
 from starlette.responses import Response
 
 from app.api.deps import ApiKeyDep, SettingsDep, json_response, unit_of_work
 from app.api.problems import PROBLEMS
-from app.errors import FieldIssue, UnsupportedMediaTypeError
+from app.config import Settings
+from app.errors import FieldIssue, InvalidInputError, UnsupportedMediaTypeError
 from app.schemas.batches import BatchJobOut
 from app.services import batches
 
@@ -23,7 +26,17 @@ UPLOAD_BODY = {
         "optional gap_m, ttc_s, density_veh_per_km; a trip's rows in time order, trips may "
         "interleave. Send `Content-Encoding: gzip` for a gzip-compressed CSV or NDJSON file.",
         "content": {
-            media: {"schema": {"type": "string", "format": "binary"}} for media in batches.FORMATS
+            **{
+                media: {"schema": {"type": "string", "format": "binary"}}
+                for media in batches.FORMATS
+            },
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "properties": {"file": {"type": "string", "format": "binary"}},
+                    "required": ["file"],
+                }
+            },
         },
     }
 }
@@ -61,6 +74,10 @@ async def create_batch(
 ) -> Response:
     """Store a trip log durably and queue it for ingestion; poll the job for progress."""
     media = content_type.split(";")[0].strip().lower()
+    with unit_of_work(request, key):
+        pass  # authenticate before anything is written to disk
+    if media == "multipart/form-data":
+        return await _create_from_form(request, key, settings, idempotency_key, strict)
     if media not in batches.FORMATS:
         raise UnsupportedMediaTypeError(
             f"Content-Type {media!r}: send one of {', '.join(batches.FORMATS)}",
@@ -72,20 +89,75 @@ async def create_batch(
             f"Content-Encoding {encoding!r}: send gzip or none",
             [FieldIssue("Content-Encoding", "only gzip")],
         )
-    with unit_of_work(request, key):
-        pass  # authenticate before anything is written to disk
     upload = await batches.store_upload(request.stream(), settings)
+    return _queue(
+        request, key, upload, batches.FORMATS[media], encoding == "gzip", strict, idempotency_key
+    )
+
+
+def _queue(
+    request: Request,
+    key: str | None,
+    upload: batches.StoredUpload,
+    file_format: str,
+    compressed: bool,
+    strict: bool,
+    idempotency_key: str | None,
+) -> Response:
     with unit_of_work(request, key, write=True) as (session, tenant):
         job, created = batches.create_job(
             session,
             tenant,
             upload,
-            file_format=batches.FORMATS[media],
-            compressed=encoding == "gzip",
+            file_format=file_format,
+            compressed=compressed,
             strict=strict,
             idempotency_key=idempotency_key,
         )
     return json_response(job, 202 if created else 200, {"Location": f"/v1/batches/{job.job_id}"})
+
+
+#: File-name endings that say a multipart upload's format (and gzip) without a part type.
+SUFFIXES = {".csv": "csv", ".ndjson": "ndjson", ".jsonl": "ndjson", ".parquet": "parquet"}
+
+
+async def _create_from_form(
+    request: Request,
+    key: str | None,
+    settings: Settings,
+    idempotency_key: str | None,
+    strict: bool,
+) -> Response:
+    """multipart/form-data with a `file` field, as `curl -F file=@log.csv` sends.
+
+    The multipart parser spools the part to a temporary file (never memory beyond 1 MiB);
+    it is then streamed into the batch directory like a raw upload.
+    """
+    async with request.form(max_files=1, max_fields=4) as form:
+        part = form.get("file")
+        if not isinstance(part, UploadFile):
+            raise InvalidInputError(
+                "file: a multipart upload needs a `file` field", [FieldIssue("file", "required")]
+            )
+        name = (part.filename or "").lower()
+        compressed = name.endswith(".gz")
+        stem = name.removesuffix(".gz")
+        part_media = (part.content_type or "").split(";")[0].strip().lower()
+        file_format = batches.FORMATS.get(part_media) or next(
+            (fmt for suffix, fmt in SUFFIXES.items() if stem.endswith(suffix)), None
+        )
+        if file_format is None:
+            raise UnsupportedMediaTypeError(
+                f"file: {part.filename!r} is not CSV, NDJSON or Parquet (by type or name)",
+                [FieldIssue("file", "not a trip-log format")],
+            )
+
+        async def chunks() -> AsyncIterator[bytes]:
+            while chunk := await part.read(1 << 20):
+                yield chunk
+
+        upload = await batches.store_upload(chunks(), settings)
+    return _queue(request, key, upload, file_format, compressed, strict, idempotency_key)
 
 
 @router.get("/{job_id}", operation_id="read_batch", response_model=BatchJobOut, responses=PROBLEMS)

@@ -161,6 +161,25 @@ def test_every_format_counts_each_trip_as_if_posted_alone(
         assert profile_counts(batch_client, tenant, vehicle) == total.matrix.tolist()
 
 
+def test_a_multipart_upload_as_curl_sends_it(batch_client: TestClient, tenant: TenantKey) -> None:
+    rows, expected = log_rows(seed=111)
+    response = batch_client.post(
+        "/v1/batches",
+        files={"file": ("fleet-log.csv.gz", gzip.compress(as_csv(rows)), "application/gzip")},
+        headers=tenant.headers,
+    )
+    assert response.status_code == 202, response.text
+    assert response.json()["file_format"] == "csv"
+    assert response.json()["compressed"] is True
+    job = wait(batch_client, tenant, response.json()["job_id"])
+    assert job["status"] == "succeeded", job["errors"]
+    assert job["progress"]["trips_applied"] == len(expected)
+    nothing = batch_client.post(
+        "/v1/batches", files={"other": ("x.csv", b"a")}, headers=tenant.headers
+    )
+    assert nothing.status_code == 422
+
+
 def test_bad_rows_fail_their_trip_with_the_line_and_good_trips_apply(
     batch_client: TestClient, tenant: TenantKey
 ) -> None:
