@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -32,7 +33,28 @@ def main(argv: list[str] | None = None) -> int:
     tenant.add_argument("--state-space", help="JSON state-space config for its new vehicles")
     export = commands.add_parser("export-openapi", help="write the OpenAPI document")
     export.add_argument("path", nargs="?", type=Path, default=OPENAPI_PATH)
+    upload = commands.add_parser("upload", help="upload a trip log and follow its batch job")
+    upload.add_argument("file", type=Path, help=".csv, .ndjson, .jsonl or .parquet, maybe .gz")
+    upload.add_argument("--url", default=os.environ.get("RISKPRICING_URL", "http://127.0.0.1:8000"))
+    upload.add_argument(
+        "--key",
+        default=os.environ.get("RISKPRICING_API_KEY"),
+        help="API key (default: $RISKPRICING_API_KEY)",
+    )
+    upload.add_argument("--strict", action="store_true", help="fail the file on one bad row")
+    upload.add_argument("--idempotency-key", help="makes a retried upload safe")
     args = parser.parse_args(argv)
+
+    if args.command == "upload":
+        from app.upload_client import upload_file
+
+        return upload_file(
+            args.file,
+            url=args.url,
+            key=args.key,
+            strict=args.strict,
+            idempotency_key=args.idempotency_key,
+        )
 
     if args.command == "export-openapi":
         args.path.parent.mkdir(parents=True, exist_ok=True)

@@ -5,8 +5,12 @@ from __future__ import annotations
 import gzip
 import io
 import json
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,7 +24,7 @@ from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
 from app.services.batches import claim_job
 from models import Telemetry, TransitionCounts, count_trip
-from tests.app.conftest import TenantKey, new_tenant
+from tests.app.conftest import ROOT, LiveServer, TenantKey, new_tenant
 from tests.app.trips import SPACE, simulated_trips
 
 COLUMNS = [
@@ -278,3 +282,24 @@ def test_uploads_need_a_key_a_known_format_and_stay_in_their_tenant(
     assert (
         batch_client.get(f"/v1/batches/{job['job_id']}", headers=other.headers).status_code == 404
     )
+
+
+def test_the_upload_command_follows_the_job_to_its_summary(
+    live_server: LiveServer, tmp_path: Path
+) -> None:
+    tenant = new_tenant(live_server.database_url)
+    rows, expected = log_rows(seed=121)
+    log = tmp_path / "fleet.csv.gz"
+    log.write_bytes(gzip.compress(as_csv(rows)))
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli", "upload", str(log), "--url", live_server.url],
+        env={**os.environ, "RISKPRICING_API_KEY": tenant.key},
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "succeeded" in result.stderr
+    assert f"{len(expected)} trips applied" in result.stderr
+    assert "uploading" in result.stderr
