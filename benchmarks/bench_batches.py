@@ -37,11 +37,13 @@ MEDIA = {"csv": "text/csv", "parquet": "application/vnd.apache.parquet"}
 def write_log(path: Path, file_format: str, frames: int, trips: int) -> None:
     columns, starts = car_following_columns(frames, trips, seed=3)
     trip_of_row = np.repeat(np.arange(trips, dtype=np.int64), np.diff(starts))
-    table = pa.table({
-        "vehicle_id": pc.cast(pa.array(trip_of_row % 50), pa.string()),
-        "trip_id": pc.cast(pa.array(trip_of_row), pa.string()),
-        **{name: pa.array(values) for name, values in columns.items()},
-    })
+    table = pa.table(
+        {
+            "vehicle_id": pc.cast(pa.array(trip_of_row % 50), pa.string()),
+            "trip_id": pc.cast(pa.array(trip_of_row), pa.string()),
+            **{name: pa.array(values) for name, values in columns.items()},
+        }
+    )
     if file_format == "csv":
         pa_csv.write_csv(table, path)
     else:
@@ -74,11 +76,25 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    env = {**os.environ, "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / 'bench.db'}",
-           "RISKPRICING_BOOTSTRAP_API_KEY": KEY, "RISKPRICING_BATCH_DIR": str(workdir / "spool")}
+    env = {
+        **os.environ,
+        "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / 'bench.db'}",
+        "RISKPRICING_BOOTSTRAP_API_KEY": KEY,
+        "RISKPRICING_BATCH_DIR": str(workdir / "spool"),
+    }
     server = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "app.main:app", "--port", str(port),
-         "--log-level", "warning"], env=env)
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "app.main:app",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        env=env,
+    )
     base = f"http://127.0.0.1:{port}"
     headers = {"Authorization": f"Bearer {KEY}"}
     try:
@@ -96,8 +112,11 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
                     yield chunk
 
         with httpx.Client(base_url=base, headers=headers, timeout=600) as http:
-            job = http.post("/v1/batches", content=body(),  # type: ignore[arg-type]
-                            headers={"Content-Type": MEDIA[file_format]}).json()
+            job = http.post(
+                "/v1/batches",
+                content=body(),  # type: ignore[arg-type]
+                headers={"Content-Type": MEDIA[file_format]},
+            ).json()
             while job["status"] in ("queued", "running"):
                 time.sleep(0.2)
                 job = http.get(f"/v1/batches/{job['job_id']}").json()
@@ -108,11 +127,13 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
         server.wait(timeout=60)
     rows = job["progress"]["rows_read"]
     rate = rows / elapsed
-    print(f"{file_format:8s} {log.stat().st_size / 1e6:9,.0f} MB  {job['status']:9s} "
-          f"{rows:>12,} rows  end-to-end {rate / 1e6:5.2f} M rows/s  "
-          f"pyarrow read {read_rate / 1e6:5.2f} M rows/s  ({100 * rate / read_rate:3.0f}%)  "
-          f"server peak RSS {peak:6.0f} MB  (read {job['progress']['read_s']} s, "
-          f"apply {job['progress']['apply_s']} s)")
+    print(
+        f"{file_format:8s} {log.stat().st_size / 1e6:9,.0f} MB  {job['status']:9s} "
+        f"{rows:>12,} rows  end-to-end {rate / 1e6:5.2f} M rows/s  "
+        f"pyarrow read {read_rate / 1e6:5.2f} M rows/s  ({100 * rate / read_rate:3.0f}%)  "
+        f"server peak RSS {peak:6.0f} MB  (read {job['progress']['read_s']} s, "
+        f"apply {job['progress']['apply_s']} s)"
+    )
 
 
 def main() -> None:

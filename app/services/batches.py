@@ -291,6 +291,10 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
         tenant_id, content = tenant.id, job.content_sha256
     run = _Run()
     status = "succeeded"
+
+    def save() -> None:
+        _save_progress(sessions, job_pk, run, settings)
+
     try:
         started = time.perf_counter()
         finished = _count_file(
@@ -301,21 +305,24 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
             space,
             settings,
             run,
-            lambda: _save_progress(sessions, job_pk, run, settings),
+            save,
         )
         run.progress["read_s"] = round(time.perf_counter() - started, 3)
         if strict and run.progress["errors"]:
             raise _JobFailedError("strict: the file has bad rows; nothing was applied")
-        started = time.perf_counter()
-        _apply(sessions, tenant_id, finished, content, run, settings)
-        run.progress["apply_s"] = round(time.perf_counter() - started, 3)
     except _JobFailedError as exc:
         status = "failed"
         run.error(reason=str(exc))
     except Exception as exc:
-        log.exception("batch job %s failed", job_pk)
+        log.exception("batch job %s: the file could not be read", job_pk)
         status = "failed"
         run.error(reason=f"the file could not be read: {type(exc).__name__}: {exc}")
+    if status == "succeeded":
+        # A database failure here propagates: the job keeps its file and, when its lease
+        # runs out, is run again (trips applied meanwhile are then skipped as recorded).
+        started = time.perf_counter()
+        _apply(sessions, tenant_id, finished, content, run, settings, save)
+        run.progress["apply_s"] = round(time.perf_counter() - started, 3)
     with sessions.begin() as session:
         job = session.get(BatchJob, job_pk)
         assert job is not None
@@ -526,8 +533,9 @@ def _apply(
     content_sha256: str,
     run: _Run,
     settings: Settings,
+    save_progress: Any,
 ) -> None:
-    """Apply each vehicle's new trips in one transaction (and one refit)."""
+    """Apply each vehicle's new trips in one transaction (and one refit), renewing the lease."""
     by_vehicle: dict[str, list[tuple[str, TripSummary]]] = defaultdict(list)
     for (vehicle_id, trip_id), summary in finished.items():
         by_vehicle[vehicle_id].append((trip_id, summary))
@@ -571,6 +579,7 @@ def _apply(
             if total is not None:
                 add_counts(session, vehicle, total)
         run.progress["vehicles_done"] += 1
+        save_progress()
 
 
 def _summary_out(trip_id: str, trip: TripSummary) -> TripSummaryOut:
