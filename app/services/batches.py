@@ -41,9 +41,8 @@ from app.db.base import utc_now
 from app.db.tables import BatchJob, Tenant, Trip
 from app.errors import FieldIssue, InvalidInputError, NotFoundError, PayloadTooLargeError
 from app.schemas.batches import BatchJobOut
-from app.schemas.trips import TripSummaryOut
-from app.services.codec import counts_to_json, finite_or_none, space_from_json, space_to_json
-from app.services.ingest import add_counts, default_space
+from app.services.codec import counts_to_json, space_from_json, space_to_json
+from app.services.ingest import add_counts, default_space, trip_summary_out
 from models import (
     InvalidTelemetryError,
     Telemetry,
@@ -571,7 +570,7 @@ def _apply(
                         content_sha256=hashlib.sha256(
                             f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
                         ).hexdigest(),
-                        summary=_summary_out(trip_id, summary).model_dump(mode="json"),
+                        summary=trip_summary_out(trip_id, summary, None).model_dump(mode="json"),
                     )
                 )
                 total = summary.counts if total is None else total + summary.counts
@@ -580,20 +579,3 @@ def _apply(
                 add_counts(session, vehicle, total)
         run.progress["vehicles_done"] += 1
         save_progress()
-
-
-def _summary_out(trip_id: str, trip: TripSummary) -> TripSummaryOut:
-    return TripSummaryOut(
-        trip_id=trip_id,
-        n_frames=trip.n_frames,
-        n_segments=trip.n_segments,
-        n_transitions=trip.counts.n_transitions,
-        n_crashes=trip.n_crashes,
-        truncated=trip.truncated,
-        n_truncated_segments=trip.n_truncated_segments,
-        n_skipped_frames=trip.n_skipped_frames,
-        min_ttc_s=finite_or_none(trip.min_ttc_s),
-        state_frames=trip.state_frames.tolist(),
-        density_veh_per_km=None,
-        transition_counts=trip.counts.matrix.tolist(),
-    )

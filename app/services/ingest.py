@@ -45,7 +45,14 @@ from app.services.codec import (
     space_from_json,
     space_to_json,
 )
-from models import MAX_DENSITY_VEH_PER_KM, StateSpace, Telemetry, TransitionCounts, count_trip
+from models import (
+    MAX_DENSITY_VEH_PER_KM,
+    StateSpace,
+    Telemetry,
+    TransitionCounts,
+    TripSummary,
+    count_trip,
+)
 
 COLUMNS = tuple(ColumnarFrames.model_fields)
 
@@ -247,8 +254,23 @@ def post_trip(
         trip = count_trip(
             telemetry, space, density_veh_per_km=per_frame if per_frame is not None else density
         )
-    summary = TripSummaryOut(
-        trip_id=request.trip_id,
+    summary = trip_summary_out(request.trip_id, trip, density)
+    session.add(
+        Trip(
+            vehicle_pk=vehicle.id,
+            trip_id=request.trip_id,
+            content_sha256=content,
+            summary=summary.model_dump(mode="json"),
+        )
+    )
+    profile = add_counts(session, vehicle, trip.counts)
+    return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
+
+
+def trip_summary_out(trip_id: str, trip: TripSummary, density: float | None) -> TripSummaryOut:
+    """A counted trip as the API shows (and stores) it."""
+    return TripSummaryOut(
+        trip_id=trip_id,
         n_frames=trip.n_frames,
         n_segments=trip.n_segments,
         n_transitions=trip.counts.n_transitions,
@@ -261,16 +283,6 @@ def post_trip(
         density_veh_per_km=density,
         transition_counts=trip.counts.matrix.tolist(),
     )
-    session.add(
-        Trip(
-            vehicle_pk=vehicle.id,
-            trip_id=request.trip_id,
-            content_sha256=content,
-            summary=summary.model_dump(mode="json"),
-        )
-    )
-    profile = add_counts(session, vehicle, trip.counts)
-    return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
 
 
 def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int64]:
