@@ -41,7 +41,7 @@ class Settings(BaseSettings):
         16 * 1024**3, ge=1024, description="Largest trip-log upload, in bytes (as sent)."
     )
     batch_chunk_rows: int = Field(
-        262_144, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
+        65_536, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
     )
     run_batch_worker: bool = Field(True, description="Run the batch worker in this process.")
     batch_poll_s: float = Field(0.5, gt=0, description="How often an idle worker looks for jobs.")
