@@ -71,7 +71,9 @@ def database_url(
 
 @pytest.fixture(scope="session")
 def settings(database_url: str) -> Settings:
+    # Batch workers run only where a test asks for one (tests/app/test_batches.py).
     return Settings(
+        run_batch_worker=False,
         database_url=database_url,
         bootstrap_api_key="bootstrap-test-key-0123456789abcdef",
         max_body_bytes=8 * 1024 * 1024,
@@ -136,6 +138,7 @@ def live_server(settings: Settings, client: TestClient) -> Iterator[LiveServer]:
         **os.environ,
         "RISKPRICING_DATABASE_URL": settings.database_url,
         "RISKPRICING_BOOTSTRAP_API_KEY": "unused-bootstrap-key-0123456789abcdef",
+        "RISKPRICING_RUN_BATCH_WORKER": "false",
     }
     process = subprocess.Popen(
         [

@@ -47,6 +47,7 @@ def batch_client(
     """The service with tiny chunks (every trip spans several) and a short lease."""
     small = settings.model_copy(
         update={
+            "run_batch_worker": True,
             "batch_chunk_rows": 7,
             "batch_lease_s": 1.0,
             "batch_poll_s": 0.05,
@@ -285,8 +286,9 @@ def test_uploads_need_a_key_a_known_format_and_stay_in_their_tenant(
 
 
 def test_the_upload_command_follows_the_job_to_its_summary(
-    live_server: LiveServer, tmp_path: Path
+    live_server: LiveServer, batch_client: TestClient, tmp_path: Path
 ) -> None:
+    # The live server takes the upload; batch_client's worker (same database) runs the job.
     tenant = new_tenant(live_server.database_url)
     rows, expected = log_rows(seed=121)
     log = tmp_path / "fleet.csv.gz"
