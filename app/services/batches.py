@@ -41,10 +41,11 @@ from app.db.base import utc_now
 from app.db.tables import BatchJob, Tenant, Trip
 from app.errors import FieldIssue, InvalidInputError, NotFoundError, PayloadTooLargeError
 from app.schemas.batches import BatchJobOut
-from app.services.codec import counts_to_json, space_from_json, space_to_json
-from app.services.ingest import add_counts, default_space, trip_summary_out
+from app.services.codec import space_from_json
+from app.services.ingest import add_counts, default_space, lock_vehicle, trip_summary_out
 from models import (
     InvalidTelemetryError,
+    StateSpace,
     Telemetry,
     TransitionCounts,
     TripCounter,
@@ -320,7 +321,7 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
         # A database failure here propagates: the job keeps its file and, when its lease
         # runs out, is run again (trips applied meanwhile are then skipped as recorded).
         started = time.perf_counter()
-        _apply(sessions, tenant_id, finished, content, run, settings, save)
+        _apply(sessions, tenant_id, space, finished, content, run, save)
         run.progress["apply_s"] = round(time.perf_counter() - started, 3)
     with sessions.begin() as session:
         job = session.get(BatchJob, job_pk)
@@ -547,10 +548,10 @@ def _add_chunk(
 def _apply(
     sessions: sessionmaker[Session],
     tenant_id: int,
+    space: StateSpace,
     finished: dict[tuple[str, str], TripSummary],
     content_sha256: str,
     run: _Run,
-    settings: Settings,
     save_progress: Any,
 ) -> None:
     """Apply each vehicle's new trips in one transaction (and one refit), renewing the lease."""
@@ -559,16 +560,7 @@ def _apply(
         by_vehicle[vehicle_id].append((trip_id, summary))
     for vehicle_id, trips in sorted(by_vehicle.items()):
         with sessions.begin() as session:
-            tenant = session.get(Tenant, tenant_id)
-            assert tenant is not None
-            space = default_space(tenant, settings)
-            vehicle = repositories.lock_or_create_vehicle(
-                session,
-                tenant.id,
-                vehicle_id,
-                state_space=space_to_json(space),
-                counts=counts_to_json(TransitionCounts.zeros(space)),
-            )
+            vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
             stored_space = space_from_json(vehicle.state_space)
             total: TransitionCounts | None = None
             for trip_id, summary in trips:

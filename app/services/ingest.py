@@ -229,13 +229,7 @@ def post_trip(
     with fields_under(prefix):
         telemetry = Telemetry.from_columns(**columns)
     space = default_space(tenant, settings)
-    vehicle = repositories.lock_or_create_vehicle(
-        session,
-        tenant.id,
-        vehicle_id,
-        state_space=space_to_json(space),
-        counts=counts_to_json(TransitionCounts.zeros(space)),
-    )
+    vehicle = lock_vehicle(session, tenant.id, vehicle_id, space)
     existing = repositories.get_trip(session, vehicle.id, request.trip_id)
     if existing is not None:
         if existing.content_sha256 != content:
@@ -327,13 +321,7 @@ def post_state_counts(
             (space_to_json(space), matrix.tolist(), request.n_trips, request.density_veh_per_km)
         ).encode()
     ).hexdigest()
-    vehicle = repositories.lock_or_create_vehicle(
-        session,
-        tenant.id,
-        vehicle_id,
-        state_space=space_to_json(space),
-        counts=counts_to_json(TransitionCounts.zeros(space)),
-    )
+    vehicle = lock_vehicle(session, tenant.id, vehicle_id, space)
     stored_space = space_from_json(vehicle.state_space)
     if stored_space != space:
         raise ConflictError(
@@ -366,6 +354,17 @@ def post_state_counts(
     profile = add_counts(session, vehicle, counts)
     return Posted(
         StateCountsResponse(duplicate=False, config=resolved(space), profile=profile), created=True
+    )
+
+
+def lock_vehicle(session: Session, tenant_id: int, vehicle_id: str, space: StateSpace) -> Vehicle:
+    """The vehicle row, locked for the transaction; a new vehicle gets `space` and no counts."""
+    return repositories.lock_or_create_vehicle(
+        session,
+        tenant_id,
+        vehicle_id,
+        state_space=space_to_json(space),
+        counts=counts_to_json(TransitionCounts.zeros(space)),
     )
 
 
