@@ -26,6 +26,14 @@ class Settings(BaseSettings):
         "32 characters: keys are stored as an unsalted hash); without it a key is generated "
         "and printed once.",
     )
+    auth_cache_ttl_s: float = Field(
+        5.0,
+        ge=0,
+        le=3600,
+        description="How long a process trusts a key it has accepted without asking the "
+        "database again, in seconds: a key revoked in the database stops working within this "
+        "time. 0 checks every request.",
+    )
     migrate_on_start: bool = Field(True, description="Run Alembic migrations at start-up.")
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1024, description="Largest request body accepted, in bytes."

@@ -17,12 +17,14 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api import batches, health, model, quotes, vehicles
 from app.config import Settings, get_settings
+from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.errors import install_handlers
 from app.schemas.trips import TripRequest
 from app.services.batches import claim_job, process_job
-from app.services.tenants import bootstrap_first_tenant
+from app.services.group_commit import GroupCommit
+from app.services.tenants import KeyCache, bootstrap_first_tenant
 from models import MODEL_VERSION
 
 log = logging.getLogger("riskpricing")
@@ -133,6 +135,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.sessions = make_session_factory(engine)
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
+        app.state.key_cache = KeyCache(settings.auth_cache_ttl_s)
+        app.state.quote_commits = GroupCommit(
+            app.state.write_sessions, before_commit=repositories.insert_queued_quotes
+        )
         configured = settings.bootstrap_api_key
         try:
             with app.state.write_sessions.begin() as session:

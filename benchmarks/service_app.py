@@ -11,3 +11,10 @@ app = create_app()
 async def noop() -> dict[str, str]:
     """The cheapest FastAPI endpoint: what one request costs before any work."""
     return {"status": "ok"}
+
+
+@app.get("/noop/group-commit", include_in_schema=False)
+async def group_commit_stats() -> dict[str, int]:
+    """How many quote groups ran and how many quotes they held."""
+    commits = app.state.quote_commits
+    return {"groups": commits.groups, "units": commits.units}

@@ -18,9 +18,9 @@ from starlette.responses import Response
 
 from app.config import Settings
 from app.db import repositories
-from app.db.tables import IdempotencyRecord, Tenant
+from app.db.tables import IdempotencyRecord
 from app.errors import ConflictError, FieldIssue, InvalidInputError, UnauthenticatedError
-from app.services.tenants import authenticate
+from app.services.tenants import KeyCache, TenantRef, authenticate, key_sha256
 
 
 async def app_settings(request: Request) -> Settings:
@@ -50,7 +50,7 @@ ApiKeyDep = Annotated[str | None, Depends(api_key)]
 @contextmanager
 def unit_of_work(
     request: Request, key: str | None, *, write: bool = False
-) -> Iterator[tuple[Session, Tenant]]:
+) -> Iterator[tuple[Session, TenantRef]]:
     """One unit of work per request: authenticate, then commit on success, roll back on error.
 
     Handlers are coroutines that run it inline and return inside it, so the commit happens
@@ -60,13 +60,14 @@ def unit_of_work(
     BEGIN IMMEDIATE (SQLite) keep correct. Running handlers in the thread pool instead was
     measured at half the quote throughput (thread hops and GIL hand-offs cost more than the
     short database waits they would overlap), and is why session and tenant are not
-    dependencies either. `write` marks a transaction that will write: on SQLite it takes the
-    write lock at its start, so that no read-modify-write loses an update.
+    dependencies either. Quotes share theirs in a group commit (services.group_commit).
+    `write` marks a transaction that will write: on SQLite it takes the write lock at its
+    start, so that no read-modify-write loses an update.
     """
     state = request.app.state
     session: Session = (state.write_sessions if write else state.sessions)()
     try:
-        tenant = authenticate(session, key)
+        tenant = authenticate(session, key, state.key_cache)
         yield session, tenant
         session.commit()
     except BaseException:
@@ -74,6 +75,16 @@ def unit_of_work(
         raise
     finally:
         session.close()
+
+
+def authenticated(request: Request, key: str | None) -> TenantRef:
+    """The key's tenant, for a handler whose unit of work runs elsewhere (a group commit).
+    A key the cache knows costs no query and no session."""
+    cache: KeyCache = request.app.state.key_cache
+    if key and (tenant := cache.get(key_sha256(key))) is not None:
+        return tenant
+    with unit_of_work(request, key) as (_, tenant):
+        return tenant
 
 
 def json_response(
@@ -106,7 +117,7 @@ class Idempotency:
     def respond(
         self,
         session: Session,
-        tenant: Tenant,
+        tenant: TenantRef,
         produce: Callable[[], tuple[int, BaseModel, dict[str, str]]],
     ) -> Response:
         """The stored response of an earlier identical request, or a new one, stored.

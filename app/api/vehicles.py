@@ -20,12 +20,12 @@ from app.api.deps import (
     unit_of_work,
 )
 from app.api.problems import PROBLEMS
-from app.db.tables import Tenant
 from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
 from app.services import ingest, profiles, quotes
+from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
 
@@ -44,7 +44,7 @@ def _post(
     request: Request,
     key: str | None,
     idempotency: Idempotency,
-    use_case: Callable[[Session, Tenant], ingest.Posted],
+    use_case: Callable[[Session, TenantRef], ingest.Posted],
 ) -> Response:
     """Run a data-posting use case in a unit of work: 201 when it added data, 200 on a replay."""
     with unit_of_work(request, key, write=True) as (session, tenant):

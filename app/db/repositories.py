@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import bindparam, func, insert, select
+from sqlalchemy import Connection, Table, bindparam, func, insert, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -40,6 +40,10 @@ _KEY_WITH_TENANT = (
 _VEHICLE = select(Vehicle).where(
     Vehicle.tenant_id == bindparam("tenant_id"), Vehicle.vehicle_id == bindparam("vehicle_id")
 )
+_VEHICLE_VERSION = select(Vehicle.id, Vehicle.profile_version).where(
+    Vehicle.tenant_id == bindparam("tenant_id"), Vehicle.vehicle_id == bindparam("vehicle_id")
+)
+_INSERT_QUOTE = insert(cast(Table, Quote.__table__))
 
 
 def api_key_with_tenant(session: Session, key_sha256: str) -> tuple[ApiKey, Tenant] | None:
@@ -50,6 +54,17 @@ def api_key_with_tenant(session: Session, key_sha256: str) -> tuple[ApiKey, Tena
 
 def get_vehicle(session: Session, tenant_id: int, vehicle_id: str) -> Vehicle | None:
     return session.scalar(_VEHICLE, {"tenant_id": tenant_id, "vehicle_id": vehicle_id})
+
+
+def get_vehicle_version(
+    connection: Connection, tenant_id: int, vehicle_id: str
+) -> tuple[int, int] | None:
+    """The vehicle's primary key and its latest profile version (Core, on the session's
+    connection: the quote path skips the ORM's per-statement work)."""
+    row = connection.execute(
+        _VEHICLE_VERSION, {"tenant_id": tenant_id, "vehicle_id": vehicle_id}
+    ).first()
+    return None if row is None else (row[0], row[1])
 
 
 def lock_or_create_vehicle(
@@ -121,9 +136,20 @@ def list_profiles(
     return list(session.scalars(query.order_by(RiskProfile.version.desc()).limit(limit)))
 
 
-def insert_quote(session: Session, **values: Any) -> None:
-    """Store a quote with one INSERT: quotes are never updated, so they need no unit of work."""
-    session.execute(insert(Quote), values)
+_QUEUED_QUOTES = "riskpricing.queued_quotes"
+
+
+def queue_quote(session: Session, **values: Any) -> None:
+    """Queue a quote's INSERT in the session; `insert_queued_quotes` sends the queue, before
+    the commit, as one executemany (quotes are never updated: they need no unit of work)."""
+    session.info.setdefault(_QUEUED_QUOTES, []).append(values)
+
+
+def insert_queued_quotes(session: Session) -> None:
+    """Insert the quotes queued in this session."""
+    rows = session.info.pop(_QUEUED_QUOTES, None)
+    if rows:
+        session.connection().execute(_INSERT_QUOTE, rows)
 
 
 def get_quote(session: Session, tenant_id: int, quote_id: str) -> Quote | None:

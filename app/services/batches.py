@@ -43,6 +43,7 @@ from app.errors import FieldIssue, InvalidInputError, NotFoundError, PayloadTooL
 from app.schemas.batches import BatchJobOut
 from app.services.codec import space_from_json
 from app.services.ingest import add_counts, default_space, lock_vehicle, trip_summary_out
+from app.services.tenants import TenantRef
 from models import (
     InvalidTelemetryError,
     StateSpace,
@@ -144,7 +145,7 @@ def _fsync_directory(directory: Path) -> None:
 
 def create_job(
     session: Session,
-    tenant: Tenant,
+    tenant: TenantRef,
     upload: StoredUpload,
     *,
     file_format: str,
@@ -205,7 +206,7 @@ def _empty_progress() -> dict[str, Any]:
     }
 
 
-def read_job(session: Session, tenant: Tenant, job_id: str) -> BatchJobOut:
+def read_job(session: Session, tenant: TenantRef, job_id: str) -> BatchJobOut:
     """A job of this tenant."""
     job = session.scalar(
         select(BatchJob).where(BatchJob.tenant_id == tenant.id, BatchJob.job_id == job_id)
@@ -279,8 +280,9 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
     with sessions.begin() as session:
         job = session.get(BatchJob, job_pk)
         assert job is not None
-        tenant = session.get(Tenant, job.tenant_id)
-        assert tenant is not None
+        row = session.get(Tenant, job.tenant_id)
+        assert row is not None
+        tenant = TenantRef.of(row)
         path, file_format, compressed, strict = (
             Path(job.path),
             job.file_format,

@@ -21,7 +21,7 @@ from sqlalchemy.orm import Session
 from app.config import Settings
 from app.db import repositories
 from app.db.base import utc_now
-from app.db.tables import CountUpload, Tenant, Trip, Vehicle
+from app.db.tables import CountUpload, Trip, Vehicle
 from app.errors import ConflictError, FieldIssue, InvalidInputError
 from app.schemas.common import StateSpaceConfig
 from app.schemas.profiles import ProfileOut
@@ -45,6 +45,7 @@ from app.services.codec import (
     space_from_json,
     space_to_json,
 )
+from app.services.tenants import TenantRef
 from models import (
     MAX_DENSITY_VEH_PER_KM,
     StateSpace,
@@ -69,7 +70,7 @@ class Posted:
     created: bool
 
 
-def default_space(tenant: Tenant, settings: Settings) -> StateSpace:
+def default_space(tenant: TenantRef, settings: Settings) -> StateSpace:
     """The state space of a tenant's new vehicles: the tenant's own, or the service default."""
     config = StateSpaceConfig.model_validate(tenant.state_space or {})
     return space_from_config(config, max_intervals=settings.max_intervals)
@@ -207,7 +208,11 @@ def _trip_density(request: TripFields, columns: dict[str, NDArray[np.float64]]) 
 
 
 def post_trip(
-    session: Session, tenant: Tenant, vehicle_id: str, trip_request: DecodedTrip, settings: Settings
+    session: Session,
+    tenant: TenantRef,
+    vehicle_id: str,
+    trip_request: DecodedTrip,
+    settings: Settings,
 ) -> Posted:
     """Count one trip, add it to the vehicle's counts and refit its profile."""
     request, prefix = trip_request.fields, "frames"
@@ -304,7 +309,7 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
 
 def post_state_counts(
     session: Session,
-    tenant: Tenant,
+    tenant: TenantRef,
     vehicle_id: str,
     request: StateCountsRequest,
     settings: Settings,

@@ -13,13 +13,13 @@ from sqlalchemy.orm import Session
 
 from app.db import repositories
 from app.db.base import utc_now
-from app.db.tables import Tenant
 from app.errors import FieldIssue, NotFoundError, NotPriceableError
-from app.schemas.common import Page
+from app.schemas.common import Page, ResolvedStateSpace
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut, QuoteRequest, TrafficResult
 from app.services.codec import fields_under, finite_or_none
 from app.services.profiles import decode_cursor, p0_model_from
+from app.services.tenants import TenantRef
 from models import (
     MODEL_VERSION,
     RiskChain,
@@ -50,34 +50,58 @@ MINOR_UNIT_DIGITS = {
 }
 
 
-def _space_for(profile: ProfileOut, request: QuoteRequest) -> StateSpace:
-    config = profile.config
+#: A stored state space: frame period, Thrd_detect, Thrd_deadline, D and c.
+_ConfigKey = tuple[float, float, float, int, int]
+
+
+@lru_cache(maxsize=1024)
+def _state_space(
+    config: _ConfigKey, conflict_state: int | None, conflict_threshold_s: float | None
+) -> StateSpace:
+    """The profile's state space, or the same with another conflict state (memoised: building
+    one checks its decimal edges, which costs more than the rest of a quote)."""
+    frame_period_s, detect_s, deadline_s, n_intervals, stored_conflict_state = config
+    if conflict_state is None and conflict_threshold_s is None:
+        return StateSpace(
+            frame_period_s=frame_period_s,
+            detect_s=detect_s,
+            deadline_s=deadline_s,
+            n_intervals=n_intervals,
+            conflict_state=stored_conflict_state,
+        )
+    return StateSpace.from_config(
+        frame_period_s=frame_period_s,
+        detect_s=detect_s,
+        deadline_s=deadline_s,
+        n_intervals=n_intervals,
+        conflict_state=conflict_state,
+        conflict_threshold_s=conflict_threshold_s,
+    )
+
+
+def _space_for(config: ResolvedStateSpace, request: QuoteRequest) -> StateSpace:
+    key = (
+        config.frame_period_s,
+        config.detect_s,
+        config.deadline_s,
+        config.n_intervals,
+        config.conflict_state,
+    )
     overrides = request.overrides
     if overrides and (overrides.conflict_state or overrides.conflict_threshold_s):
         with fields_under("overrides"):
-            return StateSpace.from_config(
-                frame_period_s=config.frame_period_s,
-                detect_s=config.detect_s,
-                deadline_s=config.deadline_s,
-                n_intervals=config.n_intervals,
-                conflict_state=overrides.conflict_state,
-                conflict_threshold_s=overrides.conflict_threshold_s,
-            )
-    return StateSpace(
-        frame_period_s=config.frame_period_s,
-        detect_s=config.detect_s,
-        deadline_s=config.deadline_s,
-        n_intervals=config.n_intervals,
-        conflict_state=config.conflict_state,
-    )
+            return _state_space(key, overrides.conflict_state, overrides.conflict_threshold_s)
+    return _state_space(key, None, None)
 
 
 @lru_cache(maxsize=16_384)
 def _exit_figures(
-    space: StateSpace, alpha: float, beta: float, p1: float, p2: float, p3: float
+    space: StateSpace, alpha: float, beta: float, p0: float, p3: float
 ) -> tuple[float, float]:
-    """h(0) and the expected trip length (s) of a chain: a pure function, so memoised."""
-    analysis = exit_analysis(RiskChain(space=space, alpha=alpha, beta=beta, p1=p1, p2=p2, p3=p3))
+    """h(0) and the expected trip length (s) of the chain with these parameters: a pure
+    function, so memoised. It raises on parameters that make no chain (never cached)."""
+    chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=p3)
+    analysis = exit_analysis(chain)
     return analysis.h0, analysis.expected_trip_s
 
 
@@ -106,7 +130,7 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
                 for name in missing
             ],
         )
-    space = _space_for(profile, request)
+    space = _space_for(profile.config, request)
     p0_model = p0_model_from(profile.p0_model)
     items = request.traffic or []
     densities: list[float | None] = [item.density for item in items] or [None]
@@ -116,10 +140,7 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
         with fields_under(f"traffic[{index}]" if items else ""):
             p0 = p0_model.p0(density)
         with fields_under("overrides" if overrides else ""):
-            chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=profile.p3)
-        h0, trip_s = _exit_figures(
-            chain.space, chain.alpha, chain.beta, chain.p1, chain.p2, chain.p3
-        )
+            h0, trip_s = _exit_figures(space, alpha, beta, p0, profile.p3)
         exposures.append(TrafficExposure(share, h0, trip_s))
         results.append(
             TrafficResult(
@@ -201,23 +222,26 @@ def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | No
     return profile
 
 
-def create_quote(session: Session, tenant: Tenant, request: QuoteRequest) -> QuoteOut:
-    """Price the vehicle's latest profile and store the quote."""
-    vehicle = repositories.get_vehicle(session, tenant.id, request.vehicle_id)
-    if vehicle is None:
+def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuoteOut:
+    """Price the vehicle's latest profile and queue the quote's INSERT; the transaction sends
+    it with `repositories.insert_queued_quotes` before committing."""
+    connection = session.connection()
+    found = repositories.get_vehicle_version(connection, tenant.id, request.vehicle_id)
+    if found is None:
         raise NotFoundError(
             f"vehicle {request.vehicle_id!r} not found",
             [FieldIssue("vehicle_id", "no such vehicle")],
         )
-    profile = _profile(session, vehicle.id, vehicle.profile_version)
+    vehicle_pk, version = found
+    profile = _profile(session, vehicle_pk, version)
     if profile is None:
         raise NotFoundError(f"vehicle {request.vehicle_id!r} has no profile yet")
     quote = compute_quote(profile, request)
-    repositories.insert_quote(
+    repositories.queue_quote(
         session,
         quote_id=quote.quote_id,
         tenant_id=tenant.id,
-        vehicle_pk=vehicle.id,
+        vehicle_pk=vehicle_pk,
         profile_version=quote.profile_version,
         model_version=quote.model_version,
         created_at=quote.created_at,
@@ -226,7 +250,7 @@ def create_quote(session: Session, tenant: Tenant, request: QuoteRequest) -> Quo
     return quote
 
 
-def read_quote(session: Session, tenant: Tenant, quote_id: str) -> QuoteOut:
+def read_quote(session: Session, tenant: TenantRef, quote_id: str) -> QuoteOut:
     """A stored quote, as issued."""
     row = repositories.get_quote(session, tenant.id, quote_id)
     if row is None:
@@ -235,7 +259,7 @@ def read_quote(session: Session, tenant: Tenant, quote_id: str) -> QuoteOut:
 
 
 def list_quotes(
-    session: Session, tenant: Tenant, vehicle_id: str, *, limit: int, cursor: str | None
+    session: Session, tenant: TenantRef, vehicle_id: str, *, limit: int, cursor: str | None
 ) -> Page[QuoteOut]:
     """A vehicle's quotes, newest first."""
     vehicle = repositories.get_vehicle(session, tenant.id, vehicle_id)

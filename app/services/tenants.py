@@ -5,6 +5,9 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -45,17 +48,72 @@ def create_tenant(
     return tenant, key
 
 
-def authenticate(session: Session, key: str | None) -> Tenant:
+@dataclass(frozen=True, slots=True)
+class TenantRef:
+    """What a request knows of its tenant. Tenants are never changed once created, so this
+    may outlive the session it was read in."""
+
+    id: int
+    name: str
+    state_space: dict[str, Any] | None
+
+    @classmethod
+    def of(cls, tenant: Tenant) -> TenantRef:
+        return cls(tenant.id, tenant.name, tenant.state_space)
+
+
+class KeyCache:
+    """Accepted keys, by hash, for `ttl_s` seconds: an authenticated request then costs no
+    query. The price is that a key revoked in the database keeps working for up to `ttl_s`
+    in each process that accepted it just before; `ttl_s = 0` turns the cache off. Refused
+    keys are never cached, so a new key works at once. At most `max_entries` keys are held
+    (the oldest goes first)."""
+
+    def __init__(
+        self,
+        ttl_s: float,
+        *,
+        max_entries: int = 10_000,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.ttl_s = ttl_s
+        self.max_entries = max_entries
+        self._clock = clock
+        self._entries: dict[str, tuple[float, TenantRef]] = {}
+
+    def get(self, digest: str) -> TenantRef | None:
+        entry = self._entries.get(digest)
+        if entry is None:
+            return None
+        if self._clock() >= entry[0]:
+            del self._entries[digest]
+            return None
+        return entry[1]
+
+    def put(self, digest: str, tenant: TenantRef) -> None:
+        if self.ttl_s <= 0:
+            return
+        if len(self._entries) >= self.max_entries:
+            self._entries.pop(next(iter(self._entries)))
+        self._entries[digest] = (self._clock() + self.ttl_s, tenant)
+
+
+def authenticate(session: Session, key: str | None, cache: KeyCache | None = None) -> TenantRef:
     """The tenant whose key this is; UnauthenticatedError otherwise."""
     if not key:
         raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
     digest = key_sha256(key)
+    if cache is not None and (tenant := cache.get(digest)) is not None:
+        return tenant
     found = repositories.api_key_with_tenant(session, digest)
     # The row is found by the hash of the key, which a caller cannot steer byte by byte; the
     # final comparison is constant-time all the same.
     if found is None or not hmac.compare_digest(digest, found[0].key_sha256):
         raise UnauthenticatedError("unknown or revoked API key")
-    return found[1]
+    tenant = TenantRef.of(found[1])
+    if cache is not None:
+        cache.put(digest, tenant)
+    return tenant
 
 
 def bootstrap_first_tenant(session: Session, configured_key: str | None) -> str | None:

@@ -5,13 +5,17 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from app.config import Settings
-from app.db.engine import make_engine, make_session_factory
+from app.db.base import utc_now
+from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.tables import ApiKey
+from app.errors import UnauthenticatedError
 from app.main import create_app
+from app.services.tenants import KeyCache, TenantRef, authenticate, key_sha256
 from tests.app.conftest import ROOT, TenantKey
 from tests.app.trips import simulated_trips
 
@@ -136,3 +140,67 @@ def test_a_bad_body_without_a_key_is_a_401_not_a_422(client: TestClient) -> None
 def test_a_bad_quote_without_a_key_is_a_401(client: TestClient) -> None:
     response = client.post("/v1/quotes", json={"nonsense": True})
     assert response.status_code == 401
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def revoke(database_url: str, key: str) -> None:
+    engine = make_write_engine(make_engine(database_url))
+    with make_session_factory(engine).begin() as session:
+        session.execute(
+            update(ApiKey).where(ApiKey.key_sha256 == key_sha256(key)).values(revoked_at=utc_now())
+        )
+    engine.dispose()
+
+
+def test_a_revoked_key_stops_working_within_the_cache_ttl(
+    database_url: str, tenant: TenantKey
+) -> None:
+    clock = FakeClock()
+    cache = KeyCache(5.0, clock=clock)
+    engine = make_engine(database_url)
+    sessions = make_session_factory(engine)
+    try:
+        with sessions() as session:
+            accepted = authenticate(session, tenant.key, cache)
+        assert accepted.name == tenant.name
+        revoke(database_url, tenant.key)
+        clock.now += 4.9
+        with sessions() as session:
+            assert authenticate(session, tenant.key, cache) == accepted  # still cached
+        clock.now += 0.1
+        with sessions() as session, pytest.raises(UnauthenticatedError):
+            authenticate(session, tenant.key, cache)
+        with sessions() as session, pytest.raises(UnauthenticatedError):
+            authenticate(session, tenant.key, cache)  # refusals are not cached either way
+    finally:
+        engine.dispose()
+
+
+def test_without_the_cache_a_revoked_key_is_refused_at_once(
+    settings: Settings, tenant: TenantKey
+) -> None:
+    uncached = settings.model_copy(update={"auth_cache_ttl_s": 0.0})
+    with TestClient(create_app(uncached), raise_server_exceptions=False) as client:
+        assert client.post("/v1/model/solve", json=SOLVE, headers=tenant.headers).status_code == 200
+        revoke(settings.database_url, tenant.key)
+        assert client.post("/v1/model/solve", json=SOLVE, headers=tenant.headers).status_code == 401
+
+
+def test_the_key_cache_is_bounded_and_ttl_zero_holds_nothing() -> None:
+    clock = FakeClock()
+    cache = KeyCache(60.0, max_entries=2, clock=clock)
+    tenants = [TenantRef(i, f"t{i}", None) for i in range(3)]
+    for i, tenant in enumerate(tenants):
+        cache.put(f"digest-{i}", tenant)
+    assert cache.get("digest-0") is None  # the oldest went first
+    assert [cache.get(f"digest-{i}") for i in (1, 2)] == tenants[1:]
+    off = KeyCache(0.0, clock=clock)
+    off.put("digest", tenants[0])
+    assert off.get("digest") is None

@@ -57,3 +57,40 @@ def test_parallel_state_counts_with_one_idempotency_key_count_once(live_server: 
         profile = http.get("/v1/vehicles/idem-car/profile").json()
     assert profile["transition_counts"][0][0] == 10
     assert profile["version"] == 1
+
+
+QUOTE = {
+    "vehicle_id": "quoted-car",
+    "currency": "EUR",
+    "exposure": {"driving_hours_per_year": 400},
+    "severity": {"mean": 4500, "cv": 1.2},
+}
+
+
+def test_parallel_quotes_are_each_stored_once(live_server: LiveServer) -> None:
+    """Concurrent quotes share transactions (group commit); each is answered and stored."""
+    tenant = new_tenant(live_server.database_url)
+    with httpx.Client(base_url=live_server.url, headers=tenant.headers, timeout=60) as http:
+        for body in simulated_trips(2, seed=32, p3=0.05):
+            http.post("/v1/vehicles/quoted-car/trips", json=body).raise_for_status()
+
+    def quote(key: str | None) -> tuple[int, str]:
+        headers = {**tenant.headers, **({"Idempotency-Key": key} if key else {})}
+        with httpx.Client(base_url=live_server.url, headers=headers, timeout=60) as http:
+            response = http.post("/v1/quotes", json=QUOTE)
+            return response.status_code, response.json().get("quote_id", "")
+
+    keys = [None] * 40 + ["same-quote"] * 8
+    with ThreadPoolExecutor(max_workers=16) as pool:
+        answers = list(pool.map(quote, keys))
+    plain, keyed = answers[:40], answers[40:]
+    assert [status for status, _ in plain] == [201] * 40
+    assert len({quote_id for _, quote_id in plain}) == 40
+    # One quote for the key: every answer is it, or a 409 while the first is in flight.
+    assert {status for status, _ in keyed} <= {201, 409}
+    keyed_ids = {quote_id for status, quote_id in keyed if status == 201}
+    assert len(keyed_ids) == 1
+    with httpx.Client(base_url=live_server.url, headers=tenant.headers) as http:
+        listed = http.get("/v1/vehicles/quoted-car/quotes", params={"limit": 200}).json()
+    stored = {item["quote_id"] for item in listed["items"]}
+    assert stored == {quote_id for _, quote_id in plain} | keyed_ids

@@ -1,0 +1,117 @@
+"""Group commit: units of work that arrive together share one transaction.
+
+A quote costs little to compute; most of what it costs on one worker is the transaction around
+its one INSERT (BEGIN, COMMIT and the session's bookkeeping). Requests that reach the event loop
+in the same turn are therefore queued here and run, one after another, in one session that
+commits once. Each request still gets its answer only after that commit, so a client never sees
+a success whose data was not stored, and under light load a group is one request and nothing
+waits.
+
+If anything in a group fails (a unit raises, or the commit does), the group is rolled back and
+each unit is run again alone, in a transaction of its own. A unit therefore never has to undo
+its own writes when it raises, a failing request cannot take its neighbours' quotes with it, and
+the result is the same as if every request had had its own transaction. Units must be pure
+functions of the database: they may run twice, and only the run that committed is answered.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from sqlalchemy.orm import Session, sessionmaker
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+#: A unit of work: reads and writes through the session it is given, never commits.
+Unit = Callable[[Session], Any]
+
+
+class GroupCommit:
+    """Run submitted units of work in shared transactions (see the module docstring).
+
+    It lives on one event loop, and the units run on the loop's thread, like the service's
+    other handlers: sequentially, so a group needs no locking of its own.
+
+    `before_commit` runs once per transaction, after its units: for writes the units queue
+    so that the group sends them together (one executemany instead of one INSERT each).
+    """
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        *,
+        before_commit: Callable[[Session], None] | None = None,
+        max_group: int = 64,
+    ) -> None:
+        self._sessions = sessions
+        self._before_commit = before_commit
+        self.max_group = max_group
+        self._pending: list[tuple[Unit, asyncio.Future[Any]]] = []
+        self._scheduled = False
+        #: How many groups ran and how many units they held (for benchmarks and tests).
+        self.groups = 0
+        self.units = 0
+
+    def submit(self, unit: Callable[[Session], T]) -> asyncio.Future[T]:
+        """Queue a unit; the future has its result once the transaction that ran it committed
+        (or its exception, from a run of it alone)."""
+        loop = asyncio.get_running_loop()
+        future: asyncio.Future[T] = loop.create_future()
+        self._pending.append((unit, future))
+        if not self._scheduled:
+            # After the callbacks already queued: requests that arrived in this turn of the
+            # loop submit theirs first and join the group.
+            loop.call_soon(self._flush)
+            self._scheduled = True
+        return future
+
+    def _flush(self) -> None:
+        group, self._pending = self._pending[: self.max_group], self._pending[self.max_group :]
+        if self._pending:
+            asyncio.get_running_loop().call_soon(self._flush)
+        else:
+            self._scheduled = False
+        live = [(unit, future) for unit, future in group if not future.cancelled()]
+        if not live:
+            return
+        self.groups += 1
+        self.units += len(live)
+        if len(live) > 1:
+            try:
+                results = self._run_together([unit for unit, _ in live])
+            except Exception:
+                log.debug("group of %d failed; running its units alone", len(live), exc_info=True)
+            else:
+                for (_, future), result in zip(live, results, strict=True):
+                    if not future.done():
+                        future.set_result(result)
+                return
+        for unit, future in live:
+            try:
+                result = self._run_together([unit])[0]
+            except Exception as exc:
+                if not future.done():
+                    future.set_exception(exc)
+            else:
+                if not future.done():
+                    future.set_result(result)
+
+    def _run_together(self, units: list[Unit]) -> list[Any]:
+        """Run the units in one transaction and commit; roll back if any of them raises."""
+        session = self._sessions()
+        try:
+            results = [unit(session) for unit in units]
+            if self._before_commit is not None:
+                self._before_commit(session)
+            session.commit()
+            return results
+        except BaseException:
+            session.rollback()
+            raise
+        finally:
+            session.close()
