@@ -21,7 +21,9 @@ from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.errors import install_handlers
+from app.schemas.quotes import QuoteRequest
 from app.schemas.trips import TripRequest
+from app.services import quotes as quote_service
 from app.services.batches import claim_job, process_job
 from app.services.group_commit import GroupCommit
 from app.services.tenants import KeyCache, bootstrap_first_tenant
@@ -137,7 +139,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
         app.state.key_cache = KeyCache(settings.auth_cache_ttl_s)
         app.state.quote_commits = GroupCommit(
-            app.state.write_sessions, before_commit=repositories.insert_queued_quotes
+            app.state.write_sessions,
+            prepare=quote_service.read_vehicles,
+            before_commit=repositories.insert_queued_quotes,
         )
         configured = settings.bootstrap_api_key
         try:
@@ -177,7 +181,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     install_handlers(app)
-    for router in (health.router, model.router, vehicles.router, quotes.router, batches.router):
+    # The hot route first: routes are matched in order.
+    for router in (quotes.router, vehicles.router, model.router, batches.router, health.router):
         app.include_router(router)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes, exempt_path="/v1/batches")
 
@@ -190,13 +195,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 description=app.description,
                 routes=app.routes,
             )
-            # The trips body is parsed by hand for speed; document it as a component.
-            trip = TripRequest.model_json_schema(
-                ref_template="#/components/schemas/{model}", mode="validation"
-            )
+            # Trip and quote bodies are parsed by hand for speed; document them as components.
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            components.update(trip.pop("$defs", {}))
-            components["TripRequest"] = trip
+            for body_model in (TripRequest, QuoteRequest):
+                body = body_model.model_json_schema(
+                    ref_template="#/components/schemas/{model}", mode="validation"
+                )
+                for name, definition in body.pop("$defs", {}).items():
+                    components.setdefault(name, definition)
+                components[body_model.__name__] = body
             app.openapi_schema = schema
         return app.openapi_schema
 

@@ -6,12 +6,13 @@ import hashlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import orjson
 from fastapi import Depends, Header, Query, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from starlette.responses import Response
@@ -42,6 +43,14 @@ async def api_key(
     if credentials is None:
         raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
     return credentials.credentials
+
+
+def bearer_key(request: Request) -> str:
+    """What `api_key` gives, read by hand (for a route that declares no dependencies)."""
+    scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not credentials.strip():
+        raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
+    return credentials.strip()
 
 
 ApiKeyDep = Annotated[str | None, Depends(api_key)]
@@ -107,6 +116,14 @@ async def raw_body(request: Request) -> bytes:
 BodyDep = Annotated[bytes, Depends(raw_body)]
 
 
+IDEMPOTENCY_KEY_MAX_LENGTH = 255
+IDEMPOTENCY_KEY_DESCRIPTION = (
+    "Makes a retried POST safe: the same key and body return the stored response; the same "
+    "key with another body is a 422."
+)
+M = TypeVar("M", bound=BaseModel)
+
+
 @dataclass(frozen=True)
 class Idempotency:
     """The Idempotency-Key of a POST and a hash of what was asked."""
@@ -167,9 +184,8 @@ async def idempotency(
         str | None,
         Header(
             alias="Idempotency-Key",
-            max_length=255,
-            description="Makes a retried POST safe: the same key and body return the stored "
-            "response; the same key with another body is a 422.",
+            max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
+            description=IDEMPOTENCY_KEY_DESCRIPTION,
         ),
     ] = None,
 ) -> Idempotency:
@@ -183,6 +199,35 @@ async def idempotency(
 
 
 IdempotencyDep = Annotated[Idempotency, Depends(idempotency)]
+
+
+async def idempotency_of(request: Request) -> Idempotency:
+    """What `idempotency` gives, read by hand (for a route that declares no dependencies)."""
+    key = request.headers.get("idempotency-key")
+    if key is not None and len(key) > IDEMPOTENCY_KEY_MAX_LENGTH:
+        limit = IDEMPOTENCY_KEY_MAX_LENGTH
+        raise RequestValidationError(
+            [
+                {
+                    "type": "string_too_long",
+                    "loc": ("header", "Idempotency-Key"),
+                    "msg": f"String should have at most {limit} characters",
+                    "input": key,
+                    "ctx": {"max_length": limit},
+                }
+            ]
+        )
+    return await idempotency(request, key)
+
+
+def json_body(model: type[M], body: bytes) -> M:
+    """The body parsed into `model` in one pass (pydantic from the bytes); errors as FastAPI
+    reports them for a declared body."""
+    try:
+        return model.model_validate_json(body)
+    except ValidationError as exc:
+        errors = [{**error, "loc": ("body", *error["loc"])} for error in exc.errors()]
+        raise RequestValidationError(errors) from exc
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from typing import Any, cast
 
 from sqlalchemy import Connection, Table, bindparam, func, insert, select
@@ -43,6 +44,12 @@ _VEHICLE = select(Vehicle).where(
 _VEHICLE_VERSION = select(Vehicle.id, Vehicle.profile_version).where(
     Vehicle.tenant_id == bindparam("tenant_id"), Vehicle.vehicle_id == bindparam("vehicle_id")
 )
+_VEHICLE_VERSIONS = select(
+    Vehicle.tenant_id, Vehicle.vehicle_id, Vehicle.id, Vehicle.profile_version
+).where(
+    Vehicle.tenant_id.in_(bindparam("tenant_ids", expanding=True)),
+    Vehicle.vehicle_id.in_(bindparam("vehicle_ids", expanding=True)),
+)
 _INSERT_QUOTE = insert(cast(Table, Quote.__table__))
 
 
@@ -65,6 +72,24 @@ def get_vehicle_version(
         _VEHICLE_VERSION, {"tenant_id": tenant_id, "vehicle_id": vehicle_id}
     ).first()
     return None if row is None else (row[0], row[1])
+
+
+def get_vehicle_versions(
+    connection: Connection, keys: Collection[tuple[int, str]]
+) -> dict[tuple[int, str], tuple[int, int]]:
+    """`get_vehicle_version` for many (tenant, vehicle) keys in one query; unknown keys are
+    left out."""
+    tenant_ids = sorted({tenant_id for tenant_id, _ in keys})
+    vehicle_ids = sorted({vehicle_id for _, vehicle_id in keys})
+    rows = connection.execute(
+        _VEHICLE_VERSIONS, {"tenant_ids": tenant_ids, "vehicle_ids": vehicle_ids}
+    )
+    wanted = set(keys)
+    return {
+        (tenant_id, vehicle_id): (pk, version)
+        for tenant_id, vehicle_id, pk, version in rows
+        if (tenant_id, vehicle_id) in wanted  # the query's two INs may match more
+    }
 
 
 def lock_or_create_vehicle(

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
-from contextlib import contextmanager
+from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -20,24 +19,41 @@ from models import (
 )
 
 
-@contextmanager
-def fields_under(prefix: str) -> Iterator[None]:
-    """Re-raise model errors as InvalidInputError whose field sits under `prefix` of the request."""
-    try:
-        yield
-    except InvalidTelemetryError as exc:
-        field = f"{prefix}.{exc.field}" if prefix else exc.field
-        raise InvalidInputError(
-            f"{field}[{exc.index}]: {exc.reason}"
-            if exc.index is not None
-            else f"{field}: {exc.reason}",
-            [FieldIssue(field, exc.reason, exc.index)],
-        ) from exc
-    except InvalidParameterError as exc:
-        field = f"{prefix}.{exc.field}" if prefix else exc.field
-        raise InvalidInputError(
-            f"{field} = {exc.value!r}: {exc.reason}", [FieldIssue(field, exc.reason)]
-        ) from exc
+class fields_under:  # noqa: N801 - a context manager, named as one
+    """Re-raise model errors as InvalidInputError whose field sits under `prefix` of the request.
+
+    A class rather than a generator-based context manager: quotes enter several per request,
+    and this costs a fifth as much.
+    """
+
+    __slots__ = ("prefix",)
+
+    def __init__(self, prefix: str) -> None:
+        self.prefix = prefix
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        prefix = self.prefix
+        if isinstance(exc, InvalidTelemetryError):
+            field = f"{prefix}.{exc.field}" if prefix else exc.field
+            raise InvalidInputError(
+                f"{field}[{exc.index}]: {exc.reason}"
+                if exc.index is not None
+                else f"{field}: {exc.reason}",
+                [FieldIssue(field, exc.reason, exc.index)],
+            ) from exc
+        if isinstance(exc, InvalidParameterError):
+            field = f"{prefix}.{exc.field}" if prefix else exc.field
+            raise InvalidInputError(
+                f"{field} = {exc.value!r}: {exc.reason}", [FieldIssue(field, exc.reason)]
+            ) from exc
 
 
 def finite_or_none(value: float) -> float | None:

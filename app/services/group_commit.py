@@ -37,32 +37,36 @@ class GroupCommit:
     It lives on one event loop, and the units run on the loop's thread, like the service's
     other handlers: sequentially, so a group needs no locking of its own.
 
-    `before_commit` runs once per transaction, after its units: for writes the units queue
-    so that the group sends them together (one executemany instead of one INSERT each).
+    Two hooks run once per transaction. `prepare(session, needs)`, before the units, gets what
+    they declared they will read (`submit(unit, needs=...)`), so that it can read it for all of
+    them with one query; `before_commit(session)`, after the units, sends the writes they
+    queued (one executemany instead of one INSERT each).
     """
 
     def __init__(
         self,
         sessions: sessionmaker[Session],
         *,
+        prepare: Callable[[Session, list[Any]], None] | None = None,
         before_commit: Callable[[Session], None] | None = None,
         max_group: int = 64,
     ) -> None:
         self._sessions = sessions
+        self._prepare = prepare
         self._before_commit = before_commit
         self.max_group = max_group
-        self._pending: list[tuple[Unit, asyncio.Future[Any]]] = []
+        self._pending: list[tuple[Unit, Any, asyncio.Future[Any]]] = []
         self._scheduled = False
         #: How many groups ran and how many units they held (for benchmarks and tests).
         self.groups = 0
         self.units = 0
 
-    def submit(self, unit: Callable[[Session], T]) -> asyncio.Future[T]:
+    def submit(self, unit: Callable[[Session], T], *, needs: Any = None) -> asyncio.Future[T]:
         """Queue a unit; the future has its result once the transaction that ran it committed
-        (or its exception, from a run of it alone)."""
+        (or its exception, from a run of it alone). `needs` is handed to `prepare`."""
         loop = asyncio.get_running_loop()
         future: asyncio.Future[T] = loop.create_future()
-        self._pending.append((unit, future))
+        self._pending.append((unit, needs, future))
         if not self._scheduled:
             # After the callbacks already queued: requests that arrived in this turn of the
             # loop submit theirs first and join the group.
@@ -76,24 +80,24 @@ class GroupCommit:
             asyncio.get_running_loop().call_soon(self._flush)
         else:
             self._scheduled = False
-        live = [(unit, future) for unit, future in group if not future.cancelled()]
+        live = [entry for entry in group if not entry[2].cancelled()]
         if not live:
             return
         self.groups += 1
         self.units += len(live)
         if len(live) > 1:
             try:
-                results = self._run_together([unit for unit, _ in live])
+                results = self._run_together([(unit, needs) for unit, needs, _ in live])
             except Exception:
                 log.debug("group of %d failed; running its units alone", len(live), exc_info=True)
             else:
-                for (_, future), result in zip(live, results, strict=True):
+                for (_, _, future), result in zip(live, results, strict=True):
                     if not future.done():
                         future.set_result(result)
                 return
-        for unit, future in live:
+        for unit, needs, future in live:
             try:
-                result = self._run_together([unit])[0]
+                result = self._run_together([(unit, needs)])[0]
             except Exception as exc:
                 if not future.done():
                     future.set_exception(exc)
@@ -101,11 +105,13 @@ class GroupCommit:
                 if not future.done():
                     future.set_result(result)
 
-    def _run_together(self, units: list[Unit]) -> list[Any]:
+    def _run_together(self, units: list[tuple[Unit, Any]]) -> list[Any]:
         """Run the units in one transaction and commit; roll back if any of them raises."""
         session = self._sessions()
         try:
-            results = [unit(session) for unit in units]
+            if self._prepare is not None:
+                self._prepare(session, [needs for _, needs in units if needs is not None])
+            results = [unit(session) for unit, _ in units]
             if self._before_commit is not None:
                 self._before_commit(session)
             session.commit()

@@ -6,7 +6,7 @@ those gives the same figures.
 
 from __future__ import annotations
 
-import uuid
+import secrets
 from functools import lru_cache
 
 from sqlalchemy.orm import Session
@@ -177,7 +177,7 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
             minor_unit_digits=MINOR_UNIT_DIGITS.get(request.currency, 2),
         )
     return QuoteOut(
-        quote_id="q_" + uuid.uuid4().hex,
+        quote_id="q_" + secrets.token_hex(16),
         vehicle_id=request.vehicle_id,
         profile_version=profile.version,
         model_version=MODEL_VERSION,
@@ -222,11 +222,24 @@ def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | No
     return profile
 
 
+_VEHICLES = "riskpricing.vehicle_versions"
+
+
+def read_vehicles(session: Session, keys: list[tuple[int, str]]) -> None:
+    """Read the (tenant id, vehicle id) vehicles that this transaction's quotes will price,
+    with one query (a group commit's `prepare`); `create_quote` takes them from the session."""
+    if keys:
+        session.info[_VEHICLES] = repositories.get_vehicle_versions(session.connection(), keys)
+
+
 def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuoteOut:
     """Price the vehicle's latest profile and queue the quote's INSERT; the transaction sends
     it with `repositories.insert_queued_quotes` before committing."""
-    connection = session.connection()
-    found = repositories.get_vehicle_version(connection, tenant.id, request.vehicle_id)
+    found = session.info.get(_VEHICLES, {}).get((tenant.id, request.vehicle_id))
+    if found is None:  # not read ahead (or unknown: then this says so)
+        found = repositories.get_vehicle_version(
+            session.connection(), tenant.id, request.vehicle_id
+        )
     if found is None:
         raise NotFoundError(
             f"vehicle {request.vehicle_id!r} not found",

@@ -156,3 +156,26 @@ def test_a_cancelled_request_is_not_run(scratch: tuple[sessionmaker[Session], Ta
     asyncio.run(main())
     assert names(sessions, table) == ["kept"]
     assert commits.units == 1
+
+
+def test_prepare_gets_the_needs_of_each_transactions_units(
+    scratch: tuple[sessionmaker[Session], Table],
+) -> None:
+    sessions, table = scratch
+    prepared: list[list[object]] = []
+    commits = GroupCommit(sessions, prepare=lambda _, needs: prepared.append(needs))
+
+    async def main() -> list[object]:
+        futures = [
+            commits.submit(adder(table, "r"), needs="r"),
+            commits.submit(adder(table, "s", fail=True), needs="s"),
+            commits.submit(adder(table, "t")),  # needs nothing
+        ]
+        return list(await asyncio.gather(*futures, return_exceptions=True))
+
+    results = asyncio.run(main())
+    assert results[0] == "r"
+    assert results[2] == "t"
+    # The group (which fails on "s"), then each unit alone with only its own needs.
+    assert prepared == [["r", "s"], ["r"], ["s"], []]
+    assert names(sessions, table) == ["r", "t"]

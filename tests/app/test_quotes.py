@@ -209,3 +209,66 @@ def test_unknown_vehicle_and_unidentifiable_profile(client: TestClient, tenant: 
     )
     assert refused.status_code == 422
     assert {e["field"] for e in refused.json()["errors"]} >= {"overrides.alpha", "overrides.beta"}
+
+
+@pytest.mark.parametrize(
+    ("content", "headers", "field"),
+    [
+        (b"{not json", {}, "body"),
+        (b"", {}, "body"),
+        (b"[]", {}, "body"),
+        (b'{"currency": "EUR"}', {}, "vehicle_id"),
+        (
+            b'{"vehicle_id": "car-q", "currency": "EUR", "exposure": {"trips_per_year": -1},'
+            b' "severity": {"mean": 1000}}',
+            {},
+            "exposure.trips_per_year",
+        ),
+        (
+            b'{"vehicle_id": "car-q", "currency": "EUR", "exposure": {"trips_per_year": 10},'
+            b' "severity": {"mean": 1000}}',
+            {"Idempotency-Key": "k" * 256},
+            "header.Idempotency-Key",
+        ),
+    ],
+)
+def test_a_bad_quote_request_is_a_422_naming_the_field_and_stores_nothing(
+    client: TestClient,
+    tenant: TenantKey,
+    vehicle: dict[str, Any],
+    content: bytes,
+    headers: dict[str, str],
+    field: str,
+) -> None:
+    """The quote route reads its body and headers by hand: errors must read as elsewhere."""
+    response = client.post(
+        "/v1/quotes",
+        content=content,
+        headers={**tenant.headers, "Content-Type": "application/json", **headers},
+    )
+    assert response.status_code == 422, response.text
+    assert response.headers["content-type"] == "application/problem+json"
+    assert field in {error["field"] for error in response.json()["errors"]}
+    listed = client.get("/v1/vehicles/car-q/quotes", headers=tenant.headers).json()
+    assert listed["items"] == []
+
+
+@pytest.mark.parametrize("authorization", [None, "bearer", "Basic abc", "Bearer   "])
+def test_a_quote_without_a_bearer_key_is_a_401(
+    client: TestClient, authorization: str | None
+) -> None:
+    headers = {"Authorization": authorization} if authorization is not None else {}
+    response = client.post("/v1/quotes", content=b"{}", headers=headers)
+    assert response.status_code == 401
+    assert response.headers["www-authenticate"] == "Bearer"
+
+
+def test_a_lowercase_bearer_scheme_is_accepted(
+    client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
+) -> None:
+    response = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "car-q"},
+        headers={"Authorization": f"bearer {tenant.key}"},
+    )
+    assert response.status_code == 201, response.text
