@@ -5,7 +5,8 @@
 Needs wrk (Debian: `apt-get install wrk`). Reports, in one run:
 
 * quotes per second and p50/p99 latency of POST /v1/quotes, beside a no-op FastAPI endpoint
-  in the same process (both with wrk, one thread, the same connection count);
+  in the same process (both with wrk, one thread, the same connection count): for one
+  vehicle, and spread round-robin over a fleet of `--fleet` vehicles;
 * frames per second of POST /v1/vehicles/{id}/trips with 100,000-frame columnar trips (sent
   one after another), beside what orjson plus numpy decoding of the same bodies does alone.
 """
@@ -94,6 +95,7 @@ def main() -> None:
     parser.add_argument("--connections", type=int, default=32)
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--frames", type=int, default=100_000)
+    parser.add_argument("--fleet", type=int, default=100, help="Vehicles of the fleet run.")
     args = parser.parse_args()
     if shutil.which("wrk") is None:
         sys.exit("wrk is needed: apt-get install wrk")
@@ -141,6 +143,11 @@ def main() -> None:
                 http.post("/v1/vehicles/bench-car/trips", content=body).raise_for_status()
             post_s = time.perf_counter() - start
             http.post("/v1/quotes", json=QUOTE).raise_for_status()
+            fleet_trip = trip_bodies(1, 20_000)[0]
+            for index in range(args.fleet):
+                http.post(
+                    f"/v1/vehicles/fleet-{index}/trips", content=fleet_trip
+                ).raise_for_status()
         start = time.perf_counter()
         frames = sum(decode_only(body) for body in bodies)
         decode_s = time.perf_counter() - start
@@ -152,12 +159,32 @@ def main() -> None:
             'wrk.headers["Content-Type"] = "application/json"\n'
             f'wrk.headers["Authorization"] = "Bearer {KEY}"\n'
         )
+        fleet_script = workdir / "fleet.lua"
+        template = json.dumps({**QUOTE, "vehicle_id": "fleet-%d"})
+        fleet_script.write_text(
+            'wrk.method = "POST"\n'
+            'wrk.headers["Content-Type"] = "application/json"\n'
+            f'wrk.headers["Authorization"] = "Bearer {KEY}"\n'
+            "local n = 0\n"
+            "request = function()\n"
+            "  n = n + 1\n"
+            f"  local body = string.format({json.dumps(template)}, n % {args.fleet})\n"
+            "  return wrk.format(nil, nil, nil, body)\n"
+            "end\n"
+        )
         noop = wrk(
             base + "/noop", duration=args.duration, connections=args.connections, script=None
         )
         quotes = wrk(
             base + "/v1/quotes", duration=args.duration, connections=args.connections, script=script
         )
+        fleet = wrk(
+            base + "/v1/quotes",
+            duration=args.duration,
+            connections=args.connections,
+            script=fleet_script,
+        )
+        group = httpx.get(base + "/noop/group-commit").json()
     finally:
         server.terminate()
         server.wait(timeout=30)
@@ -169,6 +196,11 @@ def main() -> None:
         f"POST /v1/quotes:  {quotes[0]:9.0f} req/s   p50 {quotes[1]:>8}  p99 {quotes[2]:>8}"
         f"   ({100 * quotes[0] / noop[0]:.0f}% of the no-op rate; target >= 40%)"
     )
+    print(
+        f"  over {args.fleet} vehicles: {fleet[0]:5.0f} req/s   p50 {fleet[1]:>8}  "
+        f"p99 {fleet[2]:>8}   ({100 * fleet[0] / noop[0]:.0f}% of the no-op rate)"
+    )
+    print(f"  quotes per group commit: {group['units'] / max(group['groups'], 1):.1f}")
     post_rate, decode_rate = frames / post_s, frames / decode_s
     print(
         f"POST .../trips ({args.trips} trips of {args.frames:,} frames): "
