@@ -27,7 +27,7 @@ from app.services import quotes as quote_service
 from app.services.batches import claim_job, process_job
 from app.services.group_commit import GroupCommit
 from app.services.tenants import KeyCache, bootstrap_first_tenant
-from models import MODEL_VERSION
+from models import MODEL_VERSION, warm_up
 
 log = logging.getLogger("riskpricing")
 
@@ -131,6 +131,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.migrate_on_start:
             upgrade_to_head(settings.database_url)
+        # Load the compiled kernels now, so that the first trip or batch does not wait for them.
+        await asyncio.to_thread(warm_up)
         engine = make_engine(
             settings.database_url, sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s
         )

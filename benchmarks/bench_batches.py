@@ -117,6 +117,7 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
                 content=body(),  # type: ignore[arg-type]
                 headers={"Content-Type": MEDIA[file_format]},
             ).json()
+            upload_s = time.perf_counter() - start
             while job["status"] in ("queued", "running"):
                 time.sleep(0.2)
                 job = http.get(f"/v1/batches/{job['job_id']}").json()
@@ -131,8 +132,8 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
         f"{file_format:8s} {log.stat().st_size / 1e6:9,.0f} MB  {job['status']:9s} "
         f"{rows:>12,} rows  end-to-end {rate / 1e6:5.2f} M rows/s  "
         f"pyarrow read {read_rate / 1e6:5.2f} M rows/s  ({100 * rate / read_rate:3.0f}%)  "
-        f"server peak RSS {peak:6.0f} MB  (read {job['progress']['read_s']} s, "
-        f"apply {job['progress']['apply_s']} s)"
+        f"server peak RSS {peak:6.0f} MB  (upload {upload_s:.2f} s, read "
+        f"{job['progress']['read_s']} s, apply {job['progress']['apply_s']} s)"
     )
 
 

@@ -13,6 +13,7 @@ module, re-exported here:
 * `entropy`    risk entropy (eq. 5)
 * `premium`    frequency, compound Poisson moments, premium principles
 * `simulate`   Monte Carlo trips of the chain
+* `warmup`     loading the compiled kernels ahead of use
 """
 
 from models.chain import ROW_SUM_TOLERANCE, RiskChain, validate_transition_matrix
@@ -75,6 +76,7 @@ from models.states import (
     StateSpace,
 )
 from models.telemetry import Telemetry, TTCSource, time_to_accident, time_to_collision
+from models.warmup import warm_up
 
 #: Version of the model's mathematics; quotes record it. Bump when any number can change.
 MODEL_VERSION = "1.0.0"
@@ -137,4 +139,5 @@ __all__ = [
     "time_to_accident",
     "time_to_collision",
     "validate_transition_matrix",
+    "warm_up",
 ]

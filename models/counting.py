@@ -495,7 +495,8 @@ class TripCounter:
         the row index within this chunk.
         """
         n = telemetry.n_frames
-        rows = np.ascontiguousarray(trip_of_row, dtype=np.int64)
+        rows = np.ascontiguousarray(trip_of_row, dtype=np.int64).view()
+        rows.flags.writeable = False  # one compiled variant, whatever the caller passes
         if rows.shape != (n,):
             raise InvalidParameterError("trip_of_row", rows.shape, f"needs one trip per row ({n})")
         if n and (int(rows.min()) < 0 or int(rows.max()) >= self._size):

@@ -18,7 +18,7 @@ always the paper's time-to-accident.)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,6 +37,14 @@ _EMPTY = np.empty(0, dtype=np.float64)
 _EMPTY.flags.writeable = False
 
 
+def _readonly(values: NDArray[Any]) -> NDArray[Any]:
+    """A read-only view: the caller's array keeps its flags, and every array the compiled
+    pass gets is of one kind (numba compiles a variant per writable/read-only pattern)."""
+    view = values.view()
+    view.flags.writeable = False
+    return view
+
+
 def _column(name: str, values: ArrayLike | None, n: int) -> NDArray[np.float64]:
     if values is None:
         return _EMPTY
@@ -48,7 +56,7 @@ def _column(name: str, values: ArrayLike | None, n: int) -> NDArray[np.float64]:
         raise InvalidTelemetryError(name, None, "must be one-dimensional")
     if column.shape[0] != n:
         raise InvalidTelemetryError(name, None, f"has {column.shape[0]} values but t_s has {n}")
-    return column
+    return _readonly(column)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,6 +65,7 @@ class Telemetry:
 
     Build it with `Telemetry.from_columns`, which picks the TTC source and checks shapes.
     Values are checked frame by frame in the counting pass, which names the first bad frame.
+    The columns are read-only views of the arrays given.
     """
 
     source: TTCSource
@@ -121,7 +130,7 @@ class Telemetry:
         used = {name: _column(name, supplied[name], n) for name in required[source]}
         return cls(
             source=source,
-            t_s=t,
+            t_s=_readonly(t),
             x_follow_m=used.get("x_follow_m", _EMPTY),
             v_follow_mps=used.get("v_follow_mps", _EMPTY),
             x_lead_m=used.get("x_lead_m", _EMPTY),

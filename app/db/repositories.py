@@ -136,6 +136,20 @@ def get_trip(session: Session, vehicle_pk: int, trip_id: str) -> Trip | None:
     )
 
 
+def recorded_trip_ids(session: Session, vehicle_pk: int, trip_ids: list[str]) -> set[str]:
+    """Which of these trips the vehicle has recorded already (queried a thousand at a time)."""
+    recorded: set[str] = set()
+    for start in range(0, len(trip_ids), 1000):
+        recorded.update(
+            session.scalars(
+                select(Trip.trip_id).where(
+                    Trip.vehicle_pk == vehicle_pk, Trip.trip_id.in_(trip_ids[start : start + 1000])
+                )
+            )
+        )
+    return recorded
+
+
 def get_count_upload(session: Session, vehicle_pk: int, upload_id: str) -> CountUpload | None:
     return session.scalar(
         select(CountUpload).where(

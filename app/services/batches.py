@@ -20,7 +20,7 @@ import os
 import time
 import uuid
 from collections import defaultdict
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -294,8 +294,16 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
     run = _Run()
     status = "succeeded"
 
+    # Progress (and the lease) are saved after a chunk or a vehicle, at most every
+    # `interval` seconds: a transaction per chunk cost a tenth of the reading.
+    interval = min(1.0, settings.batch_lease_s / 4)
+    last_saved = [-interval]
+
     def save() -> None:
-        _save_progress(sessions, job_pk, run, settings)
+        now = time.monotonic()
+        if now - last_saved[0] >= interval:
+            _save_progress(sessions, job_pk, run, settings)
+            last_saved[0] = now
 
     try:
         started = time.perf_counter()
@@ -358,8 +366,15 @@ def _batches(
                 "its own pages): upload the file as it is"
             )
         # Without pre-buffering, and with a small read buffer, a row group is not held whole:
-        # measured 18 MB instead of 353 MB of Arrow memory on a 10M-row log, and faster.
-        parquet = pq.ParquetFile(path, pre_buffer=False, buffer_size=1 << 20)
+        # measured 18 MB instead of 353 MB of Arrow memory on a 10M-row log, and faster. Key
+        # columns stored as strings are read as the dictionaries Parquet keeps them in.
+        names = pq.read_schema(path).names
+        parquet = pq.ParquetFile(
+            path,
+            pre_buffer=False,
+            buffer_size=1 << 20,
+            read_dictionary=[name for name in KEY_COLUMNS if name in names],
+        )
         size = path.stat().st_size
         for index, batch in enumerate(parquet.iter_batches(batch_size=chunk_rows)):
             tell[0] = min(size, size * (index + 1) // max(1, parquet.num_row_groups))
@@ -378,7 +393,7 @@ def _batches(
             convert_options=pa_csv.ConvertOptions(
                 column_types={
                     **{name: pa.float64() for name in FLOAT_COLUMNS},
-                    **{name: pa.string() for name in KEY_COLUMNS},
+                    **{name: pa.dictionary(pa.int32(), pa.string()) for name in KEY_COLUMNS},
                 },
                 strings_can_be_null=False,
             ),
@@ -430,6 +445,18 @@ def _count_file(
     index_of: dict[str, int] = {}
     failed: set[str] = set()
     line_offset = 2 if file_format == "csv" else 1  # the CSV header is line 1
+
+    def trip_of(vehicle_id: str, trip_id: str) -> int:
+        """The counter's index of a trip (opened if new); -1 for a failed trip."""
+        key = f"{vehicle_id}{_KEY_SEPARATOR}{trip_id}"
+        trip = index_of.get(key)
+        if trip is None:
+            if key in failed:
+                return -1
+            trip = index_of[key] = counter.open()
+            run.progress["trips_seen"] += 1
+        return trip
+
     tell = [0]
     rows_before = 0
     source: str | None = None
@@ -441,22 +468,10 @@ def _count_file(
         if source is None:
             # The TTC source is the file's: a ttc_s column, else a gap_m column, else positions.
             source = "ttc_s" if "ttc_s" in names else "gap_m" if "gap_m" in names else "positions"
-        keys = pc.binary_join_element_wise(
-            pc.cast(batch.column("vehicle_id"), pa.string()),
-            pc.cast(batch.column("trip_id"), pa.string()),
-            _KEY_SEPARATOR,
-        )
-        missing_key = np.asarray(keys.is_null().to_numpy(zero_copy_only=False), dtype=bool)
-        encoded = pc.dictionary_encode(pc.fill_null(keys, ""))
-        codes = np.asarray(encoded.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
-        lookup = np.empty(len(encoded.dictionary), dtype=np.int64)
-        for code, key in enumerate(encoded.dictionary.to_pylist()):
-            trip = index_of.get(key)
-            if trip is None and key not in failed:
-                trip = index_of[key] = counter.open()
-                run.progress["trips_seen"] += 1
-            lookup[code] = -1 if key in failed or trip is None else trip
-        rows = lookup[codes]
+        vehicle_codes, vehicles = _dictionary_codes(batch.column("vehicle_id"))
+        trip_codes, trip_ids = _dictionary_codes(batch.column("trip_id"))
+        missing_key = (vehicle_codes < 0) | (trip_codes < 0)
+        rows = _trip_rows(vehicle_codes, trip_codes, vehicles, trip_ids, trip_of)
         for position in np.flatnonzero(missing_key):
             rows[position] = -1
             run.error(
@@ -487,6 +502,62 @@ def _count_file(
     return finished
 
 
+def _dictionary_codes(
+    column: pa.Array,
+) -> tuple[np.ndarray[Any, np.dtype[np.int64]], list[str]]:
+    """A key column as dictionary codes (-1 where null) and the dictionary's values as str.
+
+    Parquet and CSV key columns arrive dictionary-encoded already; other columns are encoded
+    here (one column at a time: cheaper than joining the two keys into strings)."""
+    if not pa.types.is_dictionary(column.type):
+        column = pc.dictionary_encode(column)
+    codes = np.asarray(column.indices.fill_null(-1).to_numpy(zero_copy_only=False), dtype=np.int64)
+    values = column.dictionary
+    if not pa.types.is_string(values.type):
+        values = pc.cast(values, pa.string())
+    return codes, values.to_pylist()
+
+
+#: Above this share of rows starting a new run of one trip, rows are looked up by sorting.
+_RUN_LOOKUP_SHARE = 0.125
+
+
+def _trip_rows(
+    vehicle_codes: np.ndarray[Any, np.dtype[np.int64]],
+    trip_codes: np.ndarray[Any, np.dtype[np.int64]],
+    vehicles: list[str],
+    trip_ids: list[str],
+    trip_of: Callable[[str, str], int],
+) -> np.ndarray[Any, np.dtype[np.int64]]:
+    """Each row's trip index from `trip_of(vehicle_id, trip_id)`, asked once per distinct key
+    of the chunk; -1 where a key is missing.
+
+    Logs hold a trip's rows together, so the chunk is read as runs of equal keys (a few per
+    chunk); rows of interleaved trips fall back to one sort of the chunk's keys."""
+    size = vehicle_codes.size
+    if size == 0:
+        return np.empty(0, dtype=np.int64)
+    pairs = vehicle_codes * (int(trip_codes.max(initial=0)) + 2) + (trip_codes + 1)
+    starts = np.flatnonzero(np.concatenate(([True], pairs[1:] != pairs[:-1])))
+    seen: dict[int, int] = {}
+
+    def lookup(row: int) -> int:
+        pair = int(pairs[row])
+        if pair not in seen:
+            vehicle, trip = int(vehicle_codes[row]), int(trip_codes[row])
+            seen[pair] = (
+                -1 if vehicle < 0 or trip < 0 else trip_of(vehicles[vehicle], trip_ids[trip])
+            )
+        return seen[pair]
+
+    if starts.size <= _RUN_LOOKUP_SHARE * size:
+        run_trips = np.array([lookup(int(row)) for row in starts], dtype=np.int64)
+        return np.repeat(run_trips, np.diff(np.append(starts, size)))
+    _, first, inverse = np.unique(pairs, return_index=True, return_inverse=True)
+    unique_trips = np.array([lookup(int(row)) for row in first], dtype=np.int64)
+    return unique_trips[inverse.reshape(-1)]
+
+
 def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray[Any, np.dtype[np.float64]]:
     column = pc.cast(batch.column(name), pa.float64())
     return np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float64)
@@ -508,7 +579,8 @@ def _add_chunk(
     lines = np.arange(rows.size) + first_line
     key_of_trip = {trip: key for key, trip in index_of.items()}
     while True:
-        selected = {name: values[keep] for name, values in columns.items()}
+        every = bool(keep.all())
+        selected = columns if every else {name: values[keep] for name, values in columns.items()}
         wanted = {
             "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
             "gap_m": ("gap_m", "v_follow_mps", "v_lead_mps"),
@@ -518,7 +590,9 @@ def _add_chunk(
         try:
             telemetry = Telemetry.from_columns(selected["t_s"], **present)
             counter.add(
-                telemetry, rows[keep], density_veh_per_km=selected.get("density_veh_per_km")
+                telemetry,
+                rows if every else rows[keep],
+                density_veh_per_km=selected.get("density_veh_per_km"),
             )
             return
         except InvalidTelemetryError as exc:
@@ -565,8 +639,11 @@ def _apply(
             vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
             stored_space = space_from_json(vehicle.state_space)
             total: TransitionCounts | None = None
+            recorded = repositories.recorded_trip_ids(
+                session, vehicle.id, [trip_id for trip_id, _ in trips]
+            )
             for trip_id, summary in trips:
-                if repositories.get_trip(session, vehicle.id, trip_id) is not None:
+                if trip_id in recorded:
                     run.progress["trips_duplicate"] += 1
                     continue
                 if stored_space != summary.counts.space:
