@@ -106,14 +106,26 @@ _WORKER_GRACE_S = 10.0
 
 
 async def _batch_worker(app: FastAPI, settings: Settings, stop: asyncio.Event) -> None:
-    """Claim and run batch jobs, one at a time, in a thread beside the event loop."""
+    """Claim and run batch jobs, one at a time, in a thread beside the event loop.
+
+    An idle worker looks for jobs every `batch_poll_s`, or at once when this process queued
+    one (`app.state.batch_queued`); jobs queued by other processes wait for the poll."""
     sessions = app.state.write_sessions
+    queued: asyncio.Event = app.state.batch_queued
     while not stop.is_set():
         try:
+            queued.clear()
             job = await asyncio.to_thread(claim_job, app.state.sessions, sessions, settings)
             if job is None:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), settings.batch_poll_s)
+                woken = asyncio.ensure_future(queued.wait())
+                stopped = asyncio.ensure_future(stop.wait())
+                await asyncio.wait(
+                    (woken, stopped),
+                    timeout=settings.batch_poll_s,
+                    return_when=asyncio.FIRST_COMPLETED,
+                )
+                woken.cancel()
+                stopped.cancel()
                 continue
             await asyncio.to_thread(process_job, sessions, job, settings)
         except asyncio.CancelledError:
@@ -140,6 +152,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessions = make_session_factory(engine)
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
         app.state.key_cache = KeyCache(settings.auth_cache_ttl_s)
+        app.state.batch_queued = asyncio.Event()
         app.state.quote_commits = GroupCommit(
             app.state.write_sessions,
             prepare=quote_service.read_vehicles,

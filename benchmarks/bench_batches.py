@@ -78,7 +78,8 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
         port = probe.getsockname()[1]
     env = {
         **os.environ,
-        "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / 'bench.db'}",
+        # A fresh database per format: the second run must not find its trips recorded.
+        "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / f'bench-{file_format}.db'}",
         "RISKPRICING_BOOTSTRAP_API_KEY": KEY,
         "RISKPRICING_BATCH_DIR": str(workdir / "spool"),
     }
@@ -119,7 +120,7 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
             ).json()
             upload_s = time.perf_counter() - start
             while job["status"] in ("queued", "running"):
-                time.sleep(0.2)
+                time.sleep(0.02)
                 job = http.get(f"/v1/batches/{job['job_id']}").json()
         elapsed = time.perf_counter() - start
         peak = peak_rss_mb(server.pid)
@@ -130,7 +131,8 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
     rate = rows / elapsed
     print(
         f"{file_format:8s} {log.stat().st_size / 1e6:9,.0f} MB  {job['status']:9s} "
-        f"{rows:>12,} rows  end-to-end {rate / 1e6:5.2f} M rows/s  "
+        f"{rows:>12,} rows, {job['progress']['trips_applied']} trips applied  "
+        f"end-to-end {rate / 1e6:5.2f} M rows/s  "
         f"pyarrow read {read_rate / 1e6:5.2f} M rows/s  ({100 * rate / read_rate:3.0f}%)  "
         f"server peak RSS {peak:6.0f} MB  (upload {upload_s:.2f} s, read "
         f"{job['progress']['read_s']} s, apply {job['progress']['apply_s']} s)"

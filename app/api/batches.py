@@ -114,6 +114,8 @@ def _queue(
             strict=strict,
             idempotency_key=idempotency_key,
         )
+    if created:
+        request.app.state.batch_queued.set()  # this process's worker starts it at once
     return json_response(job, 202 if created else 200, {"Location": f"/v1/batches/{job.job_id}"})
 
 

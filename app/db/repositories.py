@@ -51,6 +51,7 @@ _VEHICLE_VERSIONS = select(
     Vehicle.vehicle_id.in_(bindparam("vehicle_ids", expanding=True)),
 )
 _INSERT_QUOTE = insert(cast(Table, Quote.__table__))
+_INSERT_TRIP = insert(cast(Table, Trip.__table__))
 
 
 def api_key_with_tenant(session: Session, key_sha256: str) -> tuple[ApiKey, Tenant] | None:
@@ -148,6 +149,12 @@ def recorded_trip_ids(session: Session, vehicle_pk: int, trip_ids: list[str]) ->
             )
         )
     return recorded
+
+
+def insert_trips(session: Session, rows: list[dict[str, Any]]) -> None:
+    """Record trips with one executemany (trips are never updated once recorded)."""
+    if rows:
+        session.connection().execute(_INSERT_TRIP, rows)
 
 
 def get_count_upload(session: Session, vehicle_pk: int, upload_id: str) -> CountUpload | None:

@@ -14,17 +14,21 @@ so an upload repeated, or a job retried after a crash, counts no trip twice.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import hashlib
 import logging
 import os
+import queue
+import threading
 import time
 import uuid
 from collections import defaultdict
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -38,7 +42,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.config import Settings
 from app.db import repositories
 from app.db.base import utc_now
-from app.db.tables import BatchJob, Tenant, Trip
+from app.db.tables import BatchJob, Tenant
 from app.errors import FieldIssue, InvalidInputError, NotFoundError, PayloadTooLargeError
 from app.schemas.batches import BatchJobOut
 from app.services.codec import space_from_json
@@ -54,6 +58,7 @@ from models import (
 )
 
 log = logging.getLogger("riskpricing.batches")
+T = TypeVar("T")
 
 FORMATS = {
     "text/csv": "csv",
@@ -104,25 +109,91 @@ class StoredUpload:
     content_sha256: str
 
 
+#: The upload is written in blocks of this size, by a thread, while the next block arrives.
+_WRITE_BLOCK = 8 << 20
+#: Every this many bytes written, the disk is asked (by another thread) to catch up, so that
+#: the final fsync waits for the last stretch only, not the whole file.
+_SYNC_EVERY = 64 << 20
+
+
+class _UploadFile:
+    """A new upload file: blocks are hashed and written in a worker thread (both release the
+    GIL), and flushed to disk as it goes."""
+
+    def __init__(self, path: Path) -> None:
+        self.file = path.open("wb")
+        self.digest = hashlib.sha256()
+        self.unsynced = 0
+
+    def write(self, block: bytearray) -> bool:
+        """Write a block; True when enough is unsynced for a background fdatasync."""
+        self.digest.update(block)
+        self.file.write(block)
+        self.file.flush()
+        self.unsynced += len(block)
+        if self.unsynced < _SYNC_EVERY:
+            return False
+        self.unsynced = 0
+        return True
+
+    def sync(self) -> None:
+        os.fdatasync(self.file.fileno())
+
+
 async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUpload:
-    """Stream the body to a new file in batch_dir, hashing it, and make it durable."""
+    """Stream the body to a new file in batch_dir, hashing it, and make it durable.
+
+    Receiving, hashing and writing, and flushing to disk overlap: the event loop gathers the
+    next block while a thread hashes and writes the last one and another flushes what has
+    been written; at most two blocks are held in memory.
+    """
     directory = Path(settings.batch_dir)
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"upload-{uuid.uuid4().hex}.part"
-    digest = hashlib.sha256()
+    loop = asyncio.get_running_loop()
+    upload = _UploadFile(path)
+    writing: asyncio.Future[bool] | None = None
+    syncing: asyncio.Future[None] | None = None
     size = 0
+
+    async def settle() -> None:
+        """Wait for the block being written (and start a flush if it asks for one)."""
+        nonlocal writing, syncing
+        if writing is not None:
+            wants_sync = await writing
+            writing = None
+            if wants_sync and (syncing is None or syncing.done()):
+                if syncing is not None:
+                    await syncing
+                syncing = loop.run_in_executor(None, upload.sync)
+
     try:
-        with path.open("wb") as file:
+        try:
+            block = bytearray()
             async for chunk in chunks:
                 size += len(chunk)
                 if size > settings.max_batch_bytes:
                     raise PayloadTooLargeError(
                         f"the upload exceeds {settings.max_batch_bytes} bytes"
                     )
-                digest.update(chunk)
-                file.write(chunk)
-            file.flush()
-            os.fsync(file.fileno())
+                block += chunk
+                if len(block) >= _WRITE_BLOCK:
+                    await settle()
+                    writing = loop.run_in_executor(None, upload.write, block)
+                    block = bytearray()
+            await settle()
+            if block:
+                await loop.run_in_executor(None, upload.write, block)
+            if syncing is not None:
+                await syncing
+            await loop.run_in_executor(None, os.fsync, upload.file.fileno())
+        finally:
+            # Never close the file under a thread still using it, whatever went wrong.
+            for pending in (writing, syncing):
+                if pending is not None:
+                    with contextlib.suppress(Exception):
+                        await pending
+            upload.file.close()
         final = path.with_suffix(".upload")
         path.rename(final)
         _fsync_directory(directory)
@@ -132,7 +203,7 @@ async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> Stor
     if size == 0:
         final.unlink(missing_ok=True)
         raise InvalidInputError("body: the upload is empty", [FieldIssue("body", "empty")])
-    return StoredUpload(final, size, digest.hexdigest())
+    return StoredUpload(final, size, upload.digest.hexdigest())
 
 
 def _fsync_directory(directory: Path) -> None:
@@ -423,6 +494,47 @@ def _batches(
         yield _gather(pending)
 
 
+_END = object()
+
+
+def _read_ahead(items: Iterator[T], *, depth: int) -> Generator[T, None, None]:
+    """`items`, produced by a thread up to `depth` ahead: pyarrow decodes (without the GIL)
+    while this thread counts. An exception in the producer is raised here; stopping early
+    stops the producer."""
+    handoff: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def offer(item: Any) -> bool:
+        """Hand one item over, unless the consumer has stopped."""
+        while not stop.is_set():
+            try:
+                handoff.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not offer(item):
+                    return
+            offer(_END)
+        except BaseException as exc:  # handed to the consumer, which raises it
+            offer(exc)
+
+    producer = threading.Thread(target=produce, name="batch-reader", daemon=True)
+    producer.start()
+    try:
+        while (item := handoff.get()) is not _END:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        producer.join()
+
+
 def _gather(batches: list[pa.RecordBatch]) -> pa.RecordBatch:
     """One record batch of several (columns made contiguous)."""
     if len(batches) == 1:
@@ -460,7 +572,8 @@ def _count_file(
     tell = [0]
     rows_before = 0
     source: str | None = None
-    for batch in _batches(path, file_format, compressed, settings.batch_chunk_rows, tell):
+    chunks = _batches(path, file_format, compressed, settings.batch_chunk_rows, tell)
+    for batch in _read_ahead(chunks, depth=2):
         names = set(batch.schema.names)
         missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]
         if missing:
@@ -642,6 +755,7 @@ def _apply(
             recorded = repositories.recorded_trip_ids(
                 session, vehicle.id, [trip_id for trip_id, _ in trips]
             )
+            new_trips = []
             for trip_id, summary in trips:
                 if trip_id in recorded:
                     run.progress["trips_duplicate"] += 1
@@ -653,18 +767,20 @@ def _apply(
                         reason="the vehicle's counts are under another state space",
                     )
                     continue
-                session.add(
-                    Trip(
-                        vehicle_pk=vehicle.id,
-                        trip_id=trip_id,
-                        content_sha256=hashlib.sha256(
+                new_trips.append(
+                    {
+                        "vehicle_pk": vehicle.id,
+                        "trip_id": trip_id,
+                        "content_sha256": hashlib.sha256(
                             f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
                         ).hexdigest(),
-                        summary=trip_summary_out(trip_id, summary, None).model_dump(mode="json"),
-                    )
+                        "summary": trip_summary_out(trip_id, summary, None).model_dump(mode="json"),
+                        "created_at": utc_now(),
+                    }
                 )
                 total = summary.counts if total is None else total + summary.counts
                 run.progress["trips_applied"] += 1
+            repositories.insert_trips(session, new_trips)
             if total is not None:
                 add_counts(session, vehicle, total)
         run.progress["vehicles_done"] += 1

@@ -1,0 +1,159 @@
+"""The batch reader's parts: rows to trips, reading ahead, and the pipelined upload writer."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import os
+import threading
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.config import Settings
+from app.errors import PayloadTooLargeError
+from app.services import batches
+from app.services.batches import _dictionary_codes, _read_ahead, _trip_rows, store_upload
+
+
+def naive_rows(
+    vehicle_codes: np.ndarray, trip_codes: np.ndarray, vehicles: list[str], trips: list[str]
+) -> tuple[list[int], dict[tuple[str, str], int]]:
+    """Row by row: each new (vehicle, trip) gets the next index; -1 for a missing key."""
+    index: dict[tuple[str, str], int] = {}
+    rows = []
+    for vehicle, trip in zip(vehicle_codes.tolist(), trip_codes.tolist(), strict=True):
+        if vehicle < 0 or trip < 0:
+            rows.append(-1)
+            continue
+        rows.append(index.setdefault((vehicles[vehicle], trips[trip]), len(index)))
+    return rows, index
+
+
+def check_trip_rows(vehicle_codes: np.ndarray, trip_codes: np.ndarray) -> None:
+    vehicles = [f"v{i}" for i in range(int(vehicle_codes.max(initial=0)) + 1)]
+    trips = [f"t{i}" for i in range(int(trip_codes.max(initial=0)) + 1)]
+    asked: list[tuple[str, str]] = []
+    opened: dict[tuple[str, str], int] = {}
+
+    def trip_of(vehicle: str, trip: str) -> int:
+        asked.append((vehicle, trip))
+        return opened.setdefault((vehicle, trip), len(opened))
+
+    rows = _trip_rows(vehicle_codes, trip_codes, vehicles, trips, trip_of)
+    expected, keys = naive_rows(vehicle_codes, trip_codes, vehicles, trips)
+    assert sorted(asked) == sorted(keys)  # each distinct key asked for exactly once
+    # Indices may be handed out in another order; the grouping must be the same.
+    key_of = {index: key for key, index in keys.items()}
+    assert rows.tolist() == [-1 if row < 0 else opened[key_of[row]] for row in expected]
+
+
+def test_rows_in_runs_map_to_their_trips() -> None:
+    lengths = [5000, 1, 7000, 300, 2500]
+    vehicle_codes = np.repeat(np.array([0, 1, 0, 2, 1]), lengths)
+    trip_codes = np.repeat(np.array([0, 1, 2, 3, 1]), lengths)  # the last run repeats a key
+    check_trip_rows(vehicle_codes, trip_codes)
+
+
+def test_interleaved_rows_and_missing_keys_map_to_their_trips() -> None:
+    rng = np.random.default_rng(8)
+    vehicle_codes = rng.integers(-1, 4, 2000)
+    trip_codes = rng.integers(-1, 6, 2000)
+    check_trip_rows(vehicle_codes, trip_codes)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(-1, 3), st.integers(-1, 3), st.integers(1, 40)),
+        min_size=0,
+        max_size=30,
+    )
+)
+def test_any_mix_of_runs_maps_like_row_by_row(runs: list[tuple[int, int, int]]) -> None:
+    vehicle_codes = np.array([v for v, _, n in runs for _ in range(n)], dtype=np.int64)
+    trip_codes = np.array([t for _, t, n in runs for _ in range(n)], dtype=np.int64)
+    check_trip_rows(vehicle_codes, trip_codes)
+
+
+@pytest.mark.parametrize(
+    "column",
+    [
+        pa.array(["a", None, "b", "a"]),
+        pa.array(["a", None, "b", "a"]).dictionary_encode(),
+        pa.array([7, None, 8, 7]),
+    ],
+)
+def test_dictionary_codes_of_any_key_column(column: pa.Array) -> None:
+    codes, values = _dictionary_codes(column)
+    decoded = [None if code < 0 else values[code] for code in codes.tolist()]
+    assert decoded == [None if v is None else str(v) for v in column.to_pylist()]
+
+
+def test_reading_ahead_keeps_order_and_raises_the_producers_error() -> None:
+    assert list(_read_ahead(iter(range(50)), depth=2)) == list(range(50))
+
+    def failing() -> Iterator[int]:
+        yield 1
+        raise ValueError("unreadable")
+
+    reader = _read_ahead(failing(), depth=2)
+    assert next(reader) == 1
+    with pytest.raises(ValueError, match="unreadable"):
+        next(reader)
+
+
+def test_stopping_early_stops_the_reader_thread() -> None:
+    def endless() -> Iterator[int]:
+        n = 0
+        while True:
+            yield n
+            n += 1
+
+    before = threading.active_count()
+    reader = _read_ahead(endless(), depth=2)
+    assert [next(reader) for _ in range(5)] == list(range(5))
+    reader.close()
+    assert threading.active_count() == before
+
+
+async def pieces(data: bytes, size: int) -> AsyncIterator[bytes]:
+    for start in range(0, len(data), size):
+        yield data[start : start + size]
+
+
+def test_an_upload_in_many_blocks_is_stored_whole_and_synced_as_it_goes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(batches, "_WRITE_BLOCK", 1000)
+    monkeypatch.setattr(batches, "_SYNC_EVERY", 5000)
+    synced = []
+    real_sync = batches._UploadFile.sync
+
+    def counted_sync(self: batches._UploadFile) -> None:
+        synced.append(self)
+        real_sync(self)
+
+    monkeypatch.setattr(batches._UploadFile, "sync", counted_sync)
+    data = os.urandom(123_457)
+    stored = asyncio.run(store_upload(pieces(data, 777), Settings(batch_dir=str(tmp_path))))
+    assert stored.path.read_bytes() == data
+    assert stored.size_bytes == len(data)
+    assert stored.content_sha256 == hashlib.sha256(data).hexdigest()
+    assert synced  # flushed along the way, not only at the end
+    assert [p.name for p in tmp_path.iterdir()] == [stored.path.name]
+
+
+def test_an_upload_over_the_limit_leaves_no_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(batches, "_WRITE_BLOCK", 1000)
+    limits = Settings(batch_dir=str(tmp_path), max_batch_bytes=20_000)
+    with pytest.raises(PayloadTooLargeError):
+        asyncio.run(store_upload(pieces(os.urandom(50_000), 999), limits))
+    assert list(tmp_path.iterdir()) == []
