@@ -17,6 +17,7 @@ kept on a 0.01 veh/km grid, which bounds the table without changing any fit noti
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -155,20 +156,23 @@ class StateZeroObservations:
     __hash__ = None  # type: ignore[assignment]
 
     def __add__(self, other: StateZeroObservations) -> StateZeroObservations:
-        keys = np.concatenate((self.density_keys, other.density_keys))
+        return StateZeroObservations.total((self, other))
+
+    @staticmethod
+    def total(observations: Sequence[StateZeroObservations]) -> StateZeroObservations:
+        """The sum of several in one step (what `+` gives, without the partial sums)."""
+        keys = np.concatenate([item.density_keys for item in observations])
         unique, inverse = np.unique(keys, return_inverse=True)
-        stays = np.bincount(
-            inverse, weights=np.concatenate((self.stays, other.stays)), minlength=unique.size
-        )
-        moves = np.bincount(
-            inverse, weights=np.concatenate((self.moves, other.moves)), minlength=unique.size
-        )
+        stays = np.zeros(unique.size, dtype=np.int64)
+        moves = np.zeros(unique.size, dtype=np.int64)
+        np.add.at(stays, inverse, np.concatenate([item.stays for item in observations]))
+        np.add.at(moves, inverse, np.concatenate([item.moves for item in observations]))
         return StateZeroObservations(
             density_keys=_readonly(unique.astype(np.int64)),
-            stays=_readonly(np.rint(stays).astype(np.int64)),
-            moves=_readonly(np.rint(moves).astype(np.int64)),
-            unknown_stays=self.unknown_stays + other.unknown_stays,
-            unknown_moves=self.unknown_moves + other.unknown_moves,
+            stays=_readonly(stays),
+            moves=_readonly(moves),
+            unknown_stays=sum(item.unknown_stays for item in observations),
+            unknown_moves=sum(item.unknown_moves for item in observations),
         )
 
 
@@ -313,16 +317,26 @@ class TransitionCounts:
     def __add__(self, other: TransitionCounts) -> TransitionCounts:
         if not isinstance(other, TransitionCounts):
             return NotImplemented
-        if other.space != self.space:
-            raise ConfigMismatchError(
-                f"counts under {other.space} cannot be added to counts under {self.space}"
-            )
+        return TransitionCounts.total((self, other))
+
+    @staticmethod
+    def total(counts: Sequence[TransitionCounts]) -> TransitionCounts:
+        """The sum of several counts under one space in one step (what `+` gives, checked
+        once instead of once per partial sum)."""
+        if not counts:
+            raise InvalidParameterError("counts", [], "needs at least one")
+        space = counts[0].space
+        for item in counts[1:]:
+            if item.space != space:
+                raise ConfigMismatchError(
+                    f"counts under {item.space} cannot be added to counts under {space}"
+                )
         return TransitionCounts(
-            space=self.space,
-            matrix=self.matrix + other.matrix,
-            state0=self.state0 + other.state0,
-            n_trips=self.n_trips + other.n_trips,
-            n_frames=self.n_frames + other.n_frames,
+            space=space,
+            matrix=np.sum([item.matrix for item in counts], axis=0, dtype=np.int64),
+            state0=StateZeroObservations.total([item.state0 for item in counts]),
+            n_trips=sum(item.n_trips for item in counts),
+            n_frames=sum(item.n_frames for item in counts),
         )
 
 

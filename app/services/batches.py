@@ -751,7 +751,7 @@ def _apply(
         with sessions.begin() as session:
             vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
             stored_space = space_from_json(vehicle.state_space)
-            total: TransitionCounts | None = None
+            added: list[TransitionCounts] = []
             recorded = repositories.recorded_trip_ids(
                 session, vehicle.id, [trip_id for trip_id, _ in trips]
             )
@@ -778,10 +778,10 @@ def _apply(
                         "created_at": utc_now(),
                     }
                 )
-                total = summary.counts if total is None else total + summary.counts
+                added.append(summary.counts)
                 run.progress["trips_applied"] += 1
             repositories.insert_trips(session, new_trips)
-            if total is not None:
-                add_counts(session, vehicle, total)
+            if added:
+                add_counts(session, vehicle, TransitionCounts.total(added))
         run.progress["vehicles_done"] += 1
         save_progress()

@@ -709,6 +709,38 @@ def test_count_trips_equals_per_trip_counts(trips: list[_TtcTrip], per_frame: bo
     assert total.n_frames == telemetry.n_frames
 
 
+@given(st.lists(_ttc_trips(max_frames=15), min_size=1, max_size=6))
+def test_total_of_many_equals_adding_them_one_by_one(trips: list[_TtcTrip]) -> None:
+    space = _binary_space()
+    counts = [count_trip(t.telemetry(), space, density_veh_per_km=t.density).counts for t in trips]
+    assert TransitionCounts.total(counts) == functools.reduce(operator.add, counts)
+    assert StateZeroObservations.total([c.state0 for c in counts]) == functools.reduce(
+        operator.add, [c.state0 for c in counts]
+    )
+
+
+def test_total_of_nothing_or_of_mixed_spaces_is_refused() -> None:
+    space = _binary_space()
+    with pytest.raises(InvalidParameterError):
+        TransitionCounts.total([])
+    other = StateSpace.from_config(n_intervals=space.n_intervals + 1)
+    with pytest.raises(ConfigMismatchError):
+        TransitionCounts.total([TransitionCounts.zeros(space), TransitionCounts.zeros(other)])
+
+
+def test_state_zero_totals_are_exact_beyond_float_precision() -> None:
+    big = 2**60 + 1  # not representable as a float64
+    part = StateZeroObservations(
+        density_keys=np.array([5]),
+        stays=np.array([big]),
+        moves=np.array([3]),
+        unknown_stays=0,
+        unknown_moves=0,
+    )
+    total = StateZeroObservations.total([part, part])
+    assert int(total.stays[0]) == 2 * big
+
+
 @given(st.lists(_ttc_trips(max_frames=15), min_size=3, max_size=3))
 def test_addition_is_associative_and_commutative(trips: list[_TtcTrip]) -> None:
     space = _binary_space()
