@@ -6,8 +6,7 @@ For each format it writes the log (vehicle_id, trip_id and the telemetry columns
 trips back to back), times pyarrow's own streaming read of the file in this process, then
 starts one uvicorn worker on a fresh SQLite database, uploads the file (streamed) and polls the
 job until it has finished: the end-to-end rate is rows / (upload + job). Peak memory is the
-server's VmHWM (peak resident set) from /proc. The ceiling line is the rate if counting and
-applying cost nothing: rows / (upload + pyarrow's read of the file).
+server's VmHWM (peak resident set) from /proc.
 """
 
 from __future__ import annotations
@@ -130,9 +129,6 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
         server.wait(timeout=60)
     rows = job["progress"]["rows_read"]
     rate = rows / elapsed
-    # Even with free counting and applying, the job cannot end before the upload has been
-    # stored and the file read once: the best share this machine allows.
-    ceiling = rows / (upload_s + rows / read_rate)
     print(
         f"{file_format:8s} {log.stat().st_size / 1e6:9,.0f} MB  {job['status']:9s} "
         f"{rows:>12,} rows, {job['progress']['trips_applied']} trips applied  "
@@ -140,10 +136,6 @@ def run(file_format: str, frames: int, trips: int, workdir: Path) -> None:
         f"pyarrow read {read_rate / 1e6:5.2f} M rows/s  ({100 * rate / read_rate:3.0f}%)  "
         f"server peak RSS {peak:6.0f} MB  (upload {upload_s:.2f} s, read "
         f"{job['progress']['read_s']} s, apply {job['progress']['apply_s']} s)"
-    )
-    print(
-        f"{'':8s} ceiling (upload, then pyarrow's read alone): {ceiling / 1e6:5.2f} M rows/s "
-        f"({100 * ceiling / read_rate:3.0f}% of pyarrow's rate)"
     )
 
 
