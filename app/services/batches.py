@@ -615,20 +615,19 @@ def _count_file(
     return finished
 
 
-def _dictionary_codes(
-    column: pa.Array,
-) -> tuple[np.ndarray[Any, np.dtype[np.int64]], list[str]]:
-    """A key column as dictionary codes (-1 where null) and the dictionary's values as str.
+def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int64]], pa.Array]:
+    """A key column as dictionary codes (-1 where null) and the dictionary (strings).
 
     Parquet and CSV key columns arrive dictionary-encoded already; other columns are encoded
-    here (one column at a time: cheaper than joining the two keys into strings)."""
+    here (one column at a time: cheaper than joining the two keys into strings). A Parquet
+    dictionary covers its whole row group, so its values are converted only where used."""
     if not pa.types.is_dictionary(column.type):
         column = pc.dictionary_encode(column)
     codes = np.asarray(column.indices.fill_null(-1).to_numpy(zero_copy_only=False), dtype=np.int64)
     values = column.dictionary
     if not pa.types.is_string(values.type):
         values = pc.cast(values, pa.string())
-    return codes, values.to_pylist()
+    return codes, values
 
 
 #: Above this share of rows starting a new run of one trip, rows are looked up by sorting.
@@ -638,8 +637,8 @@ _RUN_LOOKUP_SHARE = 0.125
 def _trip_rows(
     vehicle_codes: np.ndarray[Any, np.dtype[np.int64]],
     trip_codes: np.ndarray[Any, np.dtype[np.int64]],
-    vehicles: list[str],
-    trip_ids: list[str],
+    vehicles: pa.Array,
+    trip_ids: pa.Array,
     trip_of: Callable[[str, str], int],
 ) -> np.ndarray[Any, np.dtype[np.int64]]:
     """Each row's trip index from `trip_of(vehicle_id, trip_id)`, asked once per distinct key
@@ -659,7 +658,9 @@ def _trip_rows(
         if pair not in seen:
             vehicle, trip = int(vehicle_codes[row]), int(trip_codes[row])
             seen[pair] = (
-                -1 if vehicle < 0 or trip < 0 else trip_of(vehicles[vehicle], trip_ids[trip])
+                -1
+                if vehicle < 0 or trip < 0
+                else trip_of(vehicles[vehicle].as_py(), trip_ids[trip].as_py())
             )
         return seen[pair]
 

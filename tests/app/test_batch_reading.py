@@ -18,7 +18,13 @@ from hypothesis import strategies as st
 from app.config import Settings
 from app.errors import PayloadTooLargeError
 from app.services import batches
-from app.services.batches import _dictionary_codes, _read_ahead, _trip_rows, store_upload
+from app.services.batches import (
+    _dictionary_codes,
+    _gather,
+    _read_ahead,
+    _trip_rows,
+    store_upload,
+)
 
 
 def naive_rows(
@@ -45,7 +51,7 @@ def check_trip_rows(vehicle_codes: np.ndarray, trip_codes: np.ndarray) -> None:
         asked.append((vehicle, trip))
         return opened.setdefault((vehicle, trip), len(opened))
 
-    rows = _trip_rows(vehicle_codes, trip_codes, vehicles, trips, trip_of)
+    rows = _trip_rows(vehicle_codes, trip_codes, pa.array(vehicles), pa.array(trips), trip_of)
     expected, keys = naive_rows(vehicle_codes, trip_codes, vehicles, trips)
     assert sorted(asked) == sorted(keys)  # each distinct key asked for exactly once
     # Indices may be handed out in another order; the grouping must be the same.
@@ -91,8 +97,22 @@ def test_any_mix_of_runs_maps_like_row_by_row(runs: list[tuple[int, int, int]]) 
 )
 def test_dictionary_codes_of_any_key_column(column: pa.Array) -> None:
     codes, values = _dictionary_codes(column)
-    decoded = [None if code < 0 else values[code] for code in codes.tolist()]
+    decoded = [None if code < 0 else values[code].as_py() for code in codes.tolist()]
     assert decoded == [None if v is None else str(v) for v in column.to_pylist()]
+
+
+def test_chunks_gathered_from_blocks_keep_their_keys() -> None:
+    """CSV blocks come with dictionaries of their own; gathering them unifies the codes."""
+    blocks = [
+        pa.record_batch(
+            {"trip_id": pa.array(keys).dictionary_encode(), "t_s": pa.array(range(len(keys)))}
+        )
+        for keys in (["b", "a", "b"], ["c", "a"], ["a"])
+    ]
+    gathered = _gather(blocks)
+    codes, values = _dictionary_codes(gathered.column("trip_id"))
+    assert [values[code].as_py() for code in codes] == ["b", "a", "b", "c", "a", "a"]
+    assert gathered.column("t_s").to_pylist() == [0, 1, 2, 0, 1, 0]
 
 
 def test_reading_ahead_keeps_order_and_raises_the_producers_error() -> None:
