@@ -17,6 +17,7 @@ kept on a 0.01 veh/km grid, which bounds the table without changing any fit noti
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -187,6 +188,18 @@ def density_key(density_veh_per_km: float) -> int:
     return round(density_veh_per_km * DENSITY_SCALE)
 
 
+@functools.lru_cache(maxsize=64)
+def _impossible_transitions(n_states: int) -> NDArray[np.bool_]:
+    """The transitions counts can never hold, for n = D + 3 states (read-only)."""
+    crash, terminal = n_states - 2, n_states - 1
+    impossible = np.zeros((n_states, n_states), dtype=np.bool_)
+    impossible[crash, :] = True  # the crash state is absorbing: never left in the data
+    impossible[terminal, :] = True
+    impossible[1:, terminal] = True  # a trip ends from free driving only
+    impossible.flags.writeable = False
+    return impossible
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class TransitionCounts:
     """Transition counts of one vehicle (or trip) under one state space; they add.
@@ -209,20 +222,15 @@ class TransitionCounts:
             raise InvalidParameterError(
                 "transition_counts", self.matrix.shape, f"must be {n} x {n} for D = {n - 3}"
             )
-        negative = np.argwhere(self.matrix < 0)
-        if negative.size:
-            i, j = (int(v) for v in negative[0])
+        if (self.matrix < 0).any():
+            i, j = (int(v) for v in np.argwhere(self.matrix < 0)[0])
             raise InvalidParameterError(
                 f"transition_counts[{i}][{j}]", int(self.matrix[i, j]), "counts must be >= 0"
             )
-        crash, terminal = self.space.crash_state, self.space.terminal_state
-        impossible = np.zeros((n, n), dtype=np.bool_)
-        impossible[crash, :] = True  # the crash state is absorbing: never left in the data
-        impossible[terminal, :] = True
-        impossible[1:, terminal] = True  # a trip ends from free driving only
-        bad = np.argwhere(impossible & (self.matrix != 0))
-        if bad.size:
-            i, j = (int(v) for v in bad[0])
+        crash = self.space.crash_state
+        impossible = _impossible_transitions(n)
+        if self.matrix[impossible].any():
+            i, j = (int(v) for v in np.argwhere(impossible & (self.matrix != 0))[0])
             raise InvalidParameterError(
                 f"transition_counts[{i}][{j}]",
                 int(self.matrix[i, j]),

@@ -54,7 +54,6 @@ from models import (
     Telemetry,
     TransitionCounts,
     TripCounter,
-    TripSummary,
 )
 
 log = logging.getLogger("riskpricing.batches")
@@ -378,7 +377,7 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
 
     try:
         started = time.perf_counter()
-        finished = _count_file(
+        counted = _count_file(
             path,
             file_format,
             compressed,
@@ -402,7 +401,7 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
         # A database failure here propagates: the job keeps its file and, when its lease
         # runs out, is run again (trips applied meanwhile are then skipped as recorded).
         started = time.perf_counter()
-        _apply(sessions, tenant_id, space, finished, content, run, save)
+        _apply(sessions, tenant_id, space, counted, content, run, save)
         run.progress["apply_s"] = round(time.perf_counter() - started, 3)
     with sessions.begin() as session:
         job = session.get(BatchJob, job_pk)
@@ -551,7 +550,7 @@ def _count_file(
     settings: Settings,
     run: _Run,
     save_progress: Any,
-) -> dict[tuple[str, str], TripSummary]:
+) -> _Counted:
     """Count every trip of the file; failed trips are reported and left out."""
     counter = TripCounter(space)
     index_of: dict[str, int] = {}
@@ -608,11 +607,20 @@ def _count_file(
         run.progress["rows_read"] = rows_before
         run.progress["bytes_read"] = tell[0]
         save_progress()
-    finished = {}
+    trips = {}
     for key, trip in index_of.items():
         vehicle_id, trip_id = key.split(_KEY_SEPARATOR, 1)
-        finished[(vehicle_id, trip_id)] = counter.finish(trip)
-    return finished
+        trips[(vehicle_id, trip_id)] = trip
+    return _Counted(counter, trips)
+
+
+@dataclass(frozen=True)
+class _Counted:
+    """A file's good trips, counted to their last row but not yet finished: each vehicle's are
+    finished when it is applied, so that only one vehicle's summaries are held at a time."""
+
+    counter: TripCounter
+    trips: dict[tuple[str, str], int]
 
 
 def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int64]], pa.Array]:
@@ -739,16 +747,17 @@ def _apply(
     sessions: sessionmaker[Session],
     tenant_id: int,
     space: StateSpace,
-    finished: dict[tuple[str, str], TripSummary],
+    counted: _Counted,
     content_sha256: str,
     run: _Run,
     save_progress: Any,
 ) -> None:
     """Apply each vehicle's new trips in one transaction (and one refit), renewing the lease."""
-    by_vehicle: dict[str, list[tuple[str, TripSummary]]] = defaultdict(list)
-    for (vehicle_id, trip_id), summary in finished.items():
-        by_vehicle[vehicle_id].append((trip_id, summary))
-    for vehicle_id, trips in sorted(by_vehicle.items()):
+    by_vehicle: dict[str, list[tuple[str, int]]] = defaultdict(list)
+    for (vehicle_id, trip_id), trip in counted.trips.items():
+        by_vehicle[vehicle_id].append((trip_id, trip))
+    for vehicle_id, open_trips in sorted(by_vehicle.items()):
+        trips = [(trip_id, counted.counter.finish(trip)) for trip_id, trip in open_trips]
         with sessions.begin() as session:
             vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
             stored_space = space_from_json(vehicle.state_space)
