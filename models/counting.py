@@ -339,9 +339,12 @@ class TransitionCounts:
                 raise ConfigMismatchError(
                     f"counts under {item.space} cannot be added to counts under {space}"
                 )
+        matrix = np.zeros_like(counts[0].matrix)
+        for item in counts:  # in place: no N x (D+3) x (D+3) stack
+            matrix += item.matrix
         return TransitionCounts(
             space=space,
-            matrix=np.sum([item.matrix for item in counts], axis=0, dtype=np.int64),
+            matrix=matrix,
             state0=StateZeroObservations.total([item.state0 for item in counts]),
             n_trips=sum(item.n_trips for item in counts),
             n_frames=sum(item.n_frames for item in counts),

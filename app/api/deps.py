@@ -220,9 +220,24 @@ async def idempotency_of(request: Request) -> Idempotency:
     return await idempotency(request, key)
 
 
-def json_body(model: type[M], body: bytes) -> M:
+def json_body(model: type[M], body: bytes, content_type: str | None) -> M:
     """The body parsed into `model` in one pass (pydantic from the bytes); errors as FastAPI
-    reports them for a declared body."""
+    reports them for a declared body, which is JSON when it says so or says nothing."""
+    media = (content_type or "application/json").split(";")[0].strip().lower()
+    if not (
+        media == "application/json"
+        or (media.startswith("application/") and media.endswith("+json"))
+    ):
+        raise RequestValidationError(
+            [
+                {
+                    "type": "json_type",
+                    "loc": ("body",),
+                    "msg": f"Content-Type {media!r}: send application/json",
+                    "input": None,
+                }
+            ]
+        )
     try:
         return model.model_validate_json(body)
     except ValidationError as exc:

@@ -19,9 +19,11 @@ from app.api.deps import (
     unit_of_work,
 )
 from app.api.problems import PROBLEMS
+from app.db import repositories
+from app.errors import ServiceError
 from app.schemas.quotes import QuoteOut, QuoteRequest
 from app.services import quotes
-from app.services.group_commit import GroupCommit
+from app.services.group_commit import GroupCommit, Refused
 
 router = APIRouter(prefix="/v1/quotes", tags=["quotes"])
 
@@ -67,15 +69,24 @@ async def create_quote(request: Request) -> Response:
     """Price a vehicle from its latest profile and store the quote."""
     key = bearer_key(request)  # before the body: a request without a key is a 401
     idempotency = await idempotency_of(request)
-    body = json_body(QuoteRequest, await request.body())
+    body = json_body(QuoteRequest, await request.body(), request.headers.get("content-type"))
     tenant = authenticated(request, key)
 
-    def unit(session: Session) -> Response:
+    def unit(session: Session) -> Response | Refused:
         def produce() -> tuple[int, QuoteOut, dict[str, str]]:
             quote = quotes.create_quote(session, tenant, body)
             return 201, quote, {"Location": f"/v1/quotes/{quote.quote_id}"}
 
-        return idempotency.respond(session, tenant, produce)
+        queued = repositories.queued_quotes(session)
+        try:
+            return idempotency.respond(session, tenant, produce)
+        except ServiceError as exc:
+            # A quote is queued, and its idempotency record added, only once it is priced:
+            # an error before that (unknown vehicle, not priceable, a reused key) wrote
+            # nothing, and its neighbours need not be rerun.
+            if repositories.queued_quotes(session) == queued and not session.new:
+                return Refused(exc)
+            raise
 
     # Quotes that arrive together are stored in one transaction (services.group_commit).
     commits: GroupCommit = request.app.state.quote_commits

@@ -191,6 +191,11 @@ def queue_quote(session: Session, **values: Any) -> None:
     session.info.setdefault(_QUEUED_QUOTES, []).append(values)
 
 
+def queued_quotes(session: Session) -> int:
+    """How many quote INSERTs the session holds."""
+    return len(session.info.get(_QUEUED_QUOTES, ()))
+
+
 def insert_queued_quotes(session: Session) -> None:
     """Insert the quotes queued in this session."""
     rows = session.info.pop(_QUEUED_QUOTES, None)

@@ -15,7 +15,6 @@ so an upload repeated, or a job retried after a crash, counts no trip twice.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hashlib
 import logging
 import os
@@ -25,6 +24,7 @@ import time
 import uuid
 from collections import defaultdict
 from collections.abc import AsyncIterator, Callable, Generator, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -144,27 +144,29 @@ async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> Stor
 
     Receiving, hashing and writing, and flushing to disk overlap: the event loop gathers the
     next block while a thread hashes and writes the last one and another flushes what has
-    been written; at most two blocks are held in memory.
+    been written; at most two blocks are held in memory. The threads are the upload's own,
+    so that whatever ends it (an error, a disconnect, a cancelled task) the file is closed
+    only after they have finished with it.
     """
     directory = Path(settings.batch_dir)
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"upload-{uuid.uuid4().hex}.part"
-    loop = asyncio.get_running_loop()
     upload = _UploadFile(path)
-    writing: asyncio.Future[bool] | None = None
-    syncing: asyncio.Future[None] | None = None
+    threads = ThreadPoolExecutor(max_workers=2, thread_name_prefix="upload")
+    writing: Future[bool] | None = None
+    syncing: Future[None] | None = None
     size = 0
 
     async def settle() -> None:
         """Wait for the block being written (and start a flush if it asks for one)."""
         nonlocal writing, syncing
         if writing is not None:
-            wants_sync = await writing
+            wants_sync = await asyncio.wrap_future(writing)
             writing = None
             if wants_sync and (syncing is None or syncing.done()):
                 if syncing is not None:
-                    await syncing
-                syncing = loop.run_in_executor(None, upload.sync)
+                    await asyncio.wrap_future(syncing)
+                syncing = threads.submit(upload.sync)
 
     try:
         try:
@@ -178,20 +180,18 @@ async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> Stor
                 block += chunk
                 if len(block) >= _WRITE_BLOCK:
                     await settle()
-                    writing = loop.run_in_executor(None, upload.write, block)
+                    writing = threads.submit(upload.write, block)
                     block = bytearray()
             await settle()
             if block:
-                await loop.run_in_executor(None, upload.write, block)
+                await asyncio.wrap_future(threads.submit(upload.write, block))
             if syncing is not None:
-                await syncing
-            await loop.run_in_executor(None, os.fsync, upload.file.fileno())
+                await asyncio.wrap_future(syncing)
+            await asyncio.wrap_future(threads.submit(os.fsync, upload.file.fileno()))
         finally:
-            # Never close the file under a thread still using it, whatever went wrong.
-            for pending in (writing, syncing):
-                if pending is not None:
-                    with contextlib.suppress(Exception):
-                        await pending
+            # Whatever went wrong, the file is closed only once no thread uses it (this
+            # waits for at most one write and one flush).
+            threads.shutdown(wait=True)
             upload.file.close()
         final = path.with_suffix(".upload")
         path.rename(final)
@@ -426,9 +426,10 @@ def _save_progress(
 
 
 def _batches(
-    path: Path, file_format: str, compressed: bool, chunk_rows: int, tell: list[int]
-) -> Iterator[pa.RecordBatch]:
-    """The file's rows in record batches of about `chunk_rows`; `tell[0]` tracks bytes read."""
+    path: Path, file_format: str, compressed: bool, chunk_rows: int
+) -> Iterator[tuple[pa.RecordBatch, int]]:
+    """The file's rows in record batches of about `chunk_rows`, each with how many of the
+    file's bytes it took to reach its end (Parquet: in proportion to the rows)."""
     if file_format == "parquet":
         if compressed:
             raise _JobFailedError(
@@ -445,11 +446,10 @@ def _batches(
             buffer_size=1 << 20,
             read_dictionary=[name for name in KEY_COLUMNS if name in names],
         )
-        size = path.stat().st_size
-        for index, batch in enumerate(parquet.iter_batches(batch_size=chunk_rows)):
-            tell[0] = min(size, size * (index + 1) // max(1, parquet.num_row_groups))
-            yield batch
-        tell[0] = size
+        size, total_rows, rows = path.stat().st_size, max(1, parquet.metadata.num_rows), 0
+        for batch in parquet.iter_batches(batch_size=chunk_rows):
+            rows += batch.num_rows
+            yield batch, min(size, size * rows // total_rows)
         return
     raw = pa.OSFile(str(path), "rb")
     stream = pa.CompressedInputStream(raw, "gzip") if compressed else raw
@@ -485,12 +485,10 @@ def _batches(
         pending.append(batch)
         gathered += batch.num_rows
         if gathered >= chunk_rows:
-            tell[0] = raw.tell()
-            yield _gather(pending)
+            yield _gather(pending), raw.tell()
             pending, gathered = [], 0
-    tell[0] = raw.tell()
     if pending:
-        yield _gather(pending)
+        yield _gather(pending), raw.tell()
 
 
 _END = object()
@@ -568,11 +566,10 @@ def _count_file(
             run.progress["trips_seen"] += 1
         return trip
 
-    tell = [0]
     rows_before = 0
     source: str | None = None
-    chunks = _batches(path, file_format, compressed, settings.batch_chunk_rows, tell)
-    for batch in _read_ahead(chunks, depth=2):
+    chunks = _batches(path, file_format, compressed, settings.batch_chunk_rows)
+    for batch, bytes_read in _read_ahead(chunks, depth=2):
         names = set(batch.schema.names)
         missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]
         if missing:
@@ -605,7 +602,7 @@ def _count_file(
         )
         rows_before += batch.num_rows
         run.progress["rows_read"] = rows_before
-        run.progress["bytes_read"] = tell[0]
+        run.progress["bytes_read"] = bytes_read
         save_progress()
     trips = {}
     for key, trip in index_of.items():

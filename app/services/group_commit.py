@@ -7,11 +7,13 @@ commits once. Each request still gets its answer only after that commit, so a cl
 a success whose data was not stored, and under light load a group is one request and nothing
 waits.
 
-If anything in a group fails (a unit raises, or the commit does), the group is rolled back and
-each unit is run again alone, in a transaction of its own. A unit therefore never has to undo
-its own writes when it raises, a failing request cannot take its neighbours' quotes with it, and
-the result is the same as if every request had had its own transaction. Units must be pure
-functions of the database: they may run twice, and only the run that committed is answered.
+A unit that fails before it has written anything returns `Refused(error)`: that request gets
+the error and the group goes on. If anything else fails (a unit raises, or the commit does),
+the group is rolled back and each unit is run again alone, in a transaction of its own. A unit
+therefore never has to undo its own writes when it raises, a failing request cannot take its
+neighbours' quotes with it, and the result is the same as if every request had had its own
+transaction. Units must be pure functions of the database: they may run twice, and only the
+run that committed is answered.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -29,6 +32,24 @@ T = TypeVar("T")
 
 #: A unit of work: reads and writes through the session it is given, never commits.
 Unit = Callable[[Session], Any]
+
+
+@dataclass(frozen=True, slots=True)
+class Refused:
+    """What a unit returns, instead of raising, when it fails before writing anything: the
+    error is its request's answer and the group commits without it (no rollback, no reruns,
+    so a stream of bad requests cannot slow its neighbours down)."""
+
+    error: Exception
+
+
+def _answer(future: asyncio.Future[Any], result: Any) -> None:
+    if future.done():  # the request went away
+        return
+    if isinstance(result, Refused):
+        future.set_exception(result.error)
+    else:
+        future.set_result(result)
 
 
 class GroupCommit:
@@ -61,7 +82,9 @@ class GroupCommit:
         self.groups = 0
         self.units = 0
 
-    def submit(self, unit: Callable[[Session], T], *, needs: Any = None) -> asyncio.Future[T]:
+    def submit(
+        self, unit: Callable[[Session], T | Refused], *, needs: Any = None
+    ) -> asyncio.Future[T]:
         """Queue a unit; the future has its result once the transaction that ran it committed
         (or its exception, from a run of it alone). `needs` is handed to `prepare`."""
         loop = asyncio.get_running_loop()
@@ -92,18 +115,14 @@ class GroupCommit:
                 log.debug("group of %d failed; running its units alone", len(live), exc_info=True)
             else:
                 for (_, _, future), result in zip(live, results, strict=True):
-                    if not future.done():
-                        future.set_result(result)
+                    _answer(future, result)
                 return
         for unit, needs, future in live:
             try:
                 result = self._run_together([(unit, needs)])[0]
             except Exception as exc:
-                if not future.done():
-                    future.set_exception(exc)
-            else:
-                if not future.done():
-                    future.set_result(result)
+                result = Refused(exc)
+            _answer(future, result)
 
     def _run_together(self, units: list[tuple[Unit, Any]]) -> list[Any]:
         """Run the units in one transaction and commit; roll back if any of them raises."""

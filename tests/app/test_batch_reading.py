@@ -6,6 +6,7 @@ import asyncio
 import hashlib
 import os
 import threading
+import time
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
@@ -176,4 +177,38 @@ def test_an_upload_over_the_limit_leaves_no_file(
     limits = Settings(batch_dir=str(tmp_path), max_batch_bytes=20_000)
     with pytest.raises(PayloadTooLargeError):
         asyncio.run(store_upload(pieces(os.urandom(50_000), 999), limits))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_cancelled_upload_waits_for_its_writer_and_leaves_no_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Cancelled while a block is being written: the thread must finish with an open file."""
+    monkeypatch.setattr(batches, "_WRITE_BLOCK", 1000)
+    outcomes: list[str] = []
+    real_write = batches._UploadFile.write
+
+    def slow_write(self: batches._UploadFile, block: bytearray) -> bool:
+        time.sleep(0.2)
+        try:
+            result = real_write(self, block)
+        except ValueError as exc:  # "write to closed file"
+            outcomes.append(f"failed: {exc}")
+            raise
+        outcomes.append("written")
+        return result
+
+    monkeypatch.setattr(batches._UploadFile, "write", slow_write)
+
+    async def main() -> None:
+        task = asyncio.ensure_future(
+            store_upload(pieces(os.urandom(10_000), 500), Settings(batch_dir=str(tmp_path)))
+        )
+        await asyncio.sleep(0.05)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    assert outcomes == ["written"]
     assert list(tmp_path.iterdir()) == []

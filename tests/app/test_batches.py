@@ -149,16 +149,12 @@ def test_every_format_counts_each_trip_as_if_posted_alone(
     rows, expected = log_rows(seed=61)
     body = encode(rows)
     headers = {"Content-Encoding": "gzip"} if gzipped else {}
-    job = wait(
-        batch_client,
-        tenant,
-        upload(batch_client, tenant, gzip.compress(body) if gzipped else body, media, **headers)[
-            "job_id"
-        ],
-    )
+    sent = gzip.compress(body) if gzipped else body
+    job = wait(batch_client, tenant, upload(batch_client, tenant, sent, media, **headers)["job_id"])
     assert job["status"] == "succeeded", job["errors"]
     assert job["progress"]["trips_applied"] == len(expected)
     assert job["progress"]["rows_read"] == len(rows)
+    assert job["progress"]["bytes_read"] == len(sent)
     for vehicle in ("veh-1", "veh-2"):
         total = sum(
             (c for (v, _), c in expected.items() if v == vehicle), TransitionCounts.zeros(SPACE)

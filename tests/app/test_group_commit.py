@@ -13,7 +13,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.engine import make_engine, make_session_factory, make_write_engine
-from app.services.group_commit import GroupCommit
+from app.services.group_commit import GroupCommit, Refused
 
 
 @pytest.fixture
@@ -179,3 +179,29 @@ def test_prepare_gets_the_needs_of_each_transactions_units(
     # The group (which fails on "s"), then each unit alone with only its own needs.
     assert prepared == [["r", "s"], ["r"], ["s"], []]
     assert names(sessions, table) == ["r", "t"]
+
+
+def test_a_refused_unit_gets_its_error_without_rerunning_its_group(
+    scratch: tuple[sessionmaker[Session], Table],
+) -> None:
+    sessions, table = scratch
+    transactions: list[object] = []
+    commits = GroupCommit(sessions, prepare=lambda _, needs: transactions.append(needs))
+
+    def refuse(_: Session) -> Refused:
+        return Refused(LookupError("no such vehicle"))
+
+    async def main() -> list[object]:
+        futures = [
+            commits.submit(adder(table, "u")),
+            commits.submit(refuse),
+            commits.submit(adder(table, "w")),
+        ]
+        return list(await asyncio.gather(*futures, return_exceptions=True))
+
+    results = asyncio.run(main())
+    assert results[0] == "u"
+    assert results[2] == "w"
+    assert isinstance(results[1], LookupError)
+    assert len(transactions) == 1  # one transaction: nobody was rerun
+    assert names(sessions, table) == ["u", "w"]

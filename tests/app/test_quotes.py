@@ -215,6 +215,7 @@ def test_unknown_vehicle_and_unidentifiable_profile(client: TestClient, tenant: 
     ("content", "headers", "field"),
     [
         (b"{not json", {}, "body"),
+        (b'{"vehicle_id": "car-q"}', {"Content-Type": "text/plain"}, "body"),
         (b"", {}, "body"),
         (b"[]", {}, "body"),
         (b'{"currency": "EUR"}', {}, "vehicle_id"),
