@@ -21,7 +21,7 @@ from app.config import Settings
 from app.db import repositories
 from app.db.tables import IdempotencyRecord
 from app.errors import ConflictError, FieldIssue, InvalidInputError, UnauthenticatedError
-from app.services.tenants import KeyCache, TenantRef, authenticate, key_sha256
+from app.services.tenants import MISSING_KEY, KeyCache, TenantRef, authenticate, key_sha256
 
 
 async def app_settings(request: Request) -> Settings:
@@ -41,7 +41,7 @@ async def api_key(
     """The bearer token sent: a missing one is refused at once (before the body is parsed),
     a wrong one inside the unit of work."""
     if credentials is None:
-        raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
+        raise UnauthenticatedError(MISSING_KEY)
     return credentials.credentials
 
 
@@ -49,7 +49,7 @@ def bearer_key(request: Request) -> str:
     """What `api_key` gives, read by hand (for a route that declares no dependencies)."""
     scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
     if scheme.lower() != "bearer" or not credentials.strip():
-        raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
+        raise UnauthenticatedError(MISSING_KEY)
     return credentials.strip()
 
 

@@ -17,6 +17,8 @@ from app.db.tables import ApiKey, Tenant
 from app.errors import ConflictError, UnauthenticatedError
 
 KEY_PREFIX = "rpk_"
+#: The answer to a request without a bearer key, wherever that is found out.
+MISSING_KEY = "send the API key as 'Authorization: Bearer <key>'"
 
 
 def key_sha256(key: str) -> str:
@@ -101,7 +103,7 @@ class KeyCache:
 def authenticate(session: Session, key: str | None, cache: KeyCache | None = None) -> TenantRef:
     """The tenant whose key this is; UnauthenticatedError otherwise."""
     if not key:
-        raise UnauthenticatedError("send the API key as 'Authorization: Bearer <key>'")
+        raise UnauthenticatedError(MISSING_KEY)
     digest = key_sha256(key)
     if cache is not None and (tenant := cache.get(digest)) is not None:
         return tenant
