@@ -51,6 +51,14 @@ class Settings(BaseSettings):
     batch_chunk_rows: int = Field(
         65_536, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
     )
+    batch_trip_memory_mb: float = Field(
+        32.0,
+        gt=0,
+        description=(
+            "Memory for the trips a batch job holds open; the others wait in a scratch file "
+            "beside the upload, so a job's memory does not grow with its number of trips."
+        ),
+    )
     run_batch_worker: bool = Field(True, description="Run the batch worker in this process.")
     batch_poll_s: float = Field(0.5, gt=0, description="How often an idle worker looks for jobs.")
     batch_lease_s: float = Field(

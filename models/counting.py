@@ -20,7 +20,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -482,30 +482,34 @@ class TripCounter:
 
     def open(self) -> int:
         """A fresh trip; returns its index."""
-        if self._free:
-            trip = self._free.pop()
-        else:
-            if self._size == self._capacity:
-                self._allocate(2 * self._capacity)
-            trip = self._size
-            self._size += 1
-        self._reset(trip)
-        self._open[trip] = True
-        return trip
+        return int(self.open_many(1)[0])
 
-    def _reset(self, trip: int) -> None:
-        self._carry[trip] = 0
-        self._carry[trip, _kernels.CARRY_PREVIOUS] = -1
-        self._carry[trip, _kernels.CARRY_LAST_FRAME] = -1
-        self._carry[trip, _kernels.CARRY_CHUNK] = -1
-        self._last_t[trip] = 0.0
-        self._counts[trip] = 0
-        self._state_frames[trip] = 0
-        self._summary[trip] = 0
-        self._min_ttc[trip] = np.inf
-        self._n_frames[trip] = 0
-        self._last_key[trip] = -1
-        self._observations[trip] = None
+    def open_many(self, count: int) -> NDArray[np.int64]:
+        """`count` fresh trips; their indices."""
+        reused = [self._free.pop() for _ in range(min(count, len(self._free)))]
+        fresh = count - len(reused)
+        if self._size + fresh > self._capacity:
+            self._allocate(max(2 * self._capacity, self._size + fresh))
+        trips = np.array(reused + list(range(self._size, self._size + fresh)), dtype=np.int64)
+        self._size += fresh
+        self._reset(trips)
+        self._open[trips] = True
+        return trips
+
+    def _reset(self, trips: int | NDArray[np.int64]) -> None:
+        self._carry[trips] = 0
+        self._carry[trips, _kernels.CARRY_PREVIOUS] = -1
+        self._carry[trips, _kernels.CARRY_LAST_FRAME] = -1
+        self._carry[trips, _kernels.CARRY_CHUNK] = -1
+        self._last_t[trips] = 0.0
+        self._counts[trips] = 0
+        self._state_frames[trips] = 0
+        self._summary[trips] = 0
+        self._min_ttc[trips] = np.inf
+        self._n_frames[trips] = 0
+        self._last_key[trips] = -1
+        for trip in np.atleast_1d(trips).tolist():
+            self._observations[trip] = None
 
     def add(
         self,
@@ -603,6 +607,128 @@ class TripCounter:
         last_rows = self._carry[touched, _kernels.CARRY_LAST_FRAME]
         self._last_key[touched] = row_keys[last_rows]
 
+    @property
+    def n_open(self) -> int:
+        """How many trips are open."""
+        return self._size - len(self._free)
+
+    def suspend(self, trips: ArrayLike) -> list[bytes]:
+        """Take open trips out of the counter, each as a record of its counting state, and
+        free their indices. `resume` (here, or in another counter of the same state space)
+        reopens them exactly where they were: a trip suspended between chunks and resumed
+        counts as if it had stayed open. A caller with more trips open than it wants to hold
+        in memory keeps some as records (on disk) instead.
+
+        A record is the state space's size, a bitmap of the state's nonzero 64-bit words and
+        those words (most of a trip's (D+3)^2 counts are zero), then its state-0 observations.
+        """
+        indices = np.asarray(trips, dtype=np.int64).reshape(-1)
+        bad = indices[(indices < 0) | (indices >= self._size)]
+        if bad.size or not self._open[indices].all() or np.unique(indices).size != indices.size:
+            raise InvalidParameterError("trips", "not open", "must name distinct open trips")
+        words = np.concatenate(
+            [
+                array[indices].reshape(indices.size, width).view(np.int64)
+                for array, width in zip(self._suspended_arrays(), self._widths(), strict=True)
+            ],
+            axis=1,
+        )
+        nonzero = words != 0
+        bitmaps = np.zeros((indices.size, self._bitmap_bytes()), dtype=np.uint8)
+        packed = np.packbits(nonzero, axis=1)
+        bitmaps[:, : packed.shape[1]] = packed
+        values = words[nonzero]
+        ends = np.cumsum(np.count_nonzero(nonzero, axis=1)).tolist()
+        header = np.int64(self.space.n_states).tobytes()
+        records = []
+        begin = 0
+        for position, trip in enumerate(indices.tolist()):
+            found = self._observations[trip]
+            tail = (
+                np.array([-1], dtype=np.int64)
+                if found is None
+                else np.concatenate(
+                    (
+                        [found.density_keys.size, found.unknown_stays, found.unknown_moves],
+                        found.density_keys,
+                        found.stays,
+                        found.moves,
+                    )
+                ).astype(np.int64)
+            )
+            end = ends[position]
+            records.append(
+                header + bitmaps[position].tobytes() + values[begin:end].tobytes() + tail.tobytes()
+            )
+            begin = end
+        self._reset(indices)
+        self._open[indices] = False
+        self._free.extend(indices.tolist())
+        return records
+
+    def resume(self, records: Sequence[bytes]) -> NDArray[np.int64]:
+        """Reopen suspended trips (records from `suspend`); their new indices, in order.
+
+        Records of another state space, or not made by `suspend`, are refused before any trip
+        is opened.
+        """
+        widths = self._widths()
+        width, bitmap = sum(widths), self._bitmap_bytes()
+        words = np.zeros((len(records), width), dtype=np.int64)
+        observations: list[StateZeroObservations | None] = []
+        for position, record in enumerate(records):
+            found = self._unpack(record, words[position], width, bitmap)
+            if found is False:
+                raise InvalidParameterError(
+                    "records",
+                    position,
+                    "is not a suspended trip of a counter with this state space",
+                )
+            observations.append(found)
+        trips = self.open_many(len(records))
+        start = 0
+        for array, columns in zip(self._suspended_arrays(), widths, strict=True):
+            values = words[:, start : start + columns]
+            array[trips] = values.view(array.dtype).reshape((trips.size, *array.shape[1:]))
+            start += columns
+        # Row positions refer to the chunk the trip was last in: the next chunk starts afresh.
+        self._carry[trips, _kernels.CARRY_LAST_FRAME] = -1
+        self._carry[trips, _kernels.CARRY_CHUNK] = -1
+        for trip, found in zip(trips.tolist(), observations, strict=True):
+            self._observations[trip] = found
+        return trips
+
+    def _unpack(
+        self, record: bytes, words: NDArray[np.int64], width: int, bitmap: int
+    ) -> StateZeroObservations | Literal[False] | None:
+        """Fill `words` from a record; its observations, or False if it is not a record of
+        this counter's state space."""
+        if len(record) % 8 or len(record) < 8 + bitmap + 8:
+            return False
+        if int(np.frombuffer(record, dtype=np.int64, count=1)[0]) != self.space.n_states:
+            return False
+        nonzero = np.unpackbits(
+            np.frombuffer(record, dtype=np.uint8, count=bitmap, offset=8), count=width
+        ).astype(np.bool_)
+        n_values = int(np.count_nonzero(nonzero))
+        start = 8 + bitmap
+        if len(record) < start + 8 * n_values + 8:
+            return False
+        words[nonzero] = np.frombuffer(record, dtype=np.int64, count=n_values, offset=start)
+        return _observations_of(np.frombuffer(record, dtype=np.int64, offset=start + 8 * n_values))
+
+    def _suspended_arrays(self) -> tuple[NDArray[Any], ...]:
+        """The per-trip arrays of a trip's state (64-bit each), as `suspend` writes them."""
+        return (*self._state_arrays(), self._last_key)
+
+    def _bitmap_bytes(self) -> int:
+        """Bytes of a record's bitmap: one bit per word of state, padded to whole words."""
+        return 8 * -(-sum(self._widths()) // 64)
+
+    def _widths(self) -> list[int]:
+        """How many 64-bit words each of `_suspended_arrays` holds per trip."""
+        return [int(np.prod(array.shape[1:], dtype=np.int64)) for array in self._suspended_arrays()]
+
     def _state_arrays(self) -> tuple[NDArray[Any], ...]:
         """The per-trip arrays a chunk changes, in the kernel's `saved_*` order."""
         return (
@@ -659,6 +785,23 @@ class TripCounter:
         self._open[trip] = False
         self._free.append(trip)
         return result
+
+
+def _observations_of(words: NDArray[np.int64]) -> StateZeroObservations | Literal[False] | None:
+    """The state-0 observations at the end of a suspended record; False if malformed."""
+    if words.size == 1 and words[0] == -1:
+        return None
+    if words.size < 3 or words[0] < 0 or words.size != 3 + 3 * int(words[0]):
+        return False
+    m = int(words[0])
+    keys, stays, moves = (np.array(words[3 + k * m : 3 + (k + 1) * m]) for k in range(3))
+    return StateZeroObservations(
+        density_keys=_readonly(keys),
+        stays=_readonly(stays),
+        moves=_readonly(moves),
+        unknown_stays=int(words[1]),
+        unknown_moves=int(words[2]),
+    )
 
 
 def _per_frame_density(

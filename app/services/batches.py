@@ -6,23 +6,27 @@ is committed and the client gets its 202; nothing is held in memory. A worker cl
 leased, and a job whose lease ran out, because its worker died, is taken over) and reads the
 file in chunks with pyarrow. Rows are grouped by (vehicle, trip) into a `models.TripCounter`,
 which counts every trip exactly as if it had been posted alone however its rows are spread over
-chunks. A bad row fails its trip (its line goes to the error report) while the other trips go
-on; in strict mode it fails the job and nothing is applied. At the end each vehicle's new trips
-are applied in one transaction, with the same unique (vehicle, trip_id) rule as single posts,
-so an upload repeated, or a job retried after a crash, counts no trip twice.
+chunks; trips beyond the job's memory budget are suspended to a scratch file (`TripStore`) and
+resumed when their rows come. A bad row fails its trip (its line goes to the error report)
+while the other trips go on; in strict mode it fails the job and nothing is applied. At the end
+each vehicle's new trips are applied in transactions of up to APPLY_GROUP_TRIPS, with the same
+unique (vehicle, trip_id) rule as single posts, so an upload repeated, or a job retried after a
+crash, counts no trip twice.
 """
 
 from __future__ import annotations
 
 import asyncio
 import hashlib
+import itertools
 import logging
+import operator
 import os
 import queue
+import sqlite3
 import threading
 import time
 import uuid
-from collections import defaultdict
 from collections.abc import AsyncIterator, Callable, Generator, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -48,12 +52,14 @@ from app.schemas.batches import BatchJobOut
 from app.services.codec import space_from_json
 from app.services.ingest import add_counts, default_space, lock_vehicle, trip_summary_out
 from app.services.tenants import TenantRef
+from app.services.trip_store import Key, TripStore
 from models import (
     InvalidTelemetryError,
     StateSpace,
     Telemetry,
     TransitionCounts,
     TripCounter,
+    TripSummary,
 )
 
 log = logging.getLogger("riskpricing.batches")
@@ -78,7 +84,6 @@ FLOAT_COLUMNS = (
 KEY_COLUMNS = ("vehicle_id", "trip_id")
 #: The error report keeps this many entries; `errors` in the progress counts them all.
 MAX_REPORTED_ERRORS = 1000
-_KEY_SEPARATOR = "\x1f"
 
 
 def _job_out(job: BatchJob) -> BatchJobOut:
@@ -375,34 +380,35 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
             _save_progress(sessions, job_pk, run, settings)
             last_saved[0] = now
 
+    # Trips not held in memory wait in a scratch file beside the upload; one left by an
+    # earlier attempt at this job (its worker died) is deleted.
+    for leftover in path.parent.glob(f"{path.name}.*.trips"):
+        leftover.unlink(missing_ok=True)
+    store = TripStore(path.with_name(f"{path.name}.{uuid.uuid4().hex}.trips"))
     try:
-        started = time.perf_counter()
-        counted = _count_file(
-            path,
-            file_format,
-            compressed,
-            strict,
-            space,
-            settings,
-            run,
-            save,
-        )
-        run.progress["read_s"] = round(time.perf_counter() - started, 3)
-        if strict and run.progress["errors"]:
-            raise _JobFailedError("strict: the file has bad rows; nothing was applied")
-    except _JobFailedError as exc:
-        status = "failed"
-        run.error(reason=str(exc))
-    except Exception as exc:
-        log.exception("batch job %s: the file could not be read", job_pk)
-        status = "failed"
-        run.error(reason=f"the file could not be read: {type(exc).__name__}: {exc}")
-    if status == "succeeded":
-        # A database failure here propagates: the job keeps its file and, when its lease
-        # runs out, is run again (trips applied meanwhile are then skipped as recorded).
-        started = time.perf_counter()
-        _apply(sessions, tenant_id, space, counted, content, run, save)
-        run.progress["apply_s"] = round(time.perf_counter() - started, 3)
+        try:
+            started = time.perf_counter()
+            _count_file(path, file_format, compressed, strict, space, settings, run, save, store)
+            run.progress["read_s"] = round(time.perf_counter() - started, 3)
+            if strict and run.progress["errors"]:
+                raise _JobFailedError("strict: the file has bad rows; nothing was applied")
+        except _JobFailedError as exc:
+            status = "failed"
+            run.error(reason=str(exc))
+        except sqlite3.Error:
+            raise  # the scratch file, not the upload: the job is run again, its file kept
+        except Exception as exc:
+            log.exception("batch job %s: the file could not be read", job_pk)
+            status = "failed"
+            run.error(reason=f"the file could not be read: {type(exc).__name__}: {exc}")
+        if status == "succeeded":
+            # A database failure here propagates: the job keeps its file and, when its lease
+            # runs out, is run again (trips applied meanwhile are then skipped as recorded).
+            started = time.perf_counter()
+            _apply(sessions, tenant_id, space, store, content, run, save)
+            run.progress["apply_s"] = round(time.perf_counter() - started, 3)
+    finally:
+        store.close()
     with sessions.begin() as session:
         job = session.get(BatchJob, job_pk)
         assert job is not None
@@ -479,14 +485,19 @@ def _batches(
                 )
             ),
         )
+    # The reader's blocks are gathered, and cut, into chunks of chunk_rows.
     pending: list[pa.RecordBatch] = []
     gathered = 0
     for batch in reader:
         pending.append(batch)
         gathered += batch.num_rows
         if gathered >= chunk_rows:
-            yield _gather(pending), raw.tell()
-            pending, gathered = [], 0
+            rows = _gather(pending)
+            whole = rows.num_rows - rows.num_rows % chunk_rows
+            for start in range(0, whole, chunk_rows):
+                yield rows.slice(start, chunk_rows), raw.tell()
+            rest = rows.slice(whole)
+            pending, gathered = ([rest] if rest.num_rows else []), rest.num_rows
     if pending:
         yield _gather(pending), raw.tell()
 
@@ -539,33 +550,35 @@ def _gather(batches: list[pa.RecordBatch]) -> pa.RecordBatch:
     return pa.Table.from_batches(batches).combine_chunks().to_batches()[0]
 
 
+def trips_in_memory(space: StateSpace, settings: Settings) -> int:
+    """How many trips a job holds open: its memory budget over a trip's footprint, as
+    measured (about 5 KB at D = 10: the counter's (D+3)^2 counts and a few words, twice over
+    since its arrays grow by doubling, and the bookkeeping here)."""
+    footprint = 16 * space.n_states * (space.n_states + 2) + 2048
+    return max(1, int(settings.batch_trip_memory_mb * 2**20) // footprint)
+
+
 def _count_file(
     path: Path,
     file_format: str,
     compressed: bool,
     strict: bool,
-    space: Any,
+    space: StateSpace,
     settings: Settings,
     run: _Run,
-    save_progress: Any,
-) -> _Counted:
-    """Count every trip of the file; failed trips are reported and left out."""
+    save_progress: Callable[[], None],
+    store: TripStore,
+) -> None:
+    """Count every trip of the file into `store`; failed trips are reported and left out.
+
+    At most `trips_in_memory` trips are held open (more only while one chunk has more): after
+    a chunk, the trips that have gone longest without a row are suspended to the store, and
+    resumed when a row of theirs comes. At the end every trip is in the store, counted to its
+    last row (and not finished: `_apply` does that, a group at a time)."""
     counter = TripCounter(space)
-    index_of: dict[str, int] = {}
-    failed: set[str] = set()
+    cap = trips_in_memory(space, settings)
+    trips = _OpenTrips(counter, store, run)
     line_offset = 2 if file_format == "csv" else 1  # the CSV header is line 1
-
-    def trip_of(vehicle_id: str, trip_id: str) -> int:
-        """The counter's index of a trip (opened if new); -1 for a failed trip."""
-        key = f"{vehicle_id}{_KEY_SEPARATOR}{trip_id}"
-        trip = index_of.get(key)
-        if trip is None:
-            if key in failed:
-                return -1
-            trip = index_of[key] = counter.open()
-            run.progress["trips_seen"] += 1
-        return trip
-
     rows_before = 0
     source: str | None = None
     chunks = _batches(path, file_format, compressed, settings.batch_chunk_rows)
@@ -580,7 +593,7 @@ def _count_file(
         vehicle_codes, vehicles = _dictionary_codes(batch.column("vehicle_id"))
         trip_codes, trip_ids = _dictionary_codes(batch.column("trip_id"))
         missing_key = (vehicle_codes < 0) | (trip_codes < 0)
-        rows = _trip_rows(vehicle_codes, trip_codes, vehicles, trip_ids, trip_of)
+        rows = _trip_rows(vehicle_codes, trip_codes, vehicles, trip_ids, trips.resolve)
         for position in np.flatnonzero(missing_key):
             rows[position] = -1
             run.error(
@@ -588,36 +601,79 @@ def _count_file(
                 reason="vehicle_id and trip_id are required",
             )
         columns = {name: _floats(batch, name) for name in FLOAT_COLUMNS if name in names}
-        _add_chunk(
-            counter,
-            columns,
-            rows,
-            rows >= 0,
-            source,
-            index_of,
-            failed,
-            run,
-            strict,
-            rows_before + line_offset,
-        )
+        _add_chunk(trips, columns, rows, rows >= 0, source, run, strict, rows_before + line_offset)
+        trips.suspend_idle(keep=rows, above=cap)
         rows_before += batch.num_rows
         run.progress["rows_read"] = rows_before
         run.progress["bytes_read"] = bytes_read
         save_progress()
-    trips = {}
-    for key, trip in index_of.items():
-        vehicle_id, trip_id = key.split(_KEY_SEPARATOR, 1)
-        trips[(vehicle_id, trip_id)] = trip
-    return _Counted(counter, trips)
+    trips.suspend_idle(keep=np.empty(0, dtype=np.int64), above=0)
 
 
-@dataclass(frozen=True)
-class _Counted:
-    """A file's good trips, counted to their last row but not yet finished: each vehicle's are
-    finished when it is applied, so that only one vehicle's summaries are held at a time."""
+class _OpenTrips:
+    """The job's trips open in its counter, by key, and the way to and from its store."""
 
-    counter: TripCounter
-    trips: dict[tuple[str, str], int]
+    def __init__(self, counter: TripCounter, store: TripStore, run: _Run) -> None:
+        self.counter = counter
+        self.store = store
+        self.run = run
+        self.index_of: dict[Key, int] = {}
+        self.key_of: dict[int, Key] = {}
+        self.last_used: dict[int, int] = {}  # trip index -> the chunk that last had its rows
+        self.chunk = 0
+
+    def resolve(self, keys: list[Key]) -> list[int]:
+        """The counter's index of each key's trip (opened, or resumed from the store); -1 for
+        a trip that failed."""
+        self.chunk += 1
+        absent = [key for key in keys if key not in self.index_of]
+        stored = self.store.get(absent)
+        resumed = {key: state for key, state in stored.items() if state is not None}
+        opened = self.counter.resume(list(resumed.values()))
+        for key, trip in zip(resumed, opened.tolist(), strict=True):
+            self._enter(key, trip)
+        new = [key for key in absent if key not in stored]
+        for key, trip in zip(new, self.counter.open_many(len(new)).tolist(), strict=True):
+            self._enter(key, trip)
+        self.run.progress["trips_seen"] += len(new)
+        result = []
+        for key in keys:
+            trip = self.index_of.get(key, -1)
+            if trip >= 0:
+                self.last_used[trip] = self.chunk
+            result.append(trip)
+        return result
+
+    def _enter(self, key: Key, trip: int) -> None:
+        self.index_of[key] = trip
+        self.key_of[trip] = key
+
+    def fail(self, trip: int) -> Key:
+        """Drop a trip that has a bad row (it is reported, not applied); its key."""
+        key = self.key_of.pop(trip)
+        del self.index_of[key]
+        del self.last_used[trip]
+        self.counter.finish(trip)  # frees its index
+        self.store.put([(*key, None)])
+        return key
+
+    def suspend_idle(self, *, keep: np.ndarray[Any, np.dtype[np.int64]], above: int) -> None:
+        """With more than `above` trips open, suspend to the store those that went longest
+        without a row, down to half of `above`, except the trips of `keep`."""
+        if len(self.index_of) <= above:
+            return
+        kept = set(np.unique(keep[keep >= 0]).tolist())
+        idle = sorted(
+            (trip for trip in self.last_used if trip not in kept), key=self.last_used.__getitem__
+        )
+        leaving = idle[: len(self.index_of) - above // 2]
+        records = self.counter.suspend(leaving)
+        entries = []
+        for trip, record in zip(leaving, records, strict=True):
+            key = self.key_of.pop(trip)
+            del self.index_of[key], self.last_used[trip]
+            entries.append((*key, record))
+        self.store.put(entries)
 
 
 def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int64]], pa.Array]:
@@ -644,10 +700,10 @@ def _trip_rows(
     trip_codes: np.ndarray[Any, np.dtype[np.int64]],
     vehicles: pa.Array,
     trip_ids: pa.Array,
-    trip_of: Callable[[str, str], int],
+    resolve: Callable[[list[Key]], list[int]],
 ) -> np.ndarray[Any, np.dtype[np.int64]]:
-    """Each row's trip index from `trip_of(vehicle_id, trip_id)`, asked once per distinct key
-    of the chunk; -1 where a key is missing.
+    """Each row's trip index: `resolve` is asked once per chunk, with each distinct
+    (vehicle_id, trip_id) of the chunk once; -1 where a key is missing.
 
     Logs hold a trip's rows together, so the chunk is read as runs of equal keys (a few per
     chunk); rows of interleaved trips fall back to one sort of the chunk's keys."""
@@ -656,25 +712,27 @@ def _trip_rows(
         return np.empty(0, dtype=np.int64)
     pairs = vehicle_codes * (int(trip_codes.max(initial=0)) + 2) + (trip_codes + 1)
     starts = np.flatnonzero(np.concatenate(([True], pairs[1:] != pairs[:-1])))
-    seen: dict[int, int] = {}
 
-    def lookup(row: int) -> int:
-        pair = int(pairs[row])
-        if pair not in seen:
-            vehicle, trip = int(vehicle_codes[row]), int(trip_codes[row])
-            seen[pair] = (
-                -1
-                if vehicle < 0 or trip < 0
-                else trip_of(vehicles[vehicle].as_py(), trip_ids[trip].as_py())
+    def lookup(rows: np.ndarray[Any, np.dtype[np.int64]]) -> np.ndarray[Any, np.dtype[np.int64]]:
+        """The trips of these rows, whose keys are distinct."""
+        vehicle, trip = vehicle_codes[rows], trip_codes[rows]
+        known = (vehicle >= 0) & (trip >= 0)
+        found = np.full(rows.size, -1, dtype=np.int64)
+        if known.any():
+            keys = zip(
+                vehicles.take(pa.array(vehicle[known])).to_pylist(),
+                trip_ids.take(pa.array(trip[known])).to_pylist(),
+                strict=True,
             )
-        return seen[pair]
+            found[known] = resolve(list(keys))
+        return found
 
     if starts.size <= _RUN_LOOKUP_SHARE * size:
-        run_trips = np.array([lookup(int(row)) for row in starts], dtype=np.int64)
+        _, first_run, run_inverse = np.unique(pairs[starts], return_index=True, return_inverse=True)
+        run_trips = lookup(starts[first_run])[run_inverse.reshape(-1)]
         return np.repeat(run_trips, np.diff(np.append(starts, size)))
     _, first, inverse = np.unique(pairs, return_index=True, return_inverse=True)
-    unique_trips = np.array([lookup(int(row)) for row in first], dtype=np.int64)
-    return unique_trips[inverse.reshape(-1)]
+    return lookup(first)[inverse.reshape(-1)]
 
 
 def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray[Any, np.dtype[np.float64]]:
@@ -683,32 +741,29 @@ def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray[Any, np.dtype[np.flo
 
 
 def _add_chunk(
-    counter: TripCounter,
+    trips: _OpenTrips,
     columns: dict[str, np.ndarray[Any, np.dtype[np.float64]]],
     rows: np.ndarray[Any, np.dtype[np.int64]],
     keep: np.ndarray[Any, np.dtype[np.bool_]],
     source: str,
-    index_of: dict[str, int],
-    failed: set[str],
     run: _Run,
     strict: bool,
     first_line: int,
 ) -> None:
     """Add a chunk; a bad row fails its trip, whose rows are dropped before trying again."""
     lines = np.arange(rows.size) + first_line
-    key_of_trip = {trip: key for key, trip in index_of.items()}
+    wanted = {
+        "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
+        "gap_m": ("gap_m", "v_follow_mps", "v_lead_mps"),
+        "ttc_s": ("ttc_s",),
+    }[source]
     while True:
         every = bool(keep.all())
         selected = columns if every else {name: values[keep] for name, values in columns.items()}
-        wanted = {
-            "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
-            "gap_m": ("gap_m", "v_follow_mps", "v_lead_mps"),
-            "ttc_s": ("ttc_s",),
-        }[source]
         present = {name: selected[name] for name in wanted if name in selected}
         try:
             telemetry = Telemetry.from_columns(selected["t_s"], **present)
-            counter.add(
+            trips.counter.add(
                 telemetry,
                 rows if every else rows[keep],
                 density_veh_per_km=selected.get("density_veh_per_km"),
@@ -719,8 +774,7 @@ def _add_chunk(
                 raise _JobFailedError(f"{exc.field}: {exc.reason}") from exc
             position = int(np.flatnonzero(keep)[exc.index])
             trip = int(rows[position])
-            key = key_of_trip[trip]
-            vehicle_id, trip_id = key.split(_KEY_SEPARATOR, 1)
+            vehicle_id, trip_id = trips.key_of[trip]
             run.error(
                 line=int(lines[position]),
                 vehicle_id=vehicle_id,
@@ -732,63 +786,83 @@ def _add_chunk(
                 raise _JobFailedError(
                     f"line {int(lines[position])}: {exc.field}: {exc.reason}"
                 ) from exc
-            failed.add(key)
-            del index_of[key]
-            counter.finish(trip)  # frees its index; the trip is reported, not applied
+            trips.fail(trip)
             run.progress["trips_failed"] += 1
             keep = keep & (rows != trip)
-            key_of_trip.pop(trip)
+
+
+#: A vehicle's new trips are applied in transactions of at most this many (one refit each).
+APPLY_GROUP_TRIPS = 1000
 
 
 def _apply(
     sessions: sessionmaker[Session],
     tenant_id: int,
     space: StateSpace,
-    counted: _Counted,
+    store: TripStore,
     content_sha256: str,
     run: _Run,
     save_progress: Any,
 ) -> None:
-    """Apply each vehicle's new trips in one transaction (and one refit), renewing the lease."""
-    by_vehicle: dict[str, list[tuple[str, int]]] = defaultdict(list)
-    for (vehicle_id, trip_id), trip in counted.trips.items():
-        by_vehicle[vehicle_id].append((trip_id, trip))
-    for vehicle_id, open_trips in sorted(by_vehicle.items()):
-        trips = [(trip_id, counted.counter.finish(trip)) for trip_id, trip in open_trips]
-        with sessions.begin() as session:
-            vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
-            stored_space = space_from_json(vehicle.state_space)
-            added: list[TransitionCounts] = []
-            recorded = repositories.recorded_trip_ids(
-                session, vehicle.id, [trip_id for trip_id, _ in trips]
-            )
-            new_trips = []
-            for trip_id, summary in trips:
-                if trip_id in recorded:
-                    run.progress["trips_duplicate"] += 1
-                    continue
-                if stored_space != summary.counts.space:
-                    run.error(
-                        vehicle_id=vehicle_id,
-                        trip_id=trip_id,
-                        reason="the vehicle's counts are under another state space",
-                    )
-                    continue
-                new_trips.append(
-                    {
-                        "vehicle_pk": vehicle.id,
-                        "trip_id": trip_id,
-                        "content_sha256": hashlib.sha256(
-                            f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
-                        ).hexdigest(),
-                        "summary": trip_summary_out(trip_id, summary, None).model_dump(mode="json"),
-                        "created_at": utc_now(),
-                    }
-                )
-                added.append(summary.counts)
-                run.progress["trips_applied"] += 1
-            repositories.insert_trips(session, new_trips)
-            if added:
-                add_counts(session, vehicle, TransitionCounts.total(added))
+    """Apply each vehicle's new trips, in transactions of up to APPLY_GROUP_TRIPS trips with
+    one refit each, renewing the lease between them. Trips are finished (resumed from the
+    store) a group at a time, so memory holds one group's summaries."""
+    counter = TripCounter(space)
+    for vehicle_id, entries in itertools.groupby(store.suspended(), key=operator.itemgetter(0)):
+        while group := list(itertools.islice(entries, APPLY_GROUP_TRIPS)):
+            opened = counter.resume([record for _, _, record in group])
+            trips = [
+                (trip_id, counter.finish(int(trip)))
+                for (_, trip_id, _), trip in zip(group, opened, strict=True)
+            ]
+            _apply_group(sessions, tenant_id, space, vehicle_id, trips, content_sha256, run)
+            save_progress()
         run.progress["vehicles_done"] += 1
         save_progress()
+
+
+def _apply_group(
+    sessions: sessionmaker[Session],
+    tenant_id: int,
+    space: StateSpace,
+    vehicle_id: str,
+    trips: list[tuple[str, TripSummary]],
+    content_sha256: str,
+    run: _Run,
+) -> None:
+    """Record a vehicle's trips that are new, add their counts and refit: one transaction."""
+    with sessions.begin() as session:
+        vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
+        stored_space = space_from_json(vehicle.state_space)
+        added: list[TransitionCounts] = []
+        recorded = repositories.recorded_trip_ids(
+            session, vehicle.id, [trip_id for trip_id, _ in trips]
+        )
+        new_trips = []
+        for trip_id, summary in trips:
+            if trip_id in recorded:
+                run.progress["trips_duplicate"] += 1
+                continue
+            if stored_space != summary.counts.space:
+                run.error(
+                    vehicle_id=vehicle_id,
+                    trip_id=trip_id,
+                    reason="the vehicle's counts are under another state space",
+                )
+                continue
+            new_trips.append(
+                {
+                    "vehicle_pk": vehicle.id,
+                    "trip_id": trip_id,
+                    "content_sha256": hashlib.sha256(
+                        f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
+                    ).hexdigest(),
+                    "summary": trip_summary_out(trip_id, summary, None).model_dump(mode="json"),
+                    "created_at": utc_now(),
+                }
+            )
+            added.append(summary.counts)
+            run.progress["trips_applied"] += 1
+        repositories.insert_trips(session, new_trips)
+        if added:
+            add_counts(session, vehicle, TransitionCounts.total(added))

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import gzip
 import hashlib
+import io
+import json
 import os
 import threading
 import time
@@ -12,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.csv as pa_csv
+import pyarrow.parquet as pq
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -45,16 +50,18 @@ def naive_rows(
 def check_trip_rows(vehicle_codes: np.ndarray, trip_codes: np.ndarray) -> None:
     vehicles = [f"v{i}" for i in range(int(vehicle_codes.max(initial=0)) + 1)]
     trips = [f"t{i}" for i in range(int(trip_codes.max(initial=0)) + 1)]
-    asked: list[tuple[str, str]] = []
+    asked: list[list[tuple[str, str]]] = []
     opened: dict[tuple[str, str], int] = {}
 
-    def trip_of(vehicle: str, trip: str) -> int:
-        asked.append((vehicle, trip))
-        return opened.setdefault((vehicle, trip), len(opened))
+    def resolve(keys: list[tuple[str, str]]) -> list[int]:
+        asked.append(keys)
+        return [opened.setdefault(key, len(opened)) for key in keys]
 
-    rows = _trip_rows(vehicle_codes, trip_codes, pa.array(vehicles), pa.array(trips), trip_of)
+    rows = _trip_rows(vehicle_codes, trip_codes, pa.array(vehicles), pa.array(trips), resolve)
     expected, keys = naive_rows(vehicle_codes, trip_codes, vehicles, trips)
-    assert sorted(asked) == sorted(keys)  # each distinct key asked for exactly once
+    # One question for the chunk, with each distinct key once (none if every key is missing).
+    assert len(asked) == (1 if keys else 0)
+    assert sorted(key for question in asked for key in question) == sorted(keys)
     # Indices may be handed out in another order; the grouping must be the same.
     key_of = {index: key for key, index in keys.items()}
     assert rows.tolist() == [-1 if row < 0 else opened[key_of[row]] for row in expected]
@@ -114,6 +121,49 @@ def test_chunks_gathered_from_blocks_keep_their_keys() -> None:
     codes, values = _dictionary_codes(gathered.column("trip_id"))
     assert [values[code].as_py() for code in codes] == ["b", "a", "b", "c", "a", "a"]
     assert gathered.column("t_s").to_pylist() == [0, 1, 2, 0, 1, 0]
+
+
+@pytest.mark.parametrize(
+    ("file_format", "compressed"),
+    [("csv", False), ("csv", True), ("ndjson", False), ("ndjson", True), ("parquet", False)],
+)
+def test_files_are_read_in_chunks_of_chunk_rows_whatever_the_readers_blocks(
+    tmp_path: Path, file_format: str, compressed: bool
+) -> None:
+    n = 30_000  # several of the text readers' 1 MiB blocks
+    table = pa.table(
+        {
+            "vehicle_id": [f"v{i % 3}" for i in range(n)],
+            "trip_id": [f"t{i // 1000}" for i in range(n)],
+            "t_s": np.arange(n, dtype=np.float64),
+            "ttc_s": np.linspace(0.5, 9.0, n),
+        }
+    )
+    path = tmp_path / f"log.{file_format}"
+    if file_format == "parquet":
+        pq.write_table(table, path, row_group_size=4096)
+    else:
+        sink = io.BytesIO()
+        if file_format == "csv":
+            pa_csv.write_csv(table, sink)
+        else:
+            sink.write("".join(json.dumps(row) + "\n" for row in table.to_pylist()).encode())
+        path.write_bytes(gzip.compress(sink.getvalue()) if compressed else sink.getvalue())
+    chunks = list(batches._batches(path, file_format, compressed, chunk_rows=2500))
+    sizes = [batch.num_rows for batch, _ in chunks]
+    if file_format == "parquet":  # chunks end with row groups too
+        assert sum(sizes) == n
+        assert max(sizes) == 2500
+    else:
+        assert sizes == [2500] * 12
+    read = [position for _, position in chunks]
+    assert read == sorted(read)
+    assert read[-1] == path.stat().st_size
+    got = pa.Table.from_batches([batch for batch, _ in chunks]).select(["trip_id", "t_s"])
+    assert got.column("t_s").to_pylist() == table.column("t_s").to_pylist()
+    assert [str(key) for key in got.column("trip_id").to_pylist()] == table.column(
+        "trip_id"
+    ).to_pylist()
 
 
 def test_reading_ahead_keeps_order_and_raises_the_producers_error() -> None:

@@ -22,7 +22,8 @@ from fastapi.testclient import TestClient
 from app.config import Settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
-from app.services.batches import claim_job
+from app.services import batches
+from app.services.batches import claim_job, trips_in_memory
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import ROOT, LiveServer, TenantKey, new_tenant
 from tests.app.trips import SPACE, simulated_trips
@@ -44,11 +45,14 @@ COLUMNS = [
 def batch_client(
     settings: Settings, tmp_path_factory: pytest.TempPathFactory, client: TestClient
 ) -> Iterator[TestClient]:
-    """The service with tiny chunks (every trip spans several) and a short lease."""
+    """The service with tiny chunks (every trip spans several), room for two open trips (the
+    others are suspended to the job's scratch file and resumed, chunk after chunk), and a
+    short lease."""
     small = settings.model_copy(
         update={
             "run_batch_worker": True,
             "batch_chunk_rows": 7,
+            "batch_trip_memory_mb": 0.01,
             "batch_lease_s": 1.0,
             "batch_poll_s": 0.05,
             "batch_dir": str(tmp_path_factory.mktemp("spool")),
@@ -160,6 +164,33 @@ def test_every_format_counts_each_trip_as_if_posted_alone(
             (c for (v, _), c in expected.items() if v == vehicle), TransitionCounts.zeros(SPACE)
         )
         assert profile_counts(batch_client, tenant, vehicle) == total.matrix.tolist()
+
+
+def test_the_tiny_budget_holds_two_trips_and_the_default_thousands(settings: Settings) -> None:
+    tight = settings.model_copy(update={"batch_trip_memory_mb": 0.01})
+    assert trips_in_memory(SPACE, tight) == 2
+    assert trips_in_memory(SPACE, Settings()) > 5_000
+
+
+def test_a_vehicle_with_more_trips_than_a_group_is_applied_group_by_group(
+    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(batches, "APPLY_GROUP_TRIPS", 2)
+    rows, expected = log_rows(seed=67)
+    job = wait(
+        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    )
+    assert job["status"] == "succeeded", job["errors"]
+    assert job["progress"]["trips_applied"] == len(expected)
+    assert job["progress"]["vehicles_done"] == 2
+    for vehicle in ("veh-1", "veh-2"):
+        total = sum(
+            (c for (v, _), c in expected.items() if v == vehicle), TransitionCounts.zeros(SPACE)
+        )
+        assert profile_counts(batch_client, tenant, vehicle) == total.matrix.tolist()
+        # Three trips in groups of two: two transactions, two refits.
+        history = batch_client.get(f"/v1/vehicles/{vehicle}/profiles", headers=tenant.headers)
+        assert [p["n_trips"] for p in history.json()["items"]] == [3, 2]
 
 
 def test_a_multipart_upload_as_curl_sends_it(batch_client: TestClient, tenant: TenantKey) -> None:

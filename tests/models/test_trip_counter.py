@@ -124,3 +124,126 @@ def test_rows_must_name_open_trips() -> None:
     counter.open()
     with pytest.raises(ValueError, match="trip_of_row"):
         counter.add(Telemetry.from_columns([0.0], ttc_s=[1.0]), np.array([3]))
+
+
+@given(trips(), st.randoms(use_true_random=False), st.integers(1, 30), st.booleans())
+def test_trips_suspended_between_chunks_and_resumed_count_as_each_trip_alone(
+    data: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
+    random: object,
+    chunk_rows: int,
+    elsewhere: bool,
+) -> None:
+    """After every chunk, a random choice of trips is suspended; a suspended trip is resumed
+    (in this counter, or in a fresh one, as a batch job's apply does) when its rows come."""
+    import random as random_module
+
+    assert isinstance(random, random_module.Random)
+    counter = TripCounter(SPACE, capacity=1)
+    index: dict[int, int] = {i: counter.open() for i in range(len(data))}
+    suspended: dict[int, bytes] = {}
+    order = [i for i, (t, _, _) in enumerate(data) for _ in range(t.size)]
+    random.shuffle(order)
+    position = [0] * len(data)
+    rows = []
+    for i in order:
+        rows.append((i, position[i]))
+        position[i] += 1
+    for start in range(0, len(rows), chunk_rows):
+        chunk = rows[start : start + chunk_rows]
+        back = sorted({i for i, _ in chunk} & suspended.keys())
+        for i, trip in zip(back, counter.resume([suspended.pop(i) for i in back]), strict=True):
+            index[i] = int(trip)
+        counter.add(
+            Telemetry.from_columns(
+                np.array([data[i][0][k] for i, k in chunk]),
+                ttc_s=np.array([data[i][1][k] for i, k in chunk]),
+            ),
+            np.array([index[i] for i, _ in chunk]),
+            density_veh_per_km=np.array([data[i][2][k] for i, k in chunk]),
+        )
+        away = [i for i in index if random.random() < 0.5]
+        records = counter.suspend([index.pop(i) for i in away])
+        suspended.update(zip(away, records, strict=True))
+        assert counter.n_open == len(index)
+    if elsewhere:
+        finisher = TripCounter(SPACE)
+        for i, trip in index.items():
+            suspended[i] = counter.suspend([trip])[0]
+        index = dict(
+            zip(suspended, finisher.resume(list(suspended.values())).tolist(), strict=True)
+        )
+        counter = finisher
+    else:
+        for i, trip in zip(suspended, counter.resume(list(suspended.values())), strict=True):
+            index[i] = int(trip)
+    for i, (t, ttc, density) in enumerate(data):
+        assert_same(counter.finish(index[i]), alone(t, ttc, density))
+
+
+def test_suspending_frees_the_index_and_resuming_reopens_the_trip() -> None:
+    counter = TripCounter(SPACE)
+    trip = counter.open()
+    counter.add(Telemetry.from_columns([0.0, PERIOD], ttc_s=[2.1, 1.9]), np.array([trip, trip]))
+    (record,) = counter.suspend([trip])
+    assert counter.n_open == 0
+    with pytest.raises(ValueError, match="trip_of_row"):
+        counter.add(Telemetry.from_columns([2 * PERIOD], ttc_s=[1.7]), np.array([trip]))
+    (again,) = counter.resume([record])
+    counter.add(Telemetry.from_columns([2 * PERIOD], ttc_s=[1.7]), np.array([again]))
+    assert_same(
+        counter.finish(int(again)),
+        alone(
+            np.arange(3, dtype=np.float64) * PERIOD, np.array([2.1, 1.9, 1.7]), np.full(3, np.nan)
+        ),
+    )
+
+
+def test_suspend_refuses_trips_that_are_not_open() -> None:
+    counter = TripCounter(SPACE)
+    trip = counter.open()
+    for bad in ([trip + 1], [-1], [trip, trip]):
+        with pytest.raises(ValueError, match="trips"):
+            counter.suspend(bad)
+    counter.finish(trip)
+    with pytest.raises(ValueError, match="trips"):
+        counter.suspend([trip])
+
+
+def test_resume_refuses_records_of_another_space_or_malformed_before_opening_any() -> None:
+    other = TripCounter(StateSpace.from_config(n_intervals=4))
+    (foreign,) = other.suspend([other.open()])
+    counter = TripCounter(SPACE)
+    (good,) = counter.suspend([counter.open()])
+    for bad in (foreign, good[:-8], good + b"\0" * 8, good[:-1], b""):
+        with pytest.raises(ValueError, match="records"):
+            counter.resume([good, bad])
+        assert counter.n_open == 0
+
+
+def test_a_trip_resumed_in_another_counter_is_rolled_back_with_a_bad_chunk() -> None:
+    """The resumed trip's chunk stamp is from the counter it left; were it kept, a counter at
+    the same chunk number would take the trip as saved already and half-count a failed chunk."""
+    first = TripCounter(SPACE)
+    trip = first.open()
+    for k in range(3):
+        first.add(Telemetry.from_columns([k * PERIOD], ttc_s=[2.1]), np.array([trip]))
+    (record,) = first.suspend([trip])
+    second = TripCounter(SPACE)
+    other = second.open()
+    for k in range(2):
+        second.add(Telemetry.from_columns([k * PERIOD], ttc_s=[np.nan]), np.array([other]))
+    (resumed,) = second.resume([record])
+    with pytest.raises(InvalidTelemetryError):
+        second.add(
+            Telemetry.from_columns([3 * PERIOD, 4 * PERIOD], ttc_s=[1.9, -1.0]),
+            np.array([resumed, resumed]),
+        )
+    second.add(Telemetry.from_columns([3 * PERIOD], ttc_s=[1.9]), np.array([resumed]))
+    assert_same(
+        second.finish(int(resumed)),
+        alone(
+            np.arange(4, dtype=np.float64) * PERIOD,
+            np.array([2.1, 2.1, 2.1, 1.9]),
+            np.full(4, np.nan),
+        ),
+    )
