@@ -622,10 +622,7 @@ class TripCounter:
         A record is the state space's size, a bitmap of the state's nonzero 64-bit words and
         those words (most of a trip's (D+3)^2 counts are zero), then its state-0 observations.
         """
-        indices = np.asarray(trips, dtype=np.int64).reshape(-1)
-        bad = indices[(indices < 0) | (indices >= self._size)]
-        if bad.size or not self._open[indices].all() or np.unique(indices).size != indices.size:
-            raise InvalidParameterError("trips", "not open", "must name distinct open trips")
+        indices = self._open_indices(trips)
         words = np.concatenate(
             [
                 array[indices].reshape(indices.size, width).view(np.int64)
@@ -661,9 +658,7 @@ class TripCounter:
                 header + bitmaps[position].tobytes() + values[begin:end].tobytes() + tail.tobytes()
             )
             begin = end
-        self._reset(indices)
-        self._open[indices] = False
-        self._free.extend(indices.tolist())
+        self._close(indices)
         return records
 
     def resume(self, records: Sequence[bytes]) -> NDArray[np.int64]:
@@ -748,43 +743,74 @@ class TripCounter:
         """
         if not (0 <= trip < self._size and self._open[trip]):
             raise InvalidParameterError("trip", trip, "is not an open trip")
+        return self.finish_many([trip], density_veh_per_km=density_veh_per_km)[0]
+
+    def finish_many(
+        self, trips: ArrayLike, *, density_veh_per_km: float | None = None
+    ) -> list[TripSummary]:
+        """`finish` for several trips at once (each given the same density): their summaries,
+        in order."""
+        indices = self._open_indices(trips)
         _scalar_density(density_veh_per_km)  # validated before anything changes
-        _kernels.close_trips(
-            np.array([trip], dtype=np.int64), self._carry, self._counts, self._summary
-        )
-        matrix = self._counts[trip].copy()
+        _kernels.close_trips(indices, self._carry, self._counts, self._summary)
+        matrices = self._counts[indices]
         crash = self.space.crash_state
-        stays, moves = int(matrix[0, 0]), int(matrix[0, 1 : crash + 1].sum())
-        found = self._observations[trip]
-        if found is None:
-            state0 = StateZeroObservations.at_density(stays, moves, density_veh_per_km)
-        else:
-            # Unrecorded observations, and recorded ones without a density, get the trip's.
-            known = StateZeroObservations(
-                density_keys=found.density_keys, stays=found.stays, moves=found.moves
+        stays = matrices[:, 0, 0].tolist()
+        moves = matrices[:, 0, 1 : crash + 1].sum(axis=1).tolist()
+        state_frames = self._state_frames[indices]
+        summaries = self._summary[indices].tolist()
+        min_ttc = self._min_ttc[indices].tolist()
+        n_frames = self._n_frames[indices].tolist()
+        results = []
+        for position, trip in enumerate(indices.tolist()):
+            found = self._observations[trip]
+            if found is None:
+                state0 = StateZeroObservations.at_density(
+                    stays[position], moves[position], density_veh_per_km
+                )
+            else:
+                # Unrecorded observations, and recorded ones without a density, get the trip's.
+                known = StateZeroObservations(
+                    density_keys=found.density_keys, stays=found.stays, moves=found.moves
+                )
+                state0 = known + StateZeroObservations.at_density(
+                    stays[position] - known.total_stays,
+                    moves[position] - known.total_moves,
+                    density_veh_per_km,
+                )
+            summary = summaries[position]
+            results.append(
+                TripSummary(
+                    counts=TransitionCounts(
+                        space=self.space,
+                        matrix=matrices[position],
+                        state0=state0,
+                        n_trips=1,
+                        n_frames=n_frames[position],
+                    ),
+                    state_frames=_readonly(state_frames[position]),
+                    n_segments=summary[_kernels.SUMMARY_SEGMENTS],
+                    n_truncated_segments=summary[_kernels.SUMMARY_TRUNCATED_SEGMENTS],
+                    n_skipped_frames=summary[_kernels.SUMMARY_SKIPPED_FRAMES],
+                    min_ttc_s=min_ttc[position],
+                )
             )
-            state0 = known + StateZeroObservations.at_density(
-                stays - known.total_stays, moves - known.total_moves, density_veh_per_km
-            )
-        summary = self._summary[trip]
-        result = TripSummary(
-            counts=TransitionCounts(
-                space=self.space,
-                matrix=matrix,
-                state0=state0,
-                n_trips=1,
-                n_frames=int(self._n_frames[trip]),
-            ),
-            state_frames=_readonly(self._state_frames[trip].copy()),
-            n_segments=int(summary[_kernels.SUMMARY_SEGMENTS]),
-            n_truncated_segments=int(summary[_kernels.SUMMARY_TRUNCATED_SEGMENTS]),
-            n_skipped_frames=int(summary[_kernels.SUMMARY_SKIPPED_FRAMES]),
-            min_ttc_s=float(self._min_ttc[trip]),
-        )
-        self._reset(trip)
-        self._open[trip] = False
-        self._free.append(trip)
-        return result
+        self._close(indices)
+        return results
+
+    def _open_indices(self, trips: ArrayLike) -> NDArray[np.int64]:
+        """`trips` as distinct open trips' indices, or an error naming them."""
+        indices = np.asarray(trips, dtype=np.int64).reshape(-1)
+        bad = indices[(indices < 0) | (indices >= self._size)]
+        if bad.size or not self._open[indices].all() or np.unique(indices).size != indices.size:
+            raise InvalidParameterError("trips", "not open", "must name distinct open trips")
+        return indices
+
+    def _close(self, indices: NDArray[np.int64]) -> None:
+        """Free the trips' indices for new trips."""
+        self._reset(indices)
+        self._open[indices] = False
+        self._free.extend(indices.tolist())
 
 
 def _observations_of(words: NDArray[np.int64]) -> StateZeroObservations | Literal[False] | None:

@@ -50,7 +50,7 @@ from app.db.tables import BatchJob, Tenant
 from app.errors import FieldIssue, InvalidInputError, NotFoundError, PayloadTooLargeError
 from app.schemas.batches import BatchJobOut
 from app.services.codec import space_from_json
-from app.services.ingest import add_counts, default_space, lock_vehicle, trip_summary_out
+from app.services.ingest import add_counts, default_space, lock_vehicle, trip_summary_json
 from app.services.tenants import TenantRef
 from app.services.trip_store import Key, TripStore
 from models import (
@@ -810,10 +810,10 @@ def _apply(
     counter = TripCounter(space)
     for vehicle_id, entries in itertools.groupby(store.suspended(), key=operator.itemgetter(0)):
         while group := list(itertools.islice(entries, APPLY_GROUP_TRIPS)):
-            opened = counter.resume([record for _, _, record in group])
+            summaries = counter.finish_many(counter.resume([record for _, _, record in group]))
             trips = [
-                (trip_id, counter.finish(int(trip)))
-                for (_, trip_id, _), trip in zip(group, opened, strict=True)
+                (trip_id, summary)
+                for (_, trip_id, _), summary in zip(group, summaries, strict=True)
             ]
             _apply_group(sessions, tenant_id, space, vehicle_id, trips, content_sha256, run)
             save_progress()
@@ -839,6 +839,7 @@ def _apply_group(
             session, vehicle.id, [trip_id for trip_id, _ in trips]
         )
         new_trips = []
+        now = utc_now()
         for trip_id, summary in trips:
             if trip_id in recorded:
                 run.progress["trips_duplicate"] += 1
@@ -857,8 +858,8 @@ def _apply_group(
                     "content_sha256": hashlib.sha256(
                         f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
                     ).hexdigest(),
-                    "summary": trip_summary_out(trip_id, summary, None).model_dump(mode="json"),
-                    "created_at": utc_now(),
+                    "summary": trip_summary_json(trip_id, summary, None),
+                    "created_at": now,
                 }
             )
             added.append(summary.counts)

@@ -267,21 +267,26 @@ def post_trip(
 
 
 def trip_summary_out(trip_id: str, trip: TripSummary, density: float | None) -> TripSummaryOut:
-    """A counted trip as the API shows (and stores) it."""
-    return TripSummaryOut(
-        trip_id=trip_id,
-        n_frames=trip.n_frames,
-        n_segments=trip.n_segments,
-        n_transitions=trip.counts.n_transitions,
-        n_crashes=trip.n_crashes,
-        truncated=trip.truncated,
-        n_truncated_segments=trip.n_truncated_segments,
-        n_skipped_frames=trip.n_skipped_frames,
-        min_ttc_s=finite_or_none(trip.min_ttc_s),
-        state_frames=trip.state_frames.tolist(),
-        density_veh_per_km=density,
-        transition_counts=trip.counts.matrix.tolist(),
-    )
+    """A counted trip as the API shows it."""
+    return TripSummaryOut.model_validate(trip_summary_json(trip_id, trip, density))
+
+
+def trip_summary_json(trip_id: str, trip: TripSummary, density: float | None) -> dict[str, Any]:
+    """A counted trip as it is stored (and shown): `TripSummaryOut` in its JSON form."""
+    return {
+        "trip_id": trip_id,
+        "n_frames": trip.n_frames,
+        "n_segments": trip.n_segments,
+        "n_transitions": trip.counts.n_transitions,
+        "n_crashes": trip.n_crashes,
+        "truncated": trip.truncated,
+        "n_truncated_segments": trip.n_truncated_segments,
+        "n_skipped_frames": trip.n_skipped_frames,
+        "min_ttc_s": finite_or_none(trip.min_ttc_s),
+        "state_frames": trip.state_frames.tolist(),
+        "density_veh_per_km": density,
+        "transition_counts": trip.counts.matrix.tolist(),
+    }
 
 
 def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int64]:

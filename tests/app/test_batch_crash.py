@@ -28,6 +28,7 @@ def _start_server(database_url: str, spool: Path, port: int) -> subprocess.Popen
         "RISKPRICING_DATABASE_URL": database_url,
         "RISKPRICING_BATCH_DIR": str(spool),
         "RISKPRICING_BATCH_CHUNK_ROWS": "500",
+        "RISKPRICING_BATCH_TRIP_MEMORY_MB": "0.01",  # two trips: the others go to scratch
         "RISKPRICING_BATCH_LEASE_S": "1",
         "RISKPRICING_BATCH_POLL_S": "0.05",
     }
@@ -92,6 +93,8 @@ def test_killing_the_worker_mid_job_then_restarting_gives_the_same_result(
             time.sleep(0.1)
         assert done["status"] == "succeeded", done
         assert done["attempts"] == 2
+        # The upload and both attempts' scratch files are gone.
+        assert list((tmp_path / "spool").iterdir()) == []
         for vehicle in {v for v, _ in expected}:
             total = sum(
                 (c for (v, _), c in expected.items() if v == vehicle), TransitionCounts.zeros(SPACE)

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 
+from app.schemas.trips import TripSummaryOut
+from app.services.ingest import trip_summary_json, trip_summary_out
 from models import StateSpace, Telemetry, count_trip, fit_risk_model
 from tests.app.conftest import TenantKey
 from tests.app.trips import SPACE, simulated_trips
@@ -194,3 +197,22 @@ def test_malformed_trip_bodies_name_the_field(client: TestClient, tenant: Tenant
         assert first["field"] == field, (body, first)
         assert first["index"] == index, (body, first)
     assert client.get("/v1/vehicles/car-m/profile", headers=tenant.headers).status_code == 404
+
+
+@pytest.mark.parametrize(
+    ("ttc_s", "density"),
+    [([np.nan, np.nan], None), ([3.0, 1.9, 0.0, np.nan, 2.2], 12.5), ([1.9, 1.7], 0.0)],
+)
+def test_the_stored_summary_is_the_api_summary_in_its_json_form(
+    ttc_s: list[float], density: float | None
+) -> None:
+    """Batches store `trip_summary_json` directly; single posts validate it first."""
+    t = np.arange(len(ttc_s)) * SPACE.frame_period_s
+    trip = count_trip(Telemetry.from_columns(t, ttc_s=ttc_s), SPACE, density_veh_per_km=density)
+    stored = trip_summary_json("trip-1", trip, density)
+    shown = trip_summary_out("trip-1", trip, density)
+    assert shown.model_dump(mode="json") == stored
+    assert TripSummaryOut.model_fields.keys() == stored.keys()
+    assert stored["min_ttc_s"] == (
+        None if np.isnan(ttc_s).all() else min(np.nan_to_num(ttc_s, nan=np.inf))
+    )

@@ -247,3 +247,36 @@ def test_a_trip_resumed_in_another_counter_is_rolled_back_with_a_bad_chunk() -> 
             np.full(4, np.nan),
         ),
     )
+
+
+@given(trips(), st.sampled_from([None, 17.5]))
+def test_finishing_many_at_once_counts_each_trip_as_alone(
+    data: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
+    density: float | None,
+) -> None:
+    """Half the trips come with per-frame densities, half without; the density given at the
+    finish goes to the state-0 observations that have none."""
+    counter = TripCounter(SPACE)
+    ids = counter.open_many(len(data)).tolist()
+    expected = []
+    for trip, (t, ttc, per_frame) in zip(ids, data, strict=True):
+        frames = per_frame if trip % 2 else None
+        counter.add(
+            Telemetry.from_columns(t, ttc_s=ttc), np.full(t.size, trip), density_veh_per_km=frames
+        )
+        given_density: float | NDArray[np.float64] | None = density
+        if frames is not None:
+            given_density = (
+                frames if density is None else np.where(np.isnan(frames), density, frames)
+            )
+        expected.append(
+            count_trip(
+                Telemetry.from_columns(t, ttc_s=ttc), SPACE, density_veh_per_km=given_density
+            )
+        )
+    order = ids[::-1]
+    got = counter.finish_many(order, density_veh_per_km=density)
+    for summary, trip in zip(got, order, strict=True):
+        assert_same(summary, expected[trip])
+    assert counter.n_open == 0
+    assert sorted(counter.open_many(len(data)).tolist()) == list(range(len(data)))
