@@ -722,7 +722,8 @@ class TripCounter:
 
     def _widths(self) -> list[int]:
         """How many 64-bit words each of `_suspended_arrays` holds per trip."""
-        return [int(np.prod(array.shape[1:], dtype=np.int64)) for array in self._suspended_arrays()]
+        n = self.space.n_states
+        return [_kernels.CARRY_WIDTH, 1, n * n, n - 1, _kernels.SUMMARY_WIDTH, 1, 1, 1]
 
     def _state_arrays(self) -> tuple[NDArray[Any], ...]:
         """The per-trip arrays a chunk changes, in the kernel's `saved_*` order."""

@@ -629,13 +629,15 @@ class _OpenTrips:
         absent = [key for key in keys if key not in self.index_of]
         stored = self.store.get(absent)
         resumed = {key: state for key, state in stored.items() if state is not None}
-        opened = self.counter.resume(list(resumed.values()))
-        for key, trip in zip(resumed, opened.tolist(), strict=True):
-            self._enter(key, trip)
+        if resumed:
+            opened = self.counter.resume(list(resumed.values()))
+            for key, trip in zip(resumed, opened.tolist(), strict=True):
+                self._enter(key, trip)
         new = [key for key in absent if key not in stored]
-        for key, trip in zip(new, self.counter.open_many(len(new)).tolist(), strict=True):
-            self._enter(key, trip)
-        self.run.progress["trips_seen"] += len(new)
+        if new:
+            for key, trip in zip(new, self.counter.open_many(len(new)).tolist(), strict=True):
+                self._enter(key, trip)
+            self.run.progress["trips_seen"] += len(new)
         result = []
         for key in keys:
             trip = self.index_of.get(key, -1)
@@ -684,7 +686,8 @@ def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int
     dictionary covers its whole row group, so its values are converted only where used."""
     if not pa.types.is_dictionary(column.type):
         column = pc.dictionary_encode(column)
-    codes = np.asarray(column.indices.fill_null(-1).to_numpy(zero_copy_only=False), dtype=np.int64)
+    indices = column.indices.fill_null(-1) if column.indices.null_count else column.indices
+    codes = np.asarray(indices.to_numpy(zero_copy_only=False), dtype=np.int64)
     values = column.dictionary
     if not pa.types.is_string(values.type):
         values = pc.cast(values, pa.string())
