@@ -52,7 +52,7 @@ class Settings(BaseSettings):
         65_536, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
     )
     batch_trip_memory_mb: float = Field(
-        32.0,
+        16.0,
         gt=0,
         description=(
             "Memory for the trips a batch job holds open; the others wait in a scratch file "

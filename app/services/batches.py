@@ -405,7 +405,8 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
             # A database failure here propagates: the job keeps its file and, when its lease
             # runs out, is run again (trips applied meanwhile are then skipped as recorded).
             started = time.perf_counter()
-            _apply(sessions, tenant_id, space, store, content, run, save)
+            group = min(APPLY_GROUP_TRIPS, trips_in_memory(space, settings))
+            _apply(sessions, tenant_id, space, store, content, run, save, group)
             run.progress["apply_s"] = round(time.perf_counter() - started, 3)
     finally:
         store.close()
@@ -794,7 +795,8 @@ def _add_chunk(
             keep = keep & (rows != trip)
 
 
-#: A vehicle's new trips are applied in transactions of at most this many (one refit each).
+#: A vehicle's new trips are applied in transactions of at most this many (one refit each),
+#: or of as many as the job's memory budget holds, if fewer.
 APPLY_GROUP_TRIPS = 1000
 
 
@@ -805,14 +807,15 @@ def _apply(
     store: TripStore,
     content_sha256: str,
     run: _Run,
-    save_progress: Any,
+    save_progress: Callable[[], None],
+    group_trips: int,
 ) -> None:
-    """Apply each vehicle's new trips, in transactions of up to APPLY_GROUP_TRIPS trips with
-    one refit each, renewing the lease between them. Trips are finished (resumed from the
-    store) a group at a time, so memory holds one group's summaries."""
+    """Apply each vehicle's new trips, in transactions of up to `group_trips` trips with one
+    refit each, renewing the lease between them. Trips are finished (resumed from the store)
+    a group at a time, so memory holds one group's summaries."""
     counter = TripCounter(space)
     for vehicle_id, entries in itertools.groupby(store.suspended(), key=operator.itemgetter(0)):
-        while group := list(itertools.islice(entries, APPLY_GROUP_TRIPS)):
+        while group := list(itertools.islice(entries, group_trips)):
             summaries = counter.finish_many(counter.resume([record for _, _, record in group]))
             trips = [
                 (trip_id, summary)

@@ -22,7 +22,6 @@ from fastapi.testclient import TestClient
 from app.config import Settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
-from app.services import batches
 from app.services.batches import claim_job, trips_in_memory
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import ROOT, LiveServer, TenantKey, new_tenant
@@ -169,13 +168,13 @@ def test_every_format_counts_each_trip_as_if_posted_alone(
 def test_the_tiny_budget_holds_two_trips_and_the_default_thousands(settings: Settings) -> None:
     tight = settings.model_copy(update={"batch_trip_memory_mb": 0.01})
     assert trips_in_memory(SPACE, tight) == 2
-    assert trips_in_memory(SPACE, Settings()) > 5_000
+    assert trips_in_memory(SPACE, Settings()) > 3_000
 
 
 def test_a_vehicle_with_more_trips_than_a_group_is_applied_group_by_group(
-    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+    batch_client: TestClient, tenant: TenantKey
 ) -> None:
-    monkeypatch.setattr(batches, "APPLY_GROUP_TRIPS", 2)
+    """This client's budget holds two trips, so trips are applied two at a time."""
     rows, expected = log_rows(seed=67)
     job = wait(
         batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
