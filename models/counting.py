@@ -619,8 +619,10 @@ class TripCounter:
         counts as if it had stayed open. A caller with more trips open than it wants to hold
         in memory keeps some as records (on disk) instead.
 
-        A record is the state space's size, a bitmap of the state's nonzero 64-bit words and
-        those words (most of a trip's (D+3)^2 counts are zero), then its state-0 observations.
+        A record is the state space's settings and whether this counter has seen densities
+        (`add` records observations by density from then on), a bitmap of the trip's nonzero
+        64-bit words of state and those words (most of its (D+3)^2 counts are zero), then its
+        state-0 observations.
         """
         indices = self._open_indices(trips)
         words = np.concatenate(
@@ -636,7 +638,7 @@ class TripCounter:
         bitmaps[:, : packed.shape[1]] = packed
         values = words[nonzero]
         ends = np.cumsum(np.count_nonzero(nonzero, axis=1)).tolist()
-        header = np.int64(self.space.n_states).tobytes()
+        header = self._header(self._densities_seen).tobytes()
         records = []
         begin = 0
         for position, trip in enumerate(indices.tolist()):
@@ -671,6 +673,7 @@ class TripCounter:
         width, bitmap = sum(widths), self._bitmap_bytes()
         words = np.zeros((len(records), width), dtype=np.int64)
         observations: list[StateZeroObservations | None] = []
+        densities_seen = False
         for position, record in enumerate(records):
             found = self._unpack(record, words[position], width, bitmap)
             if found is False:
@@ -680,14 +683,19 @@ class TripCounter:
                     "is not a suspended trip of a counter with this state space",
                 )
             observations.append(found)
+            flag = np.frombuffer(record, dtype=np.int64, count=1, offset=_HEADER_BYTES - 8)
+            densities_seen = densities_seen or bool(flag[0])
+        # A trip from a counter that records observations by density goes on being recorded
+        # so (its last frame's density key carries over to the next chunk).
+        self._densities_seen = self._densities_seen or densities_seen
         trips = self.open_many(len(records))
         start = 0
         for array, columns in zip(self._suspended_arrays(), widths, strict=True):
             values = words[:, start : start + columns]
             array[trips] = values.view(array.dtype).reshape((trips.size, *array.shape[1:]))
             start += columns
-        # Row positions refer to the chunk the trip was last in: the next chunk starts afresh.
-        self._carry[trips, _kernels.CARRY_LAST_FRAME] = -1
+        # The chunk stamp is the old counter's: were it kept, a chunk of this counter with the
+        # same number would take the trip as saved for undo already.
         self._carry[trips, _kernels.CARRY_CHUNK] = -1
         for trip, found in zip(trips.tolist(), observations, strict=True):
             self._observations[trip] = found
@@ -698,15 +706,16 @@ class TripCounter:
     ) -> StateZeroObservations | Literal[False] | None:
         """Fill `words` from a record; its observations, or False if it is not a record of
         this counter's state space."""
-        if len(record) % 8 or len(record) < 8 + bitmap + 8:
+        if len(record) % 8 or len(record) < _HEADER_BYTES + bitmap + 8:
             return False
-        if int(np.frombuffer(record, dtype=np.int64, count=1)[0]) != self.space.n_states:
+        header = np.frombuffer(record, dtype=np.int64, count=_HEADER_BYTES // 8)
+        if not (np.array_equal(header[:-1], self._header(False)[:-1]) and 0 <= header[-1] <= 1):
             return False
         nonzero = np.unpackbits(
-            np.frombuffer(record, dtype=np.uint8, count=bitmap, offset=8), count=width
+            np.frombuffer(record, dtype=np.uint8, count=bitmap, offset=_HEADER_BYTES), count=width
         ).astype(np.bool_)
         n_values = int(np.count_nonzero(nonzero))
-        start = 8 + bitmap
+        start = _HEADER_BYTES + bitmap
         if len(record) < start + 8 * n_values + 8:
             return False
         words[nonzero] = np.frombuffer(record, dtype=np.int64, count=n_values, offset=start)
@@ -715,6 +724,19 @@ class TripCounter:
     def _suspended_arrays(self) -> tuple[NDArray[Any], ...]:
         """The per-trip arrays of a trip's state (64-bit each), as `suspend` writes them."""
         return (*self._state_arrays(), self._last_key)
+
+    def _header(self, densities_seen: bool) -> NDArray[np.int64]:
+        """A record's first words: the state space's settings (floats as their bits), then
+        whether the counter had seen densities."""
+        space = self.space
+        settings = np.array([space.frame_period_s, space.detect_s, space.deadline_s])
+        return np.concatenate(
+            (
+                [space.n_intervals, space.conflict_state],
+                settings.view(np.int64),
+                [int(densities_seen)],
+            )
+        ).astype(np.int64)
 
     def _bitmap_bytes(self) -> int:
         """Bytes of a record's bitmap: one bit per word of state, padded to whole words."""
@@ -812,6 +834,10 @@ class TripCounter:
         self._reset(indices)
         self._open[indices] = False
         self._free.extend(indices.tolist())
+
+
+#: Bytes of a suspended record's header (`TripCounter._header`).
+_HEADER_BYTES = 6 * 8
 
 
 def _observations_of(words: NDArray[np.int64]) -> StateZeroObservations | Literal[False] | None:

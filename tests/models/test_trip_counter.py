@@ -133,14 +133,16 @@ def test_trips_suspended_between_chunks_and_resumed_count_as_each_trip_alone(
     chunk_rows: int,
     elsewhere: bool,
 ) -> None:
-    """After every chunk, a random choice of trips is suspended; a suspended trip is resumed
-    (in this counter, or in a fresh one, as a batch job's apply does) when its rows come."""
+    """After every chunk, a random choice of trips is suspended and resumed when its rows
+    come: in the same counter, or (`elsewhere`) in whichever of two counters takes the next
+    chunk; some chunks come with densities and some without."""
     import random as random_module
 
     assert isinstance(random, random_module.Random)
-    counter = TripCounter(SPACE, capacity=1)
-    index: dict[int, int] = {i: counter.open() for i in range(len(data))}
-    suspended: dict[int, bytes] = {}
+    counters = [TripCounter(SPACE, capacity=1), TripCounter(SPACE, capacity=1)]
+    suspended: dict[int, bytes] = dict(
+        enumerate(counters[0].suspend(counters[0].open_many(len(data))))
+    )
     order = [i for i, (t, _, _) in enumerate(data) for _ in range(t.size)]
     random.shuffle(order)
     position = [0] * len(data)
@@ -148,36 +150,40 @@ def test_trips_suspended_between_chunks_and_resumed_count_as_each_trip_alone(
     for i in order:
         rows.append((i, position[i]))
         position[i] += 1
+    index: dict[int, int] = {}
+    seen = [density.copy() for _, _, density in data]  # the densities as the counter saw them
+    counter = counters[0]
     for start in range(0, len(rows), chunk_rows):
+        if elsewhere and random.random() < 0.5:  # every trip moves to the other counter
+            suspended.update(zip(index, counter.suspend(list(index.values())), strict=True))
+            index = {}
+            counter = counters[1] if counter is counters[0] else counters[0]
         chunk = rows[start : start + chunk_rows]
         back = sorted({i for i, _ in chunk} & suspended.keys())
         for i, trip in zip(back, counter.resume([suspended.pop(i) for i in back]), strict=True):
             index[i] = int(trip)
+        with_densities = random.random() < 0.7
+        if not with_densities:  # the chunk's frames are counted without a density
+            for i, k in chunk:
+                seen[i][k] = np.nan
         counter.add(
             Telemetry.from_columns(
                 np.array([data[i][0][k] for i, k in chunk]),
                 ttc_s=np.array([data[i][1][k] for i, k in chunk]),
             ),
             np.array([index[i] for i, _ in chunk]),
-            density_veh_per_km=np.array([data[i][2][k] for i, k in chunk]),
+            density_veh_per_km=(
+                np.array([data[i][2][k] for i, k in chunk]) if with_densities else None
+            ),
         )
         away = [i for i in index if random.random() < 0.5]
         records = counter.suspend([index.pop(i) for i in away])
         suspended.update(zip(away, records, strict=True))
         assert counter.n_open == len(index)
-    if elsewhere:
-        finisher = TripCounter(SPACE)
-        for i, trip in index.items():
-            suspended[i] = counter.suspend([trip])[0]
-        index = dict(
-            zip(suspended, finisher.resume(list(suspended.values())).tolist(), strict=True)
-        )
-        counter = finisher
-    else:
-        for i, trip in zip(suspended, counter.resume(list(suspended.values())), strict=True):
-            index[i] = int(trip)
-    for i, (t, ttc, density) in enumerate(data):
-        assert_same(counter.finish(index[i]), alone(t, ttc, density))
+    for i, trip in zip(suspended, counter.resume(list(suspended.values())), strict=True):
+        index[i] = int(trip)
+    for i, (t, ttc, _) in enumerate(data):
+        assert_same(counter.finish(index[i]), alone(t, ttc, seen[i]))
 
 
 def test_suspending_frees_the_index_and_resuming_reopens_the_trip() -> None:
@@ -280,3 +286,30 @@ def test_finishing_many_at_once_counts_each_trip_as_alone(
         assert_same(summary, expected[trip])
     assert counter.n_open == 0
     assert sorted(counter.open_many(len(data)).tolist()) == list(range(len(data)))
+
+
+def test_a_trip_counted_with_densities_resumed_in_a_fresh_counter_keeps_them() -> None:
+    """The fresh counter has seen no densities; the trip had, so its next chunk's observations
+    are still recorded by density (the first one's from the last frame of the other counter)."""
+    t = np.arange(4, dtype=np.float64) * PERIOD
+    ttc = np.array([np.nan, 1.9, np.nan, np.nan])
+    density = np.array([10.0, np.nan, np.nan, 25.0])
+    first = TripCounter(SPACE)
+    trip = first.open()
+    first.add(Telemetry.from_columns(t[:1], ttc_s=ttc[:1]), [trip], density_veh_per_km=density[:1])
+    (record,) = first.suspend([trip])
+    second = TripCounter(SPACE)
+    (trip,) = second.resume([record])
+    second.add(Telemetry.from_columns(t[1:3], ttc_s=ttc[1:3]), [trip, trip])  # no densities
+    second.add(Telemetry.from_columns(t[3:], ttc_s=ttc[3:]), [trip], density_veh_per_km=density[3:])
+    assert_same(second.finish(int(trip)), alone(t, ttc, density))
+
+
+def test_resume_refuses_a_record_of_another_space_with_as_many_states() -> None:
+    other = TripCounter(StateSpace.from_config(frame_period_s=0.05))
+    assert other.space.n_states == SPACE.n_states
+    (foreign,) = other.suspend([other.open()])
+    counter = TripCounter(SPACE)
+    with pytest.raises(ValueError, match="records"):
+        counter.resume([foreign])
+    assert counter.n_open == 0
