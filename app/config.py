@@ -55,14 +55,23 @@ class Settings(BaseSettings):
         16.0,
         gt=0,
         description=(
-            "Memory for the trips a batch job holds open; the others wait in a scratch file "
-            "beside the upload, so a job's memory does not grow with its number of trips."
+            "Memory for the trips a batch job holds open (up to twice this while a chunk has "
+            "rows of more trips); the others wait in a scratch file beside the upload, so a "
+            "job's memory does not grow with its file or its number of trips."
         ),
     )
     run_batch_worker: bool = Field(True, description="Run the batch worker in this process.")
     batch_poll_s: float = Field(0.5, gt=0, description="How often an idle worker looks for jobs.")
     batch_lease_s: float = Field(
         60.0, gt=0, description="A running job untouched this long is taken over by a worker."
+    )
+    batch_max_attempts: int = Field(
+        3,
+        ge=1,
+        description=(
+            "A batch job that did not finish in this many attempts (its worker stopped, or met "
+            "an error such as a full disk) is failed instead of being tried again."
+        ),
     )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."

@@ -9,9 +9,10 @@ which counts every trip exactly as if it had been posted alone however its rows 
 chunks; trips beyond the job's memory budget are suspended to a scratch file (`TripStore`) and
 resumed when their rows come. A bad row fails its trip (its line goes to the error report)
 while the other trips go on; in strict mode it fails the job and nothing is applied. At the end
-each vehicle's new trips are applied in transactions of up to APPLY_GROUP_TRIPS, with the same
-unique (vehicle, trip_id) rule as single posts, so an upload repeated, or a job retried after a
-crash, counts no trip twice.
+each vehicle's new trips are applied in transactions of up to APPLY_GROUP_TRIPS (fewer if the
+budget holds fewer), with the same unique (vehicle, trip_id) rule as single posts, so an upload
+repeated, or a job retried after a crash, counts no trip twice; a job that did not finish in
+`batch_max_attempts` attempts is failed.
 """
 
 from __future__ import annotations
@@ -310,7 +311,9 @@ def claim_job(
 ) -> int | None:
     """Lease the oldest queued job (or one whose worker's lease ran out); its primary key.
 
-    A plain read looks first, so an idle worker never takes SQLite's write lock.
+    A job that has had `batch_max_attempts` attempts already is failed instead (its file is
+    deleted) and None returned. A plain read looks first, so an idle worker never takes
+    SQLite's write lock.
     """
     with read_sessions.begin() as session:
         if session.scalar(_claimable(utc_now())) is None:
@@ -323,14 +326,31 @@ def claim_job(
         job = session.scalar(query)
         if job is None:
             return None
-        job.status = "running"
-        job.attempts += 1
-        job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
-        job.started_at = job.started_at or now
-        job.progress = _empty_progress()
-        job.errors = []
+        if job.attempts >= settings.batch_max_attempts:
+            job.status = "failed"
+            job.finished_at = now
+            job.lease_until = None
+            job.errors = [
+                {
+                    "reason": f"the job did not finish in {job.attempts} attempts (its worker "
+                    "stopped, or met an error: see the service's log); nothing more is applied, "
+                    "trips applied before are kept: upload the file again to finish it"
+                }
+            ]
+            given_up: Path | None = Path(job.path)
+        else:
+            job.status = "running"
+            job.attempts += 1
+            job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
+            job.started_at = job.started_at or now
+            job.progress = _empty_progress()
+            job.errors = []
+            given_up = None
         claimed: int = job.id
-        return claimed
+    if given_up is not None:
+        given_up.unlink(missing_ok=True)
+        return None
+    return claimed
 
 
 @dataclass
@@ -572,9 +592,10 @@ def _count_file(
 ) -> None:
     """Count every trip of the file into `store`; failed trips are reported and left out.
 
-    At most `trips_in_memory` trips are held open (more only while one chunk has more): after
-    a chunk, the trips that have gone longest without a row are suspended to the store, and
-    resumed when a row of theirs comes. At the end every trip is in the store, counted to its
+    At most `trips_in_memory` trips are held open, and as many more as a part of a chunk
+    brings (a chunk with rows of more trips is counted in parts of at most that many): after
+    each part, the trips that have gone longest without a row are suspended to the store,
+    and resumed when a row of theirs comes. At the end every trip is in the store, counted to its
     last row (and not finished: `_apply` does that, a group at a time)."""
     counter = TripCounter(space)
     cap = trips_in_memory(space, settings)
@@ -593,17 +614,26 @@ def _count_file(
             source = "ttc_s" if "ttc_s" in names else "gap_m" if "gap_m" in names else "positions"
         vehicle_codes, vehicles = _dictionary_codes(batch.column("vehicle_id"))
         trip_codes, trip_ids = _dictionary_codes(batch.column("trip_id"))
-        missing_key = (vehicle_codes < 0) | (trip_codes < 0)
-        rows = _trip_rows(vehicle_codes, trip_codes, vehicles, trip_ids, trips.resolve)
-        for position in np.flatnonzero(missing_key):
-            rows[position] = -1
-            run.error(
-                line=int(rows_before + line_offset + position),
-                reason="vehicle_id and trip_id are required",
-            )
         columns = {name: _floats(batch, name) for name in FLOAT_COLUMNS if name in names}
-        _add_chunk(trips, columns, rows, rows >= 0, source, run, strict, rows_before + line_offset)
-        trips.suspend_idle(keep=rows, above=cap)
+        pairs = _pair_codes(vehicle_codes, trip_codes)
+        for begin, end in _slices(pairs, cap):
+            first_line = rows_before + line_offset + begin
+            rows = _trip_rows(
+                vehicle_codes[begin:end], trip_codes[begin:end], vehicles, trip_ids, trips.resolve
+            )
+            missing_key = (vehicle_codes[begin:end] < 0) | (trip_codes[begin:end] < 0)
+            for position in np.flatnonzero(missing_key):
+                rows[position] = -1
+                run.error(
+                    line=int(first_line + position), reason="vehicle_id and trip_id are required"
+                )
+            part = (
+                columns
+                if (begin, end) == (0, pairs.size)
+                else {name: values[begin:end] for name, values in columns.items()}
+            )
+            _add_chunk(trips, part, rows, rows >= 0, source, run, strict, first_line)
+            trips.suspend_idle(keep=rows, above=cap)
         rows_before += batch.num_rows
         run.progress["rows_read"] = rows_before
         run.progress["bytes_read"] = bytes_read
@@ -627,7 +657,7 @@ class _OpenTrips:
         """The counter's index of each key's trip (opened, or resumed from the store); -1 for
         a trip that failed."""
         self.chunk += 1
-        absent = [key for key in keys if key not in self.index_of]
+        absent = list(dict.fromkeys(key for key in keys if key not in self.index_of))
         stored = self.store.get(absent)
         resumed = {key: state for key, state in stored.items() if state is not None}
         if resumed:
@@ -695,6 +725,42 @@ def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int
     return codes, values
 
 
+def _pair_codes(
+    vehicle_codes: np.ndarray[Any, np.dtype[np.int64]],
+    trip_codes: np.ndarray[Any, np.dtype[np.int64]],
+) -> np.ndarray[Any, np.dtype[np.int64]]:
+    """One code per row for its (vehicle, trip) codes (a missing one, -1, included)."""
+    return vehicle_codes * (int(trip_codes.max(initial=0)) + 2) + (trip_codes + 1)
+
+
+def _run_starts(pairs: np.ndarray[Any, np.dtype[np.int64]]) -> np.ndarray[Any, np.dtype[np.int64]]:
+    """The rows where a run of equal codes starts."""
+    return np.flatnonzero(np.concatenate(([True], pairs[1:] != pairs[:-1])))
+
+
+def _slices(pairs: np.ndarray[Any, np.dtype[np.int64]], cap: int) -> list[tuple[int, int]]:
+    """A chunk's rows as consecutive ranges, each with the rows of at most `cap` trips: the
+    whole chunk unless it has more (a time-sorted log of a large fleet), so that a job never
+    holds many more trips open than its budget."""
+    size = pairs.size
+    if size == 0 or _run_starts(pairs).size <= cap:
+        return [(0, size)]
+    # previous[i]: the row before i with the same key (-1 if none); row i is the first of its
+    # key in a range starting at `begin` when previous[i] < begin.
+    order = np.argsort(pairs, kind="stable")
+    same = pairs[order[1:]] == pairs[order[:-1]]
+    previous = np.full(size, -1, dtype=np.int64)
+    previous[order[1:][same]] = order[:-1][same]
+    ranges = []
+    begin = 0
+    while begin < size:
+        keys_so_far = np.cumsum(previous[begin:] < begin)
+        end = begin + int(np.searchsorted(keys_so_far, cap, side="right"))
+        ranges.append((begin, end))
+        begin = end
+    return ranges
+
+
 #: Above this share of rows starting a new run of one trip, rows are looked up by sorting.
 _RUN_LOOKUP_SHARE = 0.125
 
@@ -714,8 +780,8 @@ def _trip_rows(
     size = vehicle_codes.size
     if size == 0:
         return np.empty(0, dtype=np.int64)
-    pairs = vehicle_codes * (int(trip_codes.max(initial=0)) + 2) + (trip_codes + 1)
-    starts = np.flatnonzero(np.concatenate(([True], pairs[1:] != pairs[:-1])))
+    pairs = _pair_codes(vehicle_codes, trip_codes)
+    starts = _run_starts(pairs)
 
     def lookup(rows: np.ndarray[Any, np.dtype[np.int64]]) -> np.ndarray[Any, np.dtype[np.int64]]:
         """The trips of these rows, whose keys are distinct."""
@@ -736,7 +802,8 @@ def _trip_rows(
         run_trips = lookup(starts[first_run])[run_inverse.reshape(-1)]
         return np.repeat(run_trips, np.diff(np.append(starts, size)))
     _, first, inverse = np.unique(pairs, return_index=True, return_inverse=True)
-    return lookup(first)[inverse.reshape(-1)]
+    trips: np.ndarray[Any, np.dtype[np.int64]] = lookup(first)[inverse.reshape(-1)]
+    return trips
 
 
 def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray[Any, np.dtype[np.float64]]:

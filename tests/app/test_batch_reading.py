@@ -10,8 +10,9 @@ import json
 import os
 import threading
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -31,6 +32,9 @@ from app.services.batches import (
     _trip_rows,
     store_upload,
 )
+from app.services.trip_store import TripStore
+from models import Telemetry, TripCounter, count_trip
+from tests.app.trips import SPACE
 
 
 def naive_rows(
@@ -262,3 +266,81 @@ def test_a_cancelled_upload_waits_for_its_writer_and_leaves_no_file(
     asyncio.run(main())
     assert outcomes == ["written"]
     assert list(tmp_path.iterdir()) == []
+
+
+class _SpyCounter(TripCounter):
+    """A TripCounter that remembers how many trips it held open and how many it resumed."""
+
+    most_open = 0
+    resumed = 0
+
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        _SpyCounter.most_open = max(_SpyCounter.most_open, self.n_open)
+        super().add(*args, **kwargs)
+
+    def resume(self, records: Sequence[bytes]) -> np.ndarray:
+        _SpyCounter.resumed += len(records)
+        return super().resume(records)
+
+
+@pytest.mark.parametrize("layout", ["time-sorted", "trip-sorted"])
+def test_a_job_holds_its_budget_of_trips_and_counts_each_as_alone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, layout: str
+) -> None:
+    """Twelve trips, their rows in turn (a fleet log sorted by time: every chunk has rows of
+    all twelve) or one trip after another, with room for two open trips: chunks are counted
+    in parts of at most two trips, the others wait in the scratch file, and every trip counts
+    as if posted alone."""
+    rng = np.random.default_rng(5)
+    n_trips, n_frames = 12, 40
+    ttc = rng.choice([np.nan, 3.0, 2.1, 1.9, 1.5, 0.9], size=(n_trips, n_frames))
+    frames = [(trip, k) for k in range(n_frames) for trip in range(n_trips)]
+    if layout == "trip-sorted":
+        frames.sort()
+    lines = ["vehicle_id,trip_id,t_s,ttc_s"]
+    for trip, k in frames:
+        value = "" if np.isnan(ttc[trip, k]) else repr(float(ttc[trip, k]))
+        lines.append(f"v{trip % 3},t{trip},{k * SPACE.frame_period_s!r},{value}")
+    path = tmp_path / "log.csv"
+    path.write_text("\n".join(lines) + "\n")
+    settings = Settings(batch_chunk_rows=50, batch_trip_memory_mb=0.01)
+    cap = batches.trips_in_memory(SPACE, settings)
+    assert cap == 2
+    monkeypatch.setattr(batches, "TripCounter", _SpyCounter)
+    _SpyCounter.most_open = _SpyCounter.resumed = 0
+    run = batches._Run()
+    store = TripStore(tmp_path / "job.trips")
+    batches._count_file(path, "csv", False, False, SPACE, settings, run, lambda: None, store)
+    # Never more than twice the budget open (of twelve), so trips left before the file's
+    # end; in the time-sorted log they came back, many times.
+    assert _SpyCounter.most_open <= 2 * cap
+    assert (_SpyCounter.resumed > n_trips) == (layout == "time-sorted")
+    assert run.progress["trips_seen"] == n_trips
+    finisher = TripCounter(SPACE)
+    suspended = list(store.suspended())
+    assert len(suspended) == n_trips
+    summaries = finisher.finish_many(finisher.resume([record for _, _, record in suspended]))
+    t = np.arange(n_frames) * SPACE.frame_period_s
+    for (vehicle_id, trip_id, _), summary in zip(suspended, summaries, strict=True):
+        trip = int(trip_id[1:])
+        assert vehicle_id == f"v{trip % 3}"
+        alone = count_trip(Telemetry.from_columns(t, ttc_s=ttc[trip]), SPACE)
+        assert summary.counts == alone.counts
+    store.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 6), max_size=80), st.integers(1, 4))
+def test_a_chunk_is_cut_into_longest_ranges_of_at_most_cap_trips(
+    codes: list[int], cap: int
+) -> None:
+    pairs = np.array(codes, dtype=np.int64)
+    ranges = batches._slices(pairs, cap)
+    assert [begin for begin, _ in ranges] == [0] + [end for _, end in ranges[:-1]]
+    assert ranges[-1][1] == len(codes)
+    if len(set(codes)) <= cap:
+        assert ranges == [(0, len(codes))]
+    for begin, end in ranges:
+        assert len(set(codes[begin:end])) <= cap
+        if end < len(codes) and len(ranges) > 1:  # one more row would be one trip too many
+            assert len(set(codes[begin : end + 1])) == cap + 1

@@ -6,6 +6,7 @@ import gzip
 import io
 import json
 import os
+import sqlite3
 import subprocess
 import sys
 import time
@@ -23,6 +24,7 @@ from app.config import Settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
 from app.services.batches import claim_job, trips_in_memory
+from app.services.trip_store import TripStore
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import ROOT, LiveServer, TenantKey, new_tenant
 from tests.app.trips import SPACE, simulated_trips
@@ -52,6 +54,7 @@ def batch_client(
             "run_batch_worker": True,
             "batch_chunk_rows": 7,
             "batch_trip_memory_mb": 0.01,
+            "batch_max_attempts": 2,
             "batch_lease_s": 1.0,
             "batch_poll_s": 0.05,
             "batch_dir": str(tmp_path_factory.mktemp("spool")),
@@ -155,7 +158,7 @@ def test_every_format_counts_each_trip_as_if_posted_alone(
     sent = gzip.compress(body) if gzipped else body
     job = wait(batch_client, tenant, upload(batch_client, tenant, sent, media, **headers)["job_id"])
     assert job["status"] == "succeeded", job["errors"]
-    assert job["progress"]["trips_applied"] == len(expected)
+    assert job["progress"]["trips_applied"] == job["progress"]["trips_seen"] == len(expected)
     assert job["progress"]["rows_read"] == len(rows)
     assert job["progress"]["bytes_read"] == len(sent)
     for vehicle in ("veh-1", "veh-2"):
@@ -190,6 +193,26 @@ def test_a_vehicle_with_more_trips_than_a_group_is_applied_group_by_group(
         # Three trips in groups of two: two transactions, two refits.
         history = batch_client.get(f"/v1/vehicles/{vehicle}/profiles", headers=tenant.headers)
         assert [p["n_trips"] for p in history.json()["items"]] == [3, 2]
+
+
+def test_a_job_whose_scratch_file_fails_is_tried_again_then_failed(
+    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A scratch-file error is not the upload's fault: the job keeps its file and is run again
+    when its lease runs out, up to batch_max_attempts (2 here), then fails with a reason."""
+
+    def disk_full(*_: object) -> None:
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(TripStore, "put", disk_full)
+    rows, _ = log_rows(seed=73)
+    job = wait(
+        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    )
+    assert job["status"] == "failed"
+    assert job["attempts"] == 2
+    assert "did not finish in 2 attempts" in job["errors"][0]["reason"]
+    assert batch_client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
 
 
 def test_a_multipart_upload_as_curl_sends_it(batch_client: TestClient, tenant: TenantKey) -> None:
@@ -229,6 +252,7 @@ def test_bad_rows_fail_their_trip_with_the_line_and_good_trips_apply(
     )
     assert job["progress"]["trips_failed"] == 1
     assert job["progress"]["trips_applied"] == len(expected) - 1
+    assert job["progress"]["trips_seen"] == len(expected)  # the failed trip's later rows too
 
 
 def test_strict_mode_rejects_the_whole_file(batch_client: TestClient, tenant: TenantKey) -> None:
