@@ -710,7 +710,7 @@ class _OpenTrips:
 
 
 def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int64]], pa.Array]:
-    """A key column as dictionary codes (-1 where null) and the dictionary (strings).
+    """A key column as dictionary codes (-1 where null or empty) and the dictionary (strings).
 
     Parquet and CSV key columns arrive dictionary-encoded already; other columns are encoded
     here (one column at a time: cheaper than joining the two keys into strings). A Parquet
@@ -722,6 +722,9 @@ def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int
     values = column.dictionary
     if not pa.types.is_string(values.type):
         values = pc.cast(values, pa.string())
+    empty = np.flatnonzero(pc.equal(values, "").fill_null(False).to_numpy(zero_copy_only=False))
+    if empty.size:  # an empty id (as CSV gives a blank field) is a missing one
+        codes = np.where(np.isin(codes, empty), -1, codes)
     return codes, values
 
 

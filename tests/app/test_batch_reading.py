@@ -104,13 +104,15 @@ def test_any_mix_of_runs_maps_like_row_by_row(runs: list[tuple[int, int, int]]) 
     [
         pa.array(["a", None, "b", "a"]),
         pa.array(["a", None, "b", "a"]).dictionary_encode(),
+        pa.array(["", "a", None, ""]).dictionary_encode(),
         pa.array([7, None, 8, 7]),
     ],
 )
 def test_dictionary_codes_of_any_key_column(column: pa.Array) -> None:
+    """Codes decode to the column's values; a null or empty id is missing (-1)."""
     codes, values = _dictionary_codes(column)
     decoded = [None if code < 0 else values[code].as_py() for code in codes.tolist()]
-    assert decoded == [None if v is None else str(v) for v in column.to_pylist()]
+    assert decoded == [None if v in (None, "") else str(v) for v in column.to_pylist()]
 
 
 def test_chunks_gathered_from_blocks_keep_their_keys() -> None:

@@ -255,6 +255,25 @@ def test_bad_rows_fail_their_trip_with_the_line_and_good_trips_apply(
     assert job["progress"]["trips_seen"] == len(expected)  # the failed trip's later rows too
 
 
+@pytest.mark.parametrize(
+    ("media", "encode"), [("text/csv", as_csv), ("application/x-ndjson", as_ndjson)]
+)
+def test_a_row_with_an_empty_vehicle_id_is_reported_not_given_a_vehicle(
+    batch_client: TestClient, tenant: TenantKey, media: str, encode: Any
+) -> None:
+    rows, expected = log_rows(seed=77)
+    rows[12] = dict(rows[12], vehicle_id="")
+    job = wait(batch_client, tenant, upload(batch_client, tenant, encode(rows), media)["job_id"])
+    assert job["status"] == "succeeded"
+    assert job["errors"] == [
+        {
+            "line": 12 + (2 if media == "text/csv" else 1),
+            "reason": "vehicle_id and trip_id are required",
+        }
+    ]
+    assert job["progress"]["trips_applied"] == job["progress"]["trips_seen"] == len(expected)
+
+
 def test_strict_mode_rejects_the_whole_file(batch_client: TestClient, tenant: TenantKey) -> None:
     rows, _ = log_rows(seed=81)
     rows[5] = dict(rows[5], ttc_s=-2.0)
