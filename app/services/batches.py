@@ -619,7 +619,12 @@ def _count_file(
         for begin, end in _slices(pairs, cap):
             first_line = rows_before + line_offset + begin
             rows = _trip_rows(
-                vehicle_codes[begin:end], trip_codes[begin:end], vehicles, trip_ids, trips.resolve
+                pairs[begin:end],
+                vehicle_codes[begin:end],
+                trip_codes[begin:end],
+                vehicles,
+                trip_ids,
+                trips.resolve,
             )
             missing_key = (vehicle_codes[begin:end] < 0) | (trip_codes[begin:end] < 0)
             for position in np.flatnonzero(missing_key):
@@ -722,7 +727,8 @@ def _dictionary_codes(column: pa.Array) -> tuple[np.ndarray[Any, np.dtype[np.int
     values = column.dictionary
     if not pa.types.is_string(values.type):
         values = pc.cast(values, pa.string())
-    empty = np.flatnonzero(pc.equal(values, "").fill_null(False).to_numpy(zero_copy_only=False))
+    lengths = pc.binary_length(values).fill_null(1)  # (a str operand would cost 150 µs)
+    empty = np.flatnonzero(lengths.to_numpy(zero_copy_only=False) == 0)
     if empty.size:  # an empty id (as CSV gives a blank field) is a missing one
         codes = np.where(np.isin(codes, empty), -1, codes)
     return codes, values
@@ -769,6 +775,7 @@ _RUN_LOOKUP_SHARE = 0.125
 
 
 def _trip_rows(
+    pairs: np.ndarray[Any, np.dtype[np.int64]],
     vehicle_codes: np.ndarray[Any, np.dtype[np.int64]],
     trip_codes: np.ndarray[Any, np.dtype[np.int64]],
     vehicles: pa.Array,
@@ -776,14 +783,14 @@ def _trip_rows(
     resolve: Callable[[list[Key]], list[int]],
 ) -> np.ndarray[Any, np.dtype[np.int64]]:
     """Each row's trip index: `resolve` is asked once per chunk, with each distinct
-    (vehicle_id, trip_id) of the chunk once; -1 where a key is missing.
+    (vehicle_id, trip_id) of the chunk once; -1 where a key is missing. `pairs` are the rows'
+    `_pair_codes`.
 
     Logs hold a trip's rows together, so the chunk is read as runs of equal keys (a few per
     chunk); rows of interleaved trips fall back to one sort of the chunk's keys."""
     size = vehicle_codes.size
     if size == 0:
         return np.empty(0, dtype=np.int64)
-    pairs = _pair_codes(vehicle_codes, trip_codes)
     starts = _run_starts(pairs)
 
     def lookup(rows: np.ndarray[Any, np.dtype[np.int64]]) -> np.ndarray[Any, np.dtype[np.int64]]:

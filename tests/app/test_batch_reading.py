@@ -61,7 +61,10 @@ def check_trip_rows(vehicle_codes: np.ndarray, trip_codes: np.ndarray) -> None:
         asked.append(keys)
         return [opened.setdefault(key, len(opened)) for key in keys]
 
-    rows = _trip_rows(vehicle_codes, trip_codes, pa.array(vehicles), pa.array(trips), resolve)
+    pairs = batches._pair_codes(vehicle_codes, trip_codes)
+    rows = _trip_rows(
+        pairs, vehicle_codes, trip_codes, pa.array(vehicles), pa.array(trips), resolve
+    )
     expected, keys = naive_rows(vehicle_codes, trip_codes, vehicles, trips)
     # One question for the chunk, with each distinct key once (none if every key is missing).
     assert len(asked) == (1 if keys else 0)
