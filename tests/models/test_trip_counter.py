@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from models import InvalidTelemetryError, StateSpace, Telemetry, TripSummary, count_trip
 from models.counting import TripCounter
+from tests.models.test_trip_counter_edges import interleave
 
 SPACE = StateSpace.from_config()
 PERIOD = SPACE.frame_period_s
@@ -63,14 +64,7 @@ def test_interleaved_rows_in_chunks_count_as_each_trip_alone(
     assert isinstance(random, random_module.Random)
     counter = TripCounter(SPACE, capacity=1)
     ids = [counter.open() for _ in data]
-    # Interleave the trips' rows at random, each trip's rows kept in time order.
-    order = [i for i, (t, _, _) in enumerate(data) for _ in range(t.size)]
-    random.shuffle(order)
-    position = [0] * len(data)
-    rows = []
-    for i in order:
-        rows.append((i, position[i]))
-        position[i] += 1
+    rows = interleave(data, random)
     for start in range(0, len(rows), chunk_rows):
         chunk = rows[start : start + chunk_rows]
         t = np.array([data[i][0][k] for i, k in chunk])
@@ -143,13 +137,7 @@ def test_trips_suspended_between_chunks_and_resumed_count_as_each_trip_alone(
     suspended: dict[int, bytes] = dict(
         enumerate(counters[0].suspend(counters[0].open_many(len(data))))
     )
-    order = [i for i, (t, _, _) in enumerate(data) for _ in range(t.size)]
-    random.shuffle(order)
-    position = [0] * len(data)
-    rows = []
-    for i in order:
-        rows.append((i, position[i]))
-        position[i] += 1
+    rows = interleave(data, random)
     index: dict[int, int] = {}
     seen = [density.copy() for _, _, density in data]  # the densities as the counter saw them
     counter = counters[0]

@@ -59,7 +59,7 @@ def _trips(draw: st.DrawFn) -> list[Trip]:
     return result
 
 
-def _interleave(data: list[Trip], rng: random.Random) -> list[tuple[int, int]]:
+def interleave(data: list[Trip], rng: random.Random) -> list[tuple[int, int]]:
     """(trip, frame) rows in a random interleaving, each trip's frames in time order."""
     order = [i for i, (t, _, _) in enumerate(data) for _ in range(t.size)]
     rng.shuffle(order)
@@ -127,7 +127,7 @@ def test_chunks_with_and_without_densities_count_as_each_trip_alone(
     data: list[Trip], rng: random.Random, chunk_rows: int, draw: st.DataObject
 ) -> None:
     # A chunk posted without densities is a chunk whose densities are all unknown.
-    rows = _interleave(data, rng)
+    rows = interleave(data, rng)
     counter = TripCounter(SPACE, capacity=1)
     ids = [counter.open() for _ in data]
     expected = [(t, ttc, density.copy()) for t, ttc, density in data]
@@ -148,7 +148,7 @@ def test_chunks_with_and_without_densities_count_as_each_trip_alone(
 def test_a_failed_chunk_changes_nothing_and_its_retry_counts_as_alone(
     data: list[Trip], rng: random.Random, chunk_rows: int, draw: st.DataObject
 ) -> None:
-    rows = _interleave(data, rng)
+    rows = interleave(data, rng)
     counter = TripCounter(SPACE, capacity=1)
     ids = [counter.open() for _ in data]
     bad_trip = draw.draw(st.integers(0, len(data) - 1))
