@@ -729,7 +729,9 @@ class TripCounter:
         """A record's first words: the state space's settings (floats as their bits), then
         whether the counter had seen densities."""
         space = self.space
-        settings = np.array([space.frame_period_s, space.detect_s, space.deadline_s])
+        settings = np.array(
+            [space.frame_period_s, space.detect_s, space.deadline_s], dtype=np.float64
+        )
         return np.concatenate(
             (
                 [space.n_intervals, space.conflict_state],

@@ -18,19 +18,21 @@ repeated, or a job retried after a crash, counts no trip twice; a job that did n
 from __future__ import annotations
 
 import asyncio
+import functools
 import hashlib
 import itertools
 import logging
 import operator
 import os
 import queue
+import re
 import sqlite3
 import threading
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Generator, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any, TypeVar
@@ -83,6 +85,9 @@ FLOAT_COLUMNS = (
     "density_veh_per_km",
 )
 KEY_COLUMNS = ("vehicle_id", "trip_id")
+#: Vehicle and trip ids are identifiers, as in the API's paths and bodies (schemas.common).
+_IDENTIFIER = re.compile(r"[A-Za-z0-9._:\-]{1,128}")
+_NOT_IDENTIFIERS = "vehicle_id and trip_id must be 1 to 128 of A-Z a-z 0-9 . _ : -"
 #: The error report keeps this many entries; `errors` in the progress counts them all.
 MAX_REPORTED_ERRORS = 1000
 
@@ -306,14 +311,23 @@ def _claimable(now: datetime) -> Select[Any]:
     )
 
 
+@dataclass(frozen=True)
+class Claim:
+    """A job leased by `claim_job`: its primary key and which attempt this is. A worker
+    writes to the job only while the attempt is still the job's (`_owned`)."""
+
+    job_pk: int
+    attempt: int
+
+
 def claim_job(
     read_sessions: sessionmaker[Session], sessions: sessionmaker[Session], settings: Settings
-) -> int | None:
-    """Lease the oldest queued job (or one whose worker's lease ran out); its primary key.
+) -> Claim | None:
+    """Lease the oldest queued job (or one whose worker's lease ran out).
 
-    A job that has had `batch_max_attempts` attempts already is failed instead (its file is
-    deleted) and None returned. A plain read looks first, so an idle worker never takes
-    SQLite's write lock.
+    A job that has had `batch_max_attempts` attempts already is failed instead (its upload and
+    scratch files are deleted) and None returned. A plain read looks first, so an idle worker
+    never takes SQLite's write lock.
     """
     with read_sessions.begin() as session:
         if session.scalar(_claimable(utc_now())) is None:
@@ -346,11 +360,12 @@ def claim_job(
             job.progress = _empty_progress()
             job.errors = []
             given_up = None
-        claimed: int = job.id
+        claim = Claim(job.id, job.attempts)
     if given_up is not None:
         given_up.unlink(missing_ok=True)
+        _delete_scratch(given_up)
         return None
-    return claimed
+    return claim
 
 
 @dataclass
@@ -370,11 +385,33 @@ class _JobFailedError(Exception):
     """Strict mode met a bad row, or the file cannot be read at all."""
 
 
-def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings) -> None:
-    """Ingest a claimed job's file and record the outcome (run in a worker thread)."""
+class _SupersededError(Exception):
+    """The job is no longer this attempt's: its lease ran out and another worker took it over
+    (or gave it up)."""
+
+
+def _owned(session: Session, claim: Claim) -> BatchJob:
+    """The claimed job, locked, if it is still this attempt's; else _SupersededError."""
+    job = session.get(BatchJob, claim.job_pk, with_for_update=True)
+    if job is None or job.status != "running" or job.attempts != claim.attempt:
+        raise _SupersededError(claim.job_pk)
+    return job
+
+
+def process_job(sessions: sessionmaker[Session], claim: Claim, settings: Settings) -> None:
+    """Ingest a claimed job's file and record the outcome (run in a worker thread).
+
+    If the job is taken over meanwhile (this worker stalled past its lease), the run stops at
+    its next save and leaves the job, and its file, to the new attempt."""
+    try:
+        _process(sessions, claim, settings)
+    except _SupersededError:
+        log.warning("batch job %s: attempt %s was taken over; stopped", *astuple(claim))
+
+
+def _process(sessions: sessionmaker[Session], claim: Claim, settings: Settings) -> None:
     with sessions.begin() as session:
-        job = session.get(BatchJob, job_pk)
-        assert job is not None
+        job = _owned(session, claim)
         row = session.get(Tenant, job.tenant_id)
         assert row is not None
         tenant = TenantRef.of(row)
@@ -397,13 +434,12 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
     def save() -> None:
         now = time.monotonic()
         if now - last_saved[0] >= interval:
-            _save_progress(sessions, job_pk, run, settings)
+            _save_progress(sessions, claim, run, settings)
             last_saved[0] = now
 
     # Trips not held in memory wait in a scratch file beside the upload; one left by an
     # earlier attempt at this job (its worker died) is deleted.
-    for leftover in path.parent.glob(f"{path.name}.*.trips"):
-        leftover.unlink(missing_ok=True)
+    _delete_scratch(path)
     store = TripStore(path.with_name(f"{path.name}.{uuid.uuid4().hex}.trips"))
     try:
         try:
@@ -415,10 +451,10 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
         except _JobFailedError as exc:
             status = "failed"
             run.error(reason=str(exc))
-        except sqlite3.Error:
-            raise  # the scratch file, not the upload: the job is run again, its file kept
+        except (sqlite3.Error, _SupersededError):
+            raise  # not the upload's fault: the job is run again, its file kept
         except Exception as exc:
-            log.exception("batch job %s: the file could not be read", job_pk)
+            log.exception("batch job %s: the file could not be read", claim.job_pk)
             status = "failed"
             run.error(reason=f"the file could not be read: {type(exc).__name__}: {exc}")
         if status == "succeeded":
@@ -431,8 +467,7 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
     finally:
         store.close()
     with sessions.begin() as session:
-        job = session.get(BatchJob, job_pk)
-        assert job is not None
+        job = _owned(session, claim)
         job.status = status
         job.progress = run.progress
         job.errors = run.errors
@@ -441,12 +476,17 @@ def process_job(sessions: sessionmaker[Session], job_pk: int, settings: Settings
     path.unlink(missing_ok=True)
 
 
+def _delete_scratch(upload: Path) -> None:
+    """Delete the scratch files of earlier attempts at the job of this upload."""
+    for leftover in upload.parent.glob(f"{upload.name}.*.trips"):
+        leftover.unlink(missing_ok=True)
+
+
 def _save_progress(
-    sessions: sessionmaker[Session], job_pk: int, run: _Run, settings: Settings
+    sessions: sessionmaker[Session], claim: Claim, run: _Run, settings: Settings
 ) -> None:
     with sessions.begin() as session:
-        job = session.get(BatchJob, job_pk)
-        assert job is not None
+        job = _owned(session, claim)
         job.progress = dict(run.progress)
         job.errors = list(run.errors)
         job.lease_until = utc_now() + timedelta(seconds=settings.batch_lease_s)
@@ -624,7 +664,7 @@ def _count_file(
                 trip_codes[begin:end],
                 vehicles,
                 trip_ids,
-                trips.resolve,
+                functools.partial(trips.resolve, first_line=first_line),
             )
             missing_key = (vehicle_codes[begin:end] < 0) | (trip_codes[begin:end] < 0)
             for position in np.flatnonzero(missing_key):
@@ -658,9 +698,10 @@ class _OpenTrips:
         self.last_used: dict[int, int] = {}  # trip index -> the chunk that last had its rows
         self.chunk = 0
 
-    def resolve(self, keys: list[Key]) -> list[int]:
+    def resolve(self, keys: list[Key], rows: list[int], *, first_line: int) -> list[int]:
         """The counter's index of each key's trip (opened, or resumed from the store); -1 for
-        a trip that failed."""
+        a trip that failed. `rows` are the keys' first rows in the part of a chunk that starts
+        at line `first_line`: a new trip whose ids are not identifiers fails there."""
         self.chunk += 1
         absent = list(dict.fromkeys(key for key in keys if key not in self.index_of))
         stored = self.store.get(absent)
@@ -670,6 +711,15 @@ class _OpenTrips:
             for key, trip in zip(resumed, opened.tolist(), strict=True):
                 self._enter(key, trip)
         new = [key for key in absent if key not in stored]
+        malformed = [key for key in new if not all(map(_IDENTIFIER.fullmatch, key))]
+        if malformed:
+            line_of = dict(zip(keys, rows, strict=True))
+            for key in malformed:
+                self.run.error(line=first_line + line_of[key], reason=_NOT_IDENTIFIERS)
+            self.store.put([(*key, None) for key in malformed])
+            self.run.progress["trips_seen"] += len(malformed)
+            self.run.progress["trips_failed"] += len(malformed)
+            new = [key for key in new if key not in set(malformed)]
         if new:
             for key, trip in zip(new, self.counter.open_many(len(new)).tolist(), strict=True):
                 self._enter(key, trip)
@@ -780,11 +830,11 @@ def _trip_rows(
     trip_codes: np.ndarray[Any, np.dtype[np.int64]],
     vehicles: pa.Array,
     trip_ids: pa.Array,
-    resolve: Callable[[list[Key]], list[int]],
+    resolve: Callable[[list[Key], list[int]], list[int]],
 ) -> np.ndarray[Any, np.dtype[np.int64]]:
     """Each row's trip index: `resolve` is asked once per chunk, with each distinct
-    (vehicle_id, trip_id) of the chunk once; -1 where a key is missing. `pairs` are the rows'
-    `_pair_codes`.
+    (vehicle_id, trip_id) of the chunk once and the row where it first comes; -1 where a key
+    is missing. `pairs` are the rows' `_pair_codes`.
 
     Logs hold a trip's rows together, so the chunk is read as runs of equal keys (a few per
     chunk); rows of interleaved trips fall back to one sort of the chunk's keys."""
@@ -804,7 +854,7 @@ def _trip_rows(
                 trip_ids.take(pa.array(trip[known])).to_pylist(),
                 strict=True,
             )
-            found[known] = resolve(list(keys))
+            found[known] = resolve(list(keys), rows[known].tolist())
         return found
 
     if starts.size <= _RUN_LOOKUP_SHARE * size:

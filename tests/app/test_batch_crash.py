@@ -10,12 +10,19 @@ import socket
 import subprocess
 import sys
 import time
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
 import httpx
 from fastapi.testclient import TestClient
+from sqlalchemy import update
 
+from app.config import Settings
+from app.db.base import utc_now
+from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.db.tables import BatchJob
+from app.services.batches import Claim, claim_job, process_job
 from models import TransitionCounts
 from tests.app.conftest import ROOT, new_tenant
 from tests.app.test_batches import as_csv, log_rows
@@ -107,3 +114,47 @@ def test_killing_the_worker_mid_job_then_restarting_gives_the_same_result(
     finally:
         server.kill()
         server.wait(timeout=30)
+
+
+def test_a_worker_whose_job_was_taken_over_stops_and_leaves_it_to_the_new_attempt(
+    database_url: str, client: TestClient, settings: Settings
+) -> None:
+    """Worker A stalls past its lease; worker B takes the job over. When A goes on, its next
+    save finds the job no longer its own: it stops, writes nothing and keeps the file."""
+    tenant = new_tenant(database_url)
+    rows, expected = log_rows(seed=301)
+    job_id = client.post(
+        "/v1/batches", content=as_csv(rows), headers={**tenant.headers, "Content-Type": "text/csv"}
+    ).json()["job_id"]
+    engine = make_engine(database_url)
+    try:
+        read, write = make_session_factory(engine), make_session_factory(make_write_engine(engine))
+        with write.begin() as session:  # no other job of earlier tests is in the way
+            session.execute(
+                update(BatchJob)
+                .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
+                .values(status="failed")
+            )
+        first = claim_job(read, write, settings)
+        assert first is not None
+        with write.begin() as session:  # A's lease runs out
+            job = session.get(BatchJob, first.job_pk)
+            assert job is not None
+            job.lease_until = utc_now() - timedelta(seconds=1)
+        second = claim_job(read, write, settings)
+        assert second == Claim(first.job_pk, first.attempt + 1)
+        process_job(write, first, settings)
+        seen = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
+        assert (seen["status"], seen["attempts"], seen["progress"]["rows_read"]) == (
+            "running",
+            2,
+            0,
+        )
+        assert client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
+        process_job(write, second, settings)
+        done = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
+    finally:
+        engine.dispose()
+    assert done["status"] == "succeeded", done
+    assert done["progress"]["trips_applied"] == len(expected)
+    assert done["progress"]["trips_duplicate"] == 0

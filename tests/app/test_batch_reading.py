@@ -57,8 +57,15 @@ def check_trip_rows(vehicle_codes: np.ndarray, trip_codes: np.ndarray) -> None:
     asked: list[list[tuple[str, str]]] = []
     opened: dict[tuple[str, str], int] = {}
 
-    def resolve(keys: list[tuple[str, str]]) -> list[int]:
+    def resolve(keys: list[tuple[str, str]], rows: list[int]) -> list[int]:
         asked.append(keys)
+        # Each key comes with its first row.
+        assert [(vehicles[vehicle_codes[row]], trips[trip_codes[row]]) for row in rows] == keys
+        for row in rows:  # no earlier row has the key
+            earlier = (vehicle_codes[:row] == vehicle_codes[row]) & (
+                trip_codes[:row] == trip_codes[row]
+            )
+            assert not earlier.any()
         return [opened.setdefault(key, len(opened)) for key in keys]
 
     pairs = batches._pair_codes(vehicle_codes, trip_codes)

@@ -212,6 +212,8 @@ def test_a_job_whose_scratch_file_fails_is_tried_again_then_failed(
     assert job["status"] == "failed"
     assert job["attempts"] == 2
     assert "did not finish in 2 attempts" in job["errors"][0]["reason"]
+    spool = Path(batch_client.app.state.settings.batch_dir)  # type: ignore[attr-defined]
+    assert [p.name for p in spool.iterdir() if p.suffix in (".upload", ".trips")] == []
     assert batch_client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
 
 
@@ -272,6 +274,30 @@ def test_a_row_with_an_empty_vehicle_id_is_reported_not_given_a_vehicle(
         }
     ]
     assert job["progress"]["trips_applied"] == job["progress"]["trips_seen"] == len(expected)
+
+
+def test_a_trip_whose_ids_are_not_identifiers_fails_at_its_first_row(
+    batch_client: TestClient, tenant: TenantKey
+) -> None:
+    """As in the API's paths: a vehicle named "veh 1" could never be read back."""
+    rows, expected = log_rows(seed=79)
+    key = (rows[12]["vehicle_id"], rows[12]["trip_id"])
+    mine = [i for i, row in enumerate(rows) if (row["vehicle_id"], row["trip_id"]) == key]
+    for i in mine:
+        rows[i] = dict(rows[i], vehicle_id="veh 1")
+    job = wait(
+        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    )
+    assert job["status"] == "succeeded"
+    assert job["errors"] == [
+        {
+            "line": mine[0] + 2,
+            "reason": "vehicle_id and trip_id must be 1 to 128 of A-Z a-z 0-9 . _ : -",
+        }
+    ]
+    assert job["progress"]["trips_failed"] == 1
+    assert job["progress"]["trips_applied"] == len(expected) - 1
+    assert job["progress"]["trips_seen"] == len(expected)
 
 
 def test_strict_mode_rejects_the_whole_file(batch_client: TestClient, tenant: TenantKey) -> None:
