@@ -635,8 +635,8 @@ def _count_file(
     At most `trips_in_memory` trips are held open, and as many more as a part of a chunk
     brings (a chunk with rows of more trips is counted in parts of at most that many): after
     each part, the trips that have gone longest without a row are suspended to the store,
-    and resumed when a row of theirs comes. At the end every trip is in the store, counted to its
-    last row (and not finished: `_apply` does that, a group at a time)."""
+    and resumed when a row of theirs comes. At the end every trip is in the store, counted
+    to its last row (and not finished: `_apply` does that, a group at a time)."""
     counter = TripCounter(space)
     cap = trips_in_memory(space, settings)
     trips = _OpenTrips(counter, store, run)
@@ -711,15 +711,20 @@ class _OpenTrips:
             for key, trip in zip(resumed, opened.tolist(), strict=True):
                 self._enter(key, trip)
         new = [key for key in absent if key not in stored]
-        malformed = [key for key in new if not all(map(_IDENTIFIER.fullmatch, key))]
+        malformed = {key for key in new if not all(map(_IDENTIFIER.fullmatch, key))}
         if malformed:
             line_of = dict(zip(keys, rows, strict=True))
-            for key in malformed:
-                self.run.error(line=first_line + line_of[key], reason=_NOT_IDENTIFIERS)
+            for vehicle_id, trip_id in malformed:
+                self.run.error(
+                    line=first_line + line_of[(vehicle_id, trip_id)],
+                    vehicle_id=vehicle_id[:200],  # as much as a report needs
+                    trip_id=trip_id[:200],
+                    reason=_NOT_IDENTIFIERS,
+                )
             self.store.put([(*key, None) for key in malformed])
             self.run.progress["trips_seen"] += len(malformed)
             self.run.progress["trips_failed"] += len(malformed)
-            new = [key for key in new if key not in set(malformed)]
+            new = [key for key in new if key not in malformed]
         if new:
             for key, trip in zip(new, self.counter.open_many(len(new)).tolist(), strict=True):
                 self._enter(key, trip)

@@ -292,6 +292,8 @@ def test_a_trip_whose_ids_are_not_identifiers_fails_at_its_first_row(
     assert job["errors"] == [
         {
             "line": mine[0] + 2,
+            "vehicle_id": "veh 1",
+            "trip_id": key[1],
             "reason": "vehicle_id and trip_id must be 1 to 128 of A-Z a-z 0-9 . _ : -",
         }
     ]
