@@ -326,8 +326,8 @@ def claim_job(
     """Lease the oldest queued job (or one whose worker's lease ran out).
 
     A job that has had `batch_max_attempts` attempts already is failed instead (its upload and
-    scratch files are deleted) and None returned. A plain read looks first, so an idle worker
-    never takes SQLite's write lock.
+    scratch files are deleted), and the next one claimed. A plain read looks first, so an
+    idle worker never takes SQLite's write lock.
     """
     with read_sessions.begin() as session:
         if session.scalar(_claimable(utc_now())) is None:
@@ -364,7 +364,7 @@ def claim_job(
     if given_up is not None:
         given_up.unlink(missing_ok=True)
         _delete_scratch(given_up)
-        return None
+        return claim_job(read_sessions, sessions, settings)  # the next job, if any
     return claim
 
 
