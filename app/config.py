@@ -63,14 +63,18 @@ class Settings(BaseSettings):
     run_batch_worker: bool = Field(True, description="Run the batch worker in this process.")
     batch_poll_s: float = Field(0.5, gt=0, description="How often an idle worker looks for jobs.")
     batch_lease_s: float = Field(
-        60.0, gt=0, description="A running job untouched this long is taken over by a worker."
+        10.0,
+        gt=0,
+        description="A running job's lease: its worker renews it every quarter of this, so a "
+        "job whose worker died is taken over within this many seconds.",
     )
     batch_max_attempts: int = Field(
         3,
         ge=1,
         description=(
-            "A batch job that did not finish in this many attempts (its worker stopped, or met "
-            "an error such as a full disk) is failed instead of being tried again."
+            "A batch job whose own work failed this many times (an error reading or counting "
+            "it, a full scratch disk) is failed instead of being tried again. A crash of the "
+            "service, a database outage or a shutdown does not count."
         ),
     )
     sqlite_busy_timeout_s: float = Field(

@@ -72,6 +72,10 @@ class PayloadTooLargeError(ServiceError):
     """The body exceeds the configured limit (413)."""
 
 
+class InsufficientStorageError(ServiceError):
+    """The service has no room to store the request (507); nothing was stored."""
+
+
 class UnsupportedMediaTypeError(ServiceError):
     """A body in a format the endpoint does not read (415)."""
 
@@ -89,6 +93,7 @@ _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
     PayloadTooLargeError: (413, "payload-too-large", "Request body too large"),
     NotPriceableError: (422, "not-priceable", "The profile cannot be priced as asked"),
     UnsupportedMediaTypeError: (415, "unsupported-media-type", "Unsupported media type"),
+    InsufficientStorageError: (507, "insufficient-storage", "No room to store the request"),
     InvalidParameterError: (422, "invalid-parameter", "A model parameter is out of its domain"),
     InvalidTelemetryError: (422, "invalid-telemetry", "Telemetry the model cannot use"),
     ConfigMismatchError: (409, "config-mismatch", "Counts under another state space"),

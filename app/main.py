@@ -7,13 +7,13 @@ import contextlib
 import gc
 import logging
 import sys
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
-from sqlalchemy.exc import IntegrityError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api import batches, health, model, quotes, vehicles
@@ -25,9 +25,9 @@ from app.errors import install_handlers
 from app.schemas.quotes import QuoteRequest
 from app.schemas.trips import TripRequest
 from app.services import quotes as quote_service
-from app.services.batches import claim_job, process_job
 from app.services.group_commit import GroupCommit
 from app.services.tenants import KeyCache, bootstrap_first_tenant
+from app.worker import run_batch_worker
 from models import MODEL_VERSION, warm_up
 
 log = logging.getLogger("riskpricing")
@@ -103,37 +103,8 @@ class BodySizeLimit:
         await send({"type": "http.response.body", "body": body})
 
 
+#: How long a stopping service waits for its batch worker to give its job back.
 _WORKER_GRACE_S = 10.0
-
-
-async def _batch_worker(app: FastAPI, settings: Settings, stop: asyncio.Event) -> None:
-    """Claim and run batch jobs, one at a time, in a thread beside the event loop.
-
-    An idle worker looks for jobs every `batch_poll_s`, or at once when this process queued
-    one (`app.state.batch_queued`); jobs queued by other processes wait for the poll."""
-    sessions = app.state.write_sessions
-    queued: asyncio.Event = app.state.batch_queued
-    while not stop.is_set():
-        try:
-            queued.clear()
-            job = await asyncio.to_thread(claim_job, app.state.sessions, sessions, settings)
-            if job is None:
-                woken = asyncio.ensure_future(queued.wait())
-                stopped = asyncio.ensure_future(stop.wait())
-                await asyncio.wait(
-                    (woken, stopped),
-                    timeout=settings.batch_poll_s,
-                    return_when=asyncio.FIRST_COMPLETED,
-                )
-                woken.cancel()
-                stopped.cancel()
-                continue
-            await asyncio.to_thread(process_job, sessions, job, settings)
-        except asyncio.CancelledError:
-            raise
-        except Exception:
-            log.exception("batch worker")
-            await asyncio.sleep(settings.batch_poll_s)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -164,16 +135,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             before_commit=repositories.insert_queued_quotes,
         )
         configured = settings.bootstrap_api_key
-        try:
-            with app.state.write_sessions.begin() as session:
-                key = bootstrap_first_tenant(
-                    session, configured.get_secret_value() if configured else None
-                )
-        except IntegrityError:
-            key = None  # another process of this service created the first tenant meanwhile
-        stop = asyncio.Event()
+        with app.state.write_sessions.begin() as session:
+            # Every process of the service runs this; one creates the tenant (see there).
+            key = bootstrap_first_tenant(
+                session, configured.get_secret_value() if configured else None
+            )
+        stop, stopping = asyncio.Event(), threading.Event()
         worker = (
-            asyncio.create_task(_batch_worker(app, settings, stop))
+            asyncio.create_task(
+                run_batch_worker(
+                    app.state.sessions,
+                    app.state.write_sessions,
+                    settings,
+                    app.state.batch_queued,
+                    stop,
+                    stopping,
+                )
+            )
             if settings.run_batch_worker
             else None
         )
@@ -185,9 +163,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             )
         yield
         if worker is not None:
-            # Let the worker finish what it is doing; a job still running after the grace
-            # period is left to its lease, and another start takes it over.
+            # The running job gives itself back at its next save (within a chunk); one still
+            # running after the grace period is left to its lease.
             stop.set()
+            stopping.set()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(asyncio.shield(worker), _WORKER_GRACE_S)
         engine.dispose()

@@ -14,7 +14,8 @@ from app.api.problems import PROBLEMS
 from app.config import Settings
 from app.errors import FieldIssue, InvalidInputError, UnsupportedMediaTypeError
 from app.schemas.batches import BatchJobOut
-from app.services import batches
+from app.services import job_queue, uploads
+from app.services.trip_logs import FORMATS, SUFFIXES
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 
@@ -26,10 +27,7 @@ UPLOAD_BODY = {
         "optional gap_m, ttc_s, density_veh_per_km; a trip's rows in time order, trips may "
         "interleave. Send `Content-Encoding: gzip` for a gzip-compressed CSV or NDJSON file.",
         "content": {
-            **{
-                media: {"schema": {"type": "string", "format": "binary"}}
-                for media in batches.FORMATS
-            },
+            **{media: {"schema": {"type": "string", "format": "binary"}} for media in FORMATS},
             "multipart/form-data": {
                 "schema": {
                     "type": "object",
@@ -51,6 +49,10 @@ UPLOAD_BODY = {
         200: {"model": BatchJobOut, "description": "Known Idempotency-Key: that job."},
         415: {"description": "Not CSV, NDJSON or Parquet."},
         **PROBLEMS,
+        507: {
+            **PROBLEMS[413],
+            "description": "No room in the batch directory: nothing was stored, retry later.",
+        },
     },
     openapi_extra=UPLOAD_BODY,
 )
@@ -78,9 +80,9 @@ async def create_batch(
         pass  # authenticate before anything is written to disk
     if media == "multipart/form-data":
         return await _create_from_form(request, key, settings, idempotency_key, strict)
-    if media not in batches.FORMATS:
+    if media not in FORMATS:
         raise UnsupportedMediaTypeError(
-            f"Content-Type {media!r}: send one of {', '.join(batches.FORMATS)}",
+            f"Content-Type {media!r}: send one of {', '.join(FORMATS)}",
             [FieldIssue("Content-Type", "not a trip-log format")],
         )
     encoding = (content_encoding or "identity").strip().lower()
@@ -89,38 +91,37 @@ async def create_batch(
             f"Content-Encoding {encoding!r}: send gzip or none",
             [FieldIssue("Content-Encoding", "only gzip")],
         )
-    upload = await batches.store_upload(request.stream(), settings)
-    return _queue(
-        request, key, upload, batches.FORMATS[media], encoding == "gzip", strict, idempotency_key
-    )
+    upload = await uploads.store_upload(request.stream(), settings)
+    return _queue(request, key, upload, FORMATS[media], encoding == "gzip", strict, idempotency_key)
 
 
 def _queue(
     request: Request,
     key: str | None,
-    upload: batches.StoredUpload,
+    upload: uploads.StoredUpload,
     file_format: str,
     compressed: bool,
     strict: bool,
     idempotency_key: str | None,
 ) -> Response:
-    with unit_of_work(request, key, write=True) as (session, tenant):
-        job, created = batches.create_job(
-            session,
-            tenant,
-            upload,
-            file_format=file_format,
-            compressed=compressed,
-            strict=strict,
-            idempotency_key=idempotency_key,
-        )
+    """Queue the stored upload's job; the upload is let go of (to `uploads.sweep`, should the
+    job not have been committed) in any case."""
+    try:
+        with unit_of_work(request, key, write=True) as (session, tenant):
+            job, created = job_queue.create_job(
+                session,
+                tenant,
+                upload,
+                file_format=file_format,
+                compressed=compressed,
+                strict=strict,
+                idempotency_key=idempotency_key,
+            )
+    finally:
+        upload.release()
     if created:
         request.app.state.batch_queued.set()  # this process's worker starts it at once
     return json_response(job, 202 if created else 200, {"Location": f"/v1/batches/{job.job_id}"})
-
-
-#: File-name endings that say a multipart upload's format (and gzip) without a part type.
-SUFFIXES = {".csv": "csv", ".ndjson": "ndjson", ".jsonl": "ndjson", ".parquet": "parquet"}
 
 
 async def _create_from_form(
@@ -145,7 +146,7 @@ async def _create_from_form(
         compressed = name.endswith(".gz")
         stem = name.removesuffix(".gz")
         part_media = (part.content_type or "").split(";")[0].strip().lower()
-        file_format = batches.FORMATS.get(part_media) or next(
+        file_format = FORMATS.get(part_media) or next(
             (fmt for suffix, fmt in SUFFIXES.items() if stem.endswith(suffix)), None
         )
         if file_format is None:
@@ -158,7 +159,7 @@ async def _create_from_form(
             while chunk := await part.read(1 << 20):
                 yield chunk
 
-        upload = await batches.store_upload(chunks(), settings)
+        upload = await uploads.store_upload(chunks(), settings)
     return _queue(request, key, upload, file_format, compressed, strict, idempotency_key)
 
 
@@ -170,4 +171,4 @@ async def read_batch(
 ) -> BatchJobOut:
     """A batch job: status, progress and error report."""
     with unit_of_work(request, key) as (session, tenant):
-        return batches.read_job(session, tenant, job_id)
+        return job_queue.read_job(session, tenant, job_id)

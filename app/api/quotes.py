@@ -88,9 +88,12 @@ async def create_quote(request: Request) -> Response:
                 return Refused(exc)
             raise
 
-    # Quotes that arrive together are stored in one transaction (services.group_commit).
+    # Quotes that arrive together are stored in one transaction (services.group_commit), in
+    # the order of their idempotency records' keys, the only rows a quote locks.
     commits: GroupCommit = request.app.state.quote_commits
-    return await commits.submit(unit, needs=(tenant.id, body.vehicle_id))
+    return await commits.submit(
+        unit, needs=(tenant.id, body.vehicle_id), order=f"{tenant.id}:{idempotency.key or ''}"
+    )
 
 
 @router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)

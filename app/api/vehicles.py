@@ -20,7 +20,13 @@ from app.api.deps import (
     unit_of_work,
 )
 from app.api.problems import PROBLEMS
-from app.schemas.common import Page
+from app.schemas.common import (
+    IDENTIFIER_MAX_LENGTH,
+    IDENTIFIER_PATTERN,
+    IDENTIFIER_RULE,
+    STORED_IDENTIFIER_PATTERN,
+    Page,
+)
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
@@ -33,11 +39,23 @@ VehicleId = Annotated[
     str,
     Path(
         min_length=1,
-        max_length=128,
-        pattern=r"^[A-Za-z0-9._:\-]+$",
+        max_length=IDENTIFIER_MAX_LENGTH,
+        pattern=IDENTIFIER_PATTERN,
+        description=f"The client's id of the vehicle (e.g. its VIN): {IDENTIFIER_RULE}.",
+    ),
+]
+"""A vehicle that data are posted for (it may be new)."""
+StoredVehicleId = Annotated[
+    str,
+    Path(
+        min_length=1,
+        max_length=IDENTIFIER_MAX_LENGTH,
+        pattern=STORED_IDENTIFIER_PATTERN,
         description="The client's id of the vehicle (e.g. its VIN).",
     ),
 ]
+"""A vehicle that is read: ids stored before the rule refused ids made only of dots are
+still found."""
 
 
 def _post(
@@ -126,7 +144,7 @@ async def post_state_counts(
     response_model=ProfileOut,
     responses=PROBLEMS,
 )
-async def read_profile(vehicle_id: VehicleId, request: Request, key: ApiKeyDep) -> ProfileOut:
+async def read_profile(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep) -> ProfileOut:
     """The vehicle's latest risk profile."""
     with unit_of_work(request, key) as (session, tenant):
         return profiles.read_latest_profile(session, tenant.id, vehicle_id)
@@ -139,7 +157,7 @@ async def read_profile(vehicle_id: VehicleId, request: Request, key: ApiKeyDep) 
     responses=PROBLEMS,
 )
 async def list_profiles(
-    vehicle_id: VehicleId, request: Request, key: ApiKeyDep, page: PageDep
+    vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep, page: PageDep
 ) -> Page[ProfileOut]:
     """The vehicle's profile history, newest first."""
     with unit_of_work(request, key) as (session, tenant):
@@ -155,7 +173,7 @@ async def list_profiles(
     responses=PROBLEMS,
 )
 async def list_vehicle_quotes(
-    vehicle_id: VehicleId, request: Request, key: ApiKeyDep, page: PageDep
+    vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep, page: PageDep
 ) -> Page[QuoteOut]:
     """The vehicle's quotes, newest first."""
     with unit_of_work(request, key) as (session, tenant):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Collection
 from typing import Any, cast
 
-from sqlalchemy import Connection, Table, bindparam, func, insert, select
+from sqlalchemy import Connection, Table, bindparam, func, insert, select, text
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -21,6 +21,17 @@ from app.db.tables import (
     Trip,
     Vehicle,
 )
+
+#: Any constant (another than the migrations'): serialises the first-tenant bootstrap.
+_BOOTSTRAP_LOCK_ID = 7_302_119
+
+
+def lock_bootstrap(session: Session) -> None:
+    """Serialise the transactions that bootstrap the first tenant: PostgreSQL takes an advisory
+    lock held to the end of the transaction; on SQLite the write transaction (BEGIN
+    IMMEDIATE, `engine.make_write_engine`) is the lock already."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(text("SELECT pg_advisory_xact_lock(:id)"), {"id": _BOOTSTRAP_LOCK_ID})
 
 
 def count_tenants(session: Session) -> int:

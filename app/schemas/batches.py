@@ -21,6 +21,11 @@ class BatchJobOut(BaseModel):
     size_bytes: int = Field(description="Size of the upload as sent, bytes.")
     content_sha256: str = Field(description="SHA-256 of the upload as sent.")
     attempts: int = Field(description="How many times a worker has started the job.")
+    failures: int = Field(
+        description="How many attempts failed in the job's own work; at the service's "
+        "batch_max_attempts the job is failed. A crash, a database outage or a shutdown of "
+        "the service is not counted: the job is run again."
+    )
     created_at: datetime = Field(description="When the upload was stored (UTC).")
     started_at: datetime | None = Field(description="When a worker first started it.")
     finished_at: datetime | None = Field(description="When it finished.")

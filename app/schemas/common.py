@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
@@ -14,10 +15,37 @@ from models import (
     MAX_DENSITY_VEH_PER_KM,
 )
 
+#: What a client-chosen identifier (vehicle, trip, upload) is: 1 to 128 of A-Z a-z 0-9 . _ : -,
+#: not only dots (a path segment "." or ".." is normalised away by clients and proxies, so such
+#: a vehicle could not be reached). The one rule: the schemas, the paths and batch logs use it.
+IDENTIFIER_MAX_LENGTH = 128
+IDENTIFIER_PATTERN = r"^[A-Za-z0-9._:\-]*[A-Za-z0-9_:\-][A-Za-z0-9._:\-]*$"
+IDENTIFIER_RULE = "1 to 128 of A-Z a-z 0-9 . _ : -, not only dots"
+#: The rule before ids made only of dots were refused: a vehicle stored under such an id is
+#: still read (its profile, profiles and quotes) under it, though nothing new is accepted.
+STORED_IDENTIFIER_PATTERN = r"^[A-Za-z0-9._:\-]+$"
+_IDENTIFIER = re.compile(IDENTIFIER_PATTERN)
+
+
+def is_identifier(text: str) -> bool:
+    """Whether `text` is an identifier (`IDENTIFIER_PATTERN`, at most 128 characters)."""
+    return len(text) <= IDENTIFIER_MAX_LENGTH and _IDENTIFIER.match(text) is not None
+
+
 Identifier = Annotated[
-    str, StringConstraints(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9._:\-]+$")
+    str,
+    StringConstraints(min_length=1, max_length=IDENTIFIER_MAX_LENGTH, pattern=IDENTIFIER_PATTERN),
 ]
-"""Client-chosen identifiers (vehicle, trip, upload): 1-128 of A-Z a-z 0-9 . _ : -"""
+"""Client-chosen identifiers (vehicle, trip, upload): `IDENTIFIER_RULE`."""
+
+StoredIdentifier = Annotated[
+    str,
+    StringConstraints(
+        min_length=1, max_length=IDENTIFIER_MAX_LENGTH, pattern=STORED_IDENTIFIER_PATTERN
+    ),
+]
+"""An identifier that names something already stored: new ones are `Identifier`s, old ones
+made only of dots are still found (`STORED_IDENTIFIER_PATTERN`)."""
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.schemas.common import Density, Identifier, Probability, Strict
+from app.schemas.common import Density, Probability, StoredIdentifier, Strict
 from models import MAX_DENSITY_VEH_PER_KM
 
 
@@ -106,7 +106,7 @@ class Overrides(Strict):
 class QuoteRequest(Strict):
     """Everything a quote depends on besides the vehicle's profile."""
 
-    vehicle_id: Identifier = Field(description="The vehicle to price.")
+    vehicle_id: StoredIdentifier = Field(description="The vehicle to price.")
     currency: str = Field(pattern=r"^[A-Z]{3}$", description="ISO 4217 code.")
     exposure: Exposure
     traffic: list[TrafficItem] | None = Field(

@@ -43,6 +43,10 @@ class Refused:
     error: Exception
 
 
+def _order(entry: tuple[str, Unit, Any, asyncio.Future[Any]]) -> str:
+    return entry[0]
+
+
 def _answer(future: asyncio.Future[Any], result: Any) -> None:
     if future.done():  # the request went away
         return
@@ -76,20 +80,21 @@ class GroupCommit:
         self._prepare = prepare
         self._before_commit = before_commit
         self.max_group = max_group
-        self._pending: list[tuple[Unit, Any, asyncio.Future[Any]]] = []
+        self._pending: list[tuple[str, Unit, Any, asyncio.Future[Any]]] = []
         self._scheduled = False
         #: How many groups ran and how many units they held (for benchmarks and tests).
         self.groups = 0
         self.units = 0
 
     def submit(
-        self, unit: Callable[[Session], T | Refused], *, needs: Any = None
+        self, unit: Callable[[Session], T | Refused], *, needs: Any = None, order: str = ""
     ) -> asyncio.Future[T]:
         """Queue a unit; the future has its result once the transaction that ran it committed
-        (or its exception, from a run of it alone). `needs` is handed to `prepare`."""
+        (or its exception, from a run of it alone). `needs` is handed to `prepare`; `order`
+        names what the unit locks (the key of the row it inserts, say): see `_flush`."""
         loop = asyncio.get_running_loop()
         future: asyncio.Future[T] = loop.create_future()
-        self._pending.append((unit, needs, future))
+        self._pending.append((order, unit, needs, future))
         if not self._scheduled:
             # After the callbacks already queued: requests that arrived in this turn of the
             # loop submit theirs first and join the group.
@@ -103,7 +108,11 @@ class GroupCommit:
             asyncio.get_running_loop().call_soon(self._flush)
         else:
             self._scheduled = False
-        live = [entry for entry in group if not entry[2].cancelled()]
+        # A group runs its units in the order of what they lock, so that two processes whose
+        # groups insert the same unique keys (Idempotency-Keys) lock them in one order: one
+        # waits for the other instead of deadlocking (PostgreSQL would break the deadlock
+        # after a second, failing one group). The sort is stable: unkeyed units keep theirs.
+        live = [entry[1:] for entry in sorted(group, key=_order) if not entry[3].cancelled()]
         if not live:
             return
         self.groups += 1

@@ -119,7 +119,12 @@ def authenticate(session: Session, key: str | None, cache: KeyCache | None = Non
 
 
 def bootstrap_first_tenant(session: Session, configured_key: str | None) -> str | None:
-    """On a database with no tenant, create "default"; return its key if it was generated."""
+    """On a database with no tenant, create "default"; return its key if it was generated.
+
+    Every process of the service runs this as it starts, often all at once: the transaction
+    first takes the bootstrap lock (`repositories.lock_bootstrap`), so the others wait for the
+    one that creates the tenant and then find it."""
+    repositories.lock_bootstrap(session)
     if repositories.count_tenants(session) > 0:
         return None
     _, key = create_tenant(session, "default", key=configured_key)

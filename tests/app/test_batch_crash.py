@@ -22,7 +22,8 @@ from app.config import Settings
 from app.db.base import utc_now
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.tables import BatchJob
-from app.services.batches import Claim, claim_job, process_job
+from app.services.batches import process_job
+from app.services.job_queue import Claim, claim_job
 from models import TransitionCounts
 from tests.app.conftest import ROOT, new_tenant
 from tests.app.test_batches import as_csv, log_rows

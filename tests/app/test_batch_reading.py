@@ -24,15 +24,12 @@ from hypothesis import strategies as st
 
 from app.config import Settings
 from app.errors import PayloadTooLargeError
-from app.services import batches
-from app.services.batches import (
-    _dictionary_codes,
-    _gather,
-    _read_ahead,
-    _trip_rows,
-    store_upload,
-)
+from app.services import batch_counting, trip_logs, uploads
+from app.services.batch_counting import _dictionary_codes, _trip_rows
+from app.services.job_queue import JobRun
+from app.services.trip_logs import _gather, read_ahead
 from app.services.trip_store import TripStore
+from app.services.uploads import store_upload
 from models import Telemetry, TripCounter, count_trip
 from tests.app.trips import SPACE
 
@@ -68,7 +65,7 @@ def check_trip_rows(vehicle_codes: np.ndarray, trip_codes: np.ndarray) -> None:
             assert not earlier.any()
         return [opened.setdefault(key, len(opened)) for key in keys]
 
-    pairs = batches._pair_codes(vehicle_codes, trip_codes)
+    pairs = batch_counting._pair_codes(vehicle_codes, trip_codes)
     rows = _trip_rows(
         pairs, vehicle_codes, trip_codes, pa.array(vehicles), pa.array(trips), resolve
     )
@@ -165,7 +162,7 @@ def test_files_are_read_in_chunks_of_chunk_rows_whatever_the_readers_blocks(
         else:
             sink.write("".join(json.dumps(row) + "\n" for row in table.to_pylist()).encode())
         path.write_bytes(gzip.compress(sink.getvalue()) if compressed else sink.getvalue())
-    chunks = list(batches._batches(path, file_format, compressed, chunk_rows=2500))
+    chunks = list(trip_logs.read_chunks(path, file_format, compressed, chunk_rows=2500))
     sizes = [batch.num_rows for batch, _ in chunks]
     if file_format == "parquet":  # chunks end with row groups too
         assert sum(sizes) == n
@@ -183,13 +180,13 @@ def test_files_are_read_in_chunks_of_chunk_rows_whatever_the_readers_blocks(
 
 
 def test_reading_ahead_keeps_order_and_raises_the_producers_error() -> None:
-    assert list(_read_ahead(iter(range(50)), depth=2)) == list(range(50))
+    assert list(read_ahead(iter(range(50)), depth=2)) == list(range(50))
 
     def failing() -> Iterator[int]:
         yield 1
         raise ValueError("unreadable")
 
-    reader = _read_ahead(failing(), depth=2)
+    reader = read_ahead(failing(), depth=2)
     assert next(reader) == 1
     with pytest.raises(ValueError, match="unreadable"):
         next(reader)
@@ -203,7 +200,7 @@ def test_stopping_early_stops_the_reader_thread() -> None:
             n += 1
 
     before = threading.active_count()
-    reader = _read_ahead(endless(), depth=2)
+    reader = read_ahead(endless(), depth=2)
     assert [next(reader) for _ in range(5)] == list(range(5))
     reader.close()
     assert threading.active_count() == before
@@ -217,16 +214,16 @@ async def pieces(data: bytes, size: int) -> AsyncIterator[bytes]:
 def test_an_upload_in_many_blocks_is_stored_whole_and_synced_as_it_goes(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(batches, "_WRITE_BLOCK", 1000)
-    monkeypatch.setattr(batches, "_SYNC_EVERY", 5000)
+    monkeypatch.setattr(uploads, "_WRITE_BLOCK", 1000)
+    monkeypatch.setattr(uploads, "_SYNC_EVERY", 5000)
     synced = []
-    real_sync = batches._UploadFile.sync
+    real_sync = uploads._UploadFile.sync
 
-    def counted_sync(self: batches._UploadFile) -> None:
+    def counted_sync(self: uploads._UploadFile) -> None:
         synced.append(self)
         real_sync(self)
 
-    monkeypatch.setattr(batches._UploadFile, "sync", counted_sync)
+    monkeypatch.setattr(uploads._UploadFile, "sync", counted_sync)
     data = os.urandom(123_457)
     stored = asyncio.run(store_upload(pieces(data, 777), Settings(batch_dir=str(tmp_path))))
     assert stored.path.read_bytes() == data
@@ -239,7 +236,7 @@ def test_an_upload_in_many_blocks_is_stored_whole_and_synced_as_it_goes(
 def test_an_upload_over_the_limit_leaves_no_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(batches, "_WRITE_BLOCK", 1000)
+    monkeypatch.setattr(uploads, "_WRITE_BLOCK", 1000)
     limits = Settings(batch_dir=str(tmp_path), max_batch_bytes=20_000)
     with pytest.raises(PayloadTooLargeError):
         asyncio.run(store_upload(pieces(os.urandom(50_000), 999), limits))
@@ -250,11 +247,11 @@ def test_a_cancelled_upload_waits_for_its_writer_and_leaves_no_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Cancelled while a block is being written: the thread must finish with an open file."""
-    monkeypatch.setattr(batches, "_WRITE_BLOCK", 1000)
+    monkeypatch.setattr(uploads, "_WRITE_BLOCK", 1000)
     outcomes: list[str] = []
-    real_write = batches._UploadFile.write
+    real_write = uploads._UploadFile.write
 
-    def slow_write(self: batches._UploadFile, block: bytearray) -> bool:
+    def slow_write(self: uploads._UploadFile, block: bytearray) -> bool:
         time.sleep(0.2)
         try:
             result = real_write(self, block)
@@ -264,7 +261,7 @@ def test_a_cancelled_upload_waits_for_its_writer_and_leaves_no_file(
         outcomes.append("written")
         return result
 
-    monkeypatch.setattr(batches._UploadFile, "write", slow_write)
+    monkeypatch.setattr(uploads._UploadFile, "write", slow_write)
 
     async def main() -> None:
         task = asyncio.ensure_future(
@@ -316,13 +313,13 @@ def test_a_job_holds_its_budget_of_trips_and_counts_each_as_alone(
     path = tmp_path / "log.csv"
     path.write_text("\n".join(lines) + "\n")
     settings = Settings(batch_chunk_rows=50, batch_trip_memory_mb=0.01)
-    cap = batches.trips_in_memory(SPACE, settings)
+    cap = batch_counting.trips_in_memory(SPACE, settings)
     assert cap == 2
-    monkeypatch.setattr(batches, "TripCounter", _SpyCounter)
+    monkeypatch.setattr(batch_counting, "TripCounter", _SpyCounter)
     _SpyCounter.most_open = _SpyCounter.resumed = 0
-    run = batches._Run()
+    run = JobRun()
     store = TripStore(tmp_path / "job.trips")
-    batches._count_file(path, "csv", False, False, SPACE, settings, run, lambda: None, store)
+    batch_counting.count_file(path, "csv", False, False, SPACE, settings, run, lambda: None, store)
     # Never more than twice the budget open (of twelve), so trips left before the file's
     # end; in the time-sorted log they came back, many times.
     assert _SpyCounter.most_open <= 2 * cap
@@ -347,7 +344,7 @@ def test_a_chunk_is_cut_into_longest_ranges_of_at_most_cap_trips(
     codes: list[int], cap: int
 ) -> None:
     pairs = np.array(codes, dtype=np.int64)
-    ranges = batches._slices(pairs, cap)
+    ranges = batch_counting._slices(pairs, cap)
     assert [begin for begin, _ in ranges] == [0] + [end for _, end in ranges[:-1]]
     assert ranges[-1][1] == len(codes)
     if len(set(codes)) <= cap:

@@ -23,7 +23,8 @@ from fastapi.testclient import TestClient
 from app.config import Settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
-from app.services.batches import claim_job, trips_in_memory
+from app.services.batch_counting import trips_in_memory
+from app.services.job_queue import claim_job
 from app.services.trip_store import TripStore
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import ROOT, LiveServer, TenantKey, new_tenant
@@ -198,8 +199,9 @@ def test_a_vehicle_with_more_trips_than_a_group_is_applied_group_by_group(
 def test_a_job_whose_scratch_file_fails_is_tried_again_then_failed(
     batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A scratch-file error is not the upload's fault: the job keeps its file and is run again
-    when its lease runs out, up to batch_max_attempts (2 here), then fails with a reason."""
+    """A scratch-file error is a failure of the job's own work, not of its file: the job keeps
+    its file and is run again at once, up to batch_max_attempts (2 here), then fails with the
+    reason."""
 
     def disk_full(*_: object) -> None:
         raise sqlite3.OperationalError("database or disk is full")
@@ -210,8 +212,10 @@ def test_a_job_whose_scratch_file_fails_is_tried_again_then_failed(
         batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
     )
     assert job["status"] == "failed"
-    assert job["attempts"] == 2
-    assert "did not finish in 2 attempts" in job["errors"][0]["reason"]
+    assert (job["attempts"], job["failures"]) == (2, 2)
+    reason = job["errors"][0]["reason"]
+    assert "failed 2 times" in reason
+    assert "database or disk is full" in reason
     spool = Path(batch_client.app.state.settings.batch_dir)  # type: ignore[attr-defined]
     assert [p.name for p in spool.iterdir() if p.suffix in (".upload", ".trips")] == []
     assert batch_client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
@@ -276,15 +280,17 @@ def test_a_row_with_an_empty_vehicle_id_is_reported_not_given_a_vehicle(
     assert job["progress"]["trips_applied"] == job["progress"]["trips_seen"] == len(expected)
 
 
+@pytest.mark.parametrize("bad_id", ["veh 1", "..", "."])
 def test_a_trip_whose_ids_are_not_identifiers_fails_at_its_first_row(
-    batch_client: TestClient, tenant: TenantKey
+    batch_client: TestClient, tenant: TenantKey, bad_id: str
 ) -> None:
-    """As in the API's paths: a vehicle named "veh 1" could never be read back."""
+    """As in the API's paths: a vehicle named "veh 1" could never be read back, nor one named
+    "." or ".." (clients and proxies normalise such path segments away)."""
     rows, expected = log_rows(seed=79)
     key = (rows[12]["vehicle_id"], rows[12]["trip_id"])
     mine = [i for i, row in enumerate(rows) if (row["vehicle_id"], row["trip_id"]) == key]
     for i in mine:
-        rows[i] = dict(rows[i], vehicle_id="veh 1")
+        rows[i] = dict(rows[i], vehicle_id=bad_id)
     job = wait(
         batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
     )
@@ -292,9 +298,10 @@ def test_a_trip_whose_ids_are_not_identifiers_fails_at_its_first_row(
     assert job["errors"] == [
         {
             "line": mine[0] + 2,
-            "vehicle_id": "veh 1",
+            "vehicle_id": bad_id,
             "trip_id": key[1],
-            "reason": "vehicle_id and trip_id must be 1 to 128 of A-Z a-z 0-9 . _ : -",
+            "reason": "vehicle_id and trip_id must be identifiers: 1 to 128 of "
+            "A-Z a-z 0-9 . _ : -, not only dots",
         }
     ]
     assert job["progress"]["trips_failed"] == 1

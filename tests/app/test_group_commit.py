@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+import subprocess
+import sys
+import time
 from collections.abc import Callable, Iterator
 
 import pytest
-from sqlalchemy import Column, Integer, MetaData, String, Table, func, insert, select
+from sqlalchemy import Column, Integer, MetaData, String, Table, func, insert, select, text
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.services.group_commit import GroupCommit, Refused
+from tests.app.conftest import ROOT
 
 
 @pytest.fixture
@@ -205,3 +209,50 @@ def test_a_refused_unit_gets_its_error_without_rerunning_its_group(
     assert isinstance(results[1], LookupError)
     assert len(transactions) == 1  # one transaction: nobody was rerun
     assert names(sessions, table) == ["u", "w"]
+
+
+def test_two_processes_grouping_the_same_keys_in_opposite_order_do_not_deadlock(
+    database_url: str, scratch: tuple[sessionmaker[Session], Table]
+) -> None:
+    """Two workers whose groups insert the same unique keys in opposite orders: each group
+    runs its units in the order of their `order` key, so both take the keys' index locks in
+    one order and one waits for the other instead of deadlocking (PostgreSQL counts every
+    deadlock it breaks in pg_stat_database). The loser's units rerun alone and are refused."""
+    if not database_url.startswith("postgresql"):
+        pytest.skip("SQLite has one writer at a time: there is no lock order to get wrong")
+    sessions, table = scratch
+    names_ = [f"key-{i}" for i in range(4)]
+
+    def deadlocks() -> int:
+        with sessions() as session:
+            found = session.scalar(
+                text("SELECT deadlocks FROM pg_stat_database WHERE datname = current_database()")
+            )
+            return int(found or 0)
+
+    before = deadlocks()
+    start_at = time.time() + 3  # both have imported the app by then
+    peers = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tests.app.group_commit_peer",
+                database_url,
+                table.name,
+                str(start_at),
+                *order,
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for order in (names_, names_[::-1])
+    ]
+    outcomes = [peer.communicate(timeout=60)[0].split() for peer in peers]
+    assert [peer.returncode for peer in peers] == [0, 0]
+    assert deadlocks() == before
+    assert names(sessions, table) == names_  # each once
+    # One process stored all four; the other's units, run alone, met them and were refused.
+    results = sorted(tuple(outcome[1::2]) for outcome in outcomes)
+    assert results == [("IntegrityError",) * 4, ("str",) * 4]

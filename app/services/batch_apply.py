@@ -1,0 +1,103 @@
+"""The apply step of a batch job: each vehicle's new trips recorded, counted and refitted.
+
+A vehicle's trips are read back from the job's `TripStore` and applied in transactions of up to
+APPLY_GROUP_TRIPS (fewer if the job's memory budget holds fewer), each with one refit, under
+the same unique (vehicle, trip_id) rule as single posts: an upload repeated, or a job run
+again after a crash, counts no trip twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import operator
+from collections.abc import Callable
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.db import repositories
+from app.db.base import utc_now
+from app.services.codec import space_from_json
+from app.services.ingest import add_counts, lock_vehicle, trip_summary_json
+from app.services.job_queue import JobRun
+from app.services.trip_store import TripStore
+from models import StateSpace, TransitionCounts, TripCounter, TripSummary
+
+#: A vehicle's new trips are applied in transactions of at most this many (one refit each),
+#: or of as many as the job's memory budget holds, if fewer.
+APPLY_GROUP_TRIPS = 1000
+
+
+def apply_trips(
+    sessions: sessionmaker[Session],
+    tenant_id: int,
+    space: StateSpace,
+    store: TripStore,
+    content_sha256: str,
+    run: JobRun,
+    save_progress: Callable[[], None],
+    group_trips: int,
+) -> None:
+    """Apply each vehicle's new trips, in transactions of up to `group_trips` trips with one
+    refit each, saving progress between them. Trips are finished (resumed from the store)
+    a group at a time, so memory holds one group's summaries."""
+    counter = TripCounter(space)
+    for vehicle_id, entries in itertools.groupby(store.suspended(), key=operator.itemgetter(0)):
+        while group := list(itertools.islice(entries, group_trips)):
+            summaries = counter.finish_many(counter.resume([record for _, _, record in group]))
+            trips = [
+                (trip_id, summary)
+                for (_, trip_id, _), summary in zip(group, summaries, strict=True)
+            ]
+            _apply_group(sessions, tenant_id, space, vehicle_id, trips, content_sha256, run)
+            save_progress()
+        run.progress["vehicles_done"] += 1
+        save_progress()
+
+
+def _apply_group(
+    sessions: sessionmaker[Session],
+    tenant_id: int,
+    space: StateSpace,
+    vehicle_id: str,
+    trips: list[tuple[str, TripSummary]],
+    content_sha256: str,
+    run: JobRun,
+) -> None:
+    """Record a vehicle's trips that are new, add their counts and refit: one transaction."""
+    with sessions.begin() as session:
+        vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
+        stored_space = space_from_json(vehicle.state_space)
+        added: list[TransitionCounts] = []
+        recorded = repositories.recorded_trip_ids(
+            session, vehicle.id, [trip_id for trip_id, _ in trips]
+        )
+        new_trips = []
+        now = utc_now()
+        for trip_id, summary in trips:
+            if trip_id in recorded:
+                run.progress["trips_duplicate"] += 1
+                continue
+            if stored_space != summary.counts.space:
+                run.error(
+                    vehicle_id=vehicle_id,
+                    trip_id=trip_id,
+                    reason="the vehicle's counts are under another state space",
+                )
+                continue
+            new_trips.append(
+                {
+                    "vehicle_pk": vehicle.id,
+                    "trip_id": trip_id,
+                    "content_sha256": hashlib.sha256(
+                        f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
+                    ).hexdigest(),
+                    "summary": trip_summary_json(trip_id, summary, None),
+                    "created_at": now,
+                }
+            )
+            added.append(summary.counts)
+            run.progress["trips_applied"] += 1
+        repositories.insert_trips(session, new_trips)
+        if added:
+            add_counts(session, vehicle, TransitionCounts.total(added))

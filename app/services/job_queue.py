@@ -1,0 +1,276 @@
+"""The batch job queue: a job per stored upload, claimed by one worker at a time under a lease.
+
+A worker claims the oldest queued job, or a running one whose lease ran out because its worker
+died. While it runs the job a `Heartbeat` thread renews the lease every quarter of
+`batch_lease_s`, so a job whose worker was killed is taken over within `batch_lease_s` (four
+heartbeats), not after the longest a job may take. `attempts` counts the starts and fences the
+writes: a worker writes to its job only while the job is still running as its attempt
+(`owned`), so a worker that stalled past its lease stops at its next write.
+
+Only a failure of the job's own work counts against it: `record_failure` adds one to
+`failures` and requeues the job, or fails it at `batch_max_attempts`. A crash of the service,
+a database outage and a shutdown are not the job's failures: a stopping or disconnected worker
+gives its job back (`release`), a killed one loses its lease, and the job runs again with its
+budget untouched. (So a job that kills its worker process each time it runs, by exhausting the
+machine's memory say, is retried without end: the service's log shows it.)
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from dataclasses import dataclass, field
+from datetime import timedelta
+from types import TracebackType
+from typing import Any
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.config import Settings
+from app.db import batch_jobs
+from app.db.base import utc_now
+from app.db.tables import BatchJob
+from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.schemas.batches import BatchJobOut
+from app.services.tenants import TenantRef
+from app.services.uploads import StoredUpload
+
+log = logging.getLogger("riskpricing.batches")
+
+#: The error report keeps this many entries; `errors` in the progress counts them all.
+MAX_REPORTED_ERRORS = 1000
+
+
+def job_out(job: BatchJob) -> BatchJobOut:
+    return BatchJobOut(
+        job_id=job.job_id,
+        status=job.status,
+        file_format=job.file_format,
+        compressed=job.compressed,
+        strict=job.strict,
+        size_bytes=job.size_bytes,
+        content_sha256=job.content_sha256,
+        attempts=job.attempts,
+        failures=job.failures,
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+        progress=job.progress,
+        errors=job.errors,
+    )
+
+
+def empty_progress() -> dict[str, Any]:
+    return {
+        "bytes_read": 0,
+        "rows_read": 0,
+        "trips_seen": 0,
+        "trips_failed": 0,
+        "trips_applied": 0,
+        "trips_duplicate": 0,
+        "vehicles_done": 0,
+        "errors": 0,
+        "read_s": 0.0,
+        "apply_s": 0.0,
+    }
+
+
+@dataclass
+class JobRun:
+    """What an attempt at a job has seen so far: its progress and error report."""
+
+    progress: dict[str, Any] = field(default_factory=empty_progress)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+
+    def error(self, **entry: Any) -> None:
+        self.progress["errors"] += 1
+        if len(self.errors) < MAX_REPORTED_ERRORS:
+            self.errors.append(entry)
+
+
+def create_job(
+    session: Session,
+    tenant: TenantRef,
+    upload: StoredUpload,
+    *,
+    file_format: str,
+    compressed: bool,
+    strict: bool,
+    idempotency_key: str | None,
+) -> tuple[BatchJobOut, bool]:
+    """The job of a stored upload; with a known Idempotency-Key, the existing job instead.
+
+    Returns the job and whether it is new. The same key with another file is a 422.
+    """
+    if idempotency_key is not None:
+        existing = batch_jobs.get_job_by_idempotency_key(session, tenant.id, idempotency_key)
+        if existing is not None:
+            upload.path.unlink(missing_ok=True)
+            if existing.content_sha256 != upload.content_sha256:
+                raise InvalidInputError(
+                    "Idempotency-Key was used before with a different upload",
+                    [FieldIssue("Idempotency-Key", "reused with a different upload")],
+                )
+            return job_out(existing), False
+    job = BatchJob(
+        job_id="b_" + uuid.uuid4().hex,
+        tenant_id=tenant.id,
+        idempotency_key=idempotency_key,
+        status="queued",
+        file_format=file_format,
+        compressed=compressed,
+        strict=strict,
+        path=str(upload.path),
+        size_bytes=upload.size_bytes,
+        content_sha256=upload.content_sha256,
+        attempts=0,
+        failures=0,
+        progress=empty_progress(),
+        errors=[],
+    )
+    session.add(job)
+    session.flush()
+    return job_out(job), True
+
+
+def read_job(session: Session, tenant: TenantRef, job_id: str) -> BatchJobOut:
+    """A job of this tenant."""
+    job = batch_jobs.get_job(session, tenant.id, job_id)
+    if job is None:
+        raise NotFoundError(f"batch job {job_id!r} not found")
+    return job_out(job)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A job leased by `claim_job`: its primary key and which attempt this is."""
+
+    job_pk: int
+    attempt: int
+
+
+class SupersededError(Exception):
+    """The job is no longer this attempt's: its lease ran out and another worker took it."""
+
+
+def claim_job(
+    read_sessions: sessionmaker[Session], sessions: sessionmaker[Session], settings: Settings
+) -> Claim | None:
+    """Lease the oldest queued job (or one whose worker's lease ran out). A plain read looks
+    first, so an idle worker never takes SQLite's write lock."""
+    with read_sessions.begin() as session:
+        if not batch_jobs.any_claimable(session, utc_now()):
+            return None
+    with sessions.begin() as session:
+        now = utc_now()
+        job = batch_jobs.lock_claimable(session, now)
+        if job is None:
+            return None
+        job.status = "running"
+        job.attempts += 1
+        job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
+        job.started_at = job.started_at or now
+        job.progress = empty_progress()
+        job.errors = []
+        return Claim(job.id, job.attempts)
+
+
+def owned(session: Session, claim: Claim) -> BatchJob:
+    """The claimed job, locked, if it is still this attempt's; else SupersededError."""
+    job = batch_jobs.lock_attempt(session, claim.job_pk, claim.attempt)
+    if job is None:
+        raise SupersededError(claim.job_pk)
+    return job
+
+
+def save_progress(sessions: sessionmaker[Session], claim: Claim, run: JobRun) -> None:
+    with sessions.begin() as session:
+        job = owned(session, claim)
+        job.progress = dict(run.progress)
+        job.errors = list(run.errors)
+
+
+def finish(sessions: sessionmaker[Session], claim: Claim, run: JobRun, *, failed: bool) -> None:
+    """Record the attempt's outcome: the job succeeded, or failed for a fault of its file."""
+    with sessions.begin() as session:
+        job = owned(session, claim)
+        job.status = "failed" if failed else "succeeded"
+        job.progress = run.progress
+        job.errors = run.errors
+        job.finished_at = utc_now()
+        job.lease_until = None
+
+
+def release(sessions: sessionmaker[Session], claim: Claim) -> None:
+    """Give the job back to the queue at once, its budget untouched (a shutdown, an outage)."""
+    with sessions.begin() as session:
+        job = owned(session, claim)
+        job.status = "queued"
+        job.lease_until = None
+
+
+def record_failure(
+    sessions: sessionmaker[Session], claim: Claim, reason: str, settings: Settings
+) -> bool:
+    """Count a failure of the job's own work: the job is queued again, or failed once it has
+    failed `batch_max_attempts` times. True when it is failed (its files may go)."""
+    with sessions.begin() as session:
+        job = owned(session, claim)
+        job.failures += 1
+        job.lease_until = None
+        if job.failures < settings.batch_max_attempts:
+            job.status = "queued"
+            job.errors = [{"reason": f"attempt {job.attempts} failed, retried: {reason}"}]
+            return False
+        job.status = "failed"
+        job.finished_at = utc_now()
+        job.errors = [
+            {
+                "reason": f"the job failed {job.failures} times; the last: {reason}. Nothing "
+                "more is applied, trips applied before are kept: upload the file again to "
+                "finish it"
+            }
+        ]
+        return True
+
+
+class Heartbeat:
+    """Renews a claim's lease every quarter of `batch_lease_s`, in a thread, while the job
+    runs. A renewal that finds the job taken over sets `lost`; one that fails (the database
+    is away) is tried again at the next beat, and the lease still has three beats to run."""
+
+    def __init__(self, sessions: sessionmaker[Session], claim: Claim, settings: Settings) -> None:
+        self._sessions = sessions
+        self._claim = claim
+        self._lease = timedelta(seconds=settings.batch_lease_s)
+        self._every_s = settings.batch_lease_s / 4
+        self._stop = threading.Event()
+        self.lost = False
+        self._thread = threading.Thread(target=self._beat, name="batch-heartbeat", daemon=True)
+
+    def __enter__(self) -> Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self._every_s):
+            try:
+                with self._sessions.begin() as session:
+                    until = utc_now() + self._lease
+                    if not batch_jobs.renew_lease(
+                        session, self._claim.job_pk, self._claim.attempt, until
+                    ):
+                        self.lost = True
+                        return
+            except Exception:
+                log.warning("batch job %s: heartbeat failed", self._claim.job_pk, exc_info=True)

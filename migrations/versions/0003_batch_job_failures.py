@@ -1,0 +1,28 @@
+"""Batch jobs count the failures of their own work apart from their starts.
+
+Revision ID: 0003
+Revises: 0002
+Create Date: 2026-12-15
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0003"
+down_revision: str | None = "0002"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("batch_jobs", schema=None) as batch_op:
+        batch_op.add_column(sa.Column("failures", sa.Integer(), server_default="0", nullable=False))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("batch_jobs", schema=None) as batch_op:
+        batch_op.drop_column("failures")
