@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import sys
 import time
+from collections.abc import Callable
 
 from sqlalchemy import Column, Integer, MetaData, String, Table, insert
 from sqlalchemy.orm import Session
@@ -30,7 +31,7 @@ def main(url: str, table_name: str, start_at: float, names: list[str]) -> None:
     engine = make_engine(url)
     commits = GroupCommit(make_session_factory(make_write_engine(engine)))
 
-    def adder(name: str) -> object:
+    def adder(name: str) -> Callable[[Session], str]:
         def unit(session: Session) -> str:
             session.execute(insert(table).values(name=name))
             time.sleep(0.2)  # the other process inserts its next name meanwhile
@@ -39,8 +40,8 @@ def main(url: str, table_name: str, start_at: float, names: list[str]) -> None:
         return unit
 
     async def run() -> list[object]:
-        futures = [commits.submit(adder(name), order=name) for name in names]  # type: ignore[arg-type]
-        return await asyncio.gather(*futures, return_exceptions=True)
+        futures = [commits.submit(adder(name), order=name) for name in names]
+        return list(await asyncio.gather(*futures, return_exceptions=True))
 
     time.sleep(max(0.0, start_at - time.time()))
     for name, outcome in zip(names, asyncio.run(run()), strict=True):
