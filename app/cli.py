@@ -11,6 +11,17 @@ from pathlib import Path
 OPENAPI_PATH = Path(__file__).resolve().parent.parent / "openapi" / "openapi.json"
 
 
+def _seconds(text: str) -> float:
+    """A number of seconds, 0 or more (an argparse type)."""
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = -1.0
+    if not seconds >= 0:  # also NaN
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds >= 0")
+    return seconds
+
+
 def openapi_document() -> str:
     """The OpenAPI document of the app, as committed in openapi/openapi.json."""
     from app.config import Settings
@@ -33,7 +44,16 @@ def main(argv: list[str] | None = None) -> int:
     tenant.add_argument("--state-space", help="JSON state-space config for its new vehicles")
     export = commands.add_parser("export-openapi", help="write the OpenAPI document")
     export.add_argument("path", nargs="?", type=Path, default=OPENAPI_PATH)
-    upload = commands.add_parser("upload", help="upload a trip log and follow its batch job")
+    upload = commands.add_parser(
+        "upload",
+        help="upload a trip log and follow its batch job",
+        description="Upload a trip log as a batch and wait for its job: bars on a terminal, "
+        "plain progress lines otherwise. Connection errors and 5xx are retried with backoff "
+        "(the same Idempotency-Key each time, so a retry makes no second job); a 4xx is not.",
+        epilog="exit status: 0 the job succeeded, 1 it failed, 2 misuse (no key, unknown file "
+        "type, unreadable file), 3 a request refused (4xx) or the service out of reach after "
+        "the retries, 4 still running at --timeout (the job id is printed), 130 interrupted",
+    )
     upload.add_argument("file", type=Path, help=".csv, .ndjson, .jsonl or .parquet, maybe .gz")
     upload.add_argument("--url", default=os.environ.get("RISKPRICING_URL", "http://127.0.0.1:8000"))
     upload.add_argument(
@@ -42,18 +62,30 @@ def main(argv: list[str] | None = None) -> int:
         help="API key (default: $RISKPRICING_API_KEY)",
     )
     upload.add_argument("--strict", action="store_true", help="fail the file on one bad row")
-    upload.add_argument("--idempotency-key", help="makes a retried upload safe")
+    upload.add_argument(
+        "--idempotency-key",
+        help="the same key and file give the same job (default: a new key per invocation)",
+    )
+    upload.add_argument(
+        "--timeout",
+        type=_seconds,
+        metavar="SECONDS",
+        help="how long to wait for the job once uploaded (default: a day); 0 waits as long "
+        "as it takes",
+    )
     args = parser.parse_args(argv)
 
     if args.command == "upload":
-        from app.upload_client import upload_file
+        from app.upload_client import DEFAULT_TIMEOUT_S, upload_file
 
+        timeout_s = DEFAULT_TIMEOUT_S if args.timeout is None else args.timeout or None
         return upload_file(
             args.file,
             url=args.url,
             key=args.key,
             strict=args.strict,
             idempotency_key=args.idempotency_key,
+            timeout_s=timeout_s,
         )
 
     if args.command == "export-openapi":

@@ -402,3 +402,4 @@ def test_the_upload_command_follows_the_job_to_its_summary(
     assert "succeeded" in result.stderr
     assert f"{len(expected)} trips applied" in result.stderr
     assert "uploading" in result.stderr
+    assert "\r" not in result.stderr  # not a terminal: plain lines
