@@ -7,45 +7,19 @@ moment; both must happen exactly once whatever the number of processes.
 from __future__ import annotations
 
 import os
-import secrets
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-import pytest
 from sqlalchemy import func, select
 
 from app.db.engine import make_engine
 from app.db.tables import ApiKey, Tenant
-from tests.app.conftest import PG_ADMIN_URL, PG_HOST, _free_port, _postgres_available
+from tests.app.conftest import _free_port
 
 WORKERS = 4
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def new_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A database nothing has touched yet."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'new.db'}"
-        return
-    reason = _postgres_available()
-    if reason is not None:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI requires the PostgreSQL run: {reason}")
-        pytest.skip(reason)
-    import psycopg
-
-    name = f"riskpricing_serve_{secrets.token_hex(4)}"
-    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
-        admin.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql://postgres@{PG_HOST}:5432/{name}"
-    finally:
-        with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
-            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def test_several_workers_on_a_new_database_start_and_bootstrap_one_tenant(

@@ -22,7 +22,8 @@ from app import cli, upload_client
 from app.config import Settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.tables import BatchJob, Tenant
-from app.services.batches import claim_job, process_job
+from app.services.batches import process_job
+from app.services.job_queue import claim_job
 from app.upload_client import DEFAULT_TIMEOUT_S, ExitCode, RetryPolicy, upload_file
 from tests.app.conftest import LiveServer, TenantKey, new_tenant
 from tests.app.test_batches import as_csv, log_rows

@@ -1,0 +1,394 @@
+"""Batch jobs under the faults production brings: SIGKILL anywhere, SIGTERM, a database outage,
+a full disk. Each ends as an uninterrupted run would: every job succeeds, each vehicle's
+counts are those of the trips alone, no trip is counted twice, no file is left behind, and
+none of it uses up a job's attempts (`failures` stays 0).
+
+Seeded and bounded in time; they run in the suite (marker `faults`, to pick them out).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import random
+import subprocess
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select, update
+
+from app.config import Settings
+from app.db.base import utc_now
+from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.db.tables import BatchJob, Tenant
+from app.main import create_app
+from app.services.batches import process_job
+from app.services.job_queue import Claim, claim_job
+from models import TransitionCounts
+from tests.app.conftest import TenantKey, new_tenant
+from tests.app.service_process import ServiceProcess
+from tests.app.test_batches import as_csv, log_rows
+
+pytestmark = pytest.mark.faults
+
+#: Small chunks and room for two open trips (the others go to the scratch file), so that a job
+#: takes long enough to be caught anywhere; a one-second lease (a heartbeat every 0.25 s).
+SLOW_JOBS = {
+    "batch_chunk_rows": "500",
+    "batch_trip_memory_mb": "0.01",
+    "batch_lease_s": "1",
+    "batch_poll_s": "0.05",
+}
+KILLS = 20
+
+
+def fleet_log() -> tuple[bytes, dict[str, list[list[int]]]]:
+    """A CSV log of ten vehicles' interleaved trips (three each) and each vehicle's counts."""
+    rows: list[dict[str, Any]] = []
+    trips: dict[tuple[str, str], TransitionCounts] = {}
+    for seed in range(5):
+        more_rows, more = log_rows(seed=200 + 10 * seed)
+        rows += [dict(r, vehicle_id=f"{r['vehicle_id']}-{seed}") for r in more_rows]
+        trips.update({(f"{v}-{seed}", t): c for (v, t), c in more.items()})
+    expected = {
+        vehicle: TransitionCounts.total([c for (v, _), c in trips.items() if v == vehicle])
+        .matrix.astype(int)
+        .tolist()
+        for vehicle in {v for v, _ in trips}
+    }
+    return as_csv(rows), expected
+
+
+def post_log(url: str, tenant: TenantKey, body: Any, key: str) -> httpx.Response:
+    return httpx.post(
+        url + "/v1/batches",
+        content=body,
+        headers={**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": key},
+        timeout=60,
+    )
+
+
+def read_job(url: str, tenant: TenantKey, job_id: str) -> dict[str, Any]:
+    job: dict[str, Any] = httpx.get(
+        f"{url}/v1/batches/{job_id}", headers=tenant.headers, timeout=30
+    ).json()
+    return job
+
+
+def wait_done(url: str, tenant: TenantKey, job_id: str, timeout_s: float = 120) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = read_job(url, tenant, job_id)
+        if job["status"] in ("succeeded", "failed"):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} did not finish: {job}")
+
+
+def assert_counted_once(url: str, tenant: TenantKey, expected: dict[str, list[list[int]]]) -> None:
+    for vehicle, counts in expected.items():
+        profile = httpx.get(
+            f"{url}/v1/vehicles/{vehicle}/profile", headers=tenant.headers, timeout=30
+        ).json()
+        assert profile["transition_counts"] == counts, (tenant.name, vehicle)
+        assert profile["n_trips"] == 3, (tenant.name, vehicle)
+
+
+def leftovers(batch_dir: Path) -> list[str]:
+    return sorted(path.name for path in batch_dir.iterdir()) if batch_dir.exists() else []
+
+
+def phase_at_kill(database_url: str, tenant_name: str) -> str:
+    """Where the tenant's job was when the service died, by what the database holds."""
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            job = connection.execute(
+                select(BatchJob.status, BatchJob.progress)
+                .join(Tenant, Tenant.id == BatchJob.tenant_id)
+                .where(Tenant.name == tenant_name)
+            ).first()
+    finally:
+        engine.dispose()
+    if job is None:
+        return "upload"
+    status: str = job[0]
+    progress: dict[str, int] = job[1]
+    if status == "running":
+        return "apply" if progress["vehicles_done"] or progress["trips_applied"] else "read"
+    return status
+
+
+def slow_body(body: bytes, piece: int = 16_384, pause_s: float = 0.004) -> Iterator[bytes]:
+    for start in range(0, len(body), piece):
+        time.sleep(pause_s)
+        yield body[start : start + piece]
+
+
+def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
+    database_url: str, client: TestClient, tmp_path: Path
+) -> None:
+    rng = random.Random(20261215)
+    body, expected = fleet_log()
+    service = ServiceProcess(database_url, tmp_path / "spool", **SLOW_JOBS)
+    service.start()
+    try:
+        # An uninterrupted run: how long a job takes, so that kills land inside one.
+        tenant = new_tenant(database_url)
+        started = time.monotonic()
+        job = post_log(service.url, tenant, body, "uninterrupted").json()
+        assert wait_done(service.url, tenant, job["job_id"])["status"] == "succeeded"
+        job_s = time.monotonic() - started
+        assert_counted_once(service.url, tenant, expected)
+
+        phases: Counter[str] = Counter()
+        resumed_after_s: list[float] = []
+        tenants: list[tuple[TenantKey, str]] = []
+        for point in range(KILLS):
+            tenant, key = new_tenant(database_url), f"fault-{point}"
+            if point % 4 == 0:  # mid-upload: the client's request dies with the service
+                uploader = threading.Thread(
+                    target=_upload_ignoring_errors, args=(service.url, tenant, slow_body(body), key)
+                )
+                uploader.start()
+                time.sleep(rng.uniform(0.02, 0.3))
+                service.kill()
+                uploader.join()
+            else:
+                assert post_log(service.url, tenant, body, key).status_code == 202
+                time.sleep(rng.uniform(0.0, job_s))
+                service.kill()
+            phases[phase_at_kill(database_url, tenant.name)] += 1
+            back_at = service.start()
+            # The client retries with the same key: the job it made, or a new one if none was.
+            retried = post_log(service.url, tenant, body, key)
+            assert retried.status_code in (200, 202), retried.text
+            job_id = retried.json()["job_id"]
+            attempts = retried.json()["attempts"]
+            while (seen := read_job(service.url, tenant, job_id))["status"] == "running" and (
+                seen["attempts"] == attempts
+            ):
+                time.sleep(0.02)  # the dead worker's lease running out
+            resumed_after_s.append(time.monotonic() - back_at)
+            tenants.append((tenant, job_id))
+            done = wait_done(service.url, tenant, job_id)
+            assert (done["status"], done["failures"]) == ("succeeded", 0), (point, done)
+            assert_counted_once(service.url, tenant, expected)
+        assert leftovers(service.batch_dir) == []
+    finally:
+        service.kill()
+    # Resumed within a few heartbeats of the restart (the lease is 1 s: four beats).
+    assert max(resumed_after_s) < 3.0, resumed_after_s
+    # Where the kills fell (for the record; every place is allowed).
+    assert sum(phases.values()) == KILLS, phases
+    assert phases["upload"] >= KILLS // 4, phases
+
+
+def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) -> None:
+    with contextlib.suppress(httpx.HTTPError):  # the service died under it
+        post_log(url, tenant, body, key)
+
+
+def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
+    database_url: str, client: TestClient, tmp_path: Path
+) -> None:
+    """A long lease (60 s), so that only a job given back is resumed at once."""
+    body, expected = fleet_log()
+    service = ServiceProcess(
+        database_url, tmp_path / "spool", **{**SLOW_JOBS, "batch_lease_s": "60"}
+    )
+    service.start()
+    tenant, other = new_tenant(database_url), new_tenant(database_url)
+    try:
+        job = post_log(service.url, tenant, body, "sigterm").json()
+        while read_job(service.url, tenant, job["job_id"])["status"] != "running":
+            time.sleep(0.01)
+        # A request in flight when the signal comes: a slow upload, still sending.
+        answers: list[httpx.Response] = []
+        uploader = threading.Thread(
+            target=lambda: answers.append(
+                post_log(service.url, other, slow_body(body, pause_s=0.01), "in-flight")
+            )
+        )
+        uploader.start()
+        time.sleep(0.2)
+        assert service.process is not None
+        stopping = service.process
+        stopping.terminate()
+        uploader.join(timeout=60)
+        stopping.wait(timeout=60)
+        service.process = None
+        assert [answer.status_code for answer in answers] == [202]
+        engine = make_engine(database_url)
+        try:
+            with engine.connect() as connection:
+                status, lease = connection.execute(
+                    select(BatchJob.status, BatchJob.lease_until).where(
+                        BatchJob.job_id == job["job_id"]
+                    )
+                ).one()
+        finally:
+            engine.dispose()
+        assert (status, lease) == ("queued", None)
+        back_at = service.start()
+        while read_job(service.url, tenant, job["job_id"])["attempts"] < 2:
+            time.sleep(0.02)
+        assert time.monotonic() - back_at < 3.0  # not the 60 s of the lease
+        for who, job_id in ((tenant, job["job_id"]), (other, answers[0].json()["job_id"])):
+            done = wait_done(service.url, who, job_id)
+            assert (done["status"], done["failures"]) == ("succeeded", 0), done
+            assert_counted_once(service.url, who, expected)
+        assert leftovers(service.batch_dir) == []
+    finally:
+        service.kill()
+
+
+def test_a_database_outage_mid_job_does_not_fail_it(
+    new_database_url: str,
+    tmp_path: Path,
+) -> None:
+    """PostgreSQL: the job's database refuses connections and drops those it had, for a
+    second, while the job is being read; the job is given back, run again, and succeeds with
+    the same counts, its attempts untouched."""
+    if not new_database_url.startswith("postgresql"):
+        pytest.skip("an outage of an embedded SQLite file is not a thing")
+    import psycopg
+
+    from tests.app.conftest import PG_ADMIN_URL
+
+    body, expected = fleet_log()
+    service = ServiceProcess(new_database_url, tmp_path / "spool", **SLOW_JOBS)
+    service.start()
+    tenant = new_tenant(new_database_url)
+    name = new_database_url.rsplit("/", 1)[1]
+    try:
+        job = post_log(service.url, tenant, body, "outage").json()
+        while read_job(service.url, tenant, job["job_id"])["progress"]["rows_read"] == 0:
+            time.sleep(0.01)
+        with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
+            admin.execute(f'ALTER DATABASE "{name}" ALLOW_CONNECTIONS false')
+            admin.execute(
+                "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s",
+                (name,),
+            )
+            time.sleep(1.0)
+            admin.execute(f'ALTER DATABASE "{name}" ALLOW_CONNECTIONS true')
+        done = wait_done(service.url, tenant, job["job_id"])
+        assert (done["status"], done["failures"]) == ("succeeded", 0), done
+        assert done["attempts"] >= 2  # it was given back and run again
+        assert_counted_once(service.url, tenant, expected)
+        assert leftovers(service.batch_dir) == []
+    finally:
+        service.kill()
+
+
+@pytest.fixture
+def full_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 1 MiB tmpfs: a batch directory that fills up."""
+    mount = tmp_path / "tiny"
+    mount.mkdir()
+    made = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if made.returncode != 0:
+        reason = f"cannot mount a tmpfs here: {made.stderr.strip()}"
+        if os.environ.get("CI"):
+            pytest.fail(reason)
+        pytest.skip(reason)
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", str(mount)], check=True)
+
+
+def test_a_full_disk_during_an_upload_is_a_507_and_stores_nothing(
+    settings: Settings, client: TestClient, database_url: str, full_disk: Path
+) -> None:
+    tenant = new_tenant(database_url)
+    with TestClient(
+        create_app(settings.model_copy(update={"batch_dir": str(full_disk)})),
+        raise_server_exceptions=False,
+    ) as small:
+        response = small.post(
+            "/v1/batches",
+            content=os.urandom(3 << 20),
+            headers={**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": "full"},
+        )
+        assert response.status_code == 507, response.text
+        assert response.headers["content-type"] == "application/problem+json"
+        assert response.json()["type"].endswith("/insufficient-storage")
+        assert list(full_disk.iterdir()) == []
+        # Once there is room, the same key makes a job: the refused upload left none behind.
+        retried = small.post(
+            "/v1/batches",
+            content=b"vehicle_id,trip_id,t_s\n",
+            headers={**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": "full"},
+        )
+        assert retried.status_code == 202, retried.text
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            jobs = connection.scalar(
+                select(func.count())
+                .select_from(BatchJob)
+                .join(Tenant, Tenant.id == BatchJob.tenant_id)
+                .where(Tenant.name == tenant.name)
+            )
+    finally:
+        engine.dispose()
+    assert jobs == 1
+
+
+def test_a_worker_whose_job_was_taken_over_stops_and_leaves_it_to_the_new_attempt(
+    database_url: str, client: TestClient, settings: Settings
+) -> None:
+    """Worker A stalls past its lease; worker B takes the job over. When A goes on, its next
+    save finds the job no longer its own: it stops, writes nothing and keeps the file."""
+    tenant = new_tenant(database_url)
+    rows, expected = log_rows(seed=301)
+    job_id = client.post(
+        "/v1/batches", content=as_csv(rows), headers={**tenant.headers, "Content-Type": "text/csv"}
+    ).json()["job_id"]
+    engine = make_engine(database_url)
+    try:
+        read, write = make_session_factory(engine), make_session_factory(make_write_engine(engine))
+        with write.begin() as session:  # no other job of earlier tests is in the way
+            session.execute(
+                update(BatchJob)
+                .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
+                .values(status="failed")
+            )
+        first = claim_job(read, write, settings)
+        assert first is not None
+        with write.begin() as session:  # A's lease runs out
+            job = session.get(BatchJob, first.job_pk)
+            assert job is not None
+            job.lease_until = utc_now() - timedelta(seconds=1)
+        second = claim_job(read, write, settings)
+        assert second == Claim(first.job_pk, first.attempt + 1)
+        process_job(write, first, settings)
+        seen = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
+        assert (seen["status"], seen["attempts"], seen["progress"]["rows_read"]) == (
+            "running",
+            2,
+            0,
+        )
+        assert client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
+        process_job(write, second, settings)
+        done = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
+    finally:
+        engine.dispose()
+    assert done["status"] == "succeeded", done
+    assert done["progress"]["trips_applied"] == len(expected)
+    assert done["progress"]["trips_duplicate"] == 0
