@@ -4,29 +4,30 @@ Driving Risk Modeling", with every open point decided as in SPEC.md.
 Pure numpy/scipy (and numba for two inner loops); no web or database code. One concept per
 module, re-exported here:
 
-* `states`     the TTA state space (eq. 6-7)
-* `telemetry`  frames and their time-to-collision (eq. 1)
-* `counting`   transition counts, the sufficient statistic (SPEC 5)
-* `chain`      the transition matrix (eq. 10-11)
-* `exit`       exit distribution h and exit time g (eq. 12-15)
-* `fitting`    MLE of alpha, beta, p0(k), p3
-* `entropy`    risk entropy (eq. 5)
-* `premium`    frequency, compound Poisson moments, premium principles
-* `simulate`   Monte Carlo trips of the chain
-* `warmup`     loading the compiled kernels ahead of use
+* `states`        the TTA state space (eq. 6-7)
+* `telemetry`     frames and their time-to-collision (eq. 1)
+* `counts`        transition counts, the sufficient statistic (SPEC 5)
+* `trip_counter`  counting trips whose frames come in chunks, interleaved (SPEC 5)
+* `trip_records`  the records of suspended trips (`TripCounter.suspend` and `resume`)
+* `counting`      counting whole trips
+* `chain`         the transition matrix (eq. 10-11)
+* `exit`          exit distribution h and exit time g (eq. 12-15)
+* `fitting`       MLE of alpha, beta, p0(k), p3
+* `entropy`       risk entropy (eq. 5)
+* `premium`       frequency, compound Poisson moments, premium principles
+* `simulate`      Monte Carlo trips of the chain
+* `warmup`        loading the compiled kernels ahead of use
+
+The compiled inner loops they call live in `_kernels`.
 """
 
 from models.chain import ROW_SUM_TOLERANCE, RiskChain, validate_transition_matrix
-from models.counting import (
+from models.counting import count_trip, count_trips
+from models.counts import (
     DENSITY_SCALE,
     MAX_DENSITY_VEH_PER_KM,
-    SEGMENT_GAP_PERIODS,
     StateZeroObservations,
     TransitionCounts,
-    TripCounter,
-    TripSummary,
-    count_trip,
-    count_trips,
     density_key,
 )
 from models.entropy import (
@@ -76,6 +77,7 @@ from models.states import (
     StateSpace,
 )
 from models.telemetry import Telemetry, TTCSource, time_to_accident, time_to_collision
+from models.trip_counter import SEGMENT_GAP_PERIODS, TripCounter, TripSummary
 from models.warmup import warm_up
 
 #: Version of the model's mathematics; quotes record it. Bump when any number can change.

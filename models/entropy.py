@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import special
 
-from models.counting import TransitionCounts
+from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
 from models.exit import ExitAnalysis
 from models.states import StateSpace

@@ -11,7 +11,7 @@
   which for x = 0 is Wald's identity over trips, g(0) = L / h(0) + 1 / h(0) - 1 with
   L = t(0). The renewal system itself is near-singular when accidents are rare, so it is never
   solved directly; h, 1 - h and t come from a subtraction-free O(D) elimination (see
-  `models._kernels.solve_exits`) that keeps every component to a few D machine epsilons
+  `models._kernels.exit_solver`) that keeps every component to a few D machine epsilons
   relative, even when h is far below 1e-50.
 
 Where the accident cannot be reached, h = 0 and g = +inf, and `accident_reachable` says so.
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models import _kernels
+from models._kernels import exit_solver
 from models.chain import RiskChain
 from models.errors import InvalidParameterError
 
@@ -124,7 +124,7 @@ def birth_death_exit_analysis(
     visits = np.empty(n)
     accident_reachable = np.empty(n, dtype=np.bool_)
     terminal_reachable = np.empty(n, dtype=np.bool_)
-    _kernels.solve_exits(
+    exit_solver.solve_exits(
         up_arr,
         down_arr,
         h,

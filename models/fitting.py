@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from scipy import optimize, special, stats
 
 from models.chain import RiskChain
-from models.counting import StateZeroObservations, TransitionCounts
+from models.counts import StateZeroObservations, TransitionCounts
 from models.errors import InvalidParameterError
 from models.states import StateSpace
 

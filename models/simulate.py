@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from models import _kernels
+from models._kernels import path_simulation
 from models.chain import RiskChain
-from models.counting import StateZeroObservations, TransitionCounts
+from models.counts import StateZeroObservations, TransitionCounts
 from models.errors import InvalidParameterError
 
 
@@ -84,7 +84,7 @@ def simulate_trips(
     capacity = max(1024, 64 * n_trips)
     while True:
         states = np.empty(capacity, dtype=np.int64)
-        written = _kernels.simulate_paths(
+        written = path_simulation.simulate_paths(
             chain.up, chain.down, n_trips, seed, max_steps, states, offsets
         )
         if written >= 0:

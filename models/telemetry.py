@@ -23,15 +23,15 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models import _kernels
+from models._kernels import counting_pass
 from models.errors import InvalidTelemetryError
 
 TTCSource = Literal["positions", "gap", "ttc"]
 
 _SOURCE_CODES: dict[TTCSource, int] = {
-    "positions": _kernels.SOURCE_POSITIONS,
-    "gap": _kernels.SOURCE_GAP,
-    "ttc": _kernels.SOURCE_TTC,
+    "positions": counting_pass.SOURCE_POSITIONS,
+    "gap": counting_pass.SOURCE_GAP,
+    "ttc": counting_pass.SOURCE_TTC,
 }
 _EMPTY = np.empty(0, dtype=np.float64)
 _EMPTY.flags.writeable = False

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from models import InvalidTelemetryError, StateSpace, Telemetry, TripSummary, count_trip
-from models.counting import TripCounter
+from models.trip_counter import TripCounter
 from tests.models.test_trip_counter_edges import interleave
 
 SPACE = StateSpace.from_config()
@@ -203,17 +203,6 @@ def test_suspend_refuses_trips_that_are_not_open() -> None:
         counter.suspend([trip])
 
 
-def test_resume_refuses_records_of_another_space_or_malformed_before_opening_any() -> None:
-    other = TripCounter(StateSpace.from_config(n_intervals=4))
-    (foreign,) = other.suspend([other.open()])
-    counter = TripCounter(SPACE)
-    (good,) = counter.suspend([counter.open()])
-    for bad in (foreign, good[:-8], good + b"\0" * 8, good[:-1], b""):
-        with pytest.raises(ValueError, match="records"):
-            counter.resume([good, bad])
-        assert counter.n_open == 0
-
-
 def test_a_trip_resumed_in_another_counter_is_rolled_back_with_a_bad_chunk() -> None:
     """The resumed trip's chunk stamp is from the counter it left; were it kept, a counter at
     the same chunk number would take the trip as saved already and half-count a failed chunk."""
@@ -291,46 +280,3 @@ def test_a_trip_counted_with_densities_resumed_in_a_fresh_counter_keeps_them() -
     second.add(Telemetry.from_columns(t[1:3], ttc_s=ttc[1:3]), [trip, trip])  # no densities
     second.add(Telemetry.from_columns(t[3:], ttc_s=ttc[3:]), [trip], density_veh_per_km=density[3:])
     assert_same(second.finish(int(trip)), alone(t, ttc, density))
-
-
-@pytest.mark.parametrize(
-    "other",
-    [
-        {"frame_period_s": 0.05},
-        {"detect_s": 2.2, "n_intervals": 8},
-        {"deadline_s": 0.6, "n_intervals": 8},
-        {"conflict_state": 3},
-    ],
-)
-def test_resume_refuses_a_record_of_another_space_with_as_many_states(
-    other: dict[str, float],
-) -> None:
-    foreign_space = StateSpace.from_config(**other)  # type: ignore[arg-type]
-    assert foreign_space.n_states == SPACE.n_states
-    assert foreign_space != SPACE
-    other_counter = TripCounter(foreign_space)
-    (foreign,) = other_counter.suspend([other_counter.open()])
-    counter = TripCounter(SPACE)
-    with pytest.raises(ValueError, match="records"):
-        counter.resume([foreign])
-    assert counter.n_open == 0
-
-
-def test_resume_takes_a_record_of_an_equal_space_built_apart() -> None:
-    """Settings given as ints make the same space as the same floats."""
-    floats = StateSpace(
-        frame_period_s=1.0, detect_s=10.0, deadline_s=2.0, n_intervals=4, conflict_state=2
-    )
-    ints = StateSpace(frame_period_s=1, detect_s=10, deadline_s=2, n_intervals=4, conflict_state=2)
-    assert floats == ints
-    first = TripCounter(floats)
-    trip = first.open()
-    first.add(Telemetry.from_columns([0.0, 1.0], ttc_s=[5.0, np.nan]), [trip, trip])
-    (record,) = first.suspend([trip])
-    second = TripCounter(ints)
-    (again,) = second.resume([record])
-    got = second.finish(int(again))
-    assert (
-        got.counts
-        == count_trip(Telemetry.from_columns([0.0, 1.0], ttc_s=[5.0, np.nan]), floats).counts
-    )

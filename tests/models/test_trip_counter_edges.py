@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from numpy.typing import ArrayLike, NDArray
 
 from models import InvalidTelemetryError, StateSpace, Telemetry, TripSummary, count_trip
-from models.counting import TripCounter
+from models.trip_counter import TripCounter
 
 SPACE = StateSpace.from_config()
 PERIOD = SPACE.frame_period_s

@@ -21,9 +21,9 @@ CHECK = textwrap.dedent(
     from models import (
         RiskChain, StateSpace, Telemetry, TripCounter, count_trip, exit_analysis, warm_up,
     )
-    from models import _kernels
+    from models._kernels import counting_pass, exit_solver
 
-    kernels = (_kernels.count_rows, _kernels.close_trips, _kernels.solve_exits)
+    kernels = (counting_pass.count_rows, counting_pass.close_trips, exit_solver.solve_exits)
 
     def variants():
         return [len(kernel.signatures) for kernel in kernels]

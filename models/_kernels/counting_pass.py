@@ -1,9 +1,13 @@
-"""Compiled inner loops: the per-frame telemetry pass and the O(D) exit solver.
+"""The counting pass: telemetry rows of many trips to their transition counts (SPEC 1, 5).
 
-Each kernel is a plain, typed Python function compiled with numba; the public modules call them
-through the typed aliases at the bottom and never expose them. Kernels report problems through
-integer codes (numba cannot raise rich exceptions cheaply); the callers turn codes into
-`models.errors` exceptions.
+`count_rows` runs over rows of any number of trips in any interleaving, carrying each trip's
+state from row to row and from call to call; `close_trips` ends trips (the terminal transition
+of a last segment in state 0, or its truncation). Both work on the per-trip arrays whose
+columns are the `CARRY_*` and `SUMMARY_*` constants below, which is why they share a module.
+
+A frame that breaks a rule of SPEC section 1 stops the pass with a code in `error[0]` and the
+row in `error[1]`. Each code is defined with the field and reason it reports, and
+`telemetry_error` turns the pair into the `InvalidTelemetryError` that names them.
 """
 
 from __future__ import annotations
@@ -16,31 +20,50 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from models.errors import InvalidTelemetryError
+
 # Telemetry sources (which columns define the TTC).
 SOURCE_POSITIONS = 0
 SOURCE_GAP = 1
 SOURCE_TTC = 2
 
-# Validation codes of count_trips: (field, reason) pairs, decoded in models.counting.
-OK = 0
-T_NOT_FINITE = 1
-T_NOT_INCREASING = 2
-X_FOLLOW_NOT_FINITE = 3
-V_FOLLOW_NOT_FINITE = 4
-V_FOLLOW_NEGATIVE = 5
-X_LEAD_INFINITE = 6
-V_LEAD_MISSING = 7
-V_LEAD_NOT_FINITE = 8
-V_LEAD_NEGATIVE = 9
-V_LEAD_WITHOUT_LEADER = 10
-LENGTH_MISSING = 11
-LENGTH_NOT_FINITE = 12
-LENGTH_NEGATIVE = 13
-GAP_INFINITE = 14
-TTC_INFINITE = 15
-TTC_NEGATIVE = 16
+#: The field and reason each frame-error code reports (`telemetry_error`).
+_REASONS: dict[int, tuple[str, str]] = {}
 
-# Per-trip summary columns written by count_trips.
+
+def _code(number: int, field: str, reason: str) -> int:
+    """Frame-error code `number`, kept with the field and reason it reports."""
+    _REASONS[number] = (field, reason)
+    return number
+
+
+# Frame-error codes of count_rows: the first rule of SPEC section 1 a frame breaks.
+OK = 0
+T_NOT_FINITE = _code(1, "t_s", "must be a finite number")
+T_NOT_INCREASING = _code(2, "t_s", "timestamps must increase strictly")
+X_FOLLOW_NOT_FINITE = _code(3, "x_follow_m", "must be a finite number")
+V_FOLLOW_NOT_FINITE = _code(4, "v_follow_mps", "must be a finite number")
+V_FOLLOW_NEGATIVE = _code(5, "v_follow_mps", "speeds must be >= 0")
+X_LEAD_INFINITE = _code(6, "x_lead_m", "must be finite, or null when there is no leader")
+V_LEAD_MISSING = _code(7, "v_lead_mps", "is required when a leader is present")
+V_LEAD_NOT_FINITE = _code(8, "v_lead_mps", "must be a finite number")
+V_LEAD_NEGATIVE = _code(9, "v_lead_mps", "speeds must be >= 0")
+V_LEAD_WITHOUT_LEADER = _code(10, "v_lead_mps", "must be null when there is no leader")
+LENGTH_MISSING = _code(11, "length_m", "is required when a leader is present")
+LENGTH_NOT_FINITE = _code(12, "length_m", "must be a finite number")
+LENGTH_NEGATIVE = _code(13, "length_m", "must be >= 0")
+GAP_INFINITE = _code(14, "gap_m", "must be finite, or null when there is no leader")
+TTC_INFINITE = _code(15, "ttc_s", "must be finite, or null when not approaching")
+TTC_NEGATIVE = _code(16, "ttc_s", "must be >= 0")
+
+
+def telemetry_error(code: int, row: int) -> InvalidTelemetryError:
+    """The error of a pass that stopped with frame-error `code` at `row`."""
+    field, reason = _REASONS[code]
+    return InvalidTelemetryError(field, row, reason)
+
+
+# Per-trip summary columns written by count_rows.
 SUMMARY_SEGMENTS = 0
 SUMMARY_TRUNCATED_SEGMENTS = 1
 SUMMARY_CRASHES = 2
@@ -373,146 +396,6 @@ def _close_trips_py(
         carry[trip, CARRY_PREVIOUS] = -1
 
 
-def _solve_exits_py(
-    up: NDArray[np.float64],
-    down: NDArray[np.float64],
-    h: NDArray[np.float64],
-    safe: NDArray[np.float64],
-    trip: NDArray[np.float64],
-    trip_accident: NDArray[np.float64],
-    visits: NDArray[np.float64],
-    accident_reachable: NDArray[np.bool_],
-    terminal_reachable: NDArray[np.bool_],
-) -> None:
-    """Exit quantities of a birth-death chain on 0..n-1 with exits at both ends (SPEC 4).
-
-    From state i the chain moves to i+1 with probability up[i] and to i-1 with down[i] (the
-    rest is staying); up[n-1] enters the accident state, down[0] the terminal state. Outputs,
-    per state: h (accident before terminal), safe (terminal before accident, computed as such
-    rather than as 1 - h), trip (expected steps to either exit), trip_accident (E[steps;
-    accident]), visits (expected visits when starting from state 0) and structural
-    reachability of each exit.
-
-    Every quantity is built from sums and products of non-negative numbers only, so each has a
-    relative error of a few n machine epsilons however small it is. The top-down sweep computes,
-    for the region {i..n-1}: a = P_i(accident before stepping below i), b = P_i(step below i
-    first), tau = E_i[steps until either], with the pivot z = down[i] + up[i] a[i+1], the
-    probability that a visit to i is its last one (GTH-style: never 1 - P_ii). The bottom-up
-    sweep then composes h(i) = a(i) + b(i) h(i-1) and its relatives.
-    """
-    n = up.shape[0]
-    a = np.empty(n + 1)
-    b = np.empty(n)
-    pivot = np.empty(n)
-    tau = np.empty(n + 1)
-    a[n] = 1.0
-    tau[n] = 0.0
-    for i in range(n - 1, -1, -1):
-        z = down[i] + up[i] * a[i + 1]
-        pivot[i] = z
-        if z > 0.0:
-            a[i] = up[i] * a[i + 1] / z
-            b[i] = down[i] / z
-            tau[i] = (1.0 + (up[i] * tau[i + 1] if up[i] > 0.0 else 0.0)) / z
-        else:  # absorbing trap: i is never left
-            a[i] = 0.0
-            b[i] = 0.0
-            tau[i] = math.inf
-    h_below = 0.0
-    safe_below = 1.0
-    trip_below = 0.0
-    for i in range(n):
-        h_i = a[i] + b[i] * h_below
-        h[i] = min(h_i, 1.0)
-        safe[i] = min(b[i] * safe_below, 1.0)
-        trip[i] = tau[i] + (b[i] * trip_below if b[i] > 0.0 else 0.0)
-        h_below = h_i
-        safe_below = safe[i]
-        trip_below = trip[i]
-    # E[steps; accident] is the expected trip length with reward h(i) per visit to i.
-    rho = np.empty(n + 1)
-    rho[n] = 0.0
-    for i in range(n - 1, -1, -1):
-        if pivot[i] > 0.0:
-            rho[i] = (h[i] + (up[i] * rho[i + 1] if up[i] > 0.0 else 0.0)) / pivot[i]
-        else:
-            rho[i] = 0.0 if h[i] == 0.0 else math.inf
-    below = 0.0
-    for i in range(n):
-        trip_accident[i] = rho[i] + (b[i] * below if b[i] > 0.0 else 0.0)
-        below = trip_accident[i]
-    # Visits from state 0: P_0(reach j) / P_j(no return), with e(j) = P_j(terminal before j+1).
-    reach = 1.0
-    e_below = 1.0
-    for j in range(n):
-        escape = up[j] * a[j + 1] + down[j] * e_below
-        if reach == 0.0:
-            visits[j] = 0.0
-        elif escape > 0.0:
-            visits[j] = reach / escape
-        else:
-            visits[j] = math.inf
-        z = up[j] + down[j] * e_below
-        if z > 0.0:
-            reach = reach * (up[j] / z)
-            e_below = down[j] * e_below / z
-        else:
-            reach = 0.0
-            e_below = 0.0
-    reachable = True
-    for i in range(n - 1, -1, -1):
-        reachable = reachable and up[i] > 0.0
-        accident_reachable[i] = reachable
-    reachable = True
-    for i in range(n):
-        reachable = reachable and down[i] > 0.0
-        terminal_reachable[i] = reachable
-
-
-def _simulate_paths_py(
-    up: NDArray[np.float64],
-    down: NDArray[np.float64],
-    n_paths: int,
-    seed: int,
-    max_steps: int,
-    states: NDArray[np.int64],
-    offsets: NDArray[np.int64],
-) -> int:
-    """Paths of the birth-death chain from state 0 until the accident (n) or terminal (n+1).
-
-    Writes the states of all paths into `states` back to back (each path starts with 0 and ends
-    with its exit state, or is cut after `max_steps` steps) and their starts into `offsets`;
-    returns the number of states written, or -1 if `states` is too small.
-    """
-    # numba's own Mersenne Twister, seeded per call: the legacy API is what it compiles.
-    np.random.seed(seed)  # noqa: NPY002
-    n = up.shape[0]
-    accident = n
-    terminal = n + 1
-    position = 0
-    for path in range(n_paths):
-        offsets[path] = position
-        state = 0
-        if position >= states.shape[0]:
-            return -1
-        states[position] = 0
-        position += 1
-        for _ in range(max_steps):
-            u = np.random.random()  # noqa: NPY002
-            if u < up[state]:
-                state = state + 1
-            elif u < up[state] + down[state]:
-                state = state - 1 if state > 0 else terminal
-            if position >= states.shape[0]:
-                return -1
-            states[position] = state
-            position += 1
-            if state in (accident, terminal):
-                break
-    offsets[n_paths] = position
-    return position
-
-
 _jit = numba.njit(cache=True, nogil=True)
 
 # Helpers first: the kernels resolve these globals when they compile, on first call.
@@ -522,5 +405,3 @@ _frame_error = _jit(_frame_error_py)
 
 count_rows = cast(Callable[..., int], _jit(_count_rows_py))
 close_trips = cast(Callable[..., None], _jit(_close_trips_py))
-solve_exits = cast(Callable[..., None], _jit(_solve_exits_py))
-simulate_paths = cast(Callable[..., int], _jit(_simulate_paths_py))
