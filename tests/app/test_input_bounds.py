@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
+from app.schemas.common import MAX_COUNT
 from tests.app.conftest import TenantKey
 from tests.app.trips import SPACE, simulated_trips
 
@@ -71,14 +72,49 @@ def test_counts_beyond_int64_are_a_422(
 
 
 def test_one_upload_cannot_brick_a_vehicle(client: TestClient, tenant: TenantKey) -> None:
-    # A count of 2**63 - 1 is accepted; afterwards every trip wraps C[0,0] negative -> 422.
-    client.post(
+    """A count of 2**63 - 1 once wrapped C[0, 0] negative at the next trip: counts are capped
+    at 2**53 (exact in float64), and the largest accepted leaves the vehicle taking trips."""
+    too_big = client.post(
         "/v1/vehicles/rv-c2/state-counts",
         json={"transitions": [{"from": 0, "to": 0, "count": 2**63 - 1}]},
         headers=tenant.headers,
     )
+    assert too_big.status_code == 422, too_big.text
+    assert [e["field"] for e in too_big.json()["errors"]] == ["transitions.0.count"]
+    largest = client.post(
+        "/v1/vehicles/rv-c2/state-counts",
+        json={"transitions": [{"from": 0, "to": 0, "count": MAX_COUNT}]},
+        headers=tenant.headers,
+    )
+    assert largest.status_code == 201, largest.text
     response = client.post("/v1/vehicles/rv-c2/trips", json=_trip("c"), headers=tenant.headers)
     assert response.status_code == 201, response.text
+    trip_counts = response.json()["trip"]["transition_counts"]
+    assert response.json()["profile"]["transition_counts"][0][0] == MAX_COUNT + trip_counts[0][0]
+
+
+def test_a_vehicle_whose_totals_would_pass_2_62_is_refused_and_unchanged(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    """The guard in `ingest.add_counts`: totals stay at most 2**62, far from int64's wrap."""
+    full = client.post(
+        "/v1/vehicles/rv-full/state-counts",
+        json={"transitions": [{"from": 0, "to": 0, "count": MAX_COUNT}] * 512},  # 2**62
+        headers=tenant.headers,
+    )
+    assert full.status_code == 201, full.text
+    assert full.json()["profile"]["transition_counts"][0][0] == 2**62
+    for more in (
+        {"transitions": [{"from": 0, "to": 0, "count": 1}]},
+        {"transitions": [{"from": 1, "to": 0, "count": 1}]},  # the frame total passes too
+    ):
+        over = client.post("/v1/vehicles/rv-full/state-counts", json=more, headers=tenant.headers)
+        assert over.status_code == 422, over.text
+        assert over.json()["errors"][0]["field"] == "transition_counts"
+        assert "2**62" in over.json()["detail"]
+    profile = client.get("/v1/vehicles/rv-full/profile", headers=tenant.headers).json()
+    assert profile["version"] == 1
+    assert profile["transition_counts"] == full.json()["profile"]["transition_counts"]
 
 
 @pytest.fixture
