@@ -2,13 +2,59 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from datetime import datetime
-from typing import Literal
+from types import MappingProxyType
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+import iso4217
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from app.schemas.common import Density, Identifier, Probability, Strict
 from models import MAX_DENSITY_VEH_PER_KM
+
+#: The currencies a quote can be priced in, by ISO 4217 code, with the number of decimal digits
+#: of their minor unit (JPY 0, EUR 2, KWD 3, CLF 4), as the ISO 4217 table shipped by the
+#: `iso4217` package gives them (not CLDR's digits, which differ on purpose for some, e.g. IQD).
+#: Codes whose minor unit ISO 4217 gives as "N.A." are left out: the precious metals (XAU, XAG,
+#: XPD, XPT), the SDR (XDR), the bond-market and other units of account (XBA to XBD, XSU, XUA),
+#: the test code XTS and "no currency" XXX. No premium is paid in them and they have no minor
+#: unit to round the money fields to, so a quote in one is refused like an unknown code.
+MINOR_UNIT_DIGITS: Mapping[str, int] = MappingProxyType(
+    {
+        currency.code: digits
+        for currency in iso4217.Currency
+        if (digits := currency.exponent) is not None
+    }
+)
+
+
+def _priceable_currency(code: str) -> str:
+    """The one rule for a quote's currency: a code of MINOR_UNIT_DIGITS."""
+    if code in MINOR_UNIT_DIGITS:
+        return code
+    try:
+        iso4217.Currency(code)
+    except ValueError:
+        raise ValueError(f"{code!r} is not an ISO 4217 currency code") from None
+    raise ValueError(
+        f"{code!r} has no minor unit in ISO 4217 (a precious metal, a unit of account, a test "
+        "code or no currency): a premium cannot be stated in it"
+    )
+
+
+CurrencyCode = Annotated[
+    str,
+    Field(
+        pattern=r"^[A-Z]{3}$",
+        description="ISO 4217 alphabetic code, checked against the ISO 4217 table: an unknown "
+        "code is refused, and so is one without a minor unit (XAU, XDR, XTS, XXX and the other "
+        "precious metals and units of account). Money fields are rounded to its minor unit "
+        "(JPY 0 digits, EUR 2, KWD 3, CLF 4).",
+    ),
+    AfterValidator(_priceable_currency),
+]
+"""A currency a quote can be priced in (see MINOR_UNIT_DIGITS)."""
 
 
 class Exposure(Strict):
@@ -107,7 +153,7 @@ class QuoteRequest(Strict):
     """Everything a quote depends on besides the vehicle's profile."""
 
     vehicle_id: Identifier = Field(description="The vehicle to price.")
-    currency: str = Field(pattern=r"^[A-Z]{3}$", description="ISO 4217 code.")
+    currency: CurrencyCode
     exposure: Exposure
     traffic: list[TrafficItem] | None = Field(
         None,

@@ -7,8 +7,10 @@ those gives the same figures.
 from __future__ import annotations
 
 import secrets
+import threading
 from functools import lru_cache
 
+from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories
@@ -16,7 +18,7 @@ from app.db.base import utc_now
 from app.errors import FieldIssue, NotFoundError, NotPriceableError
 from app.schemas.common import Page, ResolvedStateSpace
 from app.schemas.profiles import ProfileOut
-from app.schemas.quotes import QuoteOut, QuoteRequest, TrafficResult
+from app.schemas.quotes import MINOR_UNIT_DIGITS, QuoteOut, QuoteRequest, TrafficResult
 from app.services.codec import fields_under, finite_or_none
 from app.services.profiles import decode_cursor, p0_model_from
 from app.services.tenants import TenantRef
@@ -31,24 +33,10 @@ from models import (
     price,
 )
 
-#: ISO 4217 currencies whose minor unit is not the cent.
-MINOR_UNIT_DIGITS = {
-    "BHD": 3,
-    "IQD": 3,
-    "JOD": 3,
-    "JPY": 0,
-    "KRW": 0,
-    "KWD": 3,
-    "OMR": 3,
-    "TND": 3,
-    "VND": 0,
-    "CLP": 0,
-    "ISK": 0,
-    "UGX": 0,
-    "XAF": 0,
-    "XOF": 0,
-}
-
+# What is a pure function of its arguments is memoised with functools.lru_cache (bounded,
+# least recently used first, thread-safe, in C): the state spaces and the exit figures. The
+# profiles are read through a session, which is not part of their key, so they are kept in a
+# cachetools LRUCache by hand (below).
 
 #: A stored state space: frame period, Thrd_detect, Thrd_deadline, D and c.
 _ConfigKey = tuple[float, float, float, int, int]
@@ -174,7 +162,8 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
             loading=request.pricing.loading,
             expense_ratio=request.pricing.expense_ratio,
             currency=request.currency,
-            minor_unit_digits=MINOR_UNIT_DIGITS.get(request.currency, 2),
+            # The schema admits only the table's currencies (see MINOR_UNIT_DIGITS).
+            minor_unit_digits=MINOR_UNIT_DIGITS[request.currency],
         )
     return QuoteOut(
         quote_id="q_" + secrets.token_hex(16),
@@ -201,24 +190,29 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     )
 
 
-#: Parsed profiles by (database, vehicle, version): a profile never changes once written.
-_PROFILES: dict[tuple[str, int, int], ProfileOut] = {}
-_PROFILE_CACHE_SIZE = 4096
+#: Parsed profiles by (database, vehicle, version): a profile never changes once written, so
+#: an entry is never stale. At most 4096 are held; the least recently used goes first. The
+#: order of use changes on every read, so reads take the lock too: quotes are priced on the
+#: event loop's thread today, and the lock (never contended there, 0.2 us) keeps the cache
+#: sound for any other thread that prices one.
+_PROFILES: LRUCache[tuple[str, int, int], ProfileOut] = LRUCache(maxsize=4096)
+_PROFILES_LOCK = threading.Lock()
 
 
 def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | None:
-    """The stored profile, read and parsed once per process."""
+    """The stored profile, read and parsed once per process (a missing one is not cached)."""
     key = (str(session.get_bind().engine.url), vehicle_pk, version)
-    cached = _PROFILES.get(key)
-    if cached is not None:
-        return cached
+    try:
+        with _PROFILES_LOCK:
+            return _PROFILES[key]
+    except KeyError:
+        pass
     row = repositories.get_profile(session, vehicle_pk, version)
     if row is None:
         return None
     profile = ProfileOut.model_validate(row.body)
-    if len(_PROFILES) >= _PROFILE_CACHE_SIZE:
-        _PROFILES.pop(next(iter(_PROFILES)))
-    _PROFILES[key] = profile
+    with _PROFILES_LOCK:
+        _PROFILES[key] = profile
     return profile
 
 

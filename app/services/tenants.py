@@ -5,11 +5,13 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from cachetools import TTLCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories
@@ -67,9 +69,19 @@ class TenantRef:
 class KeyCache:
     """Accepted keys, by hash, for `ttl_s` seconds: an authenticated request then costs no
     query. The price is that a key revoked in the database keeps working for up to `ttl_s`
-    in each process that accepted it just before; `ttl_s = 0` turns the cache off. Refused
-    keys are never cached, so a new key works at once. At most `max_entries` keys are held
-    (the oldest goes first)."""
+    in each process that accepted it just before; `ttl_s = 0` turns the cache off. A key's
+    time runs from when it was accepted, however often it is used meanwhile. Refused keys are
+    never cached, so a new key works at once. At most `max_entries` keys are held: expired
+    ones go first, then the least recently used.
+
+    It is a `cachetools.TTLCache` on `clock` (tests pass a fake one). Such a cache is not
+    thread-safe, and even a read changes it (the order of use), so every access holds a lock.
+    Today the cache is used on the event loop's thread only (the request handlers; the quotes'
+    group commit runs on that thread too, and no batch thread authenticates), so the lock is
+    never contended; it keeps the cache sound for a caller on another thread. A cached lookup
+    costs about 1.3 us on the development machine (0.2 us of it the lock; the dict this
+    replaced took 0.1 us), against some 700 us for a quote.
+    """
 
     def __init__(
         self,
@@ -80,24 +92,25 @@ class KeyCache:
     ) -> None:
         self.ttl_s = ttl_s
         self.max_entries = max_entries
-        self._clock = clock
-        self._entries: dict[str, tuple[float, TenantRef]] = {}
+        self._entries: TTLCache[str, TenantRef] | None = (
+            TTLCache(maxsize=max_entries, ttl=ttl_s, timer=clock) if ttl_s > 0 else None
+        )
+        self._lock = threading.Lock()
 
     def get(self, digest: str) -> TenantRef | None:
-        entry = self._entries.get(digest)
-        if entry is None:
+        if self._entries is None:
             return None
-        if self._clock() >= entry[0]:
-            del self._entries[digest]
-            return None
-        return entry[1]
+        with self._lock:
+            try:  # [] rather than .get(): a third of the time, on the quote path
+                return self._entries[digest]
+            except KeyError:  # unknown or expired
+                return None
 
     def put(self, digest: str, tenant: TenantRef) -> None:
-        if self.ttl_s <= 0:
+        if self._entries is None:
             return
-        if len(self._entries) >= self.max_entries:
-            self._entries.pop(next(iter(self._entries)))
-        self._entries[digest] = (self._clock() + self.ttl_s, tenant)
+        with self._lock:
+            self._entries[digest] = tenant
 
 
 def authenticate(session: Session, key: str | None, cache: KeyCache | None = None) -> TenantRef:

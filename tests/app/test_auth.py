@@ -196,11 +196,26 @@ def test_without_the_cache_a_revoked_key_is_refused_at_once(
 def test_the_key_cache_is_bounded_and_ttl_zero_holds_nothing() -> None:
     clock = FakeClock()
     cache = KeyCache(60.0, max_entries=2, clock=clock)
-    tenants = [TenantRef(i, f"t{i}", None) for i in range(3)]
-    for i, tenant in enumerate(tenants):
+    tenants = [TenantRef(i, f"t{i}", None) for i in range(5)]
+    for i, tenant in enumerate(tenants[:3]):
         cache.put(f"digest-{i}", tenant)
     assert cache.get("digest-0") is None  # the oldest went first
-    assert [cache.get(f"digest-{i}") for i in (1, 2)] == tenants[1:]
+    assert [cache.get(f"digest-{i}") for i in (1, 2)] == tenants[1:3]
+    assert cache.get("digest-1") == tenants[1]  # now digest-2 is the least recently used
+    cache.put("digest-3", tenants[3])
+    assert cache.get("digest-2") is None
+    assert [cache.get(f"digest-{i}") for i in (1, 3)] == [tenants[1], tenants[3]]
+    # Expired keys go before live ones, however recently used: digest-1, accepted at 0 s and
+    # read at 59 s, has expired at 60 s, and makes room for digest-4 rather than digest-3,
+    # accepted again at 30 s and not read since.
+    start = clock.now
+    clock.now = start + 30.0
+    cache.put("digest-3", tenants[3])
+    clock.now = start + 59.0
+    assert cache.get("digest-1") == tenants[1]
+    clock.now = start + 60.0
+    cache.put("digest-4", tenants[4])
+    assert [cache.get(f"digest-{i}") for i in (1, 3, 4)] == [None, tenants[3], tenants[4]]
     off = KeyCache(0.0, clock=clock)
     off.put("digest", tenants[0])
     assert off.get("digest") is None

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import itertools
+import string
 from decimal import Decimal
 from typing import Any
 
+import iso4217
 import pytest
 from fastapi.testclient import TestClient
+from hypothesis import given
+from hypothesis import strategies as st
+from pydantic import TypeAdapter, ValidationError
 
+from app.schemas.quotes import MINOR_UNIT_DIGITS, CurrencyCode
 from models import (
     RiskChain,
     TrafficExposure,
@@ -43,7 +50,13 @@ def vehicle(client: TestClient, tenant: TenantKey) -> dict[str, Any]:
     return profile
 
 
-def expected_breakdown(profile: dict[str, Any], *, alpha: float | None = None) -> dict[str, str]:
+def expected_breakdown(
+    profile: dict[str, Any],
+    *,
+    alpha: float | None = None,
+    currency: str = "EUR",
+    minor_unit_digits: int = 2,
+) -> dict[str, str]:
     chain = RiskChain.from_parameters(
         SPACE,
         alpha=profile["alpha"] if alpha is None else alpha,
@@ -59,7 +72,12 @@ def expected_breakdown(profile: dict[str, Any], *, alpha: float | None = None) -
         frequency.expected_claims_per_year, severity_mean=4500, severity_cv=1.2
     )
     money = price(
-        moments, principle="standard_deviation", loading=0.1, expense_ratio=0.25, currency="EUR"
+        moments,
+        principle="standard_deviation",
+        loading=0.1,
+        expense_ratio=0.25,
+        currency=currency,
+        minor_unit_digits=minor_unit_digits,
     )
     return {
         "pure_premium": str(money.pure_premium),
@@ -86,6 +104,126 @@ def test_a_quote_prices_the_latest_profile(
     stored = client.get(f"/v1/quotes/{quote['quote_id']}", headers=tenant.headers)
     assert stored.status_code == 200
     assert stored.json() == quote
+
+
+#: Minor units read off the ISO 4217 table by hand (not through the package under test).
+ISO_4217_DIGITS = {
+    "JPY": 0,
+    "XPF": 0,  # the old hand table missed it (and priced it in hundredths)
+    "EUR": 2,
+    "BHD": 3,
+    "KWD": 3,
+    "IQD": 3,  # CLDR says 0: ISO 4217 is what counts
+    "LYD": 3,  # missed by the old hand table
+    "CLF": 4,  # the Unidad de Fomento, missed by the old hand table
+}
+
+
+def test_money_fields_are_rounded_to_the_iso_4217_minor_unit(
+    client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
+) -> None:
+    for currency, digits in ISO_4217_DIGITS.items():
+        response = client.post(
+            "/v1/quotes",
+            json={**QUOTE, "vehicle_id": "car-q", "currency": currency},
+            headers=tenant.headers,
+        )
+        assert response.status_code == 201, (currency, response.text)
+        quote = response.json()
+        assert quote["currency"] == currency
+        expected = expected_breakdown(vehicle, currency=currency, minor_unit_digits=digits)
+        for name, value in expected.items():
+            assert quote[name] == value, (currency, name)
+            assert Decimal(quote[name]).as_tuple().exponent == -digits, (currency, name)
+        parts = [Decimal(quote[n]) for n in ("pure_premium", "risk_loading", "expense_loading")]
+        assert sum(parts) == Decimal(quote["gross_premium"]), currency
+
+
+@pytest.mark.parametrize(
+    ("currency", "says"),
+    [
+        ("ZZZ", "not an ISO 4217 currency code"),
+        ("EUD", "not an ISO 4217 currency code"),
+        ("XAU", "has no minor unit"),  # gold
+        ("XDR", "has no minor unit"),  # the IMF's special drawing right
+        ("XTS", "has no minor unit"),  # the test code
+        ("XXX", "has no minor unit"),  # no currency
+        ("eur", "should match pattern"),
+        ("EURO", "should match pattern"),
+    ],
+)
+def test_a_currency_that_cannot_be_priced_is_a_422_naming_currency_and_stores_nothing(
+    client: TestClient, tenant: TenantKey, vehicle: dict[str, Any], currency: str, says: str
+) -> None:
+    response = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "car-q", "currency": currency},
+        headers={**tenant.headers, "Idempotency-Key": f"quote-in-{currency}"},
+    )
+    assert response.status_code == 422, response.text
+    assert response.headers["content-type"] == "application/problem+json"
+    [error] = response.json()["errors"]
+    assert error["field"] == "currency"
+    assert error["pointer"] == "/currency"
+    assert says in error["detail"]
+    listed = client.get("/v1/vehicles/car-q/quotes", headers=tenant.headers).json()
+    assert listed["items"] == []
+    # Nothing was kept under the Idempotency-Key either: the same key prices a valid body.
+    retried = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "car-q"},
+        headers={**tenant.headers, "Idempotency-Key": f"quote-in-{currency}"},
+    )
+    assert retried.status_code == 201, retried.text
+
+
+def _iso_4217_table() -> tuple[dict[str, int], set[str]]:
+    """The package's ISO 4217 XML read directly, not through its Currency enum: the digits of
+    each code with a minor unit, and the codes whose minor unit is "N.A."."""
+    digits: dict[str, int] = {}
+    without: set[str] = set()
+    for entry in iso4217.raw_xml.findall("CcyTbl/CcyNtry"):
+        code, minor = entry.findtext("Ccy"), entry.findtext("CcyMnrUnts")
+        if code is None or minor is None:  # e.g. Antarctica: no universal currency
+            continue
+        code, minor = code.strip(), minor.strip()
+        if minor == "N.A.":
+            without.add(code)
+        else:
+            assert digits.setdefault(code, int(minor)) == int(minor), code  # one per code
+    return digits, without
+
+
+CURRENCY = TypeAdapter(CurrencyCode)
+
+
+def _accepts(code: str) -> bool:
+    try:
+        CURRENCY.validate_python(code)
+    except ValidationError:
+        return False
+    return True
+
+
+def test_the_minor_unit_table_is_the_iso_4217_table_for_every_code() -> None:
+    """Every three-letter code (26^3 of them): the schema accepts exactly the ISO 4217 codes
+    with a minor unit, and the service rounds each to the digits ISO 4217 gives it."""
+    digits, without = _iso_4217_table()
+    assert {"XAU", "XXX", "XTS"} <= without
+    assert not digits.keys() & without
+    for letters in itertools.product(string.ascii_uppercase, repeat=3):
+        code = "".join(letters)
+        assert _accepts(code) == (code in digits), code
+        assert MINOR_UNIT_DIGITS.get(code) == digits.get(code), code
+    assert len(MINOR_UNIT_DIGITS) == len(digits)
+    # models.price rounds to 0..4 digits: every accepted currency can be priced.
+    assert set(MINOR_UNIT_DIGITS.values()) <= set(range(5))
+    assert {code: MINOR_UNIT_DIGITS[code] for code in ISO_4217_DIGITS} == ISO_4217_DIGITS
+
+
+@given(st.text(max_size=5) | st.from_regex(r"[A-Z]{3}", fullmatch=True))
+def test_the_schema_accepts_a_currency_exactly_when_it_has_a_minor_unit(code: str) -> None:
+    assert _accepts(code) == (code in MINOR_UNIT_DIGITS)
 
 
 def test_a_lower_alpha_override_lowers_the_premium(
