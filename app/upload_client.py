@@ -34,15 +34,9 @@ from typing import TextIO
 import httpx
 import pydantic
 
-from app.schemas.batches import BatchJobOut
+from app.schemas.batches import MEDIA_TYPES, BatchJobOut
 from app.upload_progress import UploadProgress, progress_for
 
-MEDIA_TYPES = {
-    ".csv": "text/csv",
-    ".ndjson": "application/x-ndjson",
-    ".jsonl": "application/x-ndjson",
-    ".parquet": "application/vnd.apache.parquet",
-}
 CHUNK_BYTES = 1 << 20
 DEFAULT_TIMEOUT_S = 24 * 3600.0
 """How long to wait for the job by default (`--timeout`): a day."""

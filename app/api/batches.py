@@ -13,9 +13,8 @@ from app.api.deps import ApiKeyDep, SettingsDep, json_response, unit_of_work
 from app.api.problems import PROBLEMS
 from app.config import Settings
 from app.errors import FieldIssue, InvalidInputError, UnsupportedMediaTypeError
-from app.schemas.batches import BatchJobOut
+from app.schemas.batches import FORMATS, SUFFIXES, BatchJobOut
 from app.services import job_queue, uploads
-from app.services.trip_logs import FORMATS, SUFFIXES
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 

@@ -7,6 +7,20 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+#: The trip-log formats the service reads, by media type.
+FORMATS = {
+    "text/csv": "csv",
+    "application/x-ndjson": "ndjson",
+    "application/vnd.apache.parquet": "parquet",
+}
+#: File-name endings that say a log's format (after an optional .gz).
+SUFFIXES = {".csv": "csv", ".ndjson": "ndjson", ".jsonl": "ndjson", ".parquet": "parquet"}
+#: The media type to send a file with, by its ending.
+MEDIA_TYPES = {
+    suffix: next(media for media, known in FORMATS.items() if known == fmt)
+    for suffix, fmt in SUFFIXES.items()
+}
+
 
 class BatchJobOut(BaseModel):
     """A batch job: status, progress while it runs, and its error report."""

@@ -98,14 +98,15 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     overrides = request.overrides
     alpha = overrides.alpha if overrides and overrides.alpha is not None else profile.alpha
     beta = overrides.beta if overrides and overrides.beta is not None else profile.beta
+    # What the data do not determine is the fit's to say (`RiskFit.unidentifiable_parameters`,
+    # stored with the profile); an override supplies alpha or beta.
     missing = [
         name
-        for name, value in (("alpha", alpha), ("beta", beta), ("p3", profile.p3))
-        if value is None
+        for name in profile.unidentifiable_parameters
+        if not (name == "alpha" and overrides and overrides.alpha is not None)
+        and not (name == "beta" and overrides and overrides.beta is not None)
     ]
-    if profile.p0_model is None:
-        missing.append("p0")
-    if missing or alpha is None or beta is None or profile.p3 is None or profile.p0_model is None:
+    if missing:
         raise NotPriceableError(
             f"profile {profile.version} of {profile.vehicle_id!r} does not determine "
             f"{', '.join(missing)}: post more data"
@@ -118,6 +119,8 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
                 for name in missing
             ],
         )
+    assert alpha is not None and beta is not None  # as the profile's list says
+    assert profile.p3 is not None and profile.p0_model is not None
     space = _space_for(profile.config, request)
     p0_model = p0_model_from(profile.p0_model)
     items = request.traffic or []

@@ -21,14 +21,6 @@ import pyarrow.parquet as pq
 
 T = TypeVar("T")
 
-#: The trip-log formats, by media type.
-FORMATS = {
-    "text/csv": "csv",
-    "application/x-ndjson": "ndjson",
-    "application/vnd.apache.parquet": "parquet",
-}
-#: File-name endings that say a log's format (after an optional .gz).
-SUFFIXES = {".csv": "csv", ".ndjson": "ndjson", ".jsonl": "ndjson", ".parquet": "parquet"}
 FLOAT_COLUMNS = (
     "t_s",
     "x_follow_m",
