@@ -119,8 +119,11 @@ def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
                 for name in missing
             ],
         )
-    assert alpha is not None and beta is not None  # as the profile's list says
-    assert profile.p3 is not None and profile.p0_model is not None
+    # As the profile's list says:
+    assert alpha is not None
+    assert beta is not None
+    assert profile.p3 is not None
+    assert profile.p0_model is not None
     space = _space_for(profile.config, request)
     p0_model = p0_model_from(profile.p0_model)
     items = request.traffic or []
