@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
@@ -32,10 +33,11 @@ from app.db.tables import BatchJob, Tenant
 from app.main import create_app
 from app.services.batches import process_job
 from app.services.job_queue import Claim, claim_job
-from models import TransitionCounts
+from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import TenantKey, new_tenant
 from tests.app.service_process import ServiceProcess
 from tests.app.test_batches import as_csv, log_rows
+from tests.app.trips import SPACE, simulated_trips
 
 pytestmark = pytest.mark.faults
 
@@ -50,21 +52,49 @@ SLOW_JOBS = {
 KILLS = 20
 
 
-def fleet_log() -> tuple[bytes, dict[str, list[list[int]]]]:
-    """A CSV log of ten vehicles' interleaved trips (three each) and each vehicle's counts."""
+Expected = dict[str, tuple[list[list[int]], int]]
+"""Each vehicle's counts and number of trips, as its trips alone give them."""
+
+
+def _expected(trips: dict[tuple[str, str], TransitionCounts]) -> Expected:
+    vehicles = {vehicle for vehicle, _ in trips}
+    return {
+        vehicle: (
+            TransitionCounts.total([c for (v, _), c in trips.items() if v == vehicle])
+            .matrix.astype(int)
+            .tolist(),
+            sum(v == vehicle for v, _ in trips),
+        )
+        for vehicle in vehicles
+    }
+
+
+def fleet_log() -> tuple[bytes, Expected]:
+    """A CSV log of ten vehicles' interleaved trips (three each): mostly reading."""
     rows: list[dict[str, Any]] = []
     trips: dict[tuple[str, str], TransitionCounts] = {}
     for seed in range(5):
         more_rows, more = log_rows(seed=200 + 10 * seed)
         rows += [dict(r, vehicle_id=f"{r['vehicle_id']}-{seed}") for r in more_rows]
         trips.update({(f"{v}-{seed}", t): c for (v, t), c in more.items()})
-    expected = {
-        vehicle: TransitionCounts.total([c for (v, _), c in trips.items() if v == vehicle])
-        .matrix.astype(int)
-        .tolist()
-        for vehicle in {v for v, _ in trips}
-    }
-    return as_csv(rows), expected
+    return as_csv(rows), _expected(trips)
+
+
+def many_vehicles_log() -> tuple[bytes, Expected]:
+    """A CSV log of forty vehicles' short trips: mostly applying (a transaction a vehicle)."""
+    rows: list[dict[str, Any]] = []
+    trips: dict[tuple[str, str], TransitionCounts] = {}
+    for number, body in enumerate(simulated_trips(40, seed=907, p3=0.05)):
+        vehicle, frames = f"fleet-{number}", body["frames"]
+        ttc = np.array([np.nan if v is None else v for v in frames["ttc_s"]])
+        trips[(vehicle, body["trip_id"])] = count_trip(
+            Telemetry.from_columns(frames["t_s"], ttc_s=ttc), SPACE
+        ).counts
+        rows += [
+            {"vehicle_id": vehicle, "trip_id": body["trip_id"], "t_s": t, "ttc_s": v}
+            for t, v in zip(frames["t_s"], frames["ttc_s"], strict=True)
+        ]
+    return as_csv(rows), _expected(trips)
 
 
 def post_log(url: str, tenant: TenantKey, body: Any, key: str) -> httpx.Response:
@@ -93,13 +123,13 @@ def wait_done(url: str, tenant: TenantKey, job_id: str, timeout_s: float = 120) 
     raise AssertionError(f"job {job_id} did not finish: {job}")
 
 
-def assert_counted_once(url: str, tenant: TenantKey, expected: dict[str, list[list[int]]]) -> None:
-    for vehicle, counts in expected.items():
+def assert_counted_once(url: str, tenant: TenantKey, expected: Expected) -> None:
+    for vehicle, (counts, n_trips) in expected.items():
         profile = httpx.get(
             f"{url}/v1/vehicles/{vehicle}/profile", headers=tenant.headers, timeout=30
         ).json()
         assert profile["transition_counts"] == counts, (tenant.name, vehicle)
-        assert profile["n_trips"] == 3, (tenant.name, vehicle)
+        assert profile["n_trips"] == n_trips, (tenant.name, vehicle)
 
 
 def leftovers(batch_dir: Path) -> list[str]:
@@ -127,44 +157,52 @@ def phase_at_kill(database_url: str, tenant_name: str) -> str:
     return status
 
 
-def slow_body(body: bytes, piece: int = 16_384, pause_s: float = 0.004) -> Iterator[bytes]:
-    for start in range(0, len(body), piece):
-        time.sleep(pause_s)
-        yield body[start : start + piece]
+def slow_body(body: bytes, seconds: float = 0.5, pieces: int = 50) -> Iterator[bytes]:
+    """The body, sent in `pieces` over about `seconds`."""
+    size = -(-len(body) // pieces)
+    for start in range(0, len(body), size):
+        time.sleep(seconds / pieces)
+        yield body[start : start + size]
 
 
 def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
+    """Twenty SIGKILLs at seeded random moments: a quarter while the upload is being sent, the
+    others while a job runs, on a log that is mostly read or one that is mostly applied. After
+    each the service is started again and the client retries its upload with its key."""
     rng = random.Random(20261215)
-    body, expected = fleet_log()
+    logs = {"read": fleet_log(), "apply": many_vehicles_log()}
     service = ServiceProcess(database_url, tmp_path / "spool", **SLOW_JOBS)
     service.start()
     try:
-        # An uninterrupted run: how long a job takes, so that kills land inside one.
-        tenant = new_tenant(database_url)
-        started = time.monotonic()
-        job = post_log(service.url, tenant, body, "uninterrupted").json()
-        assert wait_done(service.url, tenant, job["job_id"])["status"] == "succeeded"
-        job_s = time.monotonic() - started
-        assert_counted_once(service.url, tenant, expected)
+        # Uninterrupted runs: how long each job takes, so that kills land inside one.
+        job_s = {}
+        for kind, (body, expected) in logs.items():
+            tenant = new_tenant(database_url)
+            started = time.monotonic()
+            job = post_log(service.url, tenant, body, "uninterrupted").json()
+            assert wait_done(service.url, tenant, job["job_id"])["status"] == "succeeded"
+            job_s[kind] = time.monotonic() - started
+            assert_counted_once(service.url, tenant, expected)
 
         phases: Counter[str] = Counter()
         resumed_after_s: list[float] = []
-        tenants: list[tuple[TenantKey, str]] = []
         for point in range(KILLS):
             tenant, key = new_tenant(database_url), f"fault-{point}"
+            kind = "read" if point % 2 else "apply"
+            body, expected = logs[kind]
             if point % 4 == 0:  # mid-upload: the client's request dies with the service
                 uploader = threading.Thread(
                     target=_upload_ignoring_errors, args=(service.url, tenant, slow_body(body), key)
                 )
                 uploader.start()
-                time.sleep(rng.uniform(0.02, 0.3))
+                time.sleep(rng.uniform(0.05, 0.45))
                 service.kill()
                 uploader.join()
             else:
                 assert post_log(service.url, tenant, body, key).status_code == 202
-                time.sleep(rng.uniform(0.0, job_s))
+                time.sleep(rng.uniform(0.0, job_s[kind]))
                 service.kill()
             phases[phase_at_kill(database_url, tenant.name)] += 1
             back_at = service.start()
@@ -178,7 +216,6 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             ):
                 time.sleep(0.02)  # the dead worker's lease running out
             resumed_after_s.append(time.monotonic() - back_at)
-            tenants.append((tenant, job_id))
             done = wait_done(service.url, tenant, job_id)
             assert (done["status"], done["failures"]) == ("succeeded", 0), (point, done)
             assert_counted_once(service.url, tenant, expected)
@@ -187,9 +224,9 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
         service.kill()
     # Resumed within a few heartbeats of the restart (the lease is 1 s: four beats).
     assert max(resumed_after_s) < 3.0, resumed_after_s
-    # Where the kills fell (for the record; every place is allowed).
+    # Where the kills fell, by the progress the database held (saved four times a second).
     assert sum(phases.values()) == KILLS, phases
-    assert phases["upload"] >= KILLS // 4, phases
+    assert min(phases["upload"], phases["read"], phases["apply"]) >= 2, phases
 
 
 def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) -> None:
@@ -215,7 +252,7 @@ def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
         answers: list[httpx.Response] = []
         uploader = threading.Thread(
             target=lambda: answers.append(
-                post_log(service.url, other, slow_body(body, pause_s=0.01), "in-flight")
+                post_log(service.url, other, slow_body(body, seconds=2.0), "in-flight")
             )
         )
         uploader.start()
