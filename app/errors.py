@@ -96,6 +96,16 @@ _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
 }
 
 
+def unreadable_body(reason: str) -> RequestValidationError:
+    """The error for a body its route cannot read as its format: not JSON (or JSON sent under
+    another Content-Type), not UTF-8, a multipart form that does not parse or has more fields
+    or files than the route takes. Every route answers it alike, whoever noticed (the route,
+    FastAPI or Starlette): the 422 `validation-error` problem naming the field `body`."""
+    return RequestValidationError(
+        [{"type": "body_unreadable", "loc": ("body",), "msg": reason, "input": None}]
+    )
+
+
 def problem_response(
     request: Request,
     status: int,
@@ -163,6 +173,16 @@ async def _handle(request: Request, exc: Exception) -> Response:
 
 async def _handle_http(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 400:
+        # FastAPI's and Starlette's own answer to a body they cannot parse: FastAPI's "There
+        # was an error parsing the body" (a declared JSON body that is not UTF-8, say) and
+        # Starlette's MultiPartException (a form that does not parse, too many fields or
+        # files). Nothing in the service raises a 400 itself; it is the unreadable body.
+        reason = str(exc.detail)
+        cause = exc.__cause__ or exc.__context__
+        if cause is not None and str(cause) and str(cause) not in reason:
+            reason = f"{reason} ({cause})"
+        return await _handle(request, unreadable_body(reason))
     slug = {404: "not-found", 405: "method-not-allowed"}.get(exc.status_code, "http-error")
     return problem_response(
         request,

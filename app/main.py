@@ -23,7 +23,8 @@ from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.errors import install_handlers
 from app.schemas.quotes import QuoteRequest
-from app.schemas.trips import TripRequest
+from app.schemas.solve import SolveRequest
+from app.schemas.trips import StateCountsRequest, TripRequest
 from app.services import quotes as quote_service
 from app.services.batches import claim_job, process_job
 from app.services.group_commit import GroupCommit
@@ -57,7 +58,7 @@ class BodySizeLimit:
             await self.app(scope, receive, send)
             return
         for name, value in scope.get("headers", []):
-            if name == b"content-length" and value.isdigit() and int(value) > self.max_bytes:
+            if name == b"content-length" and self._over_limit(value):
                 await self._refuse(send)
                 return
         seen = 0
@@ -82,6 +83,17 @@ class BodySizeLimit:
                 await send(message)
 
         await self.app(scope, limited, guarded_send)
+
+    def _over_limit(self, content_length: bytes) -> bool:
+        """Whether a Content-Length announces more than the limit. One that is not a decimal
+        number (which the HTTP server refuses before the app sees it) announces nothing: the
+        limit then holds while streaming. Digits are compared by their count first, so that
+        an absurdly long one costs no int() (which refuses more than 4,300 digits)."""
+        if not content_length.isdigit():  # bytes.isdigit: ASCII digits only
+            return False
+        digits = content_length.lstrip(b"0")
+        limit = str(self.max_bytes).encode()
+        return len(digits) > len(limit) or (len(digits) == len(limit) and digits > limit)
 
     async def _refuse(self, send: Send) -> None:
         body = (
@@ -198,6 +210,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Risk priced from how a vehicle drives: the TTA Markov chain.",
         description=DESCRIPTION,
         lifespan=lifespan,
+        # Paths are exact: `/v1/quotes/` (an empty id) is a 404, not a redirect to another
+        # resource answering 405.
+        redirect_slashes=False,
     )
     app.state.settings = settings
     install_handlers(app)
@@ -215,9 +230,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 description=app.description,
                 routes=app.routes,
             )
-            # Trip and quote bodies are parsed by hand for speed; document them as components.
+            # JSON bodies are parsed by hand (for speed, and after the key); document them as
+            # components.
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for body_model in (TripRequest, QuoteRequest):
+            for body_model in (TripRequest, QuoteRequest, SolveRequest, StateCountsRequest):
                 body = body_model.model_json_schema(
                     ref_template="#/components/schemas/{model}", mode="validation"
                 )

@@ -9,7 +9,14 @@ from fastapi import APIRouter, Header, Path, Query, Request
 from starlette.datastructures import UploadFile
 from starlette.responses import Response
 
-from app.api.deps import ApiKeyDep, SettingsDep, json_response, unit_of_work
+from app.api.deps import (
+    IDEMPOTENCY_KEY_MAX_LENGTH,
+    IDEMPOTENCY_KEY_PATTERN,
+    ApiKeyDep,
+    SettingsDep,
+    json_response,
+    unit_of_work,
+)
 from app.api.problems import PROBLEMS
 from app.config import Settings
 from app.errors import FieldIssue, InvalidInputError, UnsupportedMediaTypeError
@@ -66,8 +73,10 @@ async def create_batch(
         str | None,
         Header(
             alias="Idempotency-Key",
-            max_length=255,
-            description="The same key and file return the same job.",
+            max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
+            pattern=IDEMPOTENCY_KEY_PATTERN,
+            description="The same key and file return the same job (1 to 255 printable ASCII "
+            "characters).",
         ),
     ] = None,
     strict: Annotated[bool, Query(description="Fail the whole file on one bad row.")] = False,
@@ -164,7 +173,7 @@ async def _create_from_form(
 
 @router.get("/{job_id}", operation_id="read_batch", response_model=BatchJobOut, responses=PROBLEMS)
 async def read_batch(
-    job_id: Annotated[str, Path(max_length=40, description="The job's id.")],
+    job_id: Annotated[str, Path(pattern=batches.JOB_ID_PATTERN, description="The job's id.")],
     request: Request,
     key: ApiKeyDep,
 ) -> BatchJobOut:

@@ -12,7 +12,7 @@ import orjson
 from fastapi import Depends, Header, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, StringConstraints, TypeAdapter, ValidationError
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 from starlette.responses import Response
@@ -20,7 +20,14 @@ from starlette.responses import Response
 from app.config import Settings
 from app.db import repositories
 from app.db.tables import IdempotencyRecord
-from app.errors import ConflictError, FieldIssue, InvalidInputError, UnauthenticatedError
+from app.errors import (
+    ConflictError,
+    FieldIssue,
+    InvalidInputError,
+    UnauthenticatedError,
+    unreadable_body,
+)
+from app.services.profiles import CURSOR_PATTERN
 from app.services.tenants import MISSING_KEY, KeyCache, TenantRef, authenticate, key_sha256
 
 
@@ -117,9 +124,19 @@ BodyDep = Annotated[bytes, Depends(raw_body)]
 
 
 IDEMPOTENCY_KEY_MAX_LENGTH = 255
+#: An Idempotency-Key is 1 to 255 printable ASCII characters (a structured-field string, as
+#: the IETF draft has it): no control characters (PostgreSQL refuses a NUL in text), and no
+#: bytes past ASCII, which the server hands over as Latin-1 whatever the client meant.
+IDEMPOTENCY_KEY_PATTERN = r"^[\x20-\x7E]+$"
 IDEMPOTENCY_KEY_DESCRIPTION = (
     "Makes a retried POST safe: the same key and body return the stored response; the same "
-    "key with another body is a 422."
+    "key with another body is a 422. 1 to 255 printable ASCII characters."
+)
+_IDEMPOTENCY_KEY = TypeAdapter(
+    Annotated[
+        str,
+        StringConstraints(max_length=IDEMPOTENCY_KEY_MAX_LENGTH, pattern=IDEMPOTENCY_KEY_PATTERN),
+    ]
 )
 M = TypeVar("M", bound=BaseModel)
 
@@ -185,6 +202,7 @@ async def idempotency(
         Header(
             alias="Idempotency-Key",
             max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
+            pattern=IDEMPOTENCY_KEY_PATTERN,
             description=IDEMPOTENCY_KEY_DESCRIPTION,
         ),
     ] = None,
@@ -204,40 +222,34 @@ IdempotencyDep = Annotated[Idempotency, Depends(idempotency)]
 async def idempotency_of(request: Request) -> Idempotency:
     """What `idempotency` gives, read by hand (for a route that declares no dependencies)."""
     key = request.headers.get("idempotency-key")
-    if key is not None and len(key) > IDEMPOTENCY_KEY_MAX_LENGTH:
-        limit = IDEMPOTENCY_KEY_MAX_LENGTH
-        raise RequestValidationError(
-            [
-                {
-                    "type": "string_too_long",
-                    "loc": ("header", "Idempotency-Key"),
-                    "msg": f"String should have at most {limit} characters",
-                    "input": key,
-                    "ctx": {"max_length": limit},
-                }
+    if key is not None:
+        try:
+            _IDEMPOTENCY_KEY.validate_python(key)  # the rule the Header declares elsewhere
+        except ValidationError as exc:
+            errors = [
+                {**error, "loc": ("header", "Idempotency-Key")}
+                for error in exc.errors(include_url=False)
             ]
-        )
+            raise RequestValidationError(errors) from exc
     return await idempotency(request, key)
 
 
-def json_body(model: type[M], body: bytes, content_type: str | None) -> M:
-    """The body parsed into `model` in one pass (pydantic from the bytes); errors as FastAPI
-    reports them for a declared body, which is JSON when it says so or says nothing."""
+def require_json(content_type: str | None) -> None:
+    """Refuse a body whose Content-Type says it is not JSON: a body is JSON when its
+    Content-Type is application/json or application/*+json, or when it has none."""
     media = (content_type or "application/json").split(";")[0].strip().lower()
     if not (
         media == "application/json"
         or (media.startswith("application/") and media.endswith("+json"))
     ):
-        raise RequestValidationError(
-            [
-                {
-                    "type": "json_type",
-                    "loc": ("body",),
-                    "msg": f"Content-Type {media!r}: send application/json",
-                    "input": None,
-                }
-            ]
-        )
+        raise unreadable_body(f"Content-Type {media!r}: send application/json")
+
+
+def json_body(model: type[M], body: bytes, content_type: str | None) -> M:
+    """The body parsed into `model` in one pass (pydantic from the bytes); errors as FastAPI
+    reports them for a declared body (`require_json` says which bodies are JSON). Every JSON
+    route reads its body so, after its key: a request without one is a 401 whatever its body."""
+    require_json(content_type)
     try:
         return model.model_validate_json(body)
     except ValidationError as exc:
@@ -256,7 +268,8 @@ class PageParams:
 async def page_params(
     limit: Annotated[int, Query(ge=1, le=200, description="Items per page.")] = 50,
     cursor: Annotated[
-        str | None, Query(max_length=32, description="next_cursor of the previous page.")
+        str | None,
+        Query(pattern=CURSOR_PATTERN, description="next_cursor of the previous page."),
     ] = None,
 ) -> PageParams:
     return PageParams(limit, cursor)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from app.api.deps import ApiKeyDep, SettingsDep, json_response, unit_of_work
+from app.api.deps import ApiKeyDep, BodyDep, SettingsDep, json_body, json_response, unit_of_work
 from app.api.problems import PROBLEMS
 from app.schemas.solve import SolveRequest, SolveResponse
 from app.services.solve import solve
@@ -13,10 +13,27 @@ from app.services.solve import solve
 router = APIRouter(prefix="/v1/model", tags=["model"])
 
 
-@router.post("/solve", operation_id="solve_model", response_model=SolveResponse, responses=PROBLEMS)
+#: The body is read by hand (`json_body`), after the key, as on every JSON route; documented
+#: here as FastAPI would for a declared one.
+SOLVE_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/SolveRequest"}}},
+    }
+}
+
+
+@router.post(
+    "/solve",
+    operation_id="solve_model",
+    response_model=SolveResponse,
+    responses=PROBLEMS,
+    openapi_extra=SOLVE_BODY,
+)
 async def solve_model(
-    body: SolveRequest, request: Request, key: ApiKeyDep, settings: SettingsDep
+    body: BodyDep, request: Request, key: ApiKeyDep, settings: SettingsDep
 ) -> Response:
     """Solve the chain of eq. 11 for given parameters: h, g, trip length and risk entropy."""
     with unit_of_work(request, key):
-        return json_response(solve(body, max_intervals=settings.max_intervals))
+        parsed = json_body(SolveRequest, body, request.headers.get("content-type"))
+        return json_response(solve(parsed, max_intervals=settings.max_intervals))

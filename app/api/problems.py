@@ -13,6 +13,10 @@ PROBLEMS: dict[int | str, dict[str, Any]] = {
         (404, "Not found (or another tenant's)."),
         (409, "Conflicts with stored data."),
         (413, "Body too large."),
-        (422, "Invalid input; `errors` names the fields."),
+        (
+            422,
+            "Invalid input; `errors` names the fields (a parameter, a header, a body field, or "
+            "`body` for a body that is not JSON or not a readable form).",
+        ),
     )
 }

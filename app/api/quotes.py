@@ -11,6 +11,7 @@ from starlette.responses import Response
 from app.api.deps import (
     IDEMPOTENCY_KEY_DESCRIPTION,
     IDEMPOTENCY_KEY_MAX_LENGTH,
+    IDEMPOTENCY_KEY_PATTERN,
     ApiKeyDep,
     authenticated,
     bearer_key,
@@ -41,7 +42,11 @@ CREATE_QUOTE_OPENAPI = {
             "description": IDEMPOTENCY_KEY_DESCRIPTION,
             "schema": {
                 "anyOf": [
-                    {"type": "string", "maxLength": IDEMPOTENCY_KEY_MAX_LENGTH},
+                    {
+                        "type": "string",
+                        "maxLength": IDEMPOTENCY_KEY_MAX_LENGTH,
+                        "pattern": IDEMPOTENCY_KEY_PATTERN,
+                    },
                     {"type": "null"},
                 ],
                 "title": "Idempotency-Key",
@@ -95,7 +100,7 @@ async def create_quote(request: Request) -> Response:
 
 @router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)
 async def read_quote(
-    quote_id: Annotated[str, Path(max_length=40, description="The quote's id.")],
+    quote_id: Annotated[str, Path(pattern=quotes.QUOTE_ID_PATTERN, description="The quote's id.")],
     request: Request,
     key: ApiKeyDep,
 ) -> QuoteOut:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel
@@ -17,6 +17,8 @@ from app.api.deps import (
     IdempotencyDep,
     PageDep,
     SettingsDep,
+    json_body,
+    require_json,
     unit_of_work,
 )
 from app.api.problems import PROBLEMS
@@ -56,12 +58,18 @@ def _post(
         return idempotency.respond(session, tenant, produce)
 
 
-TRIP_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/TripRequest"}}},
+def _json_request_body(schema: str) -> dict[str, Any]:
+    """A body read by hand (after the key), documented as FastAPI would for a declared one."""
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{schema}"}}},
+        }
     }
-}
+
+
+TRIP_BODY = _json_request_body("TripRequest")
+STATE_COUNTS_BODY = _json_request_body("StateCountsRequest")
 
 
 @router.post(
@@ -81,14 +89,13 @@ async def post_trip(
     idempotency: IdempotencyDep,
 ) -> Response:
     """Count one trip's telemetry, add it to the vehicle's counts and refit its profile."""
-    return _post(
-        request,
-        key,
-        idempotency,
-        lambda session, tenant: ingest.post_trip(
-            session, tenant, vehicle_id, ingest.decode_trip(body), settings
-        ),
-    )
+
+    def use_case(session: Session, tenant: TenantRef) -> ingest.Posted:
+        require_json(request.headers.get("content-type"))
+        trip = ingest.decode_trip(body)
+        return ingest.post_trip(session, tenant, vehicle_id, trip, settings)
+
+    return _post(request, key, idempotency, use_case)
 
 
 @router.post(
@@ -100,10 +107,11 @@ async def post_trip(
         200: {"model": StateCountsResponse, "description": "Upload already recorded."},
         **PROBLEMS,
     },
+    openapi_extra=STATE_COUNTS_BODY,
 )
 async def post_state_counts(
     vehicle_id: VehicleId,
-    body: StateCountsRequest,
+    body: BodyDep,
     request: Request,
     key: ApiKeyDep,
     settings: SettingsDep,
@@ -115,7 +123,11 @@ async def post_state_counts(
         key,
         idempotency,
         lambda session, tenant: ingest.post_state_counts(
-            session, tenant, vehicle_id, body, settings
+            session,
+            tenant,
+            vehicle_id,
+            json_body(StateCountsRequest, body, request.headers.get("content-type")),
+            settings,
         ),
     )
 

@@ -224,6 +224,11 @@ def _fsync_directory(directory: Path) -> None:
         os.close(descriptor)
 
 
+#: What a job id is: "b_" and 32 lowercase hex digits, as `create_job` issues them. A path
+#: segment of another shape is a 422 naming it (an unknown one of this shape is a 404).
+JOB_ID_PATTERN = r"^b_[0-9a-f]{32}$"
+
+
 def create_job(
     session: Session,
     tenant: TenantRef,

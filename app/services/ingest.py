@@ -22,7 +22,7 @@ from app.config import Settings
 from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import CountUpload, Trip, Vehicle
-from app.errors import ConflictError, FieldIssue, InvalidInputError
+from app.errors import ConflictError, FieldIssue, InvalidInputError, unreadable_body
 from app.schemas.common import StateSpaceConfig
 from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
@@ -100,9 +100,11 @@ def decode_trip(body: bytes) -> DecodedTrip:
     try:
         document = orjson.loads(body)
     except orjson.JSONDecodeError as exc:
-        raise InvalidInputError(f"body: not JSON ({exc})", [FieldIssue("body", str(exc))]) from exc
+        raise unreadable_body(f"Invalid JSON: {exc}") from exc
     if not isinstance(document, dict):
-        raise InvalidInputError("body: must be an object", [FieldIssue("body", "not an object")])
+        raise RequestValidationError(
+            [{"type": "dict_type", "loc": ("body",), "msg": "Input should be an object"}]
+        )
     if "frames" not in document:
         raise InvalidInputError("frames: required", [FieldIssue("frames", "required")])
     frames = document.pop("frames")

@@ -105,6 +105,11 @@ def _exit_figures(
     return analysis.h0, analysis.expected_trip_s
 
 
+#: What a quote id is: "q_" and 32 lowercase hex digits, as `compute_quote` issues them. A path
+#: segment of another shape is a 422 naming it (an unknown one of this shape is a 404).
+QUOTE_ID_PATTERN = r"^q_[0-9a-f]{32}$"
+
+
 def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
     """The quote's figures from a profile and the request (pure: nothing stored)."""
     overrides = request.overrides
