@@ -9,19 +9,15 @@ from fastapi import APIRouter, Header, Path, Query, Request
 from starlette.datastructures import UploadFile
 from starlette.responses import Response
 
-from app.api.deps import (
-    IDEMPOTENCY_KEY_MAX_LENGTH,
-    IDEMPOTENCY_KEY_PATTERN,
-    ApiKeyDep,
-    SettingsDep,
-    json_response,
-    unit_of_work,
-)
+from app.api.deps import ApiKeyDep, SettingsDep
 from app.api.problems import PROBLEMS
+from app.api.unit_of_work import unit_of_work
 from app.config import Settings
 from app.errors import FieldIssue, InvalidInputError, UnsupportedMediaTypeError
+from app.responses import json_response
 from app.schemas.batches import FORMATS, SUFFIXES, BatchJobOut
 from app.services import job_queue, uploads
+from app.services.idempotency import IDEMPOTENCY_KEY_MAX_LENGTH, IDEMPOTENCY_KEY_PATTERN
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 
@@ -105,7 +101,7 @@ async def create_batch(
 
 def _queue(
     request: Request,
-    key: str | None,
+    key: str,
     upload: uploads.StoredUpload,
     file_format: str,
     compressed: bool,
@@ -134,7 +130,7 @@ def _queue(
 
 async def _create_from_form(
     request: Request,
-    key: str | None,
+    key: str,
     settings: Settings,
     idempotency_key: str | None,
     strict: bool,

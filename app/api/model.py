@@ -5,8 +5,11 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from app.api.deps import ApiKeyDep, BodyDep, SettingsDep, json_body, json_response, unit_of_work
+from app.api.bodies import json_body
+from app.api.deps import ApiKeyDep, BodyDep, SettingsDep
 from app.api.problems import PROBLEMS
+from app.api.unit_of_work import unit_of_work
+from app.responses import json_response
 from app.schemas.solve import SolveRequest, SolveResponse
 from app.services.solve import solve
 

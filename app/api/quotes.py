@@ -1,30 +1,37 @@
-"""Quotes."""
+"""Quotes: the fast path of POST /v1/quotes, and reading them back.
+
+`create_quote` is the service's hot route, so all of it is here: it reads its key, its
+Idempotency-Key and its body by hand (FastAPI's dependency and body machinery cost a quote
+more than pricing it), authenticates with `auth.tenant_of` (a cached key costs no session) and
+hands the quote to the app's group commit (`services.group_commit`).
+"""
 
 from __future__ import annotations
 
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
+from fastapi.exceptions import RequestValidationError
+from pydantic import StringConstraints, TypeAdapter, ValidationError
 from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.api.deps import (
-    IDEMPOTENCY_KEY_DESCRIPTION,
-    IDEMPOTENCY_KEY_MAX_LENGTH,
-    IDEMPOTENCY_KEY_PATTERN,
-    ApiKeyDep,
-    authenticated,
-    bearer_key,
-    idempotency_of,
-    json_body,
-    unit_of_work,
-)
+from app.api.auth import bearer_key, tenant_of
+from app.api.bodies import json_body
+from app.api.deps import ApiKeyDep
 from app.api.problems import PROBLEMS
+from app.api.unit_of_work import unit_of_work
 from app.db import repositories
 from app.errors import ServiceError
 from app.schemas.quotes import QuoteOut, QuoteRequest
 from app.services import quotes
 from app.services.group_commit import GroupCommit, Refused
+from app.services.idempotency import (
+    IDEMPOTENCY_KEY_DESCRIPTION,
+    IDEMPOTENCY_KEY_MAX_LENGTH,
+    IDEMPOTENCY_KEY_PATTERN,
+    Idempotency,
+)
 
 router = APIRouter(prefix="/v1/quotes", tags=["quotes"])
 
@@ -62,6 +69,29 @@ CREATE_QUOTE_OPENAPI = {
 }
 
 
+_IDEMPOTENCY_KEY = TypeAdapter(
+    Annotated[
+        str,
+        StringConstraints(max_length=IDEMPOTENCY_KEY_MAX_LENGTH, pattern=IDEMPOTENCY_KEY_PATTERN),
+    ]
+)
+
+
+def _idempotency_key(request: Request) -> str | None:
+    """The Idempotency-Key header, checked as the other routes' declared Header is."""
+    key = request.headers.get("idempotency-key")
+    if key is not None:
+        try:
+            _IDEMPOTENCY_KEY.validate_python(key)
+        except ValidationError as exc:
+            errors = [
+                {**error, "loc": ("header", "Idempotency-Key")}
+                for error in exc.errors(include_url=False)
+            ]
+            raise RequestValidationError(errors) from exc
+    return key
+
+
 @router.post(
     "",
     operation_id="create_quote",
@@ -73,9 +103,10 @@ CREATE_QUOTE_OPENAPI = {
 async def create_quote(request: Request) -> Response:
     """Price a vehicle from its latest profile and store the quote."""
     key = bearer_key(request)  # before the body: a request without a key is a 401
-    idempotency = await idempotency_of(request)
-    body = json_body(QuoteRequest, await request.body(), request.headers.get("content-type"))
-    tenant = authenticated(request, key)
+    raw = await request.body()
+    idempotency = Idempotency.of(_idempotency_key(request), request.method, request.url.path, raw)
+    body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
+    tenant = tenant_of(request, key)  # a key the cache knows costs no session
 
     def unit(session: Session) -> Response | Refused:
         def produce() -> tuple[int, QuoteOut, dict[str, str]]:

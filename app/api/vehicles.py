@@ -10,18 +10,10 @@ from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.api.deps import (
-    ApiKeyDep,
-    BodyDep,
-    Idempotency,
-    IdempotencyDep,
-    PageDep,
-    SettingsDep,
-    json_body,
-    require_json,
-    unit_of_work,
-)
+from app.api.bodies import json_body, require_json
+from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep
 from app.api.problems import PROBLEMS
+from app.api.unit_of_work import unit_of_work
 from app.schemas.common import (
     IDENTIFIER_MAX_LENGTH,
     IDENTIFIER_PATTERN,
@@ -33,6 +25,7 @@ from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
 from app.services import ingest, profiles, quotes
+from app.services.idempotency import Idempotency
 from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
@@ -62,7 +55,7 @@ still found."""
 
 def _post(
     request: Request,
-    key: str | None,
+    key: str,
     idempotency: Idempotency,
     use_case: Callable[[Session, TenantRef], ingest.Posted],
 ) -> Response:

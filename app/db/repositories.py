@@ -14,7 +14,6 @@ from app.db.base import utc_now
 from app.db.tables import (
     ApiKey,
     CountUpload,
-    IdempotencyRecord,
     Quote,
     RiskProfile,
     Tenant,
@@ -227,11 +226,3 @@ def list_quotes(
     if before_id is not None:
         query = query.where(Quote.id < before_id)
     return list(session.scalars(query.order_by(Quote.id.desc()).limit(limit)))
-
-
-def get_idempotency_record(session: Session, tenant_id: int, key: str) -> IdempotencyRecord | None:
-    return session.scalar(
-        select(IdempotencyRecord).where(
-            IdempotencyRecord.tenant_id == tenant_id, IdempotencyRecord.key == key
-        )
-    )

@@ -81,10 +81,10 @@ def fleet_log() -> tuple[bytes, Expected]:
 
 
 def many_vehicles_log() -> tuple[bytes, Expected]:
-    """A CSV log of forty vehicles' short trips: mostly applying (a transaction a vehicle)."""
+    """A CSV log of 120 vehicles' short trips: mostly applying (a transaction a vehicle)."""
     rows: list[dict[str, Any]] = []
     trips: dict[tuple[str, str], TransitionCounts] = {}
-    for number, body in enumerate(simulated_trips(40, seed=907, p3=0.05)):
+    for number, body in enumerate(simulated_trips(120, seed=907, p3=0.05)):
         vehicle, frames = f"fleet-{number}", body["frames"]
         ttc = np.array([np.nan if v is None else v for v in frames["ttc_s"]])
         trips[(vehicle, body["trip_id"])] = count_trip(
@@ -192,7 +192,7 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             tenant, key = new_tenant(database_url), f"fault-{point}"
             kind = "read" if point % 2 else "apply"
             body, expected = logs[kind]
-            if point % 4 == 0:  # mid-upload: the client's request dies with the service
+            if point % 4 == 1:  # mid-upload: the client's request dies with the service
                 uploader = threading.Thread(
                     target=_upload_ignoring_errors, args=(service.url, tenant, slow_body(body), key)
                 )

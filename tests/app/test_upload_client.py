@@ -268,6 +268,7 @@ def job_json(status: str, *, job_id: str = "b_scripted", rows: int = 0) -> dict[
         "size_bytes": 100,
         "content_sha256": "0" * 64,
         "attempts": 0 if status == "queued" else 1,
+        "failures": 0,
         "created_at": "2026-12-14T08:00:00Z",
         "started_at": None,
         "finished_at": None,

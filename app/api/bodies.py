@@ -1,0 +1,40 @@
+"""JSON request bodies, read by hand: after the key, in one pass of pydantic over the bytes.
+
+Every JSON route reads its body so, so a request without a key is a 401 whatever its body, and
+errors are reported as FastAPI reports them for a declared body (a 422 naming the field; a body
+that is not JSON, the `body` field).
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
+
+from app.errors import unreadable_body
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def require_json(content_type: str | None) -> None:
+    """Refuse a body whose Content-Type says it is not JSON: a body is JSON when its
+    Content-Type is application/json or application/*+json, or when it has none."""
+    media = (content_type or "application/json").split(";")[0].strip().lower()
+    if not (
+        media == "application/json"
+        or (media.startswith("application/") and media.endswith("+json"))
+    ):
+        raise unreadable_body(f"Content-Type {media!r}: send application/json")
+
+
+def json_body(model: type[M], body: bytes, content_type: str | None) -> M:
+    """The body parsed into `model` (`require_json` says which bodies are JSON)."""
+    require_json(content_type)
+    try:
+        return model.model_validate_json(body)
+    except ValidationError as exc:
+        errors = [
+            {**error, "loc": ("body", *error["loc"])} for error in exc.errors(include_url=False)
+        ]
+        raise RequestValidationError(errors) from exc

@@ -1,0 +1,94 @@
+"""Idempotency-Key: a retried POST gets the response the first one got, and counts nothing twice.
+
+A request with a key is identified by a SHA-256 of its method, path and body. Inside the
+request's unit of work, `Idempotency.respond` returns the stored response of an earlier request
+with the same key and the same hash (marked `Idempotent-Replayed: true`), refuses the key with
+another request (422), or produces the response and stores it with the unit's other writes:
+both commit or neither does. Two requests racing with one key: the second insert fails on the
+unique (tenant, key) and is a 409 ("being processed; retry it"), whose retry is a replay.
+Keys are scoped to the tenant.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pydantic import BaseModel
+from sqlalchemy.orm import Session
+from starlette.responses import Response
+
+from app.db import idempotency as records
+from app.db.tables import IdempotencyRecord
+from app.errors import ConflictError, FieldIssue, InvalidInputError
+from app.responses import json_response
+from app.services.tenants import TenantRef
+
+IDEMPOTENCY_KEY_MAX_LENGTH = 255
+#: An Idempotency-Key is 1 to 255 printable ASCII characters (a structured-field string, as
+#: the IETF draft has it): no control characters (PostgreSQL refuses a NUL in text), and no
+#: bytes past ASCII, which the server hands over as Latin-1 whatever the client meant.
+IDEMPOTENCY_KEY_PATTERN = r"^[\x20-\x7E]+$"
+IDEMPOTENCY_KEY_DESCRIPTION = (
+    "Makes a retried POST safe: the same key and body return the stored response; the same "
+    "key with another body is a 422. 1 to 255 printable ASCII characters."
+)
+
+
+@dataclass(frozen=True)
+class Idempotency:
+    """The Idempotency-Key of a POST (None: the request has none) and a hash of the request."""
+
+    key: str | None
+    request_sha256: str
+
+    @classmethod
+    def of(cls, key: str | None, method: str, path: str, body: bytes) -> Idempotency:
+        if key is None:
+            return cls(None, "")  # nothing to compare with: skip hashing the body
+        digest = hashlib.sha256(method.encode() + b" " + path.encode() + b"\n")
+        digest.update(body)
+        return cls(key, digest.hexdigest())
+
+    def respond(
+        self,
+        session: Session,
+        tenant: TenantRef,
+        produce: Callable[[], tuple[int, BaseModel, dict[str, str]]],
+    ) -> Response:
+        """The stored response of an earlier identical request, or a new one, stored.
+
+        Same key and same request: the stored response. Same key, another request: 422.
+        """
+        if self.key is not None:
+            record = records.get_record(session, tenant.id, self.key)
+            if record is not None:
+                if record.request_sha256 != self.request_sha256:
+                    raise InvalidInputError(
+                        "Idempotency-Key was used before with a different request",
+                        [FieldIssue("Idempotency-Key", "reused with a different request")],
+                    )
+                return Response(
+                    record.body,
+                    status_code=record.status_code,
+                    media_type="application/json",
+                    headers={**record.headers, "Idempotent-Replayed": "true"},
+                )
+        status, model, headers = produce()
+        response = json_response(model, status, headers)
+        if self.key is not None:
+            stored = IdempotencyRecord(
+                tenant_id=tenant.id,
+                key=self.key,
+                request_sha256=self.request_sha256,
+                status_code=status,
+                headers=headers,
+                body=bytes(response.body),
+            )
+            if not records.add_record(session, stored):
+                raise ConflictError(
+                    "a request with this Idempotency-Key is being processed; retry it",
+                    [FieldIssue("Idempotency-Key", "in use by a concurrent request")],
+                )
+        return response
