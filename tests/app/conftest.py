@@ -45,51 +45,42 @@ def _postgres_available() -> str | None:
         return f"PostgreSQL at {PG_HOST}:5432 is not reachable ({type(exc).__name__}: {exc})"
 
 
+def throwaway_database(backend: str, sqlite_path: Path, prefix: str) -> Iterator[str]:
+    """A new empty database: a SQLite file at `sqlite_path`, or a PostgreSQL database dropped
+    afterwards (skipped with the reason where none answers, failed in CI)."""
+    if backend == "sqlite":
+        yield f"sqlite:///{sqlite_path}"
+        return
+    reason = _postgres_available()
+    if reason is not None:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI requires the PostgreSQL run: {reason}")
+        pytest.skip(reason)
+    import psycopg
+
+    name = f"{prefix}_{secrets.token_hex(4)}"
+    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
+        admin.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql://postgres@{PG_HOST}:5432/{name}"
+    finally:
+        with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
+            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
 @pytest.fixture(scope="session", params=["sqlite", "postgresql"])
 def database_url(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[str]:
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path_factory.mktemp('sqlite') / 'riskpricing.db'}"
-        return
-    reason = _postgres_available()
-    if reason is not None:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI requires the PostgreSQL run: {reason}")
-        pytest.skip(reason)
-    import psycopg
-
-    name = f"riskpricing_test_{secrets.token_hex(4)}"
-    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
-        admin.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql://postgres@{PG_HOST}:5432/{name}"
-    finally:
-        with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
-            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    """The suite's database of each backend, migrated by the `client` fixture."""
+    sqlite_path = tmp_path_factory.mktemp("sqlite") / "riskpricing.db"
+    yield from throwaway_database(request.param, sqlite_path, "riskpricing_test")
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
 def new_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A database nothing has touched yet."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'new.db'}"
-        return
-    reason = _postgres_available()
-    if reason is not None:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI requires the PostgreSQL run: {reason}")
-        pytest.skip(reason)
-    import psycopg
-
-    name = f"riskpricing_serve_{secrets.token_hex(4)}"
-    with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
-        admin.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql://postgres@{PG_HOST}:5432/{name}"
-    finally:
-        with psycopg.connect(PG_ADMIN_URL, autocommit=True) as admin:
-            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    """A database nothing has touched yet, of each backend."""
+    yield from throwaway_database(request.param, tmp_path / "new.db", "riskpricing_new")
 
 
 @pytest.fixture(scope="session")
