@@ -1,35 +1,22 @@
-"""The batch reader's parts: rows to trips, reading ahead, and the pipelined upload writer."""
+"""The counting pass of a batch job: rows to trips, key codes, the budget of open trips."""
 
 from __future__ import annotations
 
-import asyncio
-import gzip
-import hashlib
-import io
-import json
-import os
-import threading
-import time
-from collections.abc import AsyncIterator, Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.csv as pa_csv
-import pyarrow.parquet as pq
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.config import Settings
-from app.errors import PayloadTooLargeError
-from app.services import batch_counting, trip_logs, uploads
+from app.services import batch_counting
 from app.services.batch_counting import _dictionary_codes, _trip_rows
 from app.services.job_queue import JobRun
-from app.services.trip_logs import _gather, read_ahead
 from app.services.trip_store import TripStore
-from app.services.uploads import store_upload
 from models import Telemetry, TripCounter, count_trip
 from tests.app.trips import SPACE
 
@@ -120,161 +107,6 @@ def test_dictionary_codes_of_any_key_column(column: pa.Array) -> None:
     codes, values = _dictionary_codes(column)
     decoded = [None if code < 0 else values[code].as_py() for code in codes.tolist()]
     assert decoded == [None if v in (None, "") else str(v) for v in column.to_pylist()]
-
-
-def test_chunks_gathered_from_blocks_keep_their_keys() -> None:
-    """CSV blocks come with dictionaries of their own; gathering them unifies the codes."""
-    blocks = [
-        pa.record_batch(
-            {"trip_id": pa.array(keys).dictionary_encode(), "t_s": pa.array(range(len(keys)))}
-        )
-        for keys in (["b", "a", "b"], ["c", "a"], ["a"])
-    ]
-    gathered = _gather(blocks)
-    codes, values = _dictionary_codes(gathered.column("trip_id"))
-    assert [values[code].as_py() for code in codes] == ["b", "a", "b", "c", "a", "a"]
-    assert gathered.column("t_s").to_pylist() == [0, 1, 2, 0, 1, 0]
-
-
-@pytest.mark.parametrize(
-    ("file_format", "compressed"),
-    [("csv", False), ("csv", True), ("ndjson", False), ("ndjson", True), ("parquet", False)],
-)
-def test_files_are_read_in_chunks_of_chunk_rows_whatever_the_readers_blocks(
-    tmp_path: Path, file_format: str, compressed: bool
-) -> None:
-    n = 30_000  # several of the text readers' 1 MiB blocks
-    table = pa.table(
-        {
-            "vehicle_id": [f"v{i % 3}" for i in range(n)],
-            "trip_id": [f"t{i // 1000}" for i in range(n)],
-            "t_s": np.arange(n, dtype=np.float64),
-            "ttc_s": np.linspace(0.5, 9.0, n),
-        }
-    )
-    path = tmp_path / f"log.{file_format}"
-    if file_format == "parquet":
-        pq.write_table(table, path, row_group_size=4096)
-    else:
-        sink = io.BytesIO()
-        if file_format == "csv":
-            pa_csv.write_csv(table, sink)
-        else:
-            sink.write("".join(json.dumps(row) + "\n" for row in table.to_pylist()).encode())
-        path.write_bytes(gzip.compress(sink.getvalue()) if compressed else sink.getvalue())
-    chunks = list(trip_logs.read_chunks(path, file_format, compressed, chunk_rows=2500))
-    sizes = [batch.num_rows for batch, _ in chunks]
-    if file_format == "parquet":  # chunks end with row groups too
-        assert sum(sizes) == n
-        assert max(sizes) == 2500
-    else:
-        assert sizes == [2500] * 12
-    read = [position for _, position in chunks]
-    assert read == sorted(read)
-    assert read[-1] == path.stat().st_size
-    got = pa.Table.from_batches([batch for batch, _ in chunks]).select(["trip_id", "t_s"])
-    assert got.column("t_s").to_pylist() == table.column("t_s").to_pylist()
-    assert [str(key) for key in got.column("trip_id").to_pylist()] == table.column(
-        "trip_id"
-    ).to_pylist()
-
-
-def test_reading_ahead_keeps_order_and_raises_the_producers_error() -> None:
-    assert list(read_ahead(iter(range(50)), depth=2)) == list(range(50))
-
-    def failing() -> Iterator[int]:
-        yield 1
-        raise ValueError("unreadable")
-
-    reader = read_ahead(failing(), depth=2)
-    assert next(reader) == 1
-    with pytest.raises(ValueError, match="unreadable"):
-        next(reader)
-
-
-def test_stopping_early_stops_the_reader_thread() -> None:
-    def endless() -> Iterator[int]:
-        n = 0
-        while True:
-            yield n
-            n += 1
-
-    before = threading.active_count()
-    reader = read_ahead(endless(), depth=2)
-    assert [next(reader) for _ in range(5)] == list(range(5))
-    reader.close()
-    assert threading.active_count() == before
-
-
-async def pieces(data: bytes, size: int) -> AsyncIterator[bytes]:
-    for start in range(0, len(data), size):
-        yield data[start : start + size]
-
-
-def test_an_upload_in_many_blocks_is_stored_whole_and_synced_as_it_goes(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setattr(uploads, "_WRITE_BLOCK", 1000)
-    monkeypatch.setattr(uploads, "_SYNC_EVERY", 5000)
-    synced = []
-    real_sync = uploads._UploadFile.sync
-
-    def counted_sync(self: uploads._UploadFile) -> None:
-        synced.append(self)
-        real_sync(self)
-
-    monkeypatch.setattr(uploads._UploadFile, "sync", counted_sync)
-    data = os.urandom(123_457)
-    stored = asyncio.run(store_upload(pieces(data, 777), Settings(batch_dir=str(tmp_path))))
-    assert stored.path.read_bytes() == data
-    assert stored.size_bytes == len(data)
-    assert stored.content_sha256 == hashlib.sha256(data).hexdigest()
-    assert synced  # flushed along the way, not only at the end
-    assert [p.name for p in tmp_path.iterdir()] == [stored.path.name]
-
-
-def test_an_upload_over_the_limit_leaves_no_file(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setattr(uploads, "_WRITE_BLOCK", 1000)
-    limits = Settings(batch_dir=str(tmp_path), max_batch_bytes=20_000)
-    with pytest.raises(PayloadTooLargeError):
-        asyncio.run(store_upload(pieces(os.urandom(50_000), 999), limits))
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_a_cancelled_upload_waits_for_its_writer_and_leaves_no_file(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Cancelled while a block is being written: the thread must finish with an open file."""
-    monkeypatch.setattr(uploads, "_WRITE_BLOCK", 1000)
-    outcomes: list[str] = []
-    real_write = uploads._UploadFile.write
-
-    def slow_write(self: uploads._UploadFile, block: bytearray) -> bool:
-        time.sleep(0.2)
-        try:
-            result = real_write(self, block)
-        except ValueError as exc:  # "write to closed file"
-            outcomes.append(f"failed: {exc}")
-            raise
-        outcomes.append("written")
-        return result
-
-    monkeypatch.setattr(uploads._UploadFile, "write", slow_write)
-
-    async def main() -> None:
-        task = asyncio.ensure_future(
-            store_upload(pieces(os.urandom(10_000), 500), Settings(batch_dir=str(tmp_path)))
-        )
-        await asyncio.sleep(0.05)
-        task.cancel()
-        with pytest.raises(asyncio.CancelledError):
-            await task
-
-    asyncio.run(main())
-    assert outcomes == ["written"]
-    assert list(tmp_path.iterdir()) == []
 
 
 class _SpyCounter(TripCounter):

@@ -1,0 +1,104 @@
+"""Trip-log readers: chunks of chunk_rows whatever the format, reading ahead in a thread."""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
+import pyarrow.parquet as pq
+import pytest
+
+from app.services import trip_logs
+from app.services.batch_counting import _dictionary_codes
+from app.services.trip_logs import _gather, read_ahead
+
+
+def test_chunks_gathered_from_blocks_keep_their_keys() -> None:
+    """CSV blocks come with dictionaries of their own; gathering them unifies the codes."""
+    blocks = [
+        pa.record_batch(
+            {"trip_id": pa.array(keys).dictionary_encode(), "t_s": pa.array(range(len(keys)))}
+        )
+        for keys in (["b", "a", "b"], ["c", "a"], ["a"])
+    ]
+    gathered = _gather(blocks)
+    codes, values = _dictionary_codes(gathered.column("trip_id"))
+    assert [values[code].as_py() for code in codes] == ["b", "a", "b", "c", "a", "a"]
+    assert gathered.column("t_s").to_pylist() == [0, 1, 2, 0, 1, 0]
+
+
+@pytest.mark.parametrize(
+    ("file_format", "compressed"),
+    [("csv", False), ("csv", True), ("ndjson", False), ("ndjson", True), ("parquet", False)],
+)
+def test_files_are_read_in_chunks_of_chunk_rows_whatever_the_readers_blocks(
+    tmp_path: Path, file_format: str, compressed: bool
+) -> None:
+    n = 30_000  # several of the text readers' 1 MiB blocks
+    table = pa.table(
+        {
+            "vehicle_id": [f"v{i % 3}" for i in range(n)],
+            "trip_id": [f"t{i // 1000}" for i in range(n)],
+            "t_s": np.arange(n, dtype=np.float64),
+            "ttc_s": np.linspace(0.5, 9.0, n),
+        }
+    )
+    path = tmp_path / f"log.{file_format}"
+    if file_format == "parquet":
+        pq.write_table(table, path, row_group_size=4096)
+    else:
+        sink = io.BytesIO()
+        if file_format == "csv":
+            pa_csv.write_csv(table, sink)
+        else:
+            sink.write("".join(json.dumps(row) + "\n" for row in table.to_pylist()).encode())
+        path.write_bytes(gzip.compress(sink.getvalue()) if compressed else sink.getvalue())
+    chunks = list(trip_logs.read_chunks(path, file_format, compressed, chunk_rows=2500))
+    sizes = [batch.num_rows for batch, _ in chunks]
+    if file_format == "parquet":  # chunks end with row groups too
+        assert sum(sizes) == n
+        assert max(sizes) == 2500
+    else:
+        assert sizes == [2500] * 12
+    read = [position for _, position in chunks]
+    assert read == sorted(read)
+    assert read[-1] == path.stat().st_size
+    got = pa.Table.from_batches([batch for batch, _ in chunks]).select(["trip_id", "t_s"])
+    assert got.column("t_s").to_pylist() == table.column("t_s").to_pylist()
+    assert [str(key) for key in got.column("trip_id").to_pylist()] == table.column(
+        "trip_id"
+    ).to_pylist()
+
+
+def test_reading_ahead_keeps_order_and_raises_the_producers_error() -> None:
+    assert list(read_ahead(iter(range(50)), depth=2)) == list(range(50))
+
+    def failing() -> Iterator[int]:
+        yield 1
+        raise ValueError("unreadable")
+
+    reader = read_ahead(failing(), depth=2)
+    assert next(reader) == 1
+    with pytest.raises(ValueError, match="unreadable"):
+        next(reader)
+
+
+def test_stopping_early_stops_the_reader_thread() -> None:
+    def endless() -> Iterator[int]:
+        n = 0
+        while True:
+            yield n
+            n += 1
+
+    before = threading.active_count()
+    reader = read_ahead(endless(), depth=2)
+    assert [next(reader) for _ in range(5)] == list(range(5))
+    reader.close()
+    assert threading.active_count() == before
