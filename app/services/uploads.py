@@ -189,6 +189,7 @@ async def _store(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUplo
         _fsync_directory(directory)
     except BaseException:
         path.unlink(missing_ok=True)
+        path.with_suffix(_STORED).unlink(missing_ok=True)
         os.close(lock_fd)
         raise
     stored = StoredUpload(final, size, upload.digest.hexdigest(), lock_fd)
@@ -226,23 +227,26 @@ def sweep(directory: Path, live_uploads: Callable[[], Collection[str]]) -> int:
     names, and scratch files of uploads that are not live. `live_uploads()` gives the file
     names of the queued and running jobs. Returns how many files were deleted.
 
-    The unheld upload files are locked first and `live_uploads` asked only then, holding the
-    locks to the end: a writer lets go of its file after its job is committed, so a file
-    found unheld is either an orphan or already named by a job; and a writer that creates a
-    file meanwhile waits for its lock and, finding the file deleted, starts another."""
+    The upload files no live job names are locked (those a writer holds are left), then
+    `live_uploads` is asked again, holding the locks to the end: a writer lets go of its file
+    only after its job is committed, so a file locked here is either an orphan or named by a
+    job by then; and a writer that creates a file meanwhile waits for its lock and, finding
+    the file deleted, starts another."""
     if not directory.is_dir():
         return 0
+    live = set(live_uploads())
     held: list[tuple[Path, int]] = []
     scratch: list[Path] = []
     try:
         for path in directory.glob(f"{_PREFIX}*"):
             if path.name.endswith(_SCRATCH):
                 scratch.append(path)
-            elif path.name.endswith((_PARTIAL, _STORED)):
+            elif path.name.endswith((_PARTIAL, _STORED)) and path.name not in live:
                 fd = _lock_unheld(path)
                 if fd is not None:
                     held.append((path, fd))
-        live = set(live_uploads())
+        if held:
+            live = set(live_uploads())
         orphans = [path for path, _ in held if path.name not in live] + [
             path for path in scratch if path.name.split(_STORED + ".", 1)[0] + _STORED not in live
         ]

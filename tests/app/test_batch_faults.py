@@ -69,11 +69,11 @@ def _expected(trips: dict[tuple[str, str], TransitionCounts]) -> Expected:
     }
 
 
-def fleet_log() -> tuple[bytes, Expected]:
-    """A CSV log of ten vehicles' interleaved trips (three each): mostly reading."""
+def fleet_log(parts: int = 5) -> tuple[bytes, Expected]:
+    """A CSV log of 2 x `parts` vehicles' interleaved trips (three each): mostly reading."""
     rows: list[dict[str, Any]] = []
     trips: dict[tuple[str, str], TransitionCounts] = {}
-    for seed in range(5):
+    for seed in range(parts):
         more_rows, more = log_rows(seed=200 + 10 * seed)
         rows += [dict(r, vehicle_id=f"{r['vehicle_id']}-{seed}") for r in more_rows]
         trips.update({(f"{v}-{seed}", t): c for (v, t), c in more.items()})
@@ -237,8 +237,9 @@ def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) ->
 def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
-    """A long lease (60 s), so that only a job given back is resumed at once."""
-    body, expected = fleet_log()
+    """A long lease (60 s), so that only a job given back is resumed at once, and a job that
+    outlasts the request in flight (about 3 s against 0.6 s)."""
+    body, expected = fleet_log(parts=12)
     service = ServiceProcess(
         database_url, tmp_path / "spool", **{**SLOW_JOBS, "batch_lease_s": "60"}
     )
@@ -252,7 +253,7 @@ def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
         answers: list[httpx.Response] = []
         uploader = threading.Thread(
             target=lambda: answers.append(
-                post_log(service.url, other, slow_body(body, seconds=2.0), "in-flight")
+                post_log(service.url, other, slow_body(body, seconds=0.6), "in-flight")
             )
         )
         uploader.start()

@@ -118,7 +118,7 @@ def test_a_stored_upload_is_held_until_released_and_then_swept_unless_its_job_is
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [live.path.name, scratch_of_live.name]
     )
-    assert asked == [True, True]
+    assert asked == [True, True, True]  # once, and again with the released orphan locked
 
 
 def test_a_partial_upload_left_by_a_dead_writer_is_swept(tmp_path: Path) -> None:
