@@ -37,6 +37,10 @@ def count_tenants(session: Session) -> int:
     return int(session.scalar(select(func.count()).select_from(Tenant)) or 0)
 
 
+def get_tenant(session: Session, tenant_id: int) -> Tenant:
+    return session.get_one(Tenant, tenant_id)
+
+
 def get_tenant_by_name(session: Session, name: str) -> Tenant | None:
     return session.scalar(select(Tenant).where(Tenant.name == name))
 

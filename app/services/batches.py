@@ -31,7 +31,7 @@ from sqlalchemy import exc as sa_exc
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
-from app.db.tables import BatchJob, Tenant
+from app.db import batch_jobs, repositories
 from app.services import job_queue
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
 from app.services.batch_counting import count_file, trips_in_memory
@@ -124,7 +124,7 @@ def _give_back(
 
 def _delete_files(sessions: sessionmaker[Session], claim: Claim) -> None:
     with sessions.begin() as session:
-        path = Path(session.get_one(BatchJob, claim.job_pk).path)
+        path = Path(batch_jobs.job_path(session, claim.job_pk))
     path.unlink(missing_ok=True)
     delete_scratch(path)
 
@@ -138,9 +138,7 @@ def _process(
     """Count the job's file, apply it and record the outcome; the upload's path."""
     with sessions.begin() as session:
         job = job_queue.owned(session, claim)
-        row = session.get(Tenant, job.tenant_id)
-        assert row is not None
-        tenant = TenantRef.of(row)
+        tenant = TenantRef.of(repositories.get_tenant(session, job.tenant_id))
         path, file_format, compressed, strict = (
             Path(job.path),
             job.file_format,
