@@ -3,7 +3,10 @@
 A worker claims the oldest queued job, or a running one whose lease ran out because its worker
 died. While it runs the job a `Heartbeat` thread renews the lease every quarter of
 `batch_lease_s`, so a job whose worker was killed is taken over within `batch_lease_s` (four
-heartbeats), not after the longest a job may take. `attempts` counts the starts and fences the
+heartbeats), not after the longest a job may take. The price: the heartbeat speaks for the
+process, not for the job's progress, so a job whose thread hung (it never has, but a deadlock
+would) keeps its lease while its process lives; the service's log and the job's progress,
+which then stands still, tell. `attempts` counts the starts and fences the
 writes: a worker writes to its job only while the job is still running as its attempt
 (`owned`), so a worker that stalled past its lease stops at its next write.
 
