@@ -83,6 +83,13 @@ def new_database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator
     yield from throwaway_database(request.param, tmp_path / "new.db", "riskpricing_new")
 
 
+@pytest.fixture
+def postgres_url(tmp_path: Path) -> Iterator[str]:
+    """A new PostgreSQL database, for what only PostgreSQL has (connections to cut, two
+    writers at once)."""
+    yield from throwaway_database("postgresql", tmp_path / "unused.db", "riskpricing_pg")
+
+
 @pytest.fixture(scope="session")
 def settings(database_url: str) -> Settings:
     # Batch workers run only where a test asks for one (tests/app/test_batches.py).

@@ -29,7 +29,7 @@ from sqlalchemy import func, select, update
 from app.config import Settings
 from app.db.base import utc_now
 from app.db.engine import make_engine, make_session_factory, make_write_engine
-from app.db.tables import BatchJob, Tenant
+from app.db.tables import BatchJob, Tenant, Trip, Vehicle
 from app.main import create_app
 from app.services.batches import process_job
 from app.services.job_queue import Claim, claim_job
@@ -123,13 +123,26 @@ def wait_done(url: str, tenant: TenantKey, job_id: str, timeout_s: float = 120) 
     raise AssertionError(f"job {job_id} did not finish: {job}")
 
 
-def assert_counted_once(url: str, tenant: TenantKey, expected: Expected) -> None:
-    for vehicle, (counts, n_trips) in expected.items():
-        profile = httpx.get(
-            f"{url}/v1/vehicles/{vehicle}/profile", headers=tenant.headers, timeout=30
-        ).json()
-        assert profile["transition_counts"] == counts, (tenant.name, vehicle)
-        assert profile["n_trips"] == n_trips, (tenant.name, vehicle)
+def assert_counted_once(database_url: str, tenant: TenantKey, expected: Expected) -> None:
+    """The tenant's vehicles hold exactly their trips' counts, and each trip is recorded once
+    (read from the database: one query, whatever the number of vehicles)."""
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            trips = (
+                select(func.count(Trip.id)).where(Trip.vehicle_pk == Vehicle.id).scalar_subquery()
+            )
+            rows = connection.execute(
+                select(Vehicle.vehicle_id, Vehicle.counts, trips)
+                .join(Tenant, Tenant.id == Vehicle.tenant_id)
+                .where(Tenant.name == tenant.name)
+            ).all()
+    finally:
+        engine.dispose()
+    found = {v: (counts["matrix"], counts["n_trips"], trips) for v, counts, trips in rows}
+    assert found == {
+        vehicle: (counts, n_trips, n_trips) for vehicle, (counts, n_trips) in expected.items()
+    }, tenant.name
 
 
 def leftovers(batch_dir: Path) -> list[str]:
@@ -184,7 +197,7 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             job = post_log(service.url, tenant, body, "uninterrupted").json()
             assert wait_done(service.url, tenant, job["job_id"])["status"] == "succeeded"
             job_s[kind] = time.monotonic() - started
-            assert_counted_once(service.url, tenant, expected)
+            assert_counted_once(database_url, tenant, expected)
 
         phases: Counter[str] = Counter()
         resumed_after_s: list[float] = []
@@ -218,7 +231,7 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             resumed_after_s.append(time.monotonic() - back_at)
             done = wait_done(service.url, tenant, job_id)
             assert (done["status"], done["failures"]) == ("succeeded", 0), (point, done)
-            assert_counted_once(service.url, tenant, expected)
+            assert_counted_once(database_url, tenant, expected)
         assert leftovers(service.batch_dir) == []
     finally:
         service.kill()
@@ -283,30 +296,28 @@ def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
         for who, job_id in ((tenant, job["job_id"]), (other, answers[0].json()["job_id"])):
             done = wait_done(service.url, who, job_id)
             assert (done["status"], done["failures"]) == ("succeeded", 0), done
-            assert_counted_once(service.url, who, expected)
+            assert_counted_once(database_url, who, expected)
         assert leftovers(service.batch_dir) == []
     finally:
         service.kill()
 
 
 def test_a_database_outage_mid_job_does_not_fail_it(
-    new_database_url: str,
+    postgres_url: str,
     tmp_path: Path,
 ) -> None:
     """PostgreSQL: the job's database refuses connections and drops those it had, for a
     second, while the job is being read; the job is given back, run again, and succeeds with
     the same counts, its attempts untouched."""
-    if not new_database_url.startswith("postgresql"):
-        pytest.skip("an outage of an embedded SQLite file is not a thing")
     import psycopg
 
     from tests.app.conftest import PG_ADMIN_URL
 
     body, expected = fleet_log()
-    service = ServiceProcess(new_database_url, tmp_path / "spool", **SLOW_JOBS)
+    service = ServiceProcess(postgres_url, tmp_path / "spool", **SLOW_JOBS)
     service.start()
-    tenant = new_tenant(new_database_url)
-    name = new_database_url.rsplit("/", 1)[1]
+    tenant = new_tenant(postgres_url)
+    name = postgres_url.rsplit("/", 1)[1]
     try:
         job = post_log(service.url, tenant, body, "outage").json()
         while read_job(service.url, tenant, job["job_id"])["progress"]["rows_read"] == 0:
@@ -322,7 +333,7 @@ def test_a_database_outage_mid_job_does_not_fail_it(
         done = wait_done(service.url, tenant, job["job_id"])
         assert (done["status"], done["failures"]) == ("succeeded", 0), done
         assert done["attempts"] >= 2  # it was given back and run again
-        assert_counted_once(service.url, tenant, expected)
+        assert_counted_once(postgres_url, tenant, expected)
         assert leftovers(service.batch_dir) == []
     finally:
         service.kill()

@@ -20,10 +20,9 @@ from app.services.group_commit import GroupCommit, Refused
 from tests.app.conftest import ROOT
 
 
-@pytest.fixture
-def scratch(database_url: str) -> Iterator[tuple[sessionmaker[Session], Table]]:
+def scratch_table(url: str) -> Iterator[tuple[sessionmaker[Session], Table]]:
     """A write session factory and a throw-away table (name unique: value) on the database."""
-    engine = make_engine(database_url)
+    engine = make_engine(url)
     table = Table(
         f"group_commit_{secrets.token_hex(4)}",
         MetaData(),
@@ -36,6 +35,16 @@ def scratch(database_url: str) -> Iterator[tuple[sessionmaker[Session], Table]]:
     finally:
         table.drop(engine)
         engine.dispose()
+
+
+@pytest.fixture
+def scratch(database_url: str) -> Iterator[tuple[sessionmaker[Session], Table]]:
+    yield from scratch_table(database_url)
+
+
+@pytest.fixture
+def pg_scratch(postgres_url: str) -> Iterator[tuple[sessionmaker[Session], Table]]:
+    yield from scratch_table(postgres_url)
 
 
 def names(sessions: sessionmaker[Session], table: Table) -> list[str]:
@@ -212,15 +221,14 @@ def test_a_refused_unit_gets_its_error_without_rerunning_its_group(
 
 
 def test_two_processes_grouping_the_same_keys_in_opposite_order_do_not_deadlock(
-    database_url: str, scratch: tuple[sessionmaker[Session], Table]
+    postgres_url: str, pg_scratch: tuple[sessionmaker[Session], Table]
 ) -> None:
     """Two workers whose groups insert the same unique keys in opposite orders: each group
     runs its units in the order of their `order` key, so both take the keys' index locks in
     one order and one waits for the other instead of deadlocking (PostgreSQL counts every
-    deadlock it breaks in pg_stat_database). The loser's units rerun alone and are refused."""
-    if not database_url.startswith("postgresql"):
-        pytest.skip("SQLite has one writer at a time: there is no lock order to get wrong")
-    sessions, table = scratch
+    deadlock it breaks in pg_stat_database). The loser's units rerun alone and are refused.
+    PostgreSQL only: SQLite has one writer at a time, so no lock order to get wrong."""
+    sessions, table = pg_scratch
     names_ = [f"key-{i}" for i in range(4)]
 
     def deadlocks() -> int:
@@ -238,7 +246,7 @@ def test_two_processes_grouping_the_same_keys_in_opposite_order_do_not_deadlock(
                 sys.executable,
                 "-m",
                 "tests.app.group_commit_peer",
-                database_url,
+                postgres_url,
                 table.name,
                 str(start_at),
                 *order,
