@@ -9,6 +9,7 @@ from fastapi import APIRouter, Header, Path, Query, Request
 from starlette.datastructures import UploadFile
 from starlette.responses import Response
 
+from app.api.auth import tenant_of
 from app.api.deps import ApiKeyDep, SettingsDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
@@ -80,8 +81,7 @@ async def create_batch(
 ) -> Response:
     """Store a trip log durably and queue it for ingestion; poll the job for progress."""
     media = content_type.split(";")[0].strip().lower()
-    with unit_of_work(request, key):
-        pass  # authenticate before anything is written to disk
+    tenant_of(request, key)  # authenticate before anything is written to disk
     if media == "multipart/form-data":
         return await _create_from_form(request, key, settings, idempotency_key, strict)
     if media not in FORMATS:
