@@ -13,6 +13,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 
 from models import ConfigMismatchError, InvalidParameterError, InvalidTelemetryError
@@ -210,9 +211,19 @@ async def _handle_unexpected(request: Request, exc: Exception) -> Response:
     )
 
 
+async def _handle_disconnect(request: Request, exc: Exception) -> Response:
+    """The client went away while its body was read: no one hears the answer, and it is no
+    error of the service's. (The body limit ends a body too long this way, after its 413.)"""
+    log.info("client disconnected during %s %s", request.method, request.url.path)
+    return problem_response(
+        request, 400, "client-disconnected", "Client disconnected", "the request was not read"
+    )
+
+
 def install_handlers(app: FastAPI) -> None:
     """Register the problem handlers on `app` (an unexpected error is a problem+json 500)."""
     for kind in _PROBLEMS:
         app.add_exception_handler(kind, _handle)
+    app.add_exception_handler(ClientDisconnect, _handle_disconnect)
     app.add_exception_handler(StarletteHTTPException, _handle_http)
     app.add_exception_handler(Exception, _handle_unexpected)

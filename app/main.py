@@ -51,6 +51,7 @@ class BodySizeLimit:
     def __init__(self, app: ASGIApp, max_bytes: int, exempt_path: str) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self._limit_digits = str(max_bytes).encode()
         self.exempt_path = exempt_path  # an upload endpoint with a limit of its own
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -92,7 +93,7 @@ class BodySizeLimit:
         if not content_length.isdigit():  # bytes.isdigit: ASCII digits only
             return False
         digits = content_length.lstrip(b"0")
-        limit = str(self.max_bytes).encode()
+        limit = self._limit_digits
         return len(digits) > len(limit) or (len(digits) == len(limit) and digits > limit)
 
     async def _refuse(self, send: Send) -> None:

@@ -51,7 +51,7 @@ async def idempotency(
     ] = None,
 ) -> Idempotency:
     body = b"" if idempotency_key is None else await request.body()
-    return Idempotency.of(idempotency_key, request.method, request.url.path, body)
+    return Idempotency.of(idempotency_key, request, body)
 
 
 IdempotencyDep = Annotated[Idempotency, Depends(idempotency)]

@@ -104,7 +104,7 @@ async def create_quote(request: Request) -> Response:
     """Price a vehicle from its latest profile and store the quote."""
     key = bearer_key(request)  # before the body: a request without a key is a 401
     raw = await request.body()
-    idempotency = Idempotency.of(_idempotency_key(request), request.method, request.url.path, raw)
+    idempotency = Idempotency.of(_idempotency_key(request), request, raw)
     body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
     tenant = tenant_of(request, key)  # a key the cache knows costs no session
 

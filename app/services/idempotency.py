@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
+from starlette.requests import Request
 from starlette.responses import Response
 
 from app.db import idempotency as records
@@ -44,10 +45,12 @@ class Idempotency:
     request_sha256: str
 
     @classmethod
-    def of(cls, key: str | None, method: str, path: str, body: bytes) -> Idempotency:
+    def of(cls, key: str | None, request: Request, body: bytes) -> Idempotency:
+        """The request's: its method, path and body hashed, if it has a key (else nothing is
+        hashed, and its URL not even built: that costs a quote 10 us)."""
         if key is None:
-            return cls(None, "")  # nothing to compare with: skip hashing the body
-        digest = hashlib.sha256(method.encode() + b" " + path.encode() + b"\n")
+            return cls(None, "")
+        digest = hashlib.sha256(request.method.encode() + b" " + request.url.path.encode() + b"\n")
         digest.update(body)
         return cls(key, digest.hexdigest())
 

@@ -5,6 +5,7 @@ Found in review: before the bounds each was a 500, wrapped int64 counts or store
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from typing import Any
 
@@ -172,17 +173,31 @@ def test_override_errors_name_the_override(
     assert all(field.startswith("overrides.") for field in _problem_fields(response))
 
 
-def test_chunked_body_over_the_limit_is_a_413(client: TestClient, tenant: TenantKey) -> None:
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/v1/quotes",
+        "/v1/model/solve",
+        "/v1/vehicles/rv-big/trips",
+        "/v1/vehicles/rv-big/state-counts",
+    ],
+)
+def test_chunked_body_over_the_limit_is_a_413_and_no_error(
+    client: TestClient, tenant: TenantKey, path: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The body limit answers 413 and ends the body as a disconnect; the route that was
+    reading it stops without logging an error (it used to log an unhandled one)."""
+
     def chunks() -> Iterator[bytes]:
         yield b'{"vehicle_id": "x", "currency": "EUR", "pad": "'
         for _ in range(9 * 1024):  # the test app's limit is 8 MiB
             yield b"x" * 1024
         yield b'"}'
 
-    response = client.post(
-        "/v1/quotes",
-        content=chunks(),
-        headers={**tenant.headers, "content-type": "application/json"},
-    )
-    # FastAPI turns the middleware's PayloadTooLargeError into "400 error parsing the body".
+    with caplog.at_level(logging.INFO, logger="riskpricing"):
+        response = client.post(
+            path, content=chunks(), headers={**tenant.headers, "content-type": "application/json"}
+        )
     assert response.status_code == 413, response.text
+    assert [r.levelname for r in caplog.records if r.levelno >= logging.WARNING] == []
+    assert any("client disconnected" in r.getMessage() for r in caplog.records)
