@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
+import errno
 from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Request
 from starlette.datastructures import UploadFile
 from starlette.responses import Response
+from starlette.types import Message, Receive
 
 from app.api.auth import tenant_of
 from app.api.deps import ApiKeyDep, SettingsDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.config import Settings
-from app.errors import FieldIssue, InvalidInputError, UnsupportedMediaTypeError
+from app.errors import (
+    FieldIssue,
+    InsufficientStorageError,
+    InvalidInputError,
+    PayloadTooLargeError,
+    UnsupportedMediaTypeError,
+)
 from app.responses import json_response
 from app.schemas.batches import FORMATS, SUFFIXES, BatchJobOut
 from app.services import job_queue, uploads
@@ -140,7 +148,18 @@ async def _create_from_form(
     The multipart parser spools the part to a temporary file (never memory beyond 1 MiB);
     it is then streamed into the batch directory like a raw upload.
     """
-    async with request.form(max_files=1, max_fields=4) as form:
+    # The batch route is exempt from the body limit of the others; the form's own parts are
+    # spooled to temporary files, so the upload's limit holds while the form is read.
+    limited = Request(request.scope, _limited(request.receive, settings.max_batch_bytes))
+    try:
+        form = await limited.form(max_files=1, max_fields=4)
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise InsufficientStorageError(
+                "no room to spool the multipart upload: nothing was stored; retry later"
+            ) from exc
+        raise
+    try:
         part = form.get("file")
         if not isinstance(part, UploadFile):
             raise InvalidInputError(
@@ -164,7 +183,25 @@ async def _create_from_form(
                 yield chunk
 
         upload = await uploads.store_upload(chunks(), settings)
+    finally:
+        await form.close()  # and its spooled parts
     return _queue(request, key, upload, file_format, compressed, strict, idempotency_key)
+
+
+def _limited(receive: Receive, max_bytes: int) -> Receive:
+    """`receive`, refusing a body of more than `max_bytes` (413)."""
+    seen = 0
+
+    async def limited() -> Message:
+        nonlocal seen
+        message = await receive()
+        if message["type"] == "http.request":
+            seen += len(message.get("body", b""))
+            if seen > max_bytes:
+                raise PayloadTooLargeError(f"the upload exceeds {max_bytes} bytes")
+        return message
+
+    return limited
 
 
 @router.get("/{job_id}", operation_id="read_batch", response_model=BatchJobOut, responses=PROBLEMS)

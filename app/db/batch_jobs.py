@@ -14,12 +14,14 @@ LIVE = ("queued", "running")
 
 
 def _claimable(now: datetime) -> Select[Any]:
-    """The oldest job that is queued, or running under a lease that ran out."""
+    """The oldest job that is queued (and not held back: a queued job's lease_until is when it
+    may run again, if set), or running under a lease that ran out."""
     return (
         select(BatchJob)
         .where(
             or_(
-                BatchJob.status == "queued",
+                (BatchJob.status == "queued")
+                & (BatchJob.lease_until.is_(None) | (BatchJob.lease_until < now)),
                 (BatchJob.status == "running") & (BatchJob.lease_until < now),
             )
         )

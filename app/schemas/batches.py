@@ -50,5 +50,6 @@ class BatchJobOut(BaseModel):
     )
     errors: list[dict[str, Any]] = Field(
         description="The first 1,000 problems: line (header = line 1 for CSV), vehicle_id, "
-        "trip_id, field and reason."
+        "trip_id, field and reason. An entry with `attempt` says why that earlier attempt was "
+        "retried (it is not counted in progress.errors)."
     )

@@ -11,20 +11,24 @@ An attempt ends in one of four ways:
   log, a bad row in strict mode). The outcome is recorded and the upload deleted.
 - It was superseded: its lease ran out and another worker took the job. It stops at its next
   write and leaves the job and its file to the new attempt.
-- It was stopped (the service is shutting down) or cut off (a database outage). The job is
-  given back to the queue with its budget untouched and runs again from the start; the trips
-  it applied already are skipped as recorded, so no trip is counted twice.
-- Any other error is a failure of the job's own work: counted, and the job retried until it
-  has failed `batch_max_attempts` times.
+- It was stopped (the service is shutting down), or met an error of its environment: any
+  database error, or the machine's (the scratch disk full, an I/O error; `is_environmental`).
+  The job is given back to the queue with its budget untouched (after a shutdown at once,
+  else after a heartbeat's pause) and runs again from the start; the trips it applied already
+  are skipped as recorded, so no trip is counted twice, and its file is kept.
+- Any other error (a bug, say) is a failure of the job's own work: counted, and the job
+  retried until it has failed `batch_max_attempts` times.
 """
 
 from __future__ import annotations
 
 import logging
+import sqlite3
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import astuple
+from datetime import timedelta
 from pathlib import Path
 
 from sqlalchemy import exc as sa_exc
@@ -49,12 +53,21 @@ class StoppedError(Exception):
     """The service is stopping: the attempt gives its job back."""
 
 
-def is_outage(error: BaseException) -> bool:
-    """Whether an error means the database could not be reached or used for now (a dropped or
-    refused connection, a busy SQLite file, an exhausted pool), not that a statement is wrong."""
-    if isinstance(error, sa_exc.DBAPIError) and error.connection_invalidated:
+#: The scratch file's SQLite errors that are its disk's, not the job's.
+_SCRATCH_DISK_ERRORS = {"SQLITE_FULL", "SQLITE_IOERR", "SQLITE_CANTOPEN", "SQLITE_BUSY"}
+
+
+def is_environmental(error: BaseException) -> bool:
+    """Whether an error is the environment's rather than the job's: any database error (an
+    outage, a busy SQLite file, a schema the code does not match: the operator's to fix, the
+    job's only to wait for), or the machine failing it (the scratch file's disk full or
+    failing, an I/O error, a missing or unopenable file: an OSError with an errno)."""
+    if isinstance(error, sa_exc.SQLAlchemyError):
         return True
-    return isinstance(error, sa_exc.OperationalError | sa_exc.InterfaceError | sa_exc.TimeoutError)
+    if isinstance(error, sqlite3.Error):  # the scratch file (the database's come wrapped)
+        name = getattr(error, "sqlite_errorname", "")
+        return name in _SCRATCH_DISK_ERRORS or name.startswith("SQLITE_IOERR")
+    return isinstance(error, OSError) and error.errno is not None
 
 
 def process_job(
@@ -82,14 +95,14 @@ def process_job(
         log.warning("batch job %s: attempt %s was taken over; stopped", *astuple(claim))
     except StoppedError:
         log.info("batch job %s: the service is stopping; job given back", claim.job_pk)
-        _give_back(sessions, claim, settings, stopping)
+        _give_back(sessions, claim, settings, stopping, reason=None)
     except Exception as error:
-        if is_outage(error):
-            log.warning("batch job %s: database unavailable; job given back", claim.job_pk)
-            _give_back(sessions, claim, settings, stopping)
+        reason = f"{type(error).__name__}: {error}"
+        if is_environmental(error):
+            log.warning("batch job %s: given back, to retry: %s", claim.job_pk, reason)
+            _give_back(sessions, claim, settings, stopping, reason=reason)
             return
         log.exception("batch job %s: attempt %s failed", *astuple(claim))
-        reason = f"{type(error).__name__}: {error}"
         try:
             given_up = job_queue.record_failure(sessions, claim, reason, settings)
         except SupersededError:
@@ -99,20 +112,28 @@ def process_job(
 
 
 def _give_back(
-    sessions: sessionmaker[Session], claim: Claim, settings: Settings, stopping: threading.Event
+    sessions: sessionmaker[Session],
+    claim: Claim,
+    settings: Settings,
+    stopping: threading.Event,
+    *,
+    reason: str | None,
 ) -> None:
-    """Release the job, retrying while the database is away; after a lease's time the lease
-    has run out anyway and any worker may take the job."""
+    """Release the job: at once for a shutdown (`reason` None), else to be claimed again
+    after a heartbeat's pause, so that a job whose error repeats waits its turn behind the
+    others instead of taking the worker back at once. Retried while the database is away;
+    after a lease's time the lease has run out anyway and any worker may take the job."""
     deadline = time.monotonic() + settings.batch_lease_s
+    not_before = None if reason is None else timedelta(seconds=settings.batch_lease_s / 4)
     pause = 0.05
     while True:
         try:
-            job_queue.release(sessions, claim)
+            job_queue.release(sessions, claim, after=not_before, reason=reason)
             return
         except SupersededError:
             return
         except Exception as error:
-            if not is_outage(error) or time.monotonic() > deadline:
+            if not is_environmental(error) or time.monotonic() > deadline:
                 log.warning("batch job %s: not given back; its lease will run out", claim.job_pk)
                 return
         # Stopping: one try only, so that shutdown is not held up.
@@ -147,7 +168,7 @@ def _process(
         )
         space = default_space(tenant, settings)
         tenant_id, content = tenant.id, job.content_sha256
-    run = JobRun()
+        run = JobRun(errors=job_queue.retry_notes(job.errors))
 
     # Progress is saved after a chunk or a vehicle, at most once a second (a transaction per
     # chunk cost a tenth of the reading); whether to stop is checked every time.

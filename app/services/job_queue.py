@@ -28,13 +28,14 @@ from datetime import timedelta
 from types import TracebackType
 from typing import Any
 
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db import batch_jobs
 from app.db.base import utc_now
 from app.db.tables import BatchJob
-from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.errors import ConflictError, FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.batches import BatchJobOut
 from app.services.tenants import TenantRef
 from app.services.uploads import StoredUpload
@@ -138,7 +139,14 @@ def create_job(
         errors=[],
     )
     session.add(job)
-    session.flush()
+    try:
+        session.flush()
+    except IntegrityError as exc:  # the same key, in a request that got there first
+        upload.path.unlink(missing_ok=True)
+        raise ConflictError(
+            "an upload with this Idempotency-Key is being queued; retry it",
+            [FieldIssue("Idempotency-Key", "in use by a concurrent request")],
+        ) from exc
     return job_out(job), True
 
 
@@ -180,8 +188,14 @@ def claim_job(
         job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
         job.started_at = job.started_at or now
         job.progress = empty_progress()
-        job.errors = []
+        job.errors = retry_notes(job.errors)
         return Claim(job.id, job.attempts)
+
+
+def retry_notes(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The entries of a report that say why an earlier attempt was retried (they carry its
+    `attempt`): a new attempt's report starts with them."""
+    return [entry for entry in errors if "attempt" in entry]
 
 
 def owned(session: Session, claim: Claim) -> BatchJob:
@@ -210,12 +224,21 @@ def finish(sessions: sessionmaker[Session], claim: Claim, run: JobRun, *, failed
         job.lease_until = None
 
 
-def release(sessions: sessionmaker[Session], claim: Claim) -> None:
-    """Give the job back to the queue at once, its budget untouched (a shutdown, an outage)."""
+def release(
+    sessions: sessionmaker[Session],
+    claim: Claim,
+    *,
+    after: timedelta | None = None,
+    reason: str | None = None,
+) -> None:
+    """Give the job back to the queue, its budget untouched (a shutdown, an outage): to be
+    claimed again at once, or not before `after` from now; `reason` is kept in its report."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.status = "queued"
-        job.lease_until = None
+        job.lease_until = None if after is None else utc_now() + after
+        if reason is not None:
+            job.errors = [{"attempt": job.attempts, "reason": f"given back, to retry: {reason}"}]
 
 
 def record_failure(
@@ -229,7 +252,7 @@ def record_failure(
         job.lease_until = None
         if job.failures < settings.batch_max_attempts:
             job.status = "queued"
-            job.errors = [{"reason": f"attempt {job.attempts} failed, retried: {reason}"}]
+            job.errors = [{"attempt": job.attempts, "reason": f"failed, retried: {reason}"}]
             return False
         job.status = "failed"
         job.finished_at = utc_now()
@@ -268,7 +291,10 @@ class Heartbeat:
         traceback: TracebackType | None,
     ) -> None:
         self._stop.set()
-        self._thread.join()
+        # A beat stuck waiting for SQLite's write lock is not waited for past one beat: it is
+        # a daemon, and a renewal landing after the job ended or was given back changes
+        # nothing (it renews only a job still running as this attempt).
+        self._thread.join(timeout=self._every_s)
 
     def _beat(self) -> None:
         while not self._stop.wait(self._every_s):

@@ -45,11 +45,20 @@ def read_chunks(
 ) -> Iterator[tuple[pa.RecordBatch, int]]:
     """The file's rows in record batches of `chunk_rows` (the last may be shorter), each with
     how many of the file's bytes it took to reach its end (Parquet: in proportion to the
-    rows). Whatever stops pyarrow reading the file is a `BadFileError`."""
+    rows). pyarrow finding the file malformed (not the format, not gzip, bad values) is a
+    `BadFileError`; the machine failing to read it (no memory, an I/O error, a missing file)
+    is raised as it is."""
     try:
         yield from _chunks(path, file_format, compressed, chunk_rows)
-    except (pa.ArrowException, OSError, ValueError) as exc:
+    except MemoryError:
+        raise  # the machine's, not the file's (pyarrow's ArrowMemoryError is one too)
+    except (pa.ArrowException, ValueError) as exc:
         raise BadFileError(f"the file could not be read: {type(exc).__name__}: {exc}") from exc
+    except OSError as exc:
+        if exc.errno is not None:
+            raise  # the system's: a missing file, an I/O error, no descriptors left
+        # pyarrow's own OSError, without an errno: the gzip stream is corrupt, or not gzip
+        raise BadFileError(f"the file could not be read: {exc}") from exc
 
 
 def _chunks(

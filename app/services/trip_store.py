@@ -28,6 +28,14 @@ class TripStore:
         path.unlink(missing_ok=True)
         self.path = path
         self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+        try:
+            self._create()
+        except BaseException:
+            self.close()
+            raise
+        self.empty = True
+
+    def _create(self) -> None:
         self._db.executescript(
             f"""
             PRAGMA journal_mode = OFF;
@@ -41,7 +49,6 @@ class TripStore:
             ) WITHOUT ROWID;
             """
         )
-        self.empty = True
 
     def put(self, entries: Sequence[tuple[str, str, bytes | None]]) -> None:
         """Store trips, replacing what was stored under their keys."""

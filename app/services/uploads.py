@@ -139,8 +139,14 @@ async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> Stor
 async def _store(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUpload:
     directory = Path(settings.batch_dir)
     directory.mkdir(parents=True, exist_ok=True)
-    path, fd = _create_locked(directory)
-    lock_fd = os.dup(fd)  # the same open file: its lock outlives the writer's descriptor
+    # In a thread: creating the file waits for its lock if a sweep happens to hold it.
+    path, fd = await asyncio.to_thread(_create_locked, directory)
+    try:
+        lock_fd = os.dup(fd)  # the same open file: its lock outlives the writer's descriptor
+    except BaseException:
+        os.close(fd)
+        path.unlink(missing_ok=True)
+        raise
     upload = _UploadFile(os.fdopen(fd, "wb"))
     threads = ThreadPoolExecutor(max_workers=2, thread_name_prefix="upload")
     writing: Future[bool] | None = None
@@ -219,6 +225,9 @@ def _lock_unheld(path: Path) -> int | None:
     except BlockingIOError:
         os.close(fd)
         return None
+    except BaseException:
+        os.close(fd)
+        raise
     return fd
 
 

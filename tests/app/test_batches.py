@@ -6,7 +6,6 @@ import gzip
 import io
 import json
 import os
-import sqlite3
 import subprocess
 import sys
 import time
@@ -19,10 +18,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy.exc import OperationalError
 
 from app.config import Settings
+from app.db import batch_jobs
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
+from app.services import job_queue
 from app.services.batch_counting import trips_in_memory
 from app.services.job_queue import claim_job
 from app.services.trip_store import TripStore
@@ -196,29 +198,100 @@ def test_a_vehicle_with_more_trips_than_a_group_is_applied_group_by_group(
         assert [p["n_trips"] for p in history.json()["items"]] == [3, 2]
 
 
-def test_a_job_whose_scratch_file_fails_is_tried_again_then_failed(
+def test_a_job_whose_own_work_fails_is_tried_again_then_failed(
     batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A scratch-file error is a failure of the job's own work, not of its file: the job keeps
-    its file and is run again at once, up to batch_max_attempts (2 here), then fails with the
-    reason."""
+    """An error of the job's own work (here a bug in storing its trips), not of its file nor
+    of its environment: the job is run again at once, up to batch_max_attempts (2 here), then
+    fails with the reason, and its files go."""
 
-    def disk_full(*_: object) -> None:
-        raise sqlite3.OperationalError("database or disk is full")
+    def broken(*_: object) -> None:
+        raise RuntimeError("a bug")
 
-    monkeypatch.setattr(TripStore, "put", disk_full)
+    monkeypatch.setattr(TripStore, "put", broken)
     rows, _ = log_rows(seed=73)
     job = wait(
         batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
     )
     assert job["status"] == "failed"
     assert (job["attempts"], job["failures"]) == (2, 2)
-    reason = job["errors"][0]["reason"]
+    reason = job["errors"][-1]["reason"]
     assert "failed 2 times" in reason
-    assert "database or disk is full" in reason
-    spool = Path(batch_client.app.state.settings.batch_dir)  # type: ignore[attr-defined]
-    assert [p.name for p in spool.iterdir() if p.suffix in (".upload", ".trips")] == []
+    assert "RuntimeError: a bug" in reason
+    assert [
+        p.name for p in spool(batch_client).iterdir() if p.suffix in (".upload", ".trips")
+    ] == []
     assert batch_client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
+
+
+def spool(client: TestClient) -> Path:
+    return Path(client.app.state.settings.batch_dir)  # type: ignore[attr-defined]
+
+
+def wait_for(client: TestClient, tenant: TenantKey, job_id: str, done: Any) -> dict[str, Any]:
+    for _ in range(400):
+        job: dict[str, Any] = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
+        if done(job):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id}: {job}")
+
+
+def test_a_full_scratch_disk_gives_the_job_back_with_its_file_until_there_is_room(
+    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SQLite's own SQLITE_FULL (a scratch file held to one page): the environment's fault,
+    so the job is given back, again and again, without a failure counted or its file lost;
+    once there is room it succeeds."""
+    real_create = TripStore._create
+
+    def one_page(store: TripStore) -> None:
+        real_create(store)
+        store._db.execute("PRAGMA max_page_count = 2")
+
+    monkeypatch.setattr(TripStore, "_create", one_page)
+    rows, expected = [], {}
+    for part in range(5):  # thirty trips: more than the table's one page holds
+        more_rows, more = log_rows(seed=74 + 10 * part)
+        rows += [dict(row, vehicle_id=f"{row['vehicle_id']}-{part}") for row in more_rows]
+        expected.update({(f"{v}-{part}", t): c for (v, t), c in more.items()})
+    job_id = upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    retried = wait_for(batch_client, tenant, job_id, lambda job: job["attempts"] >= 2)
+    assert (retried["status"], retried["failures"]) in (("queued", 0), ("running", 0))
+    assert "database or disk is full" in retried["errors"][0]["reason"]
+    assert any(p.suffix == ".upload" for p in spool(batch_client).iterdir())
+    monkeypatch.undo()
+    done = wait(batch_client, tenant, job_id)
+    assert (done["status"], done["failures"]) == ("succeeded", 0), done
+    assert done["progress"]["trips_applied"] == len(expected)
+
+
+def test_a_database_error_while_the_file_is_read_never_fails_the_job(
+    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Defect: a progress save that met a database error used to mark the job failed ("the
+    file could not be read") and delete its upload. Now the job is given back and succeeds."""
+    real_save = job_queue.save_progress
+    calls = [0]
+
+    def flaky(*args: Any) -> None:
+        calls[0] += 1
+        if calls[0] == 2:
+            raise OperationalError(
+                "UPDATE batch_jobs", {}, Exception("server closed the connection")
+            )
+        real_save(*args)
+
+    monkeypatch.setattr(job_queue, "save_progress", flaky)
+    rows, expected = log_rows(seed=75)
+    job = wait(
+        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    )
+    assert (job["status"], job["failures"]) == ("succeeded", 0), job
+    assert job["attempts"] == 2
+    assert job["progress"]["trips_applied"] + job["progress"]["trips_duplicate"] == len(expected)
+    assert job["errors"][0]["attempt"] == 1
+    assert "given back" in job["errors"][0]["reason"]
 
 
 def test_a_multipart_upload_as_curl_sends_it(batch_client: TestClient, tenant: TenantKey) -> None:
@@ -410,3 +483,40 @@ def test_the_upload_command_follows_the_job_to_its_summary(
     assert f"{len(expected)} trips applied" in result.stderr
     assert "uploading" in result.stderr
     assert "\r" not in result.stderr  # not a terminal: plain lines
+
+
+def test_two_uploads_racing_with_one_key_make_one_job_and_a_409(
+    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The second of two concurrent uploads with one Idempotency-Key does not find the first's
+    job (not committed yet when it looked): its insert meets the unique key, and it is a 409
+    to retry (the retry gets the job), with its own file deleted."""
+    body = as_csv(log_rows(seed=76)[0])
+    first = upload(batch_client, tenant, body, "text/csv", **{"Idempotency-Key": "race"})
+    monkeypatch.setattr(batch_jobs, "get_job_by_idempotency_key", lambda *_: None)
+    uploads_before = {p.name for p in spool(batch_client).glob("*.upload")}
+    second = batch_client.post(
+        "/v1/batches",
+        content=body,
+        headers={**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": "race"},
+    )
+    assert second.status_code == 409, second.text
+    assert second.json()["errors"][0]["field"] == "Idempotency-Key"
+    assert {p.name for p in spool(batch_client).glob("*.upload")} <= uploads_before  # its own went
+    monkeypatch.undo()
+    again = upload(batch_client, tenant, body, "text/csv", **{"Idempotency-Key": "race"})
+    assert again["job_id"] == first["job_id"]
+
+
+def test_a_multipart_upload_over_the_limit_is_a_413_while_it_is_read(
+    settings: Settings, client: TestClient, tenant: TenantKey, tmp_path: Path
+) -> None:
+    small = settings.model_copy(update={"max_batch_bytes": 4096, "batch_dir": str(tmp_path)})
+    with TestClient(create_app(small), raise_server_exceptions=False) as limited:
+        response = limited.post(
+            "/v1/batches",
+            files={"file": ("log.csv", b"vehicle_id,trip_id,t_s\n" + b"v,t,0\n" * 5000)},
+            headers=tenant.headers,
+        )
+    assert response.status_code == 413, response.text
+    assert list(tmp_path.iterdir()) == []

@@ -102,3 +102,18 @@ def test_stopping_early_stops_the_reader_thread() -> None:
     assert [next(reader) for _ in range(5)] == list(range(5))
     reader.close()
     assert threading.active_count() == before
+
+
+def test_a_malformed_file_is_the_files_fault_and_a_missing_one_is_not(tmp_path: Path) -> None:
+    """What fails a job (BadFileError) is pyarrow finding the file malformed; the machine
+    failing to read it (here the file is gone) is raised as it is, and the job retried."""
+    not_gzip = tmp_path / "log.csv.gz"
+    not_gzip.write_bytes(b"vehicle_id,trip_id,t_s\nv,t,0\n")
+    with pytest.raises(trip_logs.BadFileError, match="zlib"):
+        list(trip_logs.read_chunks(not_gzip, "csv", True, 100))
+    not_parquet = tmp_path / "log.parquet"
+    not_parquet.write_bytes(b"vehicle_id,trip_id,t_s\n")
+    with pytest.raises(trip_logs.BadFileError, match="Parquet"):
+        list(trip_logs.read_chunks(not_parquet, "parquet", False, 100))
+    with pytest.raises(FileNotFoundError):
+        list(trip_logs.read_chunks(tmp_path / "gone.csv", "csv", False, 100))
