@@ -13,6 +13,7 @@ module, re-exported here:
 * `chain`         the transition matrix (eq. 10-11)
 * `exit`          exit distribution h and exit time g (eq. 12-15)
 * `fitting`       MLE of alpha, beta, p0(k), p3
+* `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
 * `entropy`       risk entropy (eq. 5)
 * `premium`       frequency, compound Poisson moments, premium principles
 * `simulate`      Monte Carlo trips of the chain
@@ -29,6 +30,14 @@ from models.counts import (
     StateZeroObservations,
     TransitionCounts,
     density_key,
+)
+from models.credibility import (
+    MAX_CONCENTRATION,
+    MIN_UNITS,
+    BetaBinomialFit,
+    BetaPrior,
+    beta_binomial_log_likelihood,
+    fit_beta_binomial,
 )
 from models.entropy import (
     RiskEntropy,
@@ -91,11 +100,15 @@ __all__ = [
     "DEFAULT_FRAME_PERIOD_S",
     "DEFAULT_SIGMA_S",
     "DENSITY_SCALE",
+    "MAX_CONCENTRATION",
     "MAX_DENSITY_VEH_PER_KM",
+    "MIN_UNITS",
     "MODEL_VERSION",
     "ROW_SUM_TOLERANCE",
     "SEGMENT_GAP_PERIODS",
     "AlphaBetaFit",
+    "BetaBinomialFit",
+    "BetaPrior",
     "ClaimFrequency",
     "ConfigMismatchError",
     "DirectionCounts",
@@ -120,6 +133,7 @@ __all__ = [
     "TransitionCounts",
     "TripCounter",
     "TripSummary",
+    "beta_binomial_log_likelihood",
     "birth_death_exit_analysis",
     "claim_frequency",
     "classify_transitions",
@@ -130,6 +144,7 @@ __all__ = [
     "empirical_risk_entropy",
     "exit_analysis",
     "fit_alpha_beta",
+    "fit_beta_binomial",
     "fit_p0",
     "fit_p3",
     "fit_risk_model",

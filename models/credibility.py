@@ -1,0 +1,191 @@
+"""Credibility: Beta priors, conjugate posteriors and the empirical-Bayes fleet prior (SPEC 9).
+
+With gamma = alpha + beta and theta = alpha / gamma, SPEC 5's counts give a likelihood of rows
+1..D that factorises into binomial kernels,
+
+    gamma^(A+B+M) (1 - gamma)^N  x  theta^A (1 - theta)^B,
+
+(row c's 2^-M is a constant), and p3 and p0 (without densities) are binomial proportions too.
+Each part therefore has a conjugate Beta prior, and with `successes` k out of `trials` n
+
+    Beta(a, b)  ->  Beta(a + k, b + n - k),                  Z = n / (n + a + b),
+
+Z being Buhlmann's credibility factor of the beta-binomial: the posterior mean is
+Z k / n + (1 - Z) a / (a + b), the data's share of the estimate.
+
+The fleet prior of a part is fitted by empirical Bayes: (a, b) maximise the beta-binomial
+marginal likelihood over the units (vehicles) with data for it,
+
+    log L(a, b) = sum_i  log C(n_i, k_i) + ln B(k_i + a, n_i - k_i + b) - ln B(a, b),
+
+over the mean mu = a / (a + b) and the concentration s = a + b, with the score in closed form
+(digamma). A fleet whose units are all alike has its optimum at s -> infinity: s is capped at
+`MAX_CONCENTRATION` and the fit says so (`capped`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import optimize, special
+
+from models.errors import InvalidParameterError
+
+#: The largest prior concentration a + b an empirical-Bayes fit returns (SPEC 9).
+MAX_CONCENTRATION = 1e6
+#: The fewest units with data an empirical-Bayes fit of a part accepts (SPEC 9's default).
+MIN_UNITS = 20
+#: The prior mean is kept inside logit^-1(+-_LOGIT_BOUND): a part never seen in the fleet has
+#: its MLE at mean 0, which is a boundary, not a Beta.
+_LOGIT_BOUND = 25.0
+
+
+@dataclass(frozen=True, slots=True)
+class BetaPrior:
+    """A Beta(a, b) distribution of a probability: a part's prior, or its posterior."""
+
+    a: float
+    b: float
+
+    def __post_init__(self) -> None:
+        for name in ("a", "b"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidParameterError(name, value, "must be a finite number > 0")
+
+    @property
+    def mean(self) -> float:
+        return self.a / (self.a + self.b)
+
+    @property
+    def concentration(self) -> float:
+        """a + b: how many observations the prior is worth."""
+        return self.a + self.b
+
+    def posterior(self, successes: int, trials: int) -> BetaPrior:
+        """The conjugate update by `successes` out of `trials`."""
+        _check_counts(successes, trials)
+        return BetaPrior(self.a + successes, self.b + trials - successes)
+
+    def credibility(self, trials: int) -> float:
+        """Z = n / (n + a + b): the weight of `trials` observations against the prior."""
+        _check_counts(0, trials)
+        return trials / (trials + self.concentration)
+
+
+def _check_counts(successes: int, trials: int) -> None:
+    if trials < 0:
+        raise InvalidParameterError("trials", trials, "must be >= 0")
+    if not 0 <= successes <= trials:
+        raise InvalidParameterError("successes", successes, f"must lie in 0..trials ({trials})")
+
+
+@dataclass(frozen=True, slots=True)
+class BetaBinomialFit:
+    """An empirical-Bayes prior and how it was fitted."""
+
+    prior: BetaPrior
+    #: The beta-binomial marginal log-likelihood at the fit (binomial coefficients included).
+    log_likelihood: float
+    #: Units (vehicles) that had data for the part.
+    n_units: int
+    #: True when the concentration ran to MAX_CONCENTRATION: the units look alike, and the
+    #: prior is as narrow as the cap allows.
+    capped: bool
+
+
+def beta_binomial_log_likelihood(
+    successes: ArrayLike, trials: ArrayLike, a: float, b: float
+) -> float:
+    """sum_i log P(k_i | n_i, a, b) of the beta-binomial (binomial coefficients included)."""
+    k, n = _units(successes, trials)
+    return float(
+        np.sum(
+            special.gammaln(n + 1)
+            - special.gammaln(k + 1)
+            - special.gammaln(n - k + 1)
+            + special.betaln(k + a, n - k + b)
+            - special.betaln(a, b)
+        )
+    )
+
+
+def _units(
+    successes: ArrayLike, trials: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    k = np.asarray(successes, dtype=np.float64)
+    n = np.asarray(trials, dtype=np.float64)
+    if k.ndim != 1 or k.shape != n.shape:
+        raise InvalidParameterError(
+            "successes", k.shape, f"must be one count per unit, as trials ({n.shape})"
+        )
+    if not (np.all(np.isfinite(n)) and np.all(n >= 0) and np.all((k >= 0) & (k <= n))):
+        raise InvalidParameterError("successes", "...", "must lie in 0..trials for every unit")
+    return k, n
+
+
+def fit_beta_binomial(
+    successes: ArrayLike,
+    trials: ArrayLike,
+    *,
+    min_units: int = MIN_UNITS,
+    max_concentration: float = MAX_CONCENTRATION,
+) -> BetaBinomialFit:
+    """The Beta(a, b) maximising the beta-binomial marginal likelihood of the units' counts.
+
+    Units with no trials carry no information and are left out; fewer than `min_units` left
+    is an InvalidParameterError. The search runs over (logit mu, log s), started from the
+    method of moments, with the closed-form score."""
+    k, n = _units(successes, trials)
+    seen = n > 0
+    k, n = k[seen], n[seen]
+    if k.size < min_units:
+        raise InvalidParameterError(
+            "successes", int(k.size), f"a fleet prior needs at least {min_units} units with data"
+        )
+    log_cap = math.log(max_concentration)
+
+    def negative(params: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        mu, s = special.expit(params[0]), math.exp(params[1])
+        a, b = mu * s, (1 - mu) * s
+        value = np.sum(special.betaln(k + a, n - k + b)) - k.size * special.betaln(a, b)
+        common = special.digamma(a + b) - special.digamma(n + a + b)
+        score_a = np.sum(special.digamma(k + a) - special.digamma(a) + common)
+        score_b = np.sum(special.digamma(n - k + b) - special.digamma(b) + common)
+        d_logit = s * mu * (1 - mu) * (score_a - score_b)
+        d_log_s = a * score_a + b * score_b
+        return -float(value), -np.array([d_logit, d_log_s])
+
+    start = _moments_start(k, n, log_cap)
+    result = optimize.minimize(
+        negative,
+        start,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(-_LOGIT_BOUND, _LOGIT_BOUND), (math.log(1e-6), log_cap)],
+    )
+    mu, s = float(special.expit(result.x[0])), float(math.exp(result.x[1]))
+    prior = BetaPrior(mu * s, (1 - mu) * s)
+    return BetaBinomialFit(
+        prior=prior,
+        log_likelihood=beta_binomial_log_likelihood(k, n, prior.a, prior.b),
+        n_units=int(k.size),
+        capped=bool(result.x[1] >= log_cap - 1e-6),
+    )
+
+
+def _moments_start(
+    k: NDArray[np.float64], n: NDArray[np.float64], log_cap: float
+) -> NDArray[np.float64]:
+    """(logit mu, log s) from the pooled mean and the spread of the units' proportions."""
+    mu = float(np.clip(k.sum() / n.sum(), 1e-6, 1 - 1e-6))
+    p = k / n
+    spread = float(np.var(p))
+    within = mu * (1 - mu) * float(np.mean(1 / n))  # the binomial part of the spread
+    between = spread - within
+    s = mu * (1 - mu) / between - 1 if between > 0 else math.exp(log_cap)
+    s = min(max(s, 1e-3), math.exp(log_cap))
+    return np.array([special.logit(mu), math.log(s)])

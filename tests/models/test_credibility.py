@@ -1,0 +1,137 @@
+"""Beta priors, conjugate posteriors and the empirical-Bayes fit against independent references."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from scipy import optimize, stats
+
+from models import InvalidParameterError
+from models.credibility import (
+    MAX_CONCENTRATION,
+    BetaPrior,
+    beta_binomial_log_likelihood,
+    fit_beta_binomial,
+)
+
+
+def test_the_conjugate_update_by_hand() -> None:
+    prior = BetaPrior(2.0, 8.0)  # mean 0.2, worth 10 observations
+    posterior = prior.posterior(6, 10)
+    assert posterior == BetaPrior(8.0, 12.0)
+    assert posterior.mean == pytest.approx(0.4)
+    assert prior.credibility(10) == pytest.approx(0.5)
+    # Buhlmann: Z x (the data's 0.6) + (1 - Z) x (the prior's 0.2)
+    assert posterior.mean == pytest.approx(0.5 * 0.6 + 0.5 * 0.2)
+
+
+@given(
+    st.floats(0.01, 1e4),
+    st.floats(0.01, 1e4),
+    st.integers(1, 10**6).flatmap(lambda n: st.tuples(st.integers(0, n), st.just(n))),
+)
+def test_the_posterior_mean_is_the_credibility_weighted_mean(
+    a: float, b: float, counts: tuple[int, int]
+) -> None:
+    k, n = counts
+    prior = BetaPrior(a, b)
+    z = prior.credibility(n)
+    assert 0 < z < 1
+    # Exact in rationals; 1e-12 relative covers the float arithmetic of both sides.
+    assert prior.posterior(k, n).mean == pytest.approx(
+        z * k / n + (1 - z) * prior.mean, rel=1e-12, abs=1e-15
+    )
+
+
+@pytest.mark.parametrize(("a", "b"), [(0.0, 1.0), (1.0, -2.0), (math.inf, 1.0), (1.0, math.nan)])
+def test_a_beta_needs_positive_finite_parameters(a: float, b: float) -> None:
+    with pytest.raises(InvalidParameterError):
+        BetaPrior(a, b)
+
+
+def test_counts_outside_their_range_are_refused() -> None:
+    with pytest.raises(InvalidParameterError, match="successes"):
+        BetaPrior(1, 1).posterior(11, 10)
+    with pytest.raises(InvalidParameterError, match="trials"):
+        BetaPrior(1, 1).credibility(-1)
+
+
+def fleet(seed: int, units: int, a: float, b: float, trials: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    p = rng.beta(a, b, size=units)
+    n = rng.integers(trials // 2, 2 * trials, size=units)
+    return rng.binomial(n, p), n
+
+
+def test_the_marginal_likelihood_is_scipys_beta_binomial() -> None:
+    k, n = fleet(1, 50, 2.0, 18.0, 40)
+    reference = float(np.sum(stats.betabinom.logpmf(k, n, 2.5, 15.0)))
+    assert beta_binomial_log_likelihood(k, n, 2.5, 15.0) == pytest.approx(reference, rel=1e-12)
+
+
+@pytest.mark.parametrize(("seed", "a", "b", "trials"), [(2, 2.0, 18.0, 40), (3, 0.5, 0.5, 10)])
+def test_the_fit_is_the_maximum_a_direct_search_finds(
+    seed: int, a: float, b: float, trials: int
+) -> None:
+    """Nelder-Mead on (log a, log b) over scipy's beta-binomial: another parametrisation,
+    another optimiser, another likelihood code."""
+    k, n = fleet(seed, 200, a, b, trials)
+    fit = fit_beta_binomial(k, n)
+
+    def negative(params: np.ndarray) -> float:
+        return -float(np.sum(stats.betabinom.logpmf(k, n, *np.exp(params))))
+
+    reference = optimize.minimize(
+        negative,
+        np.log([1.0, 1.0]),
+        method="Nelder-Mead",
+        options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20_000},
+    )
+    ref_a, ref_b = np.exp(reference.x)
+    assert fit.log_likelihood >= -reference.fun - 1e-7
+    # The likelihood is flat near its top: 1e-4 relative in the parameters is what both
+    # optimisers' tolerances guarantee.
+    assert fit.prior.a == pytest.approx(ref_a, rel=1e-4)
+    assert fit.prior.b == pytest.approx(ref_b, rel=1e-4)
+    assert not fit.capped
+    assert fit.n_units == 200
+
+
+def test_the_fit_recovers_a_simulated_fleets_prior() -> None:
+    """400 vehicles drawn from Beta(2, 18) (mean 0.1, concentration 20), 100 to 400 trials
+    each. The mean's standard error here is about 0.003 and the concentration's about 15%:
+    the bounds are three of them."""
+    k, n = fleet(4, 400, 2.0, 18.0, 200)
+    fit = fit_beta_binomial(k, n)
+    assert fit.prior.mean == pytest.approx(0.1, abs=0.01)
+    assert 0.55 * 20 < fit.prior.concentration < 1.45 * 20
+
+
+def test_a_fleet_of_alike_vehicles_is_capped_and_says_so() -> None:
+    rng = np.random.default_rng(5)
+    n = np.full(100, 500)
+    k = rng.binomial(n, 0.1)  # one p for all: no spread between them beyond the binomial
+    fit = fit_beta_binomial(k, n)
+    assert fit.capped
+    assert fit.prior.concentration == pytest.approx(MAX_CONCENTRATION, rel=1e-6)
+    assert fit.prior.mean == pytest.approx(k.sum() / n.sum(), rel=1e-3)
+
+
+def test_units_without_data_do_not_count_and_too_few_are_refused() -> None:
+    k, n = fleet(6, 19, 2.0, 18.0, 40)
+    k = np.concatenate([k, np.zeros(30, dtype=np.int64)])
+    n = np.concatenate([n, np.zeros(30, dtype=np.int64)])
+    with pytest.raises(InvalidParameterError, match="at least 20 units"):
+        fit_beta_binomial(k, n)
+    assert fit_beta_binomial(k, n, min_units=19).n_units == 19
+
+
+def test_counts_that_are_not_per_unit_are_refused() -> None:
+    with pytest.raises(InvalidParameterError):
+        fit_beta_binomial([1, 2], [3])
+    with pytest.raises(InvalidParameterError):
+        fit_beta_binomial([5] * 20, [3] * 20)
