@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from models.errors import InvalidParameterError
 from models.states import StateSpace
@@ -69,15 +69,7 @@ class RiskChain:
             raise InvalidParameterError(
                 "p3", p3, f"row 0 sums to p1 + p2 + p3 = {p1 + p2 + p3!r}, not 1"
             )
-        keep = max(0.0, 1.0 - gamma)
-        D, c = self.space.n_intervals, self.space.conflict_state
-        up = np.empty(D + 1)
-        down = np.empty(D + 1)
-        stay = np.empty(D + 1)
-        up[0], down[0], stay[0] = p2, p3, p1
-        up[1:c], down[1:c], stay[1:c] = keep, alpha, beta
-        up[c], down[c], stay[c] = 0.5 * gamma, 0.5 * gamma, keep
-        up[c + 1 :], down[c + 1 :], stay[c + 1 :] = alpha, keep, beta
+        up, down, stay = chain_bands(self.space, alpha, beta, p1, p2, p3)
         for band in (up, down, stay):
             band.flags.writeable = False
         object.__setattr__(self, "up", up)
@@ -132,6 +124,37 @@ class RiskChain:
         matrix[D + 2, D + 2] = 1.0
         validate_transition_matrix(matrix)
         return matrix
+
+
+def chain_bands(
+    space: StateSpace,
+    alpha: ArrayLike,
+    beta: ArrayLike,
+    p1: ArrayLike,
+    p2: ArrayLike,
+    p3: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The bands (up, down, stay) over states 0..D of eq. 11, for parameters that broadcast
+    together (shape S): arrays of shape S + (D + 1,). `RiskChain` builds its own with this;
+    the parameters are not checked here."""
+    alpha, beta, p1, p2, p3 = np.broadcast_arrays(
+        *(np.asarray(value, dtype=np.float64) for value in (alpha, beta, p1, p2, p3))
+    )
+    gamma = alpha + beta
+    keep = np.maximum(0.0, 1.0 - gamma)
+    D, c = space.n_intervals, space.conflict_state
+    shape = (*alpha.shape, D + 1)
+    up, down, stay = np.empty(shape), np.empty(shape), np.empty(shape)
+    for band, row0, tension, conflict, relaxation in (
+        (up, p2, keep, 0.5 * gamma, alpha),
+        (down, p3, alpha, 0.5 * gamma, keep),
+        (stay, p1, beta, keep, beta),
+    ):
+        band[..., 0] = row0
+        band[..., 1:c] = tension[..., None]
+        band[..., c] = conflict
+        band[..., c + 1 :] = relaxation[..., None]
+    return up, down, stay
 
 
 def validate_transition_matrix(matrix: NDArray[np.float64]) -> None:

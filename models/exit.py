@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import special
 
 from models._kernels import exit_solver
 from models.chain import RiskChain
@@ -153,6 +154,28 @@ def birth_death_exit_analysis(
         accident_reachable=np.concatenate((accident_reachable, [True, False])),
         trip_terminates=np.concatenate((terminates, [True, True])),
     )
+
+
+def exit_probabilities_from_zero(up: ArrayLike, down: ArrayLike) -> NDArray[np.float64]:
+    """h(0) of many birth-death chains at once (the last axis is the state 0..D; see
+    `birth_death_exit_analysis` for up and down), by the gambler's-ruin closed form
+
+        h(0) = 1 / (1 + sum_{j=0}^{D} prod_{i=0}^{j} down_i / up_i),
+
+    in logarithms (log-sum-exp): a sum of non-negative terms, so, like the solver, it keeps
+    its relative accuracy however small h(0) is. A chain with some up_i = 0 never reaches the
+    accident (h(0) = 0); one with down_0 = 0 never ends its trip (h(0) = 1). For integrating
+    h(0) over a posterior, where one solve per point would cost a Python loop."""
+    up_arr = np.asarray(up, dtype=np.float64)
+    down_arr = np.asarray(down, dtype=np.float64)
+    blocked = np.any(up_arr == 0.0, axis=-1)
+    with np.errstate(divide="ignore"):
+        log_ratio = np.log(down_arr) - np.log(np.where(up_arr == 0.0, 1.0, up_arr))
+    partial = np.cumsum(log_ratio, axis=-1)
+    zero = np.zeros((*partial.shape[:-1], 1))
+    total = special.logsumexp(np.concatenate((zero, partial), axis=-1), axis=-1)
+    h0: NDArray[np.float64] = np.where(blocked, 0.0, np.exp(-total))
+    return h0
 
 
 def _extend(values: NDArray[np.float64], *, crash: float, terminal: float) -> NDArray[np.float64]:

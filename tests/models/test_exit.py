@@ -15,7 +15,7 @@ from fractions import Fraction
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
@@ -27,7 +27,9 @@ from models import (
     exit_analysis,
     simulate_trips,
 )
+from models.chain import chain_bands
 from models.errors import InvalidParameterError
+from models.exit import exit_probabilities_from_zero
 
 # The contract: every component within 1e-10 relative of the high-precision reference.
 RELATIVE = 1e-10
@@ -386,3 +388,46 @@ def test_a_higher_conflict_threshold_lowers_h0_when_errors_are_rarer_than_intent
     steps = np.diff(h0)
     # 1e-13 relative: each h0 carries an O(D eps) rounding error.
     assert np.all(steps >= -1e-13 * np.asarray(h0[1:]))
+
+
+#: Zero, or far from the denormals (where the solver's trap test and the closed form part:
+#: a state left with probability 5e-324 is a trap in float arithmetic, not in the formula).
+_band_value = st.one_of(st.just(0.0), st.floats(1e-6, 0.5))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(1, 12).flatmap(
+        lambda n: st.tuples(
+            st.lists(_band_value, min_size=n, max_size=n),
+            st.lists(_band_value, min_size=n, max_size=n),
+        )
+    )
+)
+def test_h0_of_many_chains_at_once_is_the_solvers(bands: tuple[list[float], list[float]]) -> None:
+    """The closed form against the O(D) solver, chain by chain (rows of a batch, and alone)."""
+    up, down = np.array(bands[0]), np.array(bands[1])
+    expected = birth_death_exit_analysis(up, down).h0
+    batch = exit_probabilities_from_zero(np.stack([up, up]), np.stack([down, down]))
+    # Both are subtraction-free; 1e-11 relative covers log-sum-exp on terms up to e^700.
+    assert batch.shape == (2,)
+    assert batch == pytest.approx([expected, expected], rel=1e-11, abs=1e-300)
+
+
+def test_h0_of_many_chains_from_the_chains_own_bands() -> None:
+    space = StateSpace.from_config(n_intervals=10, conflict_state=3)
+    alphas = np.array([0.001, 0.05, 0.3])
+    betas = np.array([0.002, 0.1, 0.6])
+    p0, p3 = 0.9, 0.02  # as from_parameters makes p1 and p2 of them
+    up, down, _ = chain_bands(space, alphas, betas, (1 - p3) * p0, (1 - p3) * (1 - p0), p3)
+    for i, (alpha, beta) in enumerate(zip(alphas, betas, strict=True)):
+        chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=0.9, p3=0.02)
+        assert np.array_equal(up[i], chain.up)
+        assert np.array_equal(down[i], chain.down)
+    assert exit_probabilities_from_zero(up, down) == pytest.approx(
+        [
+            exit_analysis(RiskChain.from_parameters(space, alpha=a, beta=b, p0=0.9, p3=0.02)).h0
+            for a, b in zip(alphas, betas, strict=True)
+        ],
+        rel=1e-12,
+    )
