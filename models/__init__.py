@@ -22,7 +22,7 @@ module, re-exported here:
 The compiled inner loops they call live in `_kernels`.
 """
 
-from models.chain import ROW_SUM_TOLERANCE, RiskChain, validate_transition_matrix
+from models.chain import ROW_SUM_TOLERANCE, RiskChain, chain_bands, validate_transition_matrix
 from models.counting import count_trip, count_trips
 from models.counts import (
     DENSITY_SCALE,
@@ -36,8 +36,11 @@ from models.credibility import (
     MIN_UNITS,
     BetaBinomialFit,
     BetaPrior,
+    PosteriorMeanH0,
     beta_binomial_log_likelihood,
+    beta_quadrature,
     fit_beta_binomial,
+    posterior_mean_h0,
 )
 from models.entropy import (
     RiskEntropy,
@@ -51,7 +54,12 @@ from models.errors import (
     InvalidTelemetryError,
     ModelError,
 )
-from models.exit import ExitAnalysis, birth_death_exit_analysis, exit_analysis
+from models.exit import (
+    ExitAnalysis,
+    birth_death_exit_analysis,
+    exit_analysis,
+    exit_probabilities_from_zero,
+)
 from models.fitting import (
     CHI2_95,
     AlphaBetaFit,
@@ -119,6 +127,7 @@ __all__ = [
     "ModelError",
     "P0Model",
     "ParameterEstimate",
+    "PosteriorMeanH0",
     "PremiumBreakdown",
     "PremiumPrinciple",
     "RiskChain",
@@ -134,7 +143,9 @@ __all__ = [
     "TripCounter",
     "TripSummary",
     "beta_binomial_log_likelihood",
+    "beta_quadrature",
     "birth_death_exit_analysis",
+    "chain_bands",
     "claim_frequency",
     "classify_transitions",
     "compound_poisson_moments",
@@ -143,6 +154,7 @@ __all__ = [
     "density_key",
     "empirical_risk_entropy",
     "exit_analysis",
+    "exit_probabilities_from_zero",
     "fit_alpha_beta",
     "fit_beta_binomial",
     "fit_p0",
@@ -150,6 +162,7 @@ __all__ = [
     "fit_risk_model",
     "model_risk_entropy",
     "occupancy_entropy",
+    "posterior_mean_h0",
     "price",
     "risk_premium",
     "simulate_trips",

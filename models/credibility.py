@@ -30,9 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, special
+from scipy import linalg, optimize, special
 
+from models.chain import chain_bands
 from models.errors import InvalidParameterError
+from models.exit import exit_probabilities_from_zero
+from models.states import StateSpace
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (SPEC 9).
 MAX_CONCENTRATION = 1e6
@@ -189,3 +192,73 @@ def _moments_start(
     s = mu * (1 - mu) / between - 1 if between > 0 else math.exp(log_cap)
     s = min(max(s, 1e-3), math.exp(log_cap))
     return np.array([special.logit(mu), math.log(s)])
+
+
+def beta_quadrature(
+    prior: BetaPrior, nodes: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss-Jacobi nodes and weights (summing to 1) for E[f(X)], X ~ Beta(a, b): exact for
+    polynomials of degree 2 nodes - 1. Golub-Welsch on the Jacobi recurrence, written out
+    here because scipy's `roots_jacobi` overflows its scale beyond a + b of a few thousand,
+    which a posterior on many frames reaches; the weights come out normalised directly."""
+    if nodes < 1:
+        raise InvalidParameterError("nodes", nodes, "must be >= 1")
+    # Jacobi weight (1 - t)^p (1 + t)^q on [-1, 1] with x = (1 + t) / 2.
+    p, q = prior.b - 1.0, prior.a - 1.0
+    k = np.arange(nodes, dtype=np.float64)
+    s = 2 * k + p + q
+    with np.errstate(divide="ignore", invalid="ignore"):
+        diagonal = np.where(s == 0, (q - p) / (p + q + 2), (q * q - p * p) / (s * (s + 2)))
+    j = k[1:]
+    s = 2 * j + p + q
+    # (j + p + q) / (s - 1) is 1 at j = 1 (removable where p + q = -1, as for Beta(1/2, 1/2)).
+    ratio = np.ones_like(j)
+    ratio[1:] = (j[1:] + p + q) / (s[1:] - 1)
+    off = np.sqrt(4 * j * (j + p) * (j + q) * ratio / (s * s * (s + 1)))
+    t, vectors = linalg.eigh_tridiagonal(diagonal, off)
+    weights = vectors[0] ** 2
+    return (1 + t) / 2, weights / weights.sum()
+
+
+@dataclass(frozen=True, slots=True)
+class PosteriorMeanH0:
+    """E[h0] over a posterior of (gamma, theta), and how exactly it was computed."""
+
+    #: E[h0], the accident probability per trip averaged over the parameters' posterior.
+    value: float
+    #: |Q(n) - Q(n/2)| / Q(n): the change from the rule with half the nodes, an upper bound
+    #: on the relative error of `value` (Gauss rules converge fast in n).
+    relative_error: float
+    #: Nodes per dimension of the tensor rule.
+    nodes: int
+
+
+def posterior_mean_h0(
+    space: StateSpace,
+    gamma: BetaPrior,
+    theta: BetaPrior,
+    *,
+    p0: float,
+    p3: float,
+    nodes: int = 48,
+) -> PosteriorMeanH0:
+    """E[h0] = E[h0(alpha = gamma theta, beta = gamma (1 - theta))] for independent Beta
+    posteriors of gamma and theta (SPEC 9), p0 and p3 fixed, by a tensor Gauss-Jacobi rule:
+    h0 is smooth in (gamma, theta) (a ratio of polynomials of degree about D), so the rule
+    converges fast even where h0's posterior is heavy-tailed (it grows like alpha^(D-c)),
+    where plain Monte Carlo wanders. One vectorised closed-form h0 over the grid, no solves."""
+    if nodes < 2:
+        raise InvalidParameterError("nodes", nodes, "must be >= 2")
+
+    def rule(n: int) -> float:
+        g, wg = beta_quadrature(gamma, n)
+        t, wt = beta_quadrature(theta, n)
+        alpha, beta = np.multiply.outer(g, t), np.multiply.outer(g, 1 - t)
+        up, down, _ = chain_bands(space, alpha, beta, (1 - p3) * p0, (1 - p3) * (1 - p0), p3)
+        h0 = exit_probabilities_from_zero(up, down)
+        return float(wg @ h0 @ wt)
+
+    value = rule(nodes)
+    coarse = rule(nodes // 2)
+    error = abs(value - coarse) / value if value > 0 else 0.0
+    return PosteriorMeanH0(value=value, relative_error=error, nodes=nodes)

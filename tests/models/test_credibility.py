@@ -10,13 +10,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import optimize, stats
 
-from models import InvalidParameterError
+from models import InvalidParameterError, RiskChain, StateSpace, exit_analysis
+from models.chain import chain_bands
 from models.credibility import (
     MAX_CONCENTRATION,
     BetaPrior,
     beta_binomial_log_likelihood,
+    beta_quadrature,
     fit_beta_binomial,
+    posterior_mean_h0,
 )
+from models.exit import exit_probabilities_from_zero
 
 
 def test_the_conjugate_update_by_hand() -> None:
@@ -135,3 +139,59 @@ def test_counts_that_are_not_per_unit_are_refused() -> None:
         fit_beta_binomial([1, 2], [3])
     with pytest.raises(InvalidParameterError):
         fit_beta_binomial([5] * 20, [3] * 20)
+
+
+@pytest.mark.parametrize(
+    ("a", "b"), [(2.0, 8.0), (0.5, 0.5), (1.0, 1.0), (0.3, 5.0), (1e4, 1e5), (1e6, 9e6)]
+)
+def test_the_beta_rule_integrates_moments_exactly(a: float, b: float) -> None:
+    """Gauss-Jacobi with n nodes is exact for polynomials of degree 2n - 1: the first three
+    moments against scipy's, also where scipy's own roots_jacobi overflows (a + b > 1e4)."""
+    x, w = beta_quadrature(BetaPrior(a, b), 8)
+    reference = stats.beta(a, b)
+    assert w.sum() == pytest.approx(1.0, rel=1e-14)
+    for order in (1, 2, 3):
+        # 1e-12: the weights' rounding (eigenvectors), times the moments' range.
+        assert float(w @ x**order) == pytest.approx(reference.moment(order), rel=1e-12)
+
+
+SPACE = StateSpace.from_config()
+
+
+@pytest.mark.parametrize(
+    ("gamma", "theta"),
+    [
+        (BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0)),  # a thin vehicle: a few deviations seen
+        (BetaPrior(1.5, 12.0), BetaPrior(1.0, 1.0)),  # thinner: the prior nearly alone
+        (BetaPrior(400.0, 6000.0), BetaPrior(150.0, 260.0)),  # hours of driving
+    ],
+)
+def test_the_posterior_mean_of_h0_is_a_million_draws_mean(
+    gamma: BetaPrior, theta: BetaPrior
+) -> None:
+    """E[h0] by the quadrature against the mean of 10^6 draws of (gamma, theta), within four
+    of the draws' standard errors plus the rule's stated error; the stated error is < 1%."""
+    result = posterior_mean_h0(SPACE, gamma, theta, p0=0.9, p3=0.01)
+    assert result.relative_error < 0.01
+    rng = np.random.default_rng(11)
+    g = rng.beta(gamma.a, gamma.b, size=10**6)
+    t = rng.beta(theta.a, theta.b, size=10**6)
+    up, down, _ = chain_bands(SPACE, g * t, g * (1 - t), 0.99 * 0.9, 0.99 * 0.1, 0.01)
+    h0 = exit_probabilities_from_zero(up, down)
+    mean, standard_error = h0.mean(), h0.std() / 1000
+    assert abs(result.value - mean) <= 4 * standard_error + result.relative_error * mean
+
+
+def test_the_posterior_mean_of_h0_is_above_its_plug_in_value() -> None:
+    """h0 is convex where it matters (it grows like alpha^(D-c)): Jensen puts E[h0] above
+    h0 at the posterior means, far above for a thin vehicle, and the two meet as data grow."""
+    thin = posterior_mean_h0(SPACE, BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0), p0=0.9, p3=0.01)
+    thick = posterior_mean_h0(SPACE, BetaPrior(5e4, 7e5), BetaPrior(4e4, 3e4), p0=0.9, p3=0.01)
+
+    def plug_in(gamma: BetaPrior, theta: BetaPrior) -> float:
+        alpha, beta = gamma.mean * theta.mean, gamma.mean * (1 - theta.mean)
+        chain = RiskChain.from_parameters(SPACE, alpha=alpha, beta=beta, p0=0.9, p3=0.01)
+        return exit_analysis(chain).h0
+
+    assert thin.value > 2 * plug_in(BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0))
+    assert thick.value == pytest.approx(plug_in(BetaPrior(5e4, 7e5), BetaPrior(4e4, 3e4)), rel=0.02)
