@@ -26,6 +26,7 @@ over the mean mu = a / (a + b) and the concentration s = a + b, with the score i
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,8 +34,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import linalg, optimize, special
 
 from models.chain import chain_bands
+from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
 from models.exit import exit_probabilities_from_zero
+from models.fitting import classify_transitions
 from models.states import StateSpace
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (SPEC 9).
@@ -262,3 +265,102 @@ def posterior_mean_h0(
     coarse = rule(nodes // 2)
     error = abs(value - coarse) / value if value > 0 else 0.0
     return PosteriorMeanH0(value=value, relative_error=error, nodes=nodes)
+
+
+#: The parts of a profile that have a Beta prior (SPEC 9), in the order they are reported.
+PARTS = ("gamma", "theta", "p3", "p0")
+
+
+@dataclass(frozen=True, slots=True)
+class PartCounts:
+    """A vehicle's data as (successes, trials) of each part's binomial kernel (SPEC 9):
+    gamma (A+B+M of A+B+M+N), theta (A of A+B), p3 (trip ends of all moves out of state 0)
+    and p0 (stays in state 0 of its frames that do not end the trip)."""
+
+    gamma: tuple[int, int]
+    theta: tuple[int, int]
+    p3: tuple[int, int]
+    p0: tuple[int, int]
+
+    @classmethod
+    def of(cls, counts: TransitionCounts) -> PartCounts:
+        directions = classify_transitions(counts.matrix, counts.space.conflict_state)
+        A, B, M, N = (
+            directions.errors,
+            directions.delays,
+            directions.conflict_moves,
+            directions.intended,
+        )
+        row0 = counts.matrix[0]
+        stays, moves = counts.state0.total_stays, counts.state0.total_moves
+        return cls(
+            gamma=(A + B + M, A + B + M + N),
+            theta=(A, A + B),
+            p3=(int(row0[counts.space.terminal_state]), int(row0.sum())),
+            p0=(stays, stays + moves),
+        )
+
+    def part(self, name: str) -> tuple[int, int]:
+        found: tuple[int, int] = getattr(self, name)
+        return found
+
+
+@dataclass(frozen=True, slots=True)
+class FleetPrior:
+    """A Beta prior for each part (SPEC 9): fitted to a fleet, or set by hand."""
+
+    gamma: BetaPrior
+    theta: BetaPrior
+    p3: BetaPrior
+    p0: BetaPrior
+
+    def part(self, name: str) -> BetaPrior:
+        found: BetaPrior = getattr(self, name)
+        return found
+
+    def posterior(self, counts: TransitionCounts) -> VehiclePosterior:
+        """Each part's conjugate posterior given a vehicle's counts, and its Z."""
+        data = PartCounts.of(counts)
+        posteriors = {name: self.part(name).posterior(*data.part(name)) for name in PARTS}
+        return VehiclePosterior(
+            **posteriors,
+            credibility={name: self.part(name).credibility(data.part(name)[1]) for name in PARTS},
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class VehiclePosterior:
+    """A vehicle's posterior for each part, and each part's credibility factor Z."""
+
+    gamma: BetaPrior
+    theta: BetaPrior
+    p3: BetaPrior
+    p0: BetaPrior
+    credibility: dict[str, float]
+
+
+@dataclass(frozen=True, slots=True)
+class FleetPriorFit:
+    """An empirical-Bayes fleet prior and each part's fit (its likelihood, units, cap)."""
+
+    prior: FleetPrior
+    fits: dict[str, BetaBinomialFit]
+
+
+def fit_fleet_prior(
+    fleet: Sequence[TransitionCounts], *, min_units: int = MIN_UNITS
+) -> FleetPriorFit:
+    """The empirical-Bayes prior of a fleet (SPEC 9): each part fitted by `fit_beta_binomial`
+    to the vehicles with data for it. A part with fewer than `min_units` such vehicles is an
+    InvalidParameterError naming it."""
+    data = [PartCounts.of(counts) for counts in fleet]
+    fits: dict[str, BetaBinomialFit] = {}
+    for name in PARTS:
+        pairs = np.array([d.part(name) for d in data], dtype=np.int64).reshape(-1, 2)
+        k, n = pairs[:, 0], pairs[:, 1]
+        try:
+            fits[name] = fit_beta_binomial(k, n, min_units=min_units)
+        except InvalidParameterError as exc:
+            raise InvalidParameterError(name, exc.value, exc.reason) from exc
+    prior = FleetPrior(**{name: fit.prior for name, fit in fits.items()})
+    return FleetPriorFit(prior=prior, fits=fits)

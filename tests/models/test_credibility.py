@@ -10,14 +10,18 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import optimize, stats
 
-from models import InvalidParameterError, RiskChain, StateSpace, exit_analysis
+from models import InvalidParameterError, RiskChain, StateSpace, TransitionCounts, exit_analysis
 from models.chain import chain_bands
 from models.credibility import (
     MAX_CONCENTRATION,
+    PARTS,
     BetaPrior,
+    FleetPrior,
+    PartCounts,
     beta_binomial_log_likelihood,
     beta_quadrature,
     fit_beta_binomial,
+    fit_fleet_prior,
     posterior_mean_h0,
 )
 from models.exit import exit_probabilities_from_zero
@@ -195,3 +199,68 @@ def test_the_posterior_mean_of_h0_is_above_its_plug_in_value() -> None:
 
     assert thin.value > 2 * plug_in(BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0))
     assert thick.value == pytest.approx(plug_in(BetaPrior(5e4, 7e5), BetaPrior(4e4, 3e4)), rel=0.02)
+
+
+#: The counts of tests/app/test_state_counts.py's SPARSE upload (D = 8, c = 2, T = 10).
+SPARSE = {
+    (0, 0): 900, (0, 1): 60, (0, 10): 15,
+    (1, 2): 50, (1, 1): 20, (1, 0): 10,
+    (2, 2): 70, (2, 1): 25, (2, 3): 25,
+    (3, 2): 24, (3, 4): 1, (4, 3): 1,
+}  # fmt: skip
+
+
+def sparse_counts(scale: int = 1) -> TransitionCounts:
+    matrix = np.zeros((11, 11), dtype=np.int64)
+    for (i, j), count in SPARSE.items():
+        matrix[i, j] = scale * count
+    return TransitionCounts.from_matrix(SPACE, matrix, n_trips=15 * scale)
+
+
+def test_a_vehicles_part_counts_by_hand() -> None:
+    """Row 1 (tension): 50 intended, 20 delays, 10 errors; row c = 2: 70 stays (intended), 50
+    moves; row 3 (relaxation): 24 intended, 1 error; row 4: 1 intended. So A = 11, B = 20,
+    M = 50, N = 145; state 0: 15 ends of 975 moves, 900 stays of the 960 that go on."""
+    data = PartCounts.of(sparse_counts())
+    assert data == PartCounts(gamma=(81, 226), theta=(11, 31), p3=(15, 975), p0=(900, 960))
+
+
+def test_a_vehicles_posterior_and_credibility_by_hand() -> None:
+    prior = FleetPrior(
+        gamma=BetaPrior(2.0, 20.0),
+        theta=BetaPrior(1.0, 1.0),
+        p3=BetaPrior(1.0, 99.0),
+        p0=BetaPrior(9.0, 1.0),
+    )
+    posterior = prior.posterior(sparse_counts())
+    assert posterior.gamma == BetaPrior(83.0, 165.0)
+    assert posterior.theta == BetaPrior(12.0, 21.0)
+    assert posterior.p3 == BetaPrior(16.0, 1059.0)
+    assert posterior.p0 == BetaPrior(909.0, 61.0)
+    assert posterior.credibility == pytest.approx(
+        {"gamma": 226 / 248, "theta": 31 / 33, "p3": 975 / 1075, "p0": 960 / 970}
+    )
+
+
+def test_a_fleet_prior_is_each_parts_beta_binomial_fit() -> None:
+    rng = np.random.default_rng(12)
+    fleet = [sparse_counts(int(scale)) for scale in rng.integers(1, 6, size=25)]
+    fitted = fit_fleet_prior(fleet)
+    for name in PARTS:
+        pairs = np.array([PartCounts.of(counts).part(name) for counts in fleet])
+        alone = fit_beta_binomial(pairs[:, 0], pairs[:, 1])
+        assert fitted.fits[name] == alone
+        assert fitted.prior.part(name) == alone.prior
+    # Every vehicle here has the same proportions: each part runs to the cap, and says so.
+    assert all(fit.capped for fit in fitted.fits.values())
+
+
+def test_a_fleet_prior_needs_twenty_vehicles_with_data_for_each_part() -> None:
+    no_deviations = np.zeros((11, 11), dtype=np.int64)
+    no_deviations[0, 0], no_deviations[0, 1], no_deviations[1, 2], no_deviations[2, 2] = 50, 5, 5, 9
+    quiet = TransitionCounts.from_matrix(SPACE, no_deviations, n_trips=1)
+    fleet = [sparse_counts()] * 19 + [quiet] * 10  # theta: A + B = 0 for the quiet ten
+    with pytest.raises(InvalidParameterError, match="theta") as raised:
+        fit_fleet_prior(fleet)
+    assert raised.value.field == "theta"
+    assert fit_fleet_prior(fleet, min_units=19).fits["theta"].n_units == 19
