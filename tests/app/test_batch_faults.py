@@ -182,7 +182,8 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
     """Twenty SIGKILLs at seeded random moments: a quarter while the upload is being sent, the
-    others while a job runs, on a log that is mostly read or one that is mostly applied. After
+    others inside a job's reading or applying (once its saved progress shows the phase, a
+    random moment more), on a log that is mostly read or one that is mostly applied. After
     each the service is started again and the client retries its upload with its key."""
     rng = random.Random(20261215)
     logs = {"read": fleet_log(), "apply": many_vehicles_log()}
@@ -214,8 +215,16 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
                 service.kill()
                 uploader.join()
             else:
-                assert post_log(service.url, tenant, body, key).status_code == 202
-                time.sleep(rng.uniform(0.0, job_s[kind]))
+                posted = post_log(service.url, tenant, body, key)
+                assert posted.status_code == 202, posted.text
+                # Into the phase this log is heavy in, as its saved progress shows it, then a
+                # random moment more (up to a third of the job).
+                in_phase = "vehicles_done" if kind == "apply" else "rows_read"
+                while (seen := read_job(service.url, tenant, posted.json()["job_id"]))[
+                    "status"
+                ] in ("queued", "running") and not seen["progress"][in_phase]:
+                    time.sleep(0.01)
+                time.sleep(rng.uniform(0.0, job_s[kind] / 3))
                 service.kill()
             phases[phase_at_kill(database_url, tenant.name)] += 1
             back_at = service.start()
@@ -239,7 +248,7 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     assert max(resumed_after_s) < 3.0, resumed_after_s
     # Where the kills fell, by the progress the database held (saved four times a second).
     assert sum(phases.values()) == KILLS, phases
-    assert min(phases["upload"], phases["read"], phases["apply"]) >= 2, phases
+    assert min(phases["upload"], phases["read"], phases["apply"]) >= 3, phases
 
 
 def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) -> None:
