@@ -20,7 +20,15 @@ marginal likelihood over the units (vehicles) with data for it,
 
 over the mean mu = a / (a + b) and the concentration s = a + b, with the score in closed form
 (digamma). A fleet whose units are all alike has its optimum at s -> infinity: s is capped at
-`MAX_CONCENTRATION` and the fit says so (`capped`).
+`MAX_CONCENTRATION` and the fit says so (`capped`). `PartCounts` reads each part's (k, n) off
+a vehicle's counts; `FleetPrior` holds the four priors and updates them; `fit_fleet_prior`
+fits them to a fleet.
+
+The quote's frequency basis is E[h0] under the posterior (the Bayes premium under squared
+loss). h0 grows like alpha^(D-c), so its posterior is heavy-tailed and plain Monte Carlo
+wanders; `posterior_mean_h0` integrates it over (gamma, theta) by a tensor Gauss-Jacobi rule
+(`beta_quadrature`) on the closed-form h0 of the whole grid at once, and reports the rule's
+relative error.
 """
 
 from __future__ import annotations
