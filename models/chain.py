@@ -93,8 +93,7 @@ class RiskChain:
         if p0 is not None:
             if p1 is not None or p2 is not None:
                 raise InvalidParameterError("p0", p0, "give either p0 or p1 and p2, not both")
-            p0 = _require_probability("p0", p0)
-            p1, p2 = (1.0 - p3) * p0, (1.0 - p3) * (1.0 - p0)
+            p1, p2 = row0_probabilities(_require_probability("p0", p0), p3)
         elif p1 is None or p2 is None:
             raise InvalidParameterError("p0", None, "give p0, or both p1 and p2")
         return cls(space=space, alpha=alpha, beta=beta, p1=p1, p2=p2, p3=p3)
@@ -124,6 +123,12 @@ class RiskChain:
         matrix[D + 2, D + 2] = 1.0
         validate_transition_matrix(matrix)
         return matrix
+
+
+def row0_probabilities(p0: float, p3: float) -> tuple[float, float]:
+    """(p1, p2) of row 0: p1 = (1 - p3) p0(k) stays in free driving, p2 = (1 - p3)(1 - p0(k))
+    moves to state 1 (eq. 10)."""
+    return (1.0 - p3) * p0, (1.0 - p3) * (1.0 - p0)
 
 
 def chain_bands(

@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg, optimize, special
 
-from models.chain import chain_bands
+from models.chain import chain_bands, row0_probabilities
 from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
 from models.exit import exit_probabilities_from_zero
@@ -265,7 +265,7 @@ def posterior_mean_h0(
         g, wg = beta_quadrature(gamma, n)
         t, wt = beta_quadrature(theta, n)
         alpha, beta = np.multiply.outer(g, t), np.multiply.outer(g, 1 - t)
-        up, down, _ = chain_bands(space, alpha, beta, (1 - p3) * p0, (1 - p3) * (1 - p0), p3)
+        up, down, _ = chain_bands(space, alpha, beta, *row0_probabilities(p0, p3), p3)
         h0 = exit_probabilities_from_zero(up, down)
         return float(wg @ h0 @ wt)
 

@@ -128,13 +128,19 @@ def upload(
     return response.json()  # type: ignore[no-any-return]
 
 
-def wait(client: TestClient, tenant: TenantKey, job_id: str) -> dict[str, Any]:
+def wait_for(client: TestClient, tenant: TenantKey, job_id: str, done: Any) -> dict[str, Any]:
+    """The job once `done(job)` holds (polled for up to 20 s)."""
     for _ in range(400):
         job: dict[str, Any] = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
-        if job["status"] in ("succeeded", "failed"):
+        if done(job):
             return job
         time.sleep(0.05)
-    raise AssertionError(f"job {job_id} did not finish: {job}")
+    raise AssertionError(f"job {job_id}: {job}")
+
+
+def wait(client: TestClient, tenant: TenantKey, job_id: str) -> dict[str, Any]:
+    """The job once it has finished."""
+    return wait_for(client, tenant, job_id, lambda job: job["status"] in ("succeeded", "failed"))
 
 
 def profile_counts(client: TestClient, tenant: TenantKey, vehicle: str) -> list[list[int]]:
@@ -226,15 +232,6 @@ def test_a_job_whose_own_work_fails_is_tried_again_then_failed(
 
 def spool(client: TestClient) -> Path:
     return Path(client.app.state.settings.batch_dir)  # type: ignore[attr-defined]
-
-
-def wait_for(client: TestClient, tenant: TenantKey, job_id: str, done: Any) -> dict[str, Any]:
-    for _ in range(400):
-        job: dict[str, Any] = client.get(f"/v1/batches/{job_id}", headers=tenant.headers).json()
-        if done(job):
-            return job
-        time.sleep(0.05)
-    raise AssertionError(f"job {job_id}: {job}")
 
 
 def test_a_full_scratch_disk_gives_the_job_back_with_its_file_until_there_is_room(
