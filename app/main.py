@@ -16,12 +16,13 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api import batches, health, model, quotes, vehicles
+from app.api import batches, health, model, priors, quotes, vehicles
 from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.errors import install_handlers
+from app.schemas.priors import PriorRequest
 from app.schemas.quotes import QuoteRequest
 from app.schemas.solve import SolveRequest
 from app.schemas.trips import StateCountsRequest, TripRequest
@@ -197,7 +198,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_handlers(app)
     # The hot route first: routes are matched in order.
-    for router in (quotes.router, vehicles.router, model.router, batches.router, health.router):
+    for router in (
+        quotes.router,
+        vehicles.router,
+        priors.router,
+        model.router,
+        batches.router,
+        health.router,
+    ):
         app.include_router(router)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes, exempt_path="/v1/batches")
 
@@ -213,7 +221,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             # JSON bodies are parsed by hand (for speed, and after the key); document them as
             # components.
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for body_model in (TripRequest, QuoteRequest, SolveRequest, StateCountsRequest):
+            for body_model in (
+                TripRequest,
+                QuoteRequest,
+                SolveRequest,
+                StateCountsRequest,
+                PriorRequest,
+            ):
                 body = body_model.model_json_schema(
                     ref_template="#/components/schemas/{model}", mode="validation"
                 )

@@ -15,7 +15,7 @@ from app.services.idempotency import (
     IDEMPOTENCY_KEY_PATTERN,
     Idempotency,
 )
-from app.services.profiles import CURSOR_PATTERN
+from app.services.pagination import CURSOR_PATTERN
 
 
 async def app_settings(request: Request) -> Settings:

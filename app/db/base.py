@@ -5,9 +5,9 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import DateTime, MetaData
+from sqlalchemy import BigInteger, ColumnElement, DateTime, MetaData, literal
 from sqlalchemy.engine import Dialect
-from sqlalchemy.orm import DeclarativeBase
+from sqlalchemy.orm import DeclarativeBase, InstrumentedAttribute
 from sqlalchemy.types import TypeDecorator
 
 NAMING_CONVENTION = {
@@ -48,3 +48,11 @@ class Base(DeclarativeBase):
     """Base of every table."""
 
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+def below(
+    column: ColumnElement[int] | InstrumentedAttribute[int], bound: int
+) -> ColumnElement[bool]:
+    """`column < bound` for a page cursor: the bound is bound as a BIGINT, because a cursor
+    may be any 18-digit number and PostgreSQL refuses one past int32 for an INTEGER."""
+    return column < literal(bound, BigInteger)

@@ -10,7 +10,7 @@ from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
-from app.db.base import utc_now
+from app.db.base import below, utc_now
 from app.db.tables import (
     ApiKey,
     CountUpload,
@@ -192,7 +192,7 @@ def list_profiles(
 ) -> list[RiskProfile]:
     query = select(RiskProfile).where(RiskProfile.vehicle_pk == vehicle_pk)
     if before_version is not None:
-        query = query.where(RiskProfile.version < before_version)
+        query = query.where(below(RiskProfile.version, before_version))
     return list(session.scalars(query.order_by(RiskProfile.version.desc()).limit(limit)))
 
 
@@ -228,5 +228,5 @@ def list_quotes(
 ) -> list[Quote]:
     query = select(Quote).where(Quote.vehicle_pk == vehicle_pk)
     if before_id is not None:
-        query = query.where(Quote.id < before_id)
+        query = query.where(below(Quote.id, before_id))
     return list(session.scalars(query.order_by(Quote.id.desc()).limit(limit)))

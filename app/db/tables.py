@@ -15,6 +15,7 @@ from sqlalchemy import (
     LargeBinary,
     String,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
@@ -103,8 +104,64 @@ class RiskProfile(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
+class Prior(Base):
+    """A tenant's fleet prior (SPEC 9): fitted from its vehicles or set by hand, numbered per
+    tenant, never changed but for `active`; at most one per tenant is active."""
+
+    __tablename__ = "priors"
+    __table_args__ = (
+        UniqueConstraint("tenant_id", "version"),
+        Index(
+            "uq_priors_active_tenant_id",
+            "tenant_id",
+            unique=True,
+            sqlite_where=text("active"),
+            postgresql_where=text("active"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    prior_id: Mapped[str] = mapped_column(String(40), unique=True)
+    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    version: Mapped[int] = mapped_column(Integer)
+    active: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    body: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class Calibration(Base):
+    """A tenant's calibration to claims experience (SPEC 10), numbered per tenant, never
+    changed but for `active`; at most one per tenant is active."""
+
+    __tablename__ = "calibrations"
+    __table_args__ = (
+        UniqueConstraint("tenant_id", "version"),
+        Index(
+            "uq_calibrations_active_tenant_id",
+            "tenant_id",
+            unique=True,
+            sqlite_where=text("active"),
+            postgresql_where=text("active"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    calibration_id: Mapped[str] = mapped_column(String(40), unique=True)
+    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    version: Mapped[int] = mapped_column(Integer)
+    active: Mapped[bool] = mapped_column(Boolean, default=False)
+    #: The prior the calibration's basis used (null: the MLE); another active prior makes it
+    #: stale.
+    prior_pk: Mapped[int | None] = mapped_column(
+        ForeignKey("priors.id", ondelete="SET NULL"), default=None
+    )
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    body: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
 class Quote(Base):
-    """An issued quote with its inputs, outputs, profile version and model version."""
+    """An issued quote with its inputs, outputs, profile version and model version. A quote
+    of a vehicle not yet seen (`new_vehicle`) has no vehicle row: `vehicle_pk` is null."""
 
     __tablename__ = "quotes"
     __table_args__ = (Index("ix_quotes_vehicle_pk_id", "vehicle_pk", "id"),)
@@ -112,8 +169,10 @@ class Quote(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     quote_id: Mapped[str] = mapped_column(String(40), unique=True)
     tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
-    vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
-    profile_version: Mapped[int] = mapped_column(Integer)
+    vehicle_pk: Mapped[int | None] = mapped_column(
+        ForeignKey("vehicles.id", ondelete="CASCADE"), default=None
+    )
+    profile_version: Mapped[int | None] = mapped_column(Integer, default=None)
     model_version: Mapped[str] = mapped_column(String(32))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
     body: Mapped[dict[str, Any]] = mapped_column(JSON)

@@ -7,6 +7,7 @@ from datetime import datetime
 from pydantic import BaseModel, Field
 
 from app.schemas.common import ResolvedStateSpace
+from app.schemas.priors import ProfileCredibility
 
 
 class Interval(BaseModel):
@@ -72,4 +73,10 @@ class ProfileOut(BaseModel):
     empirical_risk_entropy_s: float | None = Field(description="H(TTA) of the data, seconds.")
     empirical_shannon_entropy_bits: float | None = Field(
         description="Entropy of the data's occupancy, bits."
+    )
+    credibility: ProfileCredibility | None = Field(
+        None,
+        description="Each part's estimate, prior, posterior and Z under the tenant's active "
+        "prior, computed when read (null without one, or when the prior was made under another "
+        "state space). Never stored: the profile itself does not change.",
     )

@@ -39,9 +39,8 @@ from app.db import batch_jobs, repositories
 from app.services import job_queue
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
 from app.services.batch_counting import count_file, trips_in_memory
-from app.services.ingest import default_space
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
-from app.services.tenants import TenantRef
+from app.services.tenants import TenantRef, default_space
 from app.services.trip_logs import BadFileError
 from app.services.trip_store import TripStore
 from app.services.uploads import delete_scratch, scratch_path

@@ -23,7 +23,6 @@ from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import CountUpload, Trip, Vehicle
 from app.errors import ConflictError, FieldIssue, InvalidInputError, unreadable_body
-from app.schemas.common import StateSpaceConfig
 from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
     ColumnarFrames,
@@ -45,7 +44,7 @@ from app.services.codec import (
     space_from_json,
     space_to_json,
 )
-from app.services.tenants import TenantRef
+from app.services.tenants import TenantRef, default_space
 from models import (
     MAX_DENSITY_VEH_PER_KM,
     StateSpace,
@@ -68,12 +67,6 @@ class Posted:
 
     body: TripResponse | StateCountsResponse
     created: bool
-
-
-def default_space(tenant: TenantRef, settings: Settings) -> StateSpace:
-    """The state space of a tenant's new vehicles: the tenant's own, or the service default."""
-    config = StateSpaceConfig.model_validate(tenant.state_space or {})
-    return space_from_config(config, max_intervals=settings.max_intervals)
 
 
 #: Columns that may hold null (no leader, not approaching, unknown density).

@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import math
-import re
 
 from sqlalchemy.orm import Session
 
+from app.db import priors as prior_queries
 from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import RiskProfile, Vehicle
-from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.errors import NotFoundError
 from app.schemas.common import Page
 from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
+from app.services import priors
 from app.services.codec import counts_from_json, finite_or_none, resolved, space_from_json
+from app.services.pagination import decode_cursor
 from models import (
     MODEL_VERSION,
     InvalidParameterError,
@@ -124,7 +126,7 @@ def read_latest_profile(session: Session, tenant_id: int, vehicle_id: str) -> Pr
     row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
     if row is None:
         raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
-    return ProfileOut.model_validate(row.body)
+    return _with_credibility(session, tenant_id, [ProfileOut.model_validate(row.body)])[0]
 
 
 def list_profiles(
@@ -138,26 +140,26 @@ def list_profiles(
     rows = repositories.list_profiles(session, vehicle.id, before_version=before, limit=limit + 1)
     items = [ProfileOut.model_validate(row.body) for row in rows[:limit]]
     next_cursor = str(items[-1].version) if len(rows) > limit else None
-    return Page[ProfileOut](items=items, next_cursor=next_cursor)
+    return Page[ProfileOut](
+        items=_with_credibility(session, tenant_id, items), next_cursor=next_cursor
+    )
 
 
-#: A page cursor as this service issues it: a positive integer (a version or a row id) in
-#: ASCII decimal digits, at most 18 of them (an int64 either database takes). `str.isdigit`
-#: is not this rule: it takes '¹' (which int() refuses) and '٣' (which int() reads as 3).
-CURSOR_PATTERN = r"^[1-9][0-9]{0,17}$"
-_CURSOR = re.compile(CURSOR_PATTERN)
-
-
-def decode_cursor(cursor: str | None) -> int | None:
-    """A page cursor: a positive integer position, or None for the first page."""
-    if cursor is None:
-        return None
-    if not _CURSOR.fullmatch(cursor):
-        raise InvalidInputError(
-            "cursor: not a cursor this service issued",
-            [FieldIssue("cursor", "not a cursor this service issued")],
-        )
-    return int(cursor)
+def _with_credibility(
+    session: Session, tenant_id: int, profiles: list[ProfileOut]
+) -> list[ProfileOut]:
+    """The profiles as read under the tenant's active prior (SPEC 9): each with its
+    credibility block, where the prior serves its state space."""
+    row = prior_queries.get_active_prior(session, tenant_id)
+    if row is None:
+        return profiles
+    prior = priors.prior_by_pk(session, row.id)
+    return [
+        profile.model_copy(update={"credibility": priors.profile_credibility(profile, prior)})
+        if priors.serves(prior, profile)
+        else profile
+        for profile in profiles
+    ]
 
 
 def p0_model_from(stored: P0ModelOut) -> P0Model:

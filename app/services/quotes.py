@@ -20,7 +20,8 @@ from app.schemas.common import Page, ResolvedStateSpace
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import MINOR_UNIT_DIGITS, QuoteOut, QuoteRequest, TrafficResult
 from app.services.codec import fields_under, finite_or_none
-from app.services.profiles import decode_cursor, p0_model_from
+from app.services.pagination import decode_cursor
+from app.services.profiles import p0_model_from
 from app.services.tenants import TenantRef
 from models import (
     MODEL_VERSION,

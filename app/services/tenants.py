@@ -14,9 +14,13 @@ from typing import Any
 from cachetools import TTLCache
 from sqlalchemy.orm import Session
 
+from app.config import Settings
 from app.db import repositories
 from app.db.tables import ApiKey, Tenant
 from app.errors import ConflictError, UnauthenticatedError
+from app.schemas.common import StateSpaceConfig
+from app.services.codec import space_from_config
+from models import StateSpace
 
 KEY_PREFIX = "rpk_"
 #: The answer to a request without a bearer key, wherever that is found out.
@@ -64,6 +68,12 @@ class TenantRef:
     @classmethod
     def of(cls, tenant: Tenant) -> TenantRef:
         return cls(tenant.id, tenant.name, tenant.state_space)
+
+
+def default_space(tenant: TenantRef, settings: Settings) -> StateSpace:
+    """The state space of a tenant's new vehicles: the tenant's own, or the service default."""
+    config = StateSpaceConfig.model_validate(tenant.state_space or {})
+    return space_from_config(config, max_intervals=settings.max_intervals)
 
 
 class KeyCache:

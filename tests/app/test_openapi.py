@@ -26,6 +26,12 @@ OPERATIONS = {
     ("get", "/v1/quotes/{quote_id}"): "read_quote",
     ("post", "/v1/batches"): "create_batch",
     ("get", "/v1/batches/{job_id}"): "read_batch",
+    ("post", "/v1/priors"): "create_prior",
+    ("get", "/v1/priors"): "list_priors",
+    ("get", "/v1/priors/active"): "read_active_prior",
+    ("post", "/v1/priors/active/deactivate"): "deactivate_prior",
+    ("get", "/v1/priors/{prior_id}"): "read_prior",
+    ("post", "/v1/priors/{prior_id}/activate"): "activate_prior",
 }
 
 
@@ -59,7 +65,7 @@ def test_every_field_is_documented_and_main_requests_have_examples() -> None:
         if "description" not in body and "$ref" not in body
     ]
     assert undocumented == []
-    for name in ("TripRequest", "QuoteRequest", "SolveRequest"):
+    for name in ("TripRequest", "QuoteRequest", "SolveRequest", "PriorRequest", "PriorOut"):
         assert schemas[name].get("examples"), name
     # Every /v1 operation needs the bearer key and documents its problems.
     for path, methods in committed()["paths"].items():

@@ -1,0 +1,169 @@
+"""Fleet priors (SPEC 9 and 12): fitted from a tenant's vehicles or set by hand, versioned."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from app.schemas.common import ResolvedStateSpace, Strict
+
+
+class BetaParameters(Strict):
+    """A Beta(a, b) distribution of a probability."""
+
+    a: float = Field(gt=0, allow_inf_nan=False, description="First shape parameter, > 0.")
+    b: float = Field(gt=0, allow_inf_nan=False, description="Second shape parameter, > 0.")
+
+
+class PriorParts(Strict):
+    """A Beta for each part of the model: gamma = alpha + beta, theta = alpha / gamma, p3 and
+    p0 (the last used for vehicles whose p0 has no density model)."""
+
+    gamma: BetaParameters
+    theta: BetaParameters
+    p3: BetaParameters
+    p0: BetaParameters
+
+
+class PriorRequest(Strict):
+    """The body of POST /v1/priors: fit the prior from the tenant's vehicles by empirical
+    Bayes (`source` "fleet"), or give the four parts' hyperparameters (`source` "manual")."""
+
+    source: Literal["fleet", "manual"] = Field(
+        description="fleet: fit from the tenant's vehicles; manual: the parts given here."
+    )
+    gamma: BetaParameters | None = Field(None, description="Manual only: gamma's Beta.")
+    theta: BetaParameters | None = Field(None, description="Manual only: theta's Beta.")
+    p3: BetaParameters | None = Field(None, description="Manual only: p3's Beta.")
+    p0: BetaParameters | None = Field(None, description="Manual only: p0's Beta.")
+    min_vehicles: int = Field(
+        20,
+        ge=2,
+        le=1_000_000,
+        description="Fleet only: the fewest vehicles with data a part needs (SPEC 9: 20).",
+    )
+    activate: bool = Field(False, description="Make it the tenant's active prior at once.")
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"source": "fleet", "activate": True},
+                {
+                    "source": "manual",
+                    "gamma": {"a": 3.0, "b": 7.0},
+                    "theta": {"a": 2.0, "b": 4.0},
+                    "p3": {"a": 2.0, "b": 1998.0},
+                    "p0": {"a": 90.0, "b": 10.0},
+                    "activate": False,
+                },
+            ]
+        },
+    )
+
+    @model_validator(mode="after")
+    def _parts_as_the_source_says(self) -> PriorRequest:
+        given = [name for name in ("gamma", "theta", "p3", "p0") if getattr(self, name)]
+        if self.source == "manual" and len(given) < 4:
+            missing = sorted({"gamma", "theta", "p3", "p0"} - set(given))
+            raise ValueError(f"a manual prior gives every part: {', '.join(missing)} missing")
+        if self.source == "fleet" and given:
+            raise ValueError(f"a fleet prior is fitted, not given: drop {', '.join(given)}")
+        return self
+
+
+class PartVehicles(BaseModel):
+    """Per part, the vehicles with data for it that the fit used."""
+
+    gamma: int = Field(description="Vehicles with a deviation or an intended move.")
+    theta: int = Field(description="Vehicles with an error or a delay.")
+    p3: int = Field(description="Vehicles with a move out of free driving.")
+    p0: int = Field(description="Vehicles with a free-driving frame that does not end a trip.")
+
+
+class PartCapped(BaseModel):
+    """Per part, whether the fit's concentration a + b ran to the cap of 10^6 (the vehicles
+    look alike for that part, and its prior is as narrow as the cap allows)."""
+
+    gamma: bool = Field(description="gamma's fit is at the cap.")
+    theta: bool = Field(description="theta's fit is at the cap.")
+    p3: bool = Field(description="p3's fit is at the cap.")
+    p0: bool = Field(description="p0's fit is at the cap.")
+
+
+class PriorOut(PriorParts):
+    """A stored prior."""
+
+    prior_id: str = Field(description="The prior's id.")
+    version: int = Field(description="1 for the tenant's first prior; every new one adds one.")
+    active: bool = Field(description="Whether quotes of the tenant use it now.")
+    source: Literal["fleet", "manual"] = Field(description="Fitted from the fleet, or by hand.")
+    created_at: datetime = Field(description="When it was made (UTC).")
+    config: ResolvedStateSpace = Field(
+        description="The state space it was made under: it serves only vehicles under it."
+    )
+    n_vehicles: PartVehicles | None = Field(
+        description="Vehicles with data per part (fleet fits; null for a manual prior)."
+    )
+    capped: PartCapped | None = Field(
+        description="Per part, whether the fit hit the concentration cap (null: manual)."
+    )
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "prior_id": "pr_6f1c2d3e4a5b60718293a4b5c6d7e8f9",
+                    "version": 3,
+                    "active": True,
+                    "source": "fleet",
+                    "created_at": "2026-12-18T09:30:00Z",
+                    "config": {
+                        "frame_period_s": 0.1,
+                        "detect_s": 5.0,
+                        "deadline_s": 1.0,
+                        "n_intervals": 8,
+                        "conflict_state": 4,
+                        "sigma_s": 0.5,
+                    },
+                    "gamma": {"a": 2.9, "b": 6.6},
+                    "theta": {"a": 4.1, "b": 7.9},
+                    "p3": {"a": 35.2, "b": 11800.0},
+                    "p0": {"a": 310.0, "b": 41.0},
+                    "n_vehicles": {"gamma": 412, "theta": 398, "p3": 415, "p0": 415},
+                    "capped": {"gamma": False, "theta": False, "p3": False, "p0": False},
+                }
+            ]
+        }
+    )
+
+
+class PartPosterior(BaseModel):
+    """One part of a vehicle's credibility: its estimate, the prior's, the posterior's, Z."""
+
+    successes: int = Field(description="The vehicle's k (e.g. A+B+M for gamma).")
+    trials: int = Field(description="The vehicle's n (e.g. A+B+M+N for gamma).")
+    estimate: float | None = Field(description="k / n, the vehicle's own; null when n = 0.")
+    prior_mean: float = Field(description="a / (a + b) of the prior.")
+    posterior: BetaParameters = Field(description="Beta(a + k, b + n - k).")
+    posterior_mean: float = Field(description="Z estimate + (1 - Z) prior_mean.")
+    z: float = Field(description="Credibility factor n / (n + a + b).")
+
+
+class ProfileCredibility(BaseModel):
+    """A profile read under the tenant's active prior (computed when read, never stored)."""
+
+    prior_id: str = Field(description="The prior it was computed for.")
+    prior_version: int = Field(description="That prior's version.")
+    gamma: PartPosterior
+    theta: PartPosterior
+    p3: PartPosterior
+    p0: PartPosterior
+    h0_mle: float | None = Field(description="h0 at the MLE (null where not identifiable).")
+    h0_prior: float = Field(description="E[h0] under the prior alone: a vehicle with no data.")
+    h0_posterior_mean: float = Field(description="E[h0] under the posterior, the quote's basis.")
+    h0_numerical_error: float = Field(
+        description="Relative numerical error of h0_posterior_mean (below 0.01)."
+    )

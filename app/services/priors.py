@@ -1,0 +1,257 @@
+"""Fleet priors (SPEC 9): fit one from the tenant's vehicles or set one by hand, keep every
+version, and activate at most one; and a profile's credibility under the active prior.
+
+A prior never changes once made, but for its `active` flag, so its parsed form is cached by
+primary key. Making, activating and deactivating a prior lock the tenant's row first: two
+such writes of one tenant never interleave (its numbering and its one active prior).
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+
+from cachetools import LRUCache
+from sqlalchemy.orm import Session
+
+from app.config import Settings
+from app.db import priors as queries
+from app.db.base import utc_now
+from app.db.tables import Prior
+from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.schemas.common import Page, ResolvedStateSpace
+from app.schemas.priors import (
+    BetaParameters,
+    PartCapped,
+    PartPosterior,
+    PartVehicles,
+    PriorOut,
+    PriorRequest,
+    ProfileCredibility,
+)
+from app.schemas.profiles import ProfileOut
+from app.services.codec import counts_from_json, resolved, space_from_json, space_to_json
+from app.services.pagination import decode_cursor
+from app.services.tenants import TenantRef, default_space
+from models import (
+    PARTS,
+    BetaPrior,
+    FleetPrior,
+    InvalidParameterError,
+    PartCounts,
+    StateSpace,
+    TransitionCounts,
+    fit_fleet_prior,
+    posterior_mean_h0,
+)
+
+#: What a prior id is: "pr_" and 32 lowercase hex digits.
+PRIOR_ID_PATTERN = r"^pr_[0-9a-f]{32}$"
+
+
+def _out(row: Prior) -> PriorOut:
+    return PriorOut.model_validate({**row.body, "active": row.active})
+
+
+def fleet_prior_of(prior: PriorOut) -> FleetPrior:
+    """The model's FleetPrior of a stored prior."""
+    parts: dict[str, BetaParameters] = {name: getattr(prior, name) for name in PARTS}
+    return FleetPrior(**{name: BetaPrior(part.a, part.b) for name, part in parts.items()})
+
+
+def space_of(config: ResolvedStateSpace) -> StateSpace:
+    """The StateSpace of a stored config."""
+    return space_from_json(config.model_dump(exclude={"sigma_s"}))
+
+
+def create_prior(
+    session: Session,
+    tenant: TenantRef,
+    request: PriorRequest,
+    settings: Settings,
+) -> PriorOut:
+    """Fit (source "fleet") or take (source "manual") a prior under the tenant's default state
+    space, store it as the tenant's next version, and activate it if asked."""
+    space = default_space(tenant, settings)
+    queries.lock_tenant(session, tenant.id)
+    n_vehicles = capped = None
+    if request.source == "fleet":
+        fleet = [
+            counts_from_json(space, stored)
+            for stored in queries.fleet_counts(session, tenant.id, space_to_json(space))
+        ]
+        try:
+            fitted = fit_fleet_prior(fleet, min_units=request.min_vehicles)
+        except InvalidParameterError as exc:
+            raise InvalidInputError(
+                f"source: the fleet cannot give a prior for {exc.field}: {exc.reason} "
+                f"(it has {exc.value} under the tenant's state space)",
+                [FieldIssue("source", f"too few vehicles with data for {exc.field}")],
+            ) from exc
+        parts = {
+            name: BetaParameters(a=fitted.prior.part(name).a, b=fitted.prior.part(name).b)
+            for name in PARTS
+        }
+        n_vehicles = PartVehicles(**{name: fitted.fits[name].n_units for name in PARTS})
+        capped = PartCapped(**{name: fitted.fits[name].capped for name in PARTS})
+    else:
+        parts = {name: getattr(request, name) for name in PARTS}  # all four: the schema says
+    version = queries.next_version(session, tenant.id)
+    if request.activate:
+        queries.deactivate_priors(session, tenant.id)
+    prior = PriorOut(
+        prior_id="pr_" + secrets.token_hex(16),
+        version=version,
+        active=request.activate,
+        source=request.source,
+        created_at=utc_now(),
+        config=resolved(space),
+        n_vehicles=n_vehicles,
+        capped=capped,
+        **parts,
+    )
+    session.add(
+        Prior(
+            prior_id=prior.prior_id,
+            tenant_id=tenant.id,
+            version=version,
+            active=prior.active,
+            created_at=prior.created_at,
+            body=prior.model_dump(mode="json", exclude={"active"}),
+        )
+    )
+    session.flush()
+    return prior
+
+
+def _found(session: Session, tenant: TenantRef, prior_id: str) -> Prior:
+    row = queries.get_prior(session, tenant.id, prior_id)
+    if row is None:
+        raise NotFoundError(f"prior {prior_id!r} not found")
+    return row
+
+
+def read_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorOut:
+    """A stored prior."""
+    return _out(_found(session, tenant, prior_id))
+
+
+def read_active_prior(session: Session, tenant: TenantRef) -> PriorOut:
+    """The tenant's active prior; 404 when quotes use the MLE."""
+    row = queries.get_active_prior(session, tenant.id)
+    if row is None:
+        raise NotFoundError("the tenant has no active prior: quotes use the MLE")
+    return _out(row)
+
+
+def list_priors(
+    session: Session, tenant: TenantRef, *, limit: int, cursor: str | None
+) -> Page[PriorOut]:
+    """The tenant's priors, newest first; the cursor is the last version seen."""
+    rows = queries.list_priors(
+        session, tenant.id, before_version=decode_cursor(cursor), limit=limit + 1
+    )
+    items = [_out(row) for row in rows[:limit]]
+    next_cursor = str(items[-1].version) if len(rows) > limit else None
+    return Page[PriorOut](items=items, next_cursor=next_cursor)
+
+
+def activate_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorOut:
+    """Make the prior the tenant's active one (the one active before is no longer)."""
+    queries.lock_tenant(session, tenant.id)
+    row = _found(session, tenant, prior_id)
+    if not row.active:
+        queries.deactivate_priors(session, tenant.id)
+        row.active = True
+        session.flush()
+    return _out(row)
+
+
+def deactivate_prior(session: Session, tenant: TenantRef) -> None:
+    """No prior is active: quotes go back to the MLE."""
+    queries.lock_tenant(session, tenant.id)
+    queries.deactivate_priors(session, tenant.id)
+
+
+#: Parsed priors by (database, primary key): a prior's body never changes, and whether it is
+#: active is read from the database by each transaction that prices, not from here.
+_PRIORS: LRUCache[tuple[str, int], PriorOut] = LRUCache(maxsize=256)
+_PRIORS_LOCK = threading.Lock()
+
+
+def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
+    """A prior read and parsed once per process (its `active` as it was when first read)."""
+    key = (str(session.get_bind().engine.url), prior_pk)
+    with _PRIORS_LOCK:
+        found = _PRIORS.get(key)
+    if found is not None:
+        return found
+    row = queries.get_prior_by_pk(session, prior_pk)
+    if row is None:  # the caller read the key in this transaction
+        raise LookupError(f"no prior with primary key {prior_pk}")
+    prior = _out(row)
+    with _PRIORS_LOCK:
+        _PRIORS[key] = prior
+    return prior
+
+
+def serves(prior: PriorOut, profile: ProfileOut) -> bool:
+    """A prior serves only the vehicles under the state space it was made under (SPEC 9)."""
+    return prior.config == profile.config
+
+
+def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
+    posterior = prior.posterior(successes, trials)
+    return PartPosterior(
+        successes=successes,
+        trials=trials,
+        estimate=successes / trials if trials else None,
+        prior_mean=prior.mean,
+        posterior=BetaParameters(a=posterior.a, b=posterior.b),
+        posterior_mean=posterior.mean,
+        z=prior.credibility(trials),
+    )
+
+
+def profile_counts(profile: ProfileOut) -> TransitionCounts:
+    """The profile's counts (its matrix under its state space)."""
+    return TransitionCounts.from_matrix(space_of(profile.config), profile.transition_counts)
+
+
+def profile_credibility(profile: ProfileOut, prior: PriorOut) -> ProfileCredibility:
+    """Each part's estimate, prior, posterior and Z, and h0 at the MLE, under the prior and
+    under the posterior, at the profile's reference density (p0 and p3 at their posterior
+    means; a p0 with a density model is the model's, not shrunk: SPEC 9)."""
+    fleet = fleet_prior_of(prior)
+    data = PartCounts.of(profile_counts(profile))
+    parts = {name: _part(fleet.part(name), *data.part(name)) for name in PARTS}
+    space = space_of(profile.config)
+    p0_model = profile.p0_model
+    p0 = (
+        p0_model.p0_at_reference
+        if p0_model is not None and p0_model.slope_identifiable
+        else parts["p0"].posterior_mean
+    )
+
+    def beta(part: PartPosterior) -> BetaPrior:
+        return BetaPrior(part.posterior.a, part.posterior.b)
+
+    at_prior = posterior_mean_h0(
+        space, fleet.gamma, fleet.theta, p0=fleet.p0.mean, p3=fleet.p3.mean
+    )
+    posterior = posterior_mean_h0(
+        space,
+        beta(parts["gamma"]),
+        beta(parts["theta"]),
+        p0=p0,
+        p3=parts["p3"].posterior_mean,
+    )
+    return ProfileCredibility(
+        prior_id=prior.prior_id,
+        prior_version=prior.version,
+        **parts,
+        h0_mle=profile.h0,
+        h0_prior=at_prior.value,
+        h0_posterior_mean=posterior.value,
+        h0_numerical_error=max(posterior.relative_error, at_prior.relative_error),
+    )

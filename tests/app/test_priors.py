@@ -1,0 +1,221 @@
+"""Fleet priors: made from the fleet or by hand, versioned, one active; profiles under it."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from models import (
+    BetaPrior,
+    FleetPrior,
+    PartCounts,
+    RiskChain,
+    StateSpace,
+    TransitionCounts,
+    fit_fleet_prior,
+    posterior_mean_h0,
+    simulate_trips,
+)
+from tests.app.conftest import TenantKey
+
+MANUAL: dict[str, Any] = {
+    "source": "manual",
+    "gamma": {"a": 3.0, "b": 7.0},
+    "theta": {"a": 2.0, "b": 4.0},
+    "p3": {"a": 2.0, "b": 198.0},
+    "p0": {"a": 90.0, "b": 10.0},
+}
+
+
+def fleet_counts(n_vehicles: int, *, seed: int) -> list[TransitionCounts]:
+    """Vehicles of one fleet whose alpha and beta differ, a few trips each."""
+    space = StateSpace.from_config()
+    rng = np.random.default_rng(seed)
+    fleet = []
+    for index in range(n_vehicles):
+        gamma, theta = rng.beta(6, 14), rng.beta(4, 6)
+        chain = RiskChain.from_parameters(
+            space, alpha=gamma * theta, beta=gamma * (1 - theta), p0=0.9, p3=0.02
+        )
+        fleet.append(simulate_trips(chain, 3, seed=seed * 1000 + index).counts())
+    return fleet
+
+
+def post_fleet(client: TestClient, tenant: TenantKey, fleet: list[TransitionCounts]) -> None:
+    for index, counts in enumerate(fleet):
+        answer = client.post(
+            f"/v1/vehicles/v-{index}/state-counts",
+            json={"config": {}, "transition_counts": counts.matrix.tolist(), "n_trips": 3},
+            headers=tenant.headers,
+        )
+        assert answer.status_code == 201, answer.text
+
+
+def test_a_fleet_prior_is_the_empirical_bayes_fit_of_the_tenants_vehicles(
+    client: TestClient, tenant: TenantKey, other_tenant: TenantKey
+) -> None:
+    fleet = fleet_counts(24, seed=7)
+    post_fleet(client, tenant, fleet)
+    post_fleet(client, other_tenant, fleet_counts(3, seed=8))  # not the tenant's fleet
+    made = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
+    assert made.status_code == 201, made.text
+    body = made.json()
+    assert made.headers["location"] == f"/v1/priors/{body['prior_id']}"
+    expected = fit_fleet_prior(fleet)
+    for part in ("gamma", "theta", "p3", "p0"):
+        # The same counts through the same fit: only JSON's round trip of floats between.
+        assert body[part]["a"] == pytest.approx(expected.prior.part(part).a, rel=1e-12)
+        assert body[part]["b"] == pytest.approx(expected.prior.part(part).b, rel=1e-12)
+        assert body["n_vehicles"][part] == expected.fits[part].n_units
+        assert body["capped"][part] == expected.fits[part].capped
+    assert body["version"] == 1
+    assert body["active"] is False
+    assert body["source"] == "fleet"
+    assert client.get("/v1/priors/active", headers=tenant.headers).status_code == 404
+
+
+def test_a_fleet_too_small_is_refused_by_part_and_nothing_is_stored(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    post_fleet(client, tenant, fleet_counts(5, seed=9))
+    refused = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
+    assert refused.status_code == 422
+    problem = refused.json()
+    assert problem["errors"][0]["field"] == "source"
+    assert "gamma" in problem["detail"]
+    assert client.get("/v1/priors", headers=tenant.headers).json()["items"] == []
+
+
+@pytest.mark.parametrize(
+    ("part", "field", "value"),
+    [("gamma", "a", 0.0), ("theta", "b", -1.0), ("p3", "a", "NaN"), ("p0", "b", None)],
+)
+def test_a_manual_prior_with_bad_parameters_names_the_field_and_stores_nothing(
+    client: TestClient, tenant: TenantKey, part: str, field: str, value: Any
+) -> None:
+    body = {**MANUAL, part: {**MANUAL[part], field: value}}
+    refused = client.post("/v1/priors", json=body, headers=tenant.headers)
+    assert refused.status_code == 422, refused.text
+    assert refused.headers["content-type"] == "application/problem+json"
+    assert refused.json()["errors"][0]["field"] == f"{part}.{field}"
+    assert client.get("/v1/priors", headers=tenant.headers).json()["items"] == []
+
+
+def test_priors_are_versioned_and_one_at_most_is_active(
+    client: TestClient, tenant: TenantKey, other_tenant: TenantKey
+) -> None:
+    first = client.post("/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers)
+    second = client.post("/v1/priors", json=MANUAL, headers=tenant.headers)
+    assert (first.json()["version"], second.json()["version"]) == (1, 2)
+    first_id, second_id = first.json()["prior_id"], second.json()["prior_id"]
+    assert client.get("/v1/priors/active", headers=tenant.headers).json()["prior_id"] == first_id
+
+    activated = client.post(f"/v1/priors/{second_id}/activate", headers=tenant.headers)
+    assert activated.status_code == 200
+    assert activated.json()["active"] is True
+    listed = client.get("/v1/priors", headers=tenant.headers).json()["items"]
+    assert [(p["prior_id"], p["active"]) for p in listed] == [
+        (second_id, True),
+        (first_id, False),
+    ]
+    assert client.get(f"/v1/priors/{first_id}", headers=tenant.headers).json()["active"] is False
+
+    # Another tenant sees none of them.
+    assert client.get(f"/v1/priors/{first_id}", headers=other_tenant.headers).status_code == 404
+    assert client.get("/v1/priors", headers=other_tenant.headers).json()["items"] == []
+
+    assert client.post("/v1/priors/active/deactivate", headers=tenant.headers).status_code == 204
+    assert client.get("/v1/priors/active", headers=tenant.headers).status_code == 404
+    listed = client.get("/v1/priors", headers=tenant.headers).json()["items"]
+    assert [p["active"] for p in listed] == [False, False]
+
+
+def test_priors_page_by_version(client: TestClient, tenant: TenantKey) -> None:
+    for _ in range(3):
+        client.post("/v1/priors", json=MANUAL, headers=tenant.headers)
+    page = client.get("/v1/priors?limit=2", headers=tenant.headers).json()
+    assert [p["version"] for p in page["items"]] == [3, 2]
+    rest = client.get(f"/v1/priors?cursor={page['next_cursor']}", headers=tenant.headers).json()
+    assert [p["version"] for p in rest["items"]] == [1]
+    assert rest["next_cursor"] is None
+
+
+def test_a_retried_prior_with_its_key_is_made_once(client: TestClient, tenant: TenantKey) -> None:
+    headers = {**tenant.headers, "Idempotency-Key": "prior-1"}
+    first = client.post("/v1/priors", json=MANUAL, headers=headers)
+    again = client.post("/v1/priors", json=MANUAL, headers=headers)
+    assert first.status_code == again.status_code == 201
+    assert again.json() == first.json()
+    assert len(client.get("/v1/priors", headers=tenant.headers).json()["items"]) == 1
+
+
+def test_unknown_and_malformed_prior_ids(client: TestClient, tenant: TenantKey) -> None:
+    unknown = "pr_" + "0" * 32
+    assert client.get(f"/v1/priors/{unknown}", headers=tenant.headers).status_code == 404
+    assert client.post(f"/v1/priors/{unknown}/activate", headers=tenant.headers).status_code == 404
+    malformed = client.get("/v1/priors/pr_nothex", headers=tenant.headers)
+    assert malformed.status_code == 422
+    assert malformed.json()["errors"][0]["field"] == "path.prior_id"
+
+
+def test_a_profile_read_under_the_active_prior_shows_each_parts_credibility(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    counts = fleet_counts(1, seed=11)[0]
+    post_fleet(client, tenant, [counts])
+    assert (
+        client.get("/v1/vehicles/v-0/profile", headers=tenant.headers).json()["credibility"] is None
+    )
+    prior_id = client.post(
+        "/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers
+    ).json()["prior_id"]
+    profile = client.get("/v1/vehicles/v-0/profile", headers=tenant.headers).json()
+    block = profile["credibility"]
+    assert block["prior_id"] == prior_id
+    data = PartCounts.of(counts)
+    prior = FleetPrior(
+        **{
+            part: BetaPrior(MANUAL[part]["a"], MANUAL[part]["b"])
+            for part in MANUAL
+            if part != "source"
+        }
+    )
+    for part in ("gamma", "theta", "p3", "p0"):
+        k, n = data.part(part)
+        a, b = MANUAL[part]["a"], MANUAL[part]["b"]
+        # The conjugate update and Buhlmann's Z, by hand.
+        assert (block[part]["successes"], block[part]["trials"]) == (k, n)
+        assert block[part]["posterior"] == {"a": a + k, "b": b + n - k}
+        assert block[part]["z"] == pytest.approx(n / (n + a + b), rel=1e-15)
+    posterior = prior.posterior(counts)
+    expected = posterior_mean_h0(
+        StateSpace.from_config(),
+        posterior.gamma,
+        posterior.theta,
+        p0=posterior.p0.mean,
+        p3=posterior.p3.mean,
+    )
+    assert block["h0_posterior_mean"] == pytest.approx(expected.value, rel=1e-12)
+    assert block["h0_numerical_error"] < 0.01
+    assert block["h0_mle"] == profile["h0"]
+    # The stored profile is unchanged: the block is computed when read.
+    history = client.get("/v1/vehicles/v-0/profiles", headers=tenant.headers).json()["items"]
+    assert history[0]["credibility"] == block
+    assert history[0]["version"] == 1
+
+
+def test_a_cursor_past_int32_pages_every_list(client: TestClient, tenant: TenantKey) -> None:
+    # PostgreSQL refuses to compare an INTEGER column with a bound past int32 unless the bound
+    # is a BIGINT: found by the parameter fuzzer on the priors list, true of every list.
+    post_fleet(client, tenant, fleet_counts(1, seed=12))
+    client.post("/v1/priors", json=MANUAL, headers=tenant.headers)
+    cursor = str(3 * 10**9)
+    for path in ("/v1/priors", "/v1/vehicles/v-0/profiles", "/v1/vehicles/v-0/quotes"):
+        answer = client.get(f"{path}?cursor={cursor}", headers=tenant.headers)
+        assert answer.status_code == 200, (path, answer.text)
+    assert (
+        len(client.get(f"/v1/priors?cursor={cursor}", headers=tenant.headers).json()["items"]) == 1
+    )
