@@ -169,6 +169,29 @@ def test_compound_poisson_moments_match_monte_carlo() -> None:
     assert 4.5 * se_variance < 0.5 * lam * mu**2 * cv**2
 
 
+def test_mixed_poisson_moments_match_monte_carlo() -> None:
+    # lambda ~ Gamma (a posterior's spread), N | lambda ~ Poisson, Gamma severities: the law of
+    # total variance gives E[lambda] mu^2 (1 + cv^2) + Var[lambda] mu^2.
+    shape, scale, mu, cv = 2.0, 0.75, 1000.0, 0.8
+    rng = np.random.default_rng(20261218)
+    years = 400_000
+    lam = rng.gamma(shape, scale, size=years)
+    claims = rng.poisson(lam)
+    severities = rng.gamma(1.0 / cv**2, mu * cv**2, size=int(claims.sum()))
+    totals = np.bincount(np.repeat(np.arange(years), claims), weights=severities, minlength=years)
+    got = compound_poisson_moments(
+        shape * scale, severity_mean=mu, severity_cv=cv, claims_variance=shape * scale**2
+    )
+    mean, variance = float(totals.mean()), float(totals.var(ddof=1))
+    # 4.5 Monte Carlo standard errors, as for the plain compound Poisson above.
+    se_mean = math.sqrt(variance / years)
+    se_variance = math.sqrt((float(np.mean((totals - mean) ** 4)) - variance**2) / years)
+    assert abs(got.mean - mean) < 4.5 * se_mean
+    assert abs(got.variance - variance) < 4.5 * se_variance
+    # Tight enough to tell the mixed variance from the plain one (which leaves out Var[lambda]).
+    assert 4.5 * se_variance < shape * scale**2 * mu**2
+
+
 @pytest.mark.parametrize(
     ("inputs", "field"),
     [
@@ -186,6 +209,13 @@ def test_compound_poisson_rejects_bad_inputs(
     with pytest.raises(InvalidParameterError) as raised:
         compound_poisson_moments(claims, severity_mean=mean, severity_cv=cv)
     assert raised.value.field == field
+
+
+@pytest.mark.parametrize("spread", [-1e-9, math.nan, math.inf])
+def test_mixed_poisson_rejects_a_bad_claims_variance(spread: float) -> None:
+    with pytest.raises(InvalidParameterError) as raised:
+        compound_poisson_moments(1.0, severity_mean=1.0, severity_cv=0.5, claims_variance=spread)
+    assert raised.value.field == "claims_variance"
 
 
 # --- principles and money ---------------------------------------------------------------------
