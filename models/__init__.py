@@ -47,6 +47,7 @@ from models.credibility import (
     fit_beta_binomial,
     fit_fleet_prior,
     posterior_mean_h0,
+    product_median,
 )
 from models.entropy import (
     RiskEntropy,
@@ -89,6 +90,7 @@ from models.premium import (
     compound_poisson_moments,
     price,
     risk_premium,
+    to_money,
 )
 from models.simulate import SimulatedTrips, simulate_trips
 from models.states import (
@@ -176,10 +178,12 @@ __all__ = [
     "occupancy_entropy",
     "posterior_mean_h0",
     "price",
+    "product_median",
     "risk_premium",
     "simulate_trips",
     "time_to_accident",
     "time_to_collision",
+    "to_money",
     "validate_transition_matrix",
     "warm_up",
 ]

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import linalg, optimize, special
+from scipy import integrate, linalg, optimize, special
 
 from models.chain import chain_bands, row0_probabilities
 from models.counts import TransitionCounts
@@ -372,3 +372,26 @@ def fit_fleet_prior(
             raise InvalidParameterError(name, exc.value, exc.reason) from exc
     prior = FleetPrior(**{name: fit.prior for name, fit in fits.items()})
     return FleetPriorFit(prior=prior, fits=fits)
+
+
+def product_median(first: BetaPrior, second: BetaPrior) -> float:
+    """The median of X Y for independent X ~ `first`, Y ~ `second`: e.g. alpha = gamma theta
+    under a prior. Its CDF is P(X Y <= z) = E_X[I_Y(min(z / X, 1))] with I_Y the Beta CDF of Y;
+    the expectation is integrated by adaptive quadrature (its integrand has a kink at X = z,
+    which a Gauss rule would not resolve) and the median is its root, found by Brent's
+    method to a relative 1e-12."""
+
+    log_norm = float(special.betaln(first.a, first.b))
+
+    def integrand(x: float, z: float) -> float:
+        log_pdf = (first.a - 1) * math.log(x) + (first.b - 1) * math.log1p(-x) - log_norm
+        return math.exp(log_pdf) * float(special.betainc(second.a, second.b, z / x))
+
+    def cdf(z: float) -> float:
+        below = float(special.betainc(first.a, first.b, z))  # X <= z: X Y <= z for sure
+        above, _ = integrate.quad(
+            integrand, z, 1.0, args=(z,), limit=200, epsabs=1e-13, epsrel=1e-11
+        )
+        return below + above
+
+    return float(optimize.brentq(lambda z: cdf(z) - 0.5, 1e-300, 1.0, xtol=1e-300, rtol=1e-12))

@@ -170,6 +170,20 @@ def risk_premium(moments: LossMoments, *, principle: PremiumPrinciple, loading: 
     )
 
 
+#: Enough digits for any finite float to the minor unit (float64 tops out near 1.8e308).
+_MONEY_CONTEXT = Context(prec=_MONEY_DIGITS, rounding=ROUND_HALF_EVEN)
+
+
+def to_money(value: float, minor_unit_digits: int) -> Decimal:
+    """A finite float as money: its exact binary value rounded half to even to the minor
+    unit (10^-minor_unit_digits)."""
+    if not 0 <= minor_unit_digits <= 4:
+        raise InvalidParameterError("minor_unit_digits", minor_unit_digits, "must lie in 0..4")
+    if not math.isfinite(value):
+        raise InvalidParameterError("value", value, "money must be finite")
+    return Decimal(value).quantize(Decimal(1).scaleb(-minor_unit_digits), context=_MONEY_CONTEXT)
+
+
 @dataclass(frozen=True, slots=True)
 class PremiumBreakdown:
     """A premium in money, rounded half-even to the minor unit; the parts add up to gross."""
@@ -203,14 +217,9 @@ def price(
     gross = premium / (1.0 - ratio)
     if not math.isfinite(gross):
         raise InvalidParameterError("loading", loading, f"the premium overflows float64 ({gross})")
-    quantum = Decimal(1).scaleb(-minor_unit_digits)
-    # Enough digits for any finite float to the minor unit (float64 tops out near 1.8e308).
-    context = Context(prec=_MONEY_DIGITS, rounding=ROUND_HALF_EVEN)
-
-    def money(value: float) -> Decimal:
-        return Decimal(value).quantize(quantum, context=context)
-
-    pure, risk, total = money(moments.mean), money(premium), money(gross)
+    pure, risk, total = (
+        to_money(value, minor_unit_digits) for value in (moments.mean, premium, gross)
+    )
     return PremiumBreakdown(
         currency=currency,
         pure_premium=pure,

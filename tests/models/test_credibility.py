@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from scipy import optimize, stats
+from scipy import optimize, special, stats
 
 from models import InvalidParameterError, RiskChain, StateSpace, TransitionCounts, exit_analysis
 from models.chain import chain_bands
@@ -23,6 +23,7 @@ from models.credibility import (
     fit_beta_binomial,
     fit_fleet_prior,
     posterior_mean_h0,
+    product_median,
 )
 from models.exit import exit_probabilities_from_zero
 
@@ -264,3 +265,29 @@ def test_a_fleet_prior_needs_twenty_vehicles_with_data_for_each_part() -> None:
         fit_fleet_prior(fleet)
     assert raised.value.field == "theta"
     assert fit_fleet_prior(fleet, min_units=19).fits["theta"].n_units == 19
+
+
+@pytest.mark.parametrize(
+    ("first", "second"),
+    [
+        (BetaPrior(3.0, 7.0), BetaPrior(2.0, 4.0)),
+        (BetaPrior(0.5, 30.0), BetaPrior(0.7, 0.9)),  # singular densities at both ends
+        (BetaPrior(300.0, 700.0), BetaPrior(2000.0, 4000.0)),
+    ],
+)
+def test_product_median_splits_simulated_products_in_half(
+    first: BetaPrior, second: BetaPrior
+) -> None:
+    rng = np.random.default_rng(20261218)
+    n = 1_000_000
+    products = rng.beta(first.a, first.b, n) * rng.beta(second.a, second.b, n)
+    below = float(np.mean(products <= product_median(first, second)))
+    # The share of draws below the true median is binomial(n, 1/2) / n: 4 standard errors.
+    assert abs(below - 0.5) < 4 * math.sqrt(0.25 / n)
+
+
+def test_product_median_with_a_point_second_factor_is_a_scaled_beta_median() -> None:
+    # Y concentrated at 0.25 (sd 4e-7): X Y's median is 0.25 times X's, to Y's spread.
+    first, second = BetaPrior(3.0, 7.0), BetaPrior(0.25e12, 0.75e12)
+    expected = 0.25 * special.betaincinv(first.a, first.b, 0.5)
+    assert product_median(first, second) == pytest.approx(expected, rel=1e-5)
