@@ -12,6 +12,7 @@ module, re-exported here:
 * `counting`      counting whole trips
 * `chain`         the transition matrix (eq. 10-11)
 * `exit`          exit distribution h and exit time g (eq. 12-15)
+* `sensitivity`   elasticities of h(0) in alpha, beta, p0, p3
 * `fitting`       MLE of alpha, beta, p0(k), p3
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
 * `entropy`       risk entropy (eq. 5)
@@ -90,6 +91,12 @@ from models.premium import (
     price,
     risk_premium,
 )
+from models.sensitivity import (
+    H0Elasticities,
+    H0ElasticitiesOverP0,
+    h0_elasticities,
+    h0_elasticities_over_p0,
+)
 from models.simulate import SimulatedTrips, simulate_trips
 from models.states import (
     DEFAULT_CONFLICT_THRESHOLD_S,
@@ -130,6 +137,8 @@ __all__ = [
     "ExitAnalysis",
     "FleetPrior",
     "FleetPriorFit",
+    "H0Elasticities",
+    "H0ElasticitiesOverP0",
     "InvalidParameterError",
     "InvalidTelemetryError",
     "LossMoments",
@@ -172,6 +181,8 @@ __all__ = [
     "fit_p0",
     "fit_p3",
     "fit_risk_model",
+    "h0_elasticities",
+    "h0_elasticities_over_p0",
     "model_risk_entropy",
     "occupancy_entropy",
     "posterior_mean_h0",
