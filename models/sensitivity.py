@@ -64,8 +64,8 @@ no derivative: every elasticity is NaN and `accident_reachable` is false, decide
 structure of the chain, as in `models.exit`. At a boundary of the parameter set that leaves
 the accident reachable the value is the derivative of h(0) as the rational function it is,
 i.e. the one-sided derivative from inside: an elasticity in a parameter at 0 is 0, and at
-gamma = 1 (reachable only with c = 1) the limit of s(0) B / keep as keep -> 0, q_c / alpha
-(the rows above c have no way down), gives e_alpha = s(0) q_c and e_beta = s(0) q_c beta / alpha.
+gamma = 1 (reachable only with c = 1) B / keep tends to q_c / alpha as keep -> 0 (the rows
+above c have no way down), so e_alpha = s(0) q_c and e_beta = s(0) q_c beta / alpha.
 
 Many traffic items (the same alpha, beta, p3 and one p0 each) share the solve on rows 1..D:
 `h0_elasticities_over_p0` costs one exit analysis and O(1) per item.
@@ -162,7 +162,7 @@ def h0_elasticities_over_p0(
         )
     # Rows 1..D do not depend on p0: the chain at the first value validates and holds them.
     chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=float(p0_values[0]), p3=p3)
-    p2 = np.array([row0_probabilities(float(value), chain.p3)[1] for value in p0_values])
+    p2 = np.array([row0_probabilities(value, chain.p3)[1] for value in p0_values.tolist()])
     return _elasticities(chain, p0_values, p2)
 
 
