@@ -1,7 +1,8 @@
 """The risk model: the TTA Markov chain of Yu, "Risk Measurement, Risk Entropy, and Autonomous
 Driving Risk Modeling", with every open point decided as in SPEC.md.
 
-Pure numpy/scipy (and numba for two inner loops); no web or database code. One concept per
+Pure numpy/scipy (numba for two inner loops, statsmodels for calibration's Poisson GLM); no
+web or database code. One concept per
 module, re-exported here:
 
 * `states`        the TTA state space (eq. 6-7)
@@ -14,6 +15,7 @@ module, re-exported here:
 * `exit`          exit distribution h and exit time g (eq. 12-15)
 * `fitting`       MLE of alpha, beta, p0(k), p3
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
+* `calibration`   kappa (and b) from claims, validation, cross-validation, severity (SPEC 10)
 * `entropy`       risk entropy (eq. 5)
 * `premium`       frequency, compound Poisson moments, premium principles
 * `simulate`      Monte Carlo trips of the chain
@@ -22,6 +24,33 @@ module, re-exported here:
 The compiled inner loops they call live in `_kernels`.
 """
 
+from models.calibration import (
+    DEFAULT_FOLD_SEED,
+    DEFAULT_FOLDS,
+    BaselineFit,
+    Calibration,
+    CalibrationModel,
+    CrossValidation,
+    ElasticFit,
+    ExclusionReason,
+    ProportionalFit,
+    RowSplit,
+    SeverityFit,
+    Validation,
+    ValidationGroup,
+    calibrate,
+    calibrated_claim_frequency,
+    claims_validation,
+    cross_validate,
+    cross_validation_folds,
+    fit_baseline,
+    fit_elastic,
+    fit_proportional,
+    fit_severity,
+    ordered_lorenz_gini,
+    poisson_deviance,
+    split_claim_rows,
+)
 from models.chain import ROW_SUM_TOLERANCE, RiskChain, chain_bands, validate_transition_matrix
 from models.counting import count_trip, count_trips
 from models.counts import (
@@ -111,6 +140,8 @@ __all__ = [
     "DEFAULT_CONFLICT_THRESHOLD_S",
     "DEFAULT_DEADLINE_S",
     "DEFAULT_DETECT_S",
+    "DEFAULT_FOLDS",
+    "DEFAULT_FOLD_SEED",
     "DEFAULT_FRAME_PERIOD_S",
     "DEFAULT_SIGMA_S",
     "DENSITY_SCALE",
@@ -122,11 +153,17 @@ __all__ = [
     "ROW_SUM_TOLERANCE",
     "SEGMENT_GAP_PERIODS",
     "AlphaBetaFit",
+    "BaselineFit",
     "BetaBinomialFit",
     "BetaPrior",
+    "Calibration",
+    "CalibrationModel",
     "ClaimFrequency",
     "ConfigMismatchError",
+    "CrossValidation",
     "DirectionCounts",
+    "ElasticFit",
+    "ExclusionReason",
     "ExitAnalysis",
     "FleetPrior",
     "FleetPriorFit",
@@ -140,9 +177,12 @@ __all__ = [
     "PosteriorMeanH0",
     "PremiumBreakdown",
     "PremiumPrinciple",
+    "ProportionalFit",
     "RiskChain",
     "RiskEntropy",
     "RiskFit",
+    "RowSplit",
+    "SeverityFit",
     "SimulatedTrips",
     "StateSpace",
     "StateZeroObservations",
@@ -152,32 +192,46 @@ __all__ = [
     "TransitionCounts",
     "TripCounter",
     "TripSummary",
+    "Validation",
+    "ValidationGroup",
     "VehiclePosterior",
     "beta_binomial_log_likelihood",
     "beta_quadrature",
     "birth_death_exit_analysis",
+    "calibrate",
+    "calibrated_claim_frequency",
     "chain_bands",
     "claim_frequency",
+    "claims_validation",
     "classify_transitions",
     "compound_poisson_moments",
     "count_trip",
     "count_trips",
+    "cross_validate",
+    "cross_validation_folds",
     "density_key",
     "empirical_risk_entropy",
     "exit_analysis",
     "exit_probabilities_from_zero",
     "fit_alpha_beta",
+    "fit_baseline",
     "fit_beta_binomial",
+    "fit_elastic",
     "fit_fleet_prior",
     "fit_p0",
     "fit_p3",
+    "fit_proportional",
     "fit_risk_model",
+    "fit_severity",
     "model_risk_entropy",
     "occupancy_entropy",
+    "ordered_lorenz_gini",
+    "poisson_deviance",
     "posterior_mean_h0",
     "price",
     "risk_premium",
     "simulate_trips",
+    "split_claim_rows",
     "time_to_accident",
     "time_to_collision",
     "validate_transition_matrix",
