@@ -16,10 +16,11 @@ mu_i = E_i h_i, the accidents the chain expects. Three Poisson models, all with 
       kappa_high = chi2_{0.975}(2 sum N + 2) / (2 sum mu).
 
   It inverts the two one-sided Poisson tail tests, so it needs no large-sample argument: its
-  coverage is at least 95% for every kappa (the count is discrete, so slightly above 95%; within
-  half a point of 95% once sum N reaches a hundred or so), where the Wald interval undercovers
-  for small totals. It holds h0 fixed (the calibration is conditional on the chain's estimates)
-  and assumes Poisson claims: overdispersion between vehicles narrows it below its nominal level.
+  coverage is at least 95% for every kappa, exactly so up to the discreteness of the count
+  (95.0 to 96.0% at an expected total of 100 claims, 95.0 to 95.6% at 360), where Wald's
+  interval undercovers small totals. It holds h0 fixed (the calibration is conditional on the
+  chain's estimates) and assumes Poisson claims: overdispersion between vehicles would make
+  it too narrow.
 * elastic (2 parameters):  log E[N_i] = log E_i + log kappa + b log h_i, by statsmodels' GLM
   (Poisson family, log link, offset log E_i), fitted in the centred regressor log h_i - mean
   (same MLE and same b_se; better conditioned). b_se is the square root of the (b, b) entry of
@@ -42,13 +43,20 @@ direction (da, db) along which it rises for ever must leave every claim row's li
 unchanged and lower no other, so the MLE fails to exist exactly when there are no claims, when
 every row has the same h0 (b is not identified), or when all claims sit at one value of h0 that
 is the fleet's smallest or largest. That is decided from the data's structure before statsmodels
-runs, so the fit never has to be read off a diverging iteration.
+runs (as is the need for a third row: with two the fit is exact and nothing is left to test), so
+the fit is never read off a diverging iteration. IRLS itself has no step control and can diverge
+from a poor start, so it starts at the MLE of b from the profile likelihood, a bracketed root of
+a monotone score (`_profile_elasticity`); statsmodels confirms it and gives the covariance.
 
 Validation (`claims_validation`). Rows are summed per vehicle (exposure, actual claims,
 expected claims under a model's predictions); vehicles are sorted by predicted claims per trip
 and cut, by whole vehicles, at the cumulative exposure nearest to g/G of the total
-(g = 1..G-1), each cut moved the least needed to leave no group empty; G = 10, or 5 below 50
-vehicles. The Gini index is that of the ordered Lorenz curve of Frees, Meyers and Cummings
+(g = 1..G-1), G = 10, or 5 below 50 vehicles (or one group per vehicle below 5). When no
+vehicle has more than 1/G of the exposure, each group is then within the largest vehicle's
+exposure of 1/G of the total. A vehicle with more than that makes several cuts want the same
+boundary; they are spread over the neighbouring boundaries, one vehicle apart, so that no
+group is empty (the groups around such a vehicle are then small: whole vehicles allow no
+better). The Gini index is that of the ordered Lorenz curve of Frees, Meyers and Cummings
 (2011) with the exposure-only premium as the base: vehicles in ascending order of predicted
 rate, x the cumulative share of exposure (the base premium's share), y the cumulative share of
 actual claims, and
@@ -86,6 +94,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import reprlib
 import threading
 import warnings
 from collections.abc import Sequence
@@ -205,7 +214,7 @@ def _float_column(name: str, values: ArrayLike, n: int | None = None) -> NDArray
     try:
         column = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidParameterError(name, values, "must be numbers") from exc
+        raise InvalidParameterError(name, reprlib.repr(values), "must be numbers") from exc
     _check_shape(name, column, n)
     bad = np.flatnonzero(~np.isfinite(column))
     if bad.size:
@@ -214,7 +223,7 @@ def _float_column(name: str, values: ArrayLike, n: int | None = None) -> NDArray
     return column
 
 
-def _count_column(name: str, values: ArrayLike, n: int) -> NDArray[np.int64]:
+def _count_column(name: str, values: ArrayLike, n: int | None) -> NDArray[np.int64]:
     raw = np.asarray(values)
     if raw.dtype.kind not in "iuf":
         raise InvalidParameterError(name, raw.dtype.name, "must be whole numbers")
@@ -270,11 +279,20 @@ def _sum_by(index: NDArray[np.int64], values: NDArray[np.float64], n: int) -> ND
 
 def poisson_deviance(claim_count: ArrayLike, expected_claims: ArrayLike) -> float:
     """2 sum [N log(N / m) - (N - m)] with 0 log 0 = 0: +inf where m = 0 < N."""
-    counts = np.asarray(claim_count, dtype=np.float64)
-    expected = np.asarray(expected_claims, dtype=np.float64)
+    counts = _count_column("claim_count", claim_count, None)
+    expected = _float_column("expected_claims", expected_claims, counts.size)
+    bad = np.flatnonzero(expected < 0.0)
+    if bad.size:
+        i = int(bad[0])
+        raise InvalidParameterError(f"expected_claims[{i}]", float(expected[i]), "must be >= 0")
+    return _deviance(counts, expected)
+
+
+def _deviance(counts: NDArray[np.int64], expected: NDArray[np.float64]) -> float:
+    n = counts.astype(np.float64)
     with np.errstate(divide="ignore"):
-        terms = special.xlogy(counts, counts) - special.xlogy(counts, expected)
-    return float(2.0 * np.sum(terms - (counts - expected)))
+        terms = special.xlogy(n, n) - special.xlogy(n, expected)
+    return float(2.0 * np.sum(terms - (n - expected)))
 
 
 def _log_likelihood(counts: NDArray[np.int64], expected: NDArray[np.float64]) -> float:
@@ -378,7 +396,7 @@ def _fit_proportional(
     low = 0.5 * float(stats.chi2.ppf(0.025, 2 * n_claims)) / total_mu if n_claims else 0.0
     high = 0.5 * float(stats.chi2.ppf(0.975, 2 * n_claims + 2)) / total_mu
     expected = kappa * mu
-    deviance = poisson_deviance(counts, expected)
+    deviance = _deviance(counts, expected)
     log_l = _log_likelihood(counts, expected)
     return ProportionalFit(
         kappa=kappa,
@@ -406,14 +424,14 @@ def _fit_baseline(exposure: NDArray[np.float64], counts: NDArray[np.int64]) -> B
     log_l = _log_likelihood(counts, expected)
     return BaselineFit(
         claims_per_trip=rate,
-        deviance=poisson_deviance(counts, expected),
+        deviance=_deviance(counts, expected),
         log_likelihood=log_l,
         aic=_aic(log_l, 1),
     )
 
 
 def _baseline_deviance(exposure: NDArray[np.float64], counts: NDArray[np.int64]) -> float:
-    return poisson_deviance(counts, int(counts.sum()) / float(np.sum(exposure)) * exposure)
+    return _deviance(counts, int(counts.sum()) / float(np.sum(exposure)) * exposure)
 
 
 def fit_elastic(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike) -> ElasticFit:
@@ -425,16 +443,12 @@ def fit_elastic(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike
     x = np.log(h)
     obstacle = _elastic_obstacle(x, counts)
     if obstacle is not None:
-        field, reason = obstacle
-        value = {"claim_count": int(counts.sum()), "h0": float(h[0])}.get(field, h.size)
-        raise InvalidParameterError(field, value, reason)
+        raise obstacle
     log_kappa, b, b_variance = _elastic_glm(exposure, counts, x)
     kappa = math.exp(log_kappa)
     expected = exposure * np.exp(log_kappa + b * x)
-    deviance = poisson_deviance(counts, expected)
-    proportional = poisson_deviance(
-        counts, _fit_proportional(exposure, counts, h).kappa * exposure * h
-    )
+    deviance = _deviance(counts, expected)
+    proportional = _deviance(counts, _fit_proportional(exposure, counts, h).kappa * exposure * h)
     # The proportional model is nested (b = 1): a negative difference is rounding only.
     lr = max(proportional - deviance, 0.0)
     b_se = math.sqrt(b_variance)
@@ -454,21 +468,33 @@ def fit_elastic(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike
     )
 
 
-def _elastic_obstacle(x: NDArray[np.float64], counts: NDArray[np.int64]) -> tuple[str, str] | None:
-    """Why the elastic MLE does not exist (field, reason), or None when it does: see the
-    module docstring for the argument; with 2 rows it is exact, and no test is left."""
+def _elastic_obstacle(
+    x: NDArray[np.float64], counts: NDArray[np.int64]
+) -> InvalidParameterError | None:
+    """The error saying why the elastic MLE does not exist, or None when it does (the argument
+    is in the module docstring); with 2 rows the fit is exact and leaves nothing to test."""
     if x.size < 3:
-        return "exposure_trips", "the elastic fit needs at least 3 rows (2 parameters)"
+        return InvalidParameterError(
+            "exposure_trips", x.size, "the elastic fit needs at least 3 rows (2 parameters)"
+        )
+    n_claims = int(counts.sum())
     claimed = x[counts > 0]
     if claimed.size == 0:
-        return "claim_count", "no claims: the elastic model has no MLE (kappa runs to 0)"
+        return InvalidParameterError(
+            "claim_count", n_claims, "no claims: the elastic model has no MLE (kappa runs to 0)"
+        )
     low, high = float(np.min(x)), float(np.max(x))
     if low == high:
-        return "h0", "every row has the same h0: b is not identified"
+        return InvalidParameterError(
+            "h0", math.exp(low), "every row has the same h0: b is not identified"
+        )
     if float(np.min(claimed)) == float(np.max(claimed)) and claimed[0] in (low, high):
-        side = "largest" if claimed[0] == high else "smallest"
-        sign = "+" if side == "largest" else "-"
-        return "claim_count", f"every claim is in rows with the {side} h0: b's MLE is {sign}inf"
+        side, sign = ("largest", "+") if claimed[0] == high else ("smallest", "-")
+        return InvalidParameterError(
+            "claim_count",
+            n_claims,
+            f"every claim is in rows with the {side} h0: b's MLE is {sign}inf",
+        )
     return None
 
 
@@ -639,8 +665,8 @@ def _cross_validate(
 
     claims = counts.astype(np.float64)
     trained_claims = without_own_fold(claims)
-    proportional = poisson_deviance(counts, trained_claims / without_own_fold(mu) * mu)
-    baseline = poisson_deviance(counts, trained_claims / without_own_fold(exposure) * exposure)
+    proportional = _deviance(counts, trained_claims / without_own_fold(mu) * mu)
+    baseline = _deviance(counts, trained_claims / without_own_fold(exposure) * exposure)
     x = np.log(h)
     expected = np.empty_like(exposure)
     elastic = math.nan
@@ -652,7 +678,7 @@ def _cross_validate(
         log_kappa, b, _ = _elastic_glm(exposure[train], counts[train], x[train])
         expected[held_out] = exposure[held_out] * np.exp(log_kappa + b * x[held_out])
     else:
-        elastic = poisson_deviance(counts, expected)
+        elastic = _deviance(counts, expected)
     return CrossValidation(
         folds=folds, seed=int(seed), proportional=proportional, elastic=elastic, baseline=baseline
     )
@@ -685,7 +711,7 @@ class Validation:
     """From the lowest predicted claims per trip to the highest."""
     gini: float
     """Gini index of the ordered Lorenz curve (module docstring): > 0 when the ordering is
-    right, about 0 when it carries no information."""
+    right, about 0 when it carries no information; NaN without claims (no curve)."""
 
 
 def claims_validation(
@@ -723,7 +749,7 @@ def _validation(
         n_groups = min(
             VALIDATION_GROUPS if n_vehicles >= FEW_VEHICLES else FEW_VEHICLES_GROUPS, n_vehicles
         )
-    elif not 1 <= n_groups <= n_vehicles:
+    elif isinstance(n_groups, bool) or not 1 <= n_groups <= n_vehicles:
         raise InvalidParameterError(
             "n_groups", n_groups, f"must lie in 1..{n_vehicles} (groups are of whole vehicles)"
         )
@@ -749,13 +775,15 @@ def _validation(
         )
         for g in range(n_groups)
     )
-    return Validation(groups=groups, gini=_gini(vehicle_exposure, vehicle_actual, rate))
+    gini = _gini(vehicle_exposure, vehicle_actual, rate) if group_actual.sum() > 0 else math.nan
+    return Validation(groups=groups, gini=gini)
 
 
 def _equal_exposure_cuts(ordered_exposure: NDArray[np.float64], n_groups: int) -> NDArray[np.int64]:
     """Cut points 0 = c_0 < c_1 < ... < c_G = n: group g holds vehicles c_g..c_{g+1}-1. c_g
     is the vehicle boundary whose cumulative exposure is nearest g/G of the total (the lower
-    one on a tie), moved the least needed so that every group has a vehicle."""
+    one on a tie). Cuts that fall on one boundary (a vehicle with more than 1/G of the
+    exposure) are pushed apart, one vehicle at a time, so that every group has a vehicle."""
     n = ordered_exposure.size
     cumulative = np.concatenate(([0.0], np.cumsum(ordered_exposure)))
     targets = cumulative[-1] * np.arange(1, n_groups) / n_groups

@@ -214,8 +214,9 @@ def test_the_lr_test_of_b_equal_1_rejects_5_percent_of_proportional_fleets() -> 
 
 
 def test_a_fleet_with_b_one_half_is_detected() -> None:
-    """300 vehicles, true b = 0.5, kappa set for about 360 claims: b's standard error is about
-    0.07, so b = 1 is 7 of them away and p < 0.01 should fail in well under 1% of fleets."""
+    """200 fleets of 300 vehicles with true b = 0.5, kappa set for the b = 1 fleets' claims at
+    the median h0 (about 280 claims a fleet): b's standard error is about 0.075, so b = 1 is
+    6.7 of them away and p < 0.01 should fail in far under 1% of fleets."""
     rng = np.random.default_rng(13)
     kappa = KAPPA * math.sqrt(1e-3)  # the same claims at the median h0 as the b = 1 fleets
     reps = 200
@@ -299,6 +300,10 @@ def test_a_group_without_expected_claims_has_no_ratio() -> None:
     validation = claims_validation(vehicle, trips, np.ones(10, dtype=np.int64), expected)
     assert math.isnan(validation.groups[0].actual_over_expected)
     assert validation.groups[1].actual_over_expected == 1.0
+    # Without claims there is no Lorenz curve, but the groups still say A/E = 0.
+    nothing = claims_validation(vehicle, trips, np.zeros(10, dtype=np.int64), expected)
+    assert math.isnan(nothing.gini)
+    assert [g.actual_over_expected for g in nothing.groups[1:]] == [0.0] * 4
 
 
 @given(
@@ -378,6 +383,12 @@ def test_fewer_vehicles_than_folds_are_refused() -> None:
         cross_validation_folds([1, 1, 2, 3, 4])
     assert caught.value.field == "folds"
     assert np.unique(cross_validation_folds([1, 1, 2, 3, 4], folds=4)).size == 4
+    with pytest.raises(InvalidParameterError, match="at least as many vehicles") as caught:
+        calibrate(VEHICLE[:4], TRIPS[:4], CLAIMS[:4], H0[:4])  # 3 vehicles, 5 folds
+    assert caught.value.field == "folds"
+    assert (
+        calibrate(VEHICLE[:4], TRIPS[:4], CLAIMS[:4], H0[:4], folds=3).cross_validation.folds == 3
+    )
     with pytest.raises(InvalidParameterError, match="folds"):
         cross_validation_folds([1, 2, 3], folds=1)
     with pytest.raises(InvalidParameterError, match="seed"):
