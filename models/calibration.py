@@ -127,8 +127,8 @@ FEW_VEHICLES = 50
 #: The two-sided 95% point of the standard normal.
 _Z95 = float(stats.norm.ppf(0.975))
 #: From here up, log k - digamma(k) and trigamma(k) - 1/k come from their asymptotic series
-#: (which here are accurate to 1e-16 relative); below it the direct difference loses at most
-#: a few units in 1e-14 to cancellation.
+#: (truncated, accurate to 3e-15 relative or better); below it the direct difference loses at
+#: most a few units in 1e-14 to cancellation.
 _SERIES_FROM = 20.0
 #: statsmodels warns "Perfect separation or prediction detected" when the fitted means equal
 #: the counts; the filter that lets an exact fit through (see `_elastic_glm`) is process-wide,

@@ -13,7 +13,7 @@ import warnings
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, given, reject
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy import stats
@@ -451,8 +451,7 @@ def test_the_fits_are_nested_and_only_h0s_scale_moves_kappa(
     try:
         elastic = fit_elastic(trips, claims, h0)
     except InvalidParameterError:
-        assume(False)
-        raise
+        reject()  # no elastic MLE (tested on its own below)
     proportional = fit_proportional(trips, claims, h0)
     baseline = fit_baseline(trips, claims)
     # Nested at b = 1 and b = 0; 1e-9 relative covers IRLS's stop on the deviance (1e-8).
@@ -488,15 +487,17 @@ def test_an_exact_fit_passes_without_a_warning() -> None:
 
 
 def test_claims_at_one_interior_h0_still_have_an_mle() -> None:
-    """The structural rule: one claimed h0 is fatal only at the fleet's extremes."""
+    """The structural rule: one claimed h0 is fatal only at the fleet's extremes. With log h0
+    equally spaced and the claims in the middle, symmetry puts the MLE at b = 0 and
+    kappa = 3 claims / 3000 trips."""
     trips = np.full(3, 1000.0)
     h0 = np.array([1e-3, 2e-3, 4e-3])
     claims = np.array([0, 3, 0])
     fit = fit_elastic(trips, claims, h0)
-    kappa, b, b_se = newton_elastic(trips, claims, h0)
-    # As in the Newton comparison above: 1e-8 relative.
-    assert fit.b == pytest.approx(b, rel=1e-8)
-    assert fit.kappa == pytest.approx(kappa, rel=1e-8)
+    kappa, _, b_se = newton_elastic(trips, claims, h0)
+    assert fit.b == pytest.approx(0.0, abs=1e-12)  # Brent's root to 1e-14, polished by IRLS
+    assert fit.kappa == pytest.approx(1e-3, rel=1e-12)
+    assert fit.kappa == pytest.approx(kappa, rel=1e-8)  # as in the Newton comparison above
     assert fit.b_se == pytest.approx(b_se, rel=1e-8)
 
 
@@ -538,9 +539,9 @@ def test_the_gamma_fit_is_scipys(shape: float, n: int) -> None:
 
 
 def test_close_amounts_keep_their_shape_to_50_digits() -> None:
-    """Amounts within 1e-6 of each other (shape ~ 1e12): the module's shape and intervals
-    against mpmath at 50 digits, where log(mean) - mean(log) in float64 would lose half the
-    digits."""
+    """Amounts within 1e-6 of each other (shape ~ 1.7e12): the module's shape and intervals
+    against mpmath at 50 digits. The textbook log(mean) - mean(log) in float64 is 0.2% off
+    here; the module's is 5e-11 off."""
     amounts = 1000.0 * (1.0 + 1e-6 * np.random.default_rng(42).standard_normal(50))
     fit = fit_severity(amounts)
     mpmath.mp.dps = 50
@@ -549,7 +550,8 @@ def test_close_amounts_keep_their_shape_to_50_digits() -> None:
     s = mpmath.log(mean) - sum(mpmath.log(x) for x in xs) / len(xs)
     start = 1 / (2 * s)
     shape = mpmath.findroot(lambda k: mpmath.log(k) - mpmath.digamma(k) - s, start)
-    # 1e-9: the amounts' own rounding (1e-16 of 1e-6 deviations) is 1e-10 of s.
+    # 1e-9: the float64 mean and x / mean - 1 carry 1e-16 against deviations of 1e-6, which
+    # is 1e-10 of s.
     assert fit.shape == pytest.approx(float(shape), rel=1e-9)
     information = len(xs) * (mpmath.psi(1, shape) - 1 / shape)
     se_log_cv = 1 / (2 * shape * mpmath.sqrt(information))
