@@ -111,6 +111,7 @@ from models.fitting import (
     fit_risk_model,
 )
 from models.premium import (
+    SECONDS_PER_HOUR,
     ClaimFrequency,
     LossMoments,
     PremiumBreakdown,
@@ -142,7 +143,7 @@ from models.trip_counter import SEGMENT_GAP_PERIODS, TripCounter, TripSummary
 from models.warmup import warm_up
 
 #: Version of the model's mathematics; quotes record it. Bump when any number can change.
-MODEL_VERSION = "1.0.0"
+MODEL_VERSION = "1.1.0"
 
 __all__ = [
     "CHI2_95",
@@ -160,6 +161,7 @@ __all__ = [
     "MODEL_VERSION",
     "PARTS",
     "ROW_SUM_TOLERANCE",
+    "SECONDS_PER_HOUR",
     "SEGMENT_GAP_PERIODS",
     "AlphaBetaFit",
     "BaselineFit",
