@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import special
 
 from models._kernels import exit_solver
 from models.chain import RiskChain
@@ -156,25 +155,45 @@ def birth_death_exit_analysis(
     )
 
 
-def exit_probabilities_from_zero(up: ArrayLike, down: ArrayLike) -> NDArray[np.float64]:
-    """h(0) of many birth-death chains at once (the last axis is the state 0..D; see
-    `birth_death_exit_analysis` for up and down), by the gambler's-ruin closed form
+def exit_log_odds_from_zero(up: ArrayLike, down: ArrayLike) -> NDArray[np.float64]:
+    """log((1 - h(0)) / h(0)), the log-odds of a safe end from state 0, of many birth-death
+    chains at once (the last axis is the state 0..D; see `birth_death_exit_analysis` for up
+    and down), by the gambler's-ruin closed form
 
-        h(0) = 1 / (1 + sum_{j=0}^{D} prod_{i=0}^{j} down_i / up_i),
+        (1 - h(0)) / h(0) = sum_{j=0}^{D} prod_{i=0}^{j} down_i / up_i,
 
     in logarithms (log-sum-exp): a sum of non-negative terms, so, like the solver, it keeps
-    its relative accuracy however small h(0) is. A chain with some up_i = 0 never reaches the
-    accident (h(0) = 0); one with down_0 = 0 never ends its trip (h(0) = 1). For integrating
-    h(0) over a posterior, where one solve per point would cost a Python loop."""
+    its relative accuracy however small h(0) is. +inf where some up_i = 0 (the accident is
+    never reached), -inf where down_0 = 0 and no up_i is (the trip never ends).
+
+    Every term carries row 0's factor down_0 / up_0, so the log-odds are
+
+        log(down_0 / up_0) + log S,    S = sum_{j=0}^{D} prod_{i=1}^{j} down_i / up_i,
+
+    and S (rows 1..D alone) is the log-odds of the same chain with down_0 = up_0: integrals
+    over a posterior compute log S once per (alpha, beta) and add row 0's part."""
     up_arr = np.asarray(up, dtype=np.float64)
     down_arr = np.asarray(down, dtype=np.float64)
     blocked = np.any(up_arr == 0.0, axis=-1)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore"):  # log 0 = -inf: a term that vanishes
         log_ratio = np.log(down_arr) - np.log(np.where(up_arr == 0.0, 1.0, up_arr))
-    partial = np.cumsum(log_ratio, axis=-1)
-    zero = np.zeros((*partial.shape[:-1], 1))
-    total = special.logsumexp(np.concatenate((zero, partial), axis=-1), axis=-1)
-    h0: NDArray[np.float64] = np.where(blocked, 0.0, np.exp(-total))
+        partial = np.cumsum(log_ratio, axis=-1)
+        # log-sum-exp by hand (scipy's costs more than the sum on the short last axis): the
+        # largest term factored out, the rest summed as exponentials in (0, 1].
+        largest = partial.max(axis=-1, keepdims=True)
+        shift = np.where(np.isfinite(largest), largest, 0.0)
+        total = np.log(np.exp(partial - shift).sum(axis=-1)) + shift[..., 0]
+    log_odds: NDArray[np.float64] = np.where(blocked, np.inf, total)
+    return log_odds
+
+
+def exit_probabilities_from_zero(up: ArrayLike, down: ArrayLike) -> NDArray[np.float64]:
+    """h(0) of many birth-death chains at once: 1 / (1 + exp(`exit_log_odds_from_zero`)),
+    as exp(-log(1 + e^x)) so that it keeps its relative accuracy at any size. A chain with
+    some up_i = 0 never reaches the accident (h(0) = 0); one with down_0 = 0 never ends its
+    trip (h(0) = 1). For integrating h(0) over a posterior, where one solve per point would
+    cost a Python loop."""
+    h0: NDArray[np.float64] = np.exp(-np.logaddexp(0.0, exit_log_odds_from_zero(up, down)))
     return h0
 
 

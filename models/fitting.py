@@ -21,9 +21,10 @@ alpha and beta are not identifiable when A + B = 0.
 
 p0(k). Each observation of state 0 that does not end the trip is y = 1 when the next state is 0;
 logit p0 = a + b k in the traffic density k (veh/km), fitted by Newton's method on the grouped
-binomial likelihood; intercept only when no density is known, when there is one density only,
-or when the data separate (the slope's MLE is infinite then). p3 = terminal transitions / all
-transitions out of state 0.
+binomial likelihood, with the covariance of (a, b) from the observed information (a quote
+draws p0(k) from its normal approximation, SPEC 9); intercept only when no density is known,
+when there is one density only, or when the data separate (the slope's MLE is infinite then).
+p3 = terminal transitions / all transitions out of state 0.
 """
 
 from __future__ import annotations
@@ -250,6 +251,10 @@ class P0Model:
     reference_density_veh_per_km: float = math.nan
     """The observation-weighted mean density of the data; p0() uses it when given no density.
     NaN for an intercept-only fit, where density plays no part."""
+    intercept_slope_cov: float = math.nan
+    """Cov(intercept, slope) of the MLE (the inverse observed information, as the standard
+    errors): with them, the normal approximation of (intercept, slope) that a quote draws
+    p0(k) from (SPEC 9). NaN for an intercept-only fit."""
 
     def p0(self, density_veh_per_km: float | None = None) -> float:
         """p0 at a density (veh/km); without one, at the data's reference density.
@@ -290,6 +295,7 @@ def fit_p0(observations: StateZeroObservations) -> P0Model:
                 slope_identifiable=True,
                 n_observations=n,
                 reference_density_veh_per_km=float(np.average(k, weights=y1 + y0)),
+                intercept_slope_cov=float(cov[0, 1]),
             )
     intercept = float(special.logit(stays / n))
     se = math.sqrt(1.0 / stays + 1.0 / moves) if stays and moves else math.inf

@@ -445,6 +445,7 @@ def test_p0_intercept_only_without_density() -> None:
     assert model.slope_per_veh_per_km == 0.0
     assert model.intercept == pytest.approx(math.log(70 / 30), rel=1e-14)  # logit of 0.7
     assert model.intercept_se == pytest.approx(math.sqrt(1 / 70 + 1 / 30), rel=1e-14)
+    assert math.isnan(model.intercept_slope_cov)  # no slope, no covariance
     assert model.n_observations == 100
     assert model.p0() == pytest.approx(0.7, rel=1e-14)
     assert model.p0(40.0) == pytest.approx(0.7, rel=1e-14)  # no slope: density is ignored
@@ -467,6 +468,8 @@ def test_p0_with_densities_matches_scipy() -> None:
     # Parameters agree to ~1e-6, so the information matrices agree to ~1e-5 relative.
     assert model.intercept_se == pytest.approx(math.sqrt(covariance[0, 0]), rel=1e-4)
     assert model.slope_se == pytest.approx(math.sqrt(covariance[1, 1]), rel=1e-4)
+    assert model.intercept_slope_cov == pytest.approx(covariance[0, 1], rel=1e-4)
+    assert model.intercept_slope_cov < 0  # a positive mean density: the estimates trade off
     assert model.p0(33.0) == pytest.approx(
         float(special.expit(expected[0] + 33.0 * expected[1])), abs=1e-6
     )
