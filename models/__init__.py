@@ -14,6 +14,8 @@ module, re-exported here:
 * `exit`          exit distribution h and exit time g (eq. 12-15)
 * `fitting`       MLE of alpha, beta, p0(k), p3
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
+* `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
+                  its accidents per trip over a traffic profile, overrides applied (SPEC 9)
 * `entropy`       risk entropy (eq. 5)
 * `premium`       frequency, compound Poisson moments, premium principles
 * `simulate`      Monte Carlo trips of the chain
@@ -40,13 +42,12 @@ from models.credibility import (
     FleetPrior,
     FleetPriorFit,
     PartCounts,
-    PosteriorMeanH0,
     VehiclePosterior,
     beta_binomial_log_likelihood,
     beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
-    posterior_mean_h0,
+    logit_beta_quadrature,
 )
 from models.entropy import (
     RiskEntropy,
@@ -64,6 +65,7 @@ from models.exit import (
     ExitAnalysis,
     birth_death_exit_analysis,
     exit_analysis,
+    exit_log_odds_from_zero,
     exit_probabilities_from_zero,
 )
 from models.fitting import (
@@ -78,6 +80,18 @@ from models.fitting import (
     fit_p0,
     fit_p3,
     fit_risk_model,
+)
+from models.posterior import (
+    BAND_DRAWS,
+    BAND_LEVELS,
+    TARGET_RELATIVE_ERROR,
+    LogisticP0,
+    PosteriorBand,
+    PosteriorFrequency,
+    PosteriorMeanH0,
+    PricingPosterior,
+    QuadratureNodes,
+    posterior_mean_h0,
 )
 from models.premium import (
     ClaimFrequency,
@@ -107,6 +121,8 @@ from models.warmup import warm_up
 MODEL_VERSION = "1.0.0"
 
 __all__ = [
+    "BAND_DRAWS",
+    "BAND_LEVELS",
     "CHI2_95",
     "DEFAULT_CONFLICT_THRESHOLD_S",
     "DEFAULT_DEADLINE_S",
@@ -121,6 +137,7 @@ __all__ = [
     "PARTS",
     "ROW_SUM_TOLERANCE",
     "SEGMENT_GAP_PERIODS",
+    "TARGET_RELATIVE_ERROR",
     "AlphaBetaFit",
     "BetaBinomialFit",
     "BetaPrior",
@@ -132,14 +149,19 @@ __all__ = [
     "FleetPriorFit",
     "InvalidParameterError",
     "InvalidTelemetryError",
+    "LogisticP0",
     "LossMoments",
     "ModelError",
     "P0Model",
     "ParameterEstimate",
     "PartCounts",
+    "PosteriorBand",
+    "PosteriorFrequency",
     "PosteriorMeanH0",
     "PremiumBreakdown",
     "PremiumPrinciple",
+    "PricingPosterior",
+    "QuadratureNodes",
     "RiskChain",
     "RiskEntropy",
     "RiskFit",
@@ -165,6 +187,7 @@ __all__ = [
     "density_key",
     "empirical_risk_entropy",
     "exit_analysis",
+    "exit_log_odds_from_zero",
     "exit_probabilities_from_zero",
     "fit_alpha_beta",
     "fit_beta_binomial",
@@ -172,6 +195,7 @@ __all__ = [
     "fit_p0",
     "fit_p3",
     "fit_risk_model",
+    "logit_beta_quadrature",
     "model_risk_entropy",
     "occupancy_entropy",
     "posterior_mean_h0",

@@ -162,6 +162,37 @@ def chain_bands(
     return up, down, stay
 
 
+def chain_log_ratios(space: StateSpace, alpha: ArrayLike, beta: ArrayLike) -> NDArray[np.float64]:
+    """log(down_i / up_i) over rows 1..D of eq. 11, for alpha and beta that broadcast
+    together (shape S): an array of shape S + (D,) with
+
+        tension rows 1..c-1: log(alpha / (1 - gamma)),  row c: 0,
+        relaxation rows c+1..D: log((1 - gamma) / alpha),
+
+    +inf where up_i = 0 (the row is never left toward the crash) and -inf where down_i = 0
+    only. The log-ratios of `chain_bands`' rows (a test checks they agree) with two
+    logarithms per parameter point instead of two per row, for `models.exit.log_ruin_sum`
+    over many (alpha, beta); the parameters are not checked here."""
+    alpha_arr, beta_arr = np.broadcast_arrays(
+        np.asarray(alpha, dtype=np.float64), np.asarray(beta, dtype=np.float64)
+    )
+    gamma = alpha_arr + beta_arr
+    keep = np.maximum(0.0, 1.0 - gamma)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_alpha, log_keep = np.log(alpha_arr), np.log(keep)
+        tension = np.where(keep == 0.0, np.inf, log_alpha - log_keep)
+        relaxation = np.where(alpha_arr == 0.0, np.inf, log_keep - log_alpha)
+    conflict = np.where(gamma == 0.0, np.inf, 0.0)
+    D, c = space.n_intervals, space.conflict_state
+    # Built state-first and returned as a view with the state last: the layout in which
+    # log_ruin_sum's steps are contiguous vector operations.
+    ratios = np.empty((D, *alpha_arr.shape))
+    ratios[: c - 1] = tension
+    ratios[c - 1] = conflict
+    ratios[c:] = relaxation
+    return np.moveaxis(ratios, 0, -1)
+
+
 def validate_transition_matrix(matrix: NDArray[np.float64]) -> None:
     """Raise unless `matrix` is square with entries in [0, 1] and rows summing to 1 (1e-12)."""
     if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1]:

@@ -24,11 +24,10 @@ over the mean mu = a / (a + b) and the concentration s = a + b, with the score i
 a vehicle's counts; `FleetPrior` holds the four priors and updates them; `fit_fleet_prior`
 fits them to a fleet.
 
-The quote's frequency basis is E[h0] under the posterior (the Bayes premium under squared
-loss). h0 grows like alpha^(D-c), so its posterior is heavy-tailed and plain Monte Carlo
-wanders; `posterior_mean_h0` integrates it over (gamma, theta) by a tensor Gauss-Jacobi rule
-(`beta_quadrature`) on the closed-form h0 of the whole grid at once, and reports the rule's
-relative error.
+Integrals over a posterior (`models.posterior`) use two Gauss rules for a Beta part:
+`beta_quadrature` (Gauss-Jacobi, in the probability) for gamma and theta, in which h0 is
+smooth, and `logit_beta_quadrature` (in the log-odds) for p3 and p0, in which it is smooth
+while in p3 it has a pole at 0.
 """
 
 from __future__ import annotations
@@ -38,15 +37,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.polynomial import legendre
 from numpy.typing import ArrayLike, NDArray
-from scipy import linalg, optimize, special
+from scipy import optimize, special
+from scipy.linalg import lapack
 
-from models.chain import chain_bands, row0_probabilities
 from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
-from models.exit import exit_probabilities_from_zero
 from models.fitting import classify_transitions
-from models.states import StateSpace
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (SPEC 9).
 MAX_CONCENTRATION = 1e6
@@ -205,13 +203,53 @@ def _moments_start(
     return np.array([special.logit(mu), math.log(s)])
 
 
-def beta_quadrature(
-    prior: BetaPrior, nodes: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Gauss-Jacobi nodes and weights (summing to 1) for E[f(X)], X ~ Beta(a, b): exact for
-    polynomials of degree 2 nodes - 1. Golub-Welsch on the Jacobi recurrence, written out
-    here because scipy's `roots_jacobi` overflows its scale beyond a + b of a few thousand,
-    which a posterior on many frames reaches; the weights come out normalised directly."""
+@dataclass(frozen=True, slots=True)
+class JacobiMatrix:
+    """The recurrence of a distribution's orthonormal polynomials, as the symmetric
+    tridiagonal (Jacobi) matrix in a variable t with x = shift + scale t. The Gauss rule
+    with m nodes (Golub-Welsch) comes from its leading m x m block, for any m up to its
+    size: a rule and the one with half its nodes (an error estimate) share one matrix."""
+
+    diagonal: NDArray[np.float64]
+    off: NDArray[np.float64]
+    """The off-diagonal, one shorter than the diagonal."""
+    shift: float
+    scale: float
+
+    def __post_init__(self) -> None:
+        if self.off.shape != (max(self.diagonal.size - 1, 0),):
+            raise InvalidParameterError(
+                "off",
+                self.off.shape,
+                f"must be one shorter than the diagonal {self.diagonal.shape}",
+            )
+        for band in (self.diagonal, self.off):
+            band.flags.writeable = False
+
+    @property
+    def size(self) -> int:
+        """The most nodes a rule from this matrix can have."""
+        return int(self.diagonal.size)
+
+    def rule(self, nodes: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Gauss nodes (in x) and weights (summing to 1) with `nodes` nodes (all by default):
+        exact for polynomials of degree 2 nodes - 1."""
+        n = self.size if nodes is None else nodes
+        if not 1 <= n <= self.size:
+            raise InvalidParameterError("nodes", n, f"must lie in 1..{self.size}")
+        if n == 1:
+            return np.array([self.shift + self.scale * self.diagonal[0]]), np.ones(1)
+        t, vectors, info = lapack.dstev(self.diagonal[:n], self.off[: n - 1], compute_v=1)
+        if info != 0:  # pragma: no cover - LAPACK's QL iteration does not fail on these
+            raise InvalidParameterError("nodes", n, f"LAPACK stev failed (info {info})")
+        weights = vectors[0] ** 2
+        return self.shift + self.scale * np.asarray(t, dtype=np.float64), weights / weights.sum()
+
+
+def beta_jacobi(prior: BetaPrior, nodes: int) -> JacobiMatrix:
+    """The Jacobi matrix of Beta(a, b) (Gauss-Jacobi in X), written out from the Jacobi
+    polynomials' recurrence because scipy's `roots_jacobi` overflows its scale beyond a + b
+    of a few thousand, which a posterior on many frames reaches."""
     if nodes < 1:
         raise InvalidParameterError("nodes", nodes, "must be >= 1")
     # Jacobi weight (1 - t)^p (1 + t)^q on [-1, 1] with x = (1 + t) / 2.
@@ -226,53 +264,154 @@ def beta_quadrature(
     ratio = np.ones_like(j)
     ratio[1:] = (j[1:] + p + q) / (s[1:] - 1)
     off = np.sqrt(4 * j * (j + p) * (j + q) * ratio / (s * s * (s + 1)))
-    t, vectors = linalg.eigh_tridiagonal(diagonal, off)
-    weights = vectors[0] ** 2
-    return (1 + t) / 2, weights / weights.sum()
+    return JacobiMatrix(diagonal=diagonal, off=off, shift=0.5, scale=0.5)
+
+
+def beta_quadrature(
+    prior: BetaPrior, nodes: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss-Jacobi nodes and weights (summing to 1) for E[f(X)], X ~ Beta(a, b): exact for
+    polynomials of degree 2 nodes - 1 (`beta_jacobi`, then Golub-Welsch)."""
+    return beta_jacobi(prior, nodes).rule()
+
+
+def logit_beta_jacobi(prior: BetaPrior, nodes: int) -> JacobiMatrix:
+    """The Jacobi matrix of U = logit X, X ~ Beta(a, b), whose density
+
+        e^(a u) / (1 + e^u)^(a + b) / B(a, b)
+
+    is smooth and log-concave, with tails e^(a u) and e^(-b u) (see `logit_beta_quadrature`).
+    By the discretised Stieltjes procedure (Gautschi): the density on a trapezoid grid
+    (`_LogitGrid`), then the recurrence of its orthonormal polynomials by Lanczos, in
+    t = (u - mode) / s, s = (1/a + 1/b)^(1/2) the curvature scale at the mode log(a/b)."""
+    if nodes < 1:
+        raise InvalidParameterError("nodes", nodes, "must be >= 1")
+    grid = _LogitGrid.of(prior)
+    count = max(math.ceil((grid.high - grid.low) / grid.step) + 1, 4 * nodes + 1)
+    u = np.linspace(grid.low, grid.high, count)
+    log_w = grid.log_density(u)
+    keep = log_w > -_TAIL_LOG
+    diagonal, off = _lanczos((u[keep] - grid.mode) / grid.scale, np.exp(log_w[keep]), nodes)
+    return JacobiMatrix(diagonal=diagonal, off=off, shift=grid.mode, scale=grid.scale)
+
+
+def truncated_beta_jacobi(prior: BetaPrior, nodes: int, low: float, high: float) -> JacobiMatrix:
+    """The Jacobi matrix of X ~ Beta(a, b) conditioned on low <= X <= high (Gauss in X there,
+    as `beta_jacobi` on the whole of [0, 1]): where an override cuts a posterior, each side of
+    the cut gets its own Gauss rule, so that no rule integrates across the kink. Discretised
+    Stieltjes as `logit_beta_jacobi`, the density taken in u = logit x by composite
+    Gauss-Legendre (panels no wider than the trapezoid step there, 8 points each: exact to
+    rounding for the smooth density, and blind to the cut's hard ends), then Lanczos in x.
+    A range with no mass above the e^-40 tails is an InvalidParameterError."""
+    if nodes < 1:
+        raise InvalidParameterError("nodes", nodes, "must be >= 1")
+    if not 0.0 <= low < high <= 1.0:
+        raise InvalidParameterError("low", (low, high), "must satisfy 0 <= low < high <= 1")
+    grid = _LogitGrid.of(prior)
+    with np.errstate(divide="ignore"):
+        start = max(grid.low, float(special.logit(low)))
+        stop = min(grid.high, float(special.logit(high)))
+    if not start < stop:
+        raise InvalidParameterError("low", (low, high), "holds no mass of the distribution")
+    panels = max(math.ceil((stop - start) / grid.step), math.ceil(nodes / 2))
+    x, w = legendre.leggauss(8)
+    edges = np.linspace(start, stop, panels + 1)
+    half = (edges[1:] - edges[:-1])[:, None] / 2
+    u = ((edges[1:] + edges[:-1])[:, None] / 2 + half * x).ravel()
+    weights = (half * w).ravel() * np.exp(grid.log_density(u))
+    points = special.expit(u)
+    centre = float(np.sum(weights * points) / np.sum(weights))
+    spread = math.sqrt(float(np.sum(weights * (points - centre) ** 2) / np.sum(weights)))
+    spread = spread if spread > 0.0 else 1.0
+    diagonal, off = _lanczos((points - centre) / spread, weights, nodes)
+    return JacobiMatrix(diagonal=diagonal, off=off, shift=centre, scale=spread)
 
 
 @dataclass(frozen=True, slots=True)
-class PosteriorMeanH0:
-    """E[h0] over a posterior of (gamma, theta), and how exactly it was computed."""
+class _LogitGrid:
+    """Where and how finely the density of U = logit X, X ~ Beta(a, b), is discretised.
 
-    #: E[h0], the accident probability per trip averaged over the parameters' posterior.
-    value: float
-    #: |Q(n) - Q(n/2)| / Q(n): the change from the rule with half the nodes, an upper bound
-    #: on the relative error of `value` (Gauss rules converge fast in n).
-    relative_error: float
-    #: Nodes per dimension of the tensor rule.
-    nodes: int
+    The range reaches out to where the density falls e^-40 below its peak. The step h makes
+    the trapezoid rule's error, which by Poisson summation is the characteristic function
+    E[e^(i w U)] = Gamma(a + i w) Gamma(b - i w) / (Gamma(a) Gamma(b)) at w = 2 pi / h, fall
+    below e^-40 too: |Gamma(a + i w)| decays like e^(-w^2 / 2a) for w << a but only like
+    e^(-pi w / 2) beyond, so a thin posterior (a of a few) needs h near 0.25 whatever its
+    width, and a narrow one h near 0.7 s, s = (1/a + 1/b)^(1/2) the curvature scale at the
+    mode log(a/b)."""
+
+    a: float
+    b: float
+    mode: float
+    scale: float
+    low: float
+    high: float
+    step: float
+
+    @classmethod
+    def of(cls, prior: BetaPrior) -> _LogitGrid:
+        a, b = prior.a, prior.b
+        mode = math.log(a / b)
+        scale = math.sqrt(1 / a + 1 / b)
+        grid = cls(a, b, mode, scale, 0.0, 0.0, 0.0)
+        low = mode - max(9 * scale, 45 / a)
+        high = mode + max(9 * scale, 45 / b)
+        while grid.log_density(np.array([low]))[0] > -_TAIL_LOG:
+            low -= high - low
+        while grid.log_density(np.array([high]))[0] > -_TAIL_LOG:
+            high += high - low
+        # The first w on a geometric ladder where log |E[e^(i w U)]| <= -40.
+        ladder = (2.0 / scale) * 2.0 ** (np.arange(64) / 4)
+        log_cf = (special.loggamma(a + 1j * ladder) + special.loggamma(b - 1j * ladder)).real - (
+            special.gammaln(a) + special.gammaln(b)
+        )
+        below = np.flatnonzero(log_cf <= -_TAIL_LOG)
+        frequency = float(ladder[below[0]] if below.size else ladder[-1])
+        return cls(a, b, mode, scale, low, high, 2 * math.pi / frequency)
+
+    def log_density(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """log of U's density relative to its value at the mode."""
+        a, b = self.a, self.b
+        relative: NDArray[np.float64] = a * (u - self.mode) - (a + b) * (
+            np.logaddexp(0.0, u) - np.logaddexp(0.0, self.mode)
+        )
+        return relative
 
 
-def posterior_mean_h0(
-    space: StateSpace,
-    gamma: BetaPrior,
-    theta: BetaPrior,
-    *,
-    p0: float,
-    p3: float,
-    nodes: int = 48,
-) -> PosteriorMeanH0:
-    """E[h0] = E[h0(alpha = gamma theta, beta = gamma (1 - theta))] for independent Beta
-    posteriors of gamma and theta (SPEC 9), p0 and p3 fixed, by a tensor Gauss-Jacobi rule:
-    h0 is smooth in (gamma, theta) (a ratio of polynomials of degree about D), so the rule
-    converges fast even where h0's posterior is heavy-tailed (it grows like alpha^(D-c)),
-    where plain Monte Carlo wanders. One vectorised closed-form h0 over the grid, no solves."""
-    if nodes < 2:
-        raise InvalidParameterError("nodes", nodes, "must be >= 2")
+def _lanczos(
+    x: NDArray[np.float64], w: NDArray[np.float64], nodes: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The Jacobi matrix (diagonal, off-diagonal) of the discrete measure sum_i w_i delta(x_i)
+    (normalised) up to `nodes`: Lanczos on diag(x) from sqrt(w / sum w), with full
+    reorthogonalisation (Gram-Schmidt twice), which keeps it stable for nodes << points."""
+    basis = np.zeros((nodes, x.size))
+    basis[0] = np.sqrt(w / w.sum())
+    diagonal, off = np.empty(nodes), np.empty(nodes - 1)
+    for k in range(nodes):
+        vector = x * basis[k]
+        diagonal[k] = vector @ basis[k]
+        if k == nodes - 1:
+            break
+        for _ in range(2):
+            vector -= basis[: k + 1].T @ (basis[: k + 1] @ vector)
+        off[k] = math.sqrt(vector @ vector)
+        basis[k + 1] = vector / off[k]
+    return diagonal, off
 
-    def rule(n: int) -> float:
-        g, wg = beta_quadrature(gamma, n)
-        t, wt = beta_quadrature(theta, n)
-        alpha, beta = np.multiply.outer(g, t), np.multiply.outer(g, 1 - t)
-        up, down, _ = chain_bands(space, alpha, beta, *row0_probabilities(p0, p3), p3)
-        h0 = exit_probabilities_from_zero(up, down)
-        return float(wg @ h0 @ wt)
 
-    value = rule(nodes)
-    coarse = rule(nodes // 2)
-    error = abs(value - coarse) / value if value > 0 else 0.0
-    return PosteriorMeanH0(value=value, relative_error=error, nodes=nodes)
+def logit_beta_quadrature(
+    prior: BetaPrior, nodes: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gauss nodes u_i and weights (summing to 1) for E[f(logit X)], X ~ Beta(a, b): exact
+    for polynomials in u of degree 2 nodes - 1, to the grid's accuracy (`logit_beta_jacobi`).
+    For an f smooth in the log-odds but not in X it converges geometrically where Gauss-Jacobi
+    in X does not: h0 grows like 1 / p3 as p3 -> 0, a pole at the end of X's support, which
+    Gauss-Jacobi in X approaches only algebraically (2% off with 8 nodes for Beta(3, 1000);
+    this rule, 2e-7)."""
+    return logit_beta_jacobi(prior, nodes).rule()
+
+
+#: How far below its peak (in log) a density's tail is cut off by `logit_beta_jacobi`.
+_TAIL_LOG = 40.0
 
 
 #: The parts of a profile that have a Beta prior (SPEC 9), in the order they are reported.

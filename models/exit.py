@@ -160,31 +160,52 @@ def exit_log_odds_from_zero(up: ArrayLike, down: ArrayLike) -> NDArray[np.float6
     chains at once (the last axis is the state 0..D; see `birth_death_exit_analysis` for up
     and down), by the gambler's-ruin closed form
 
-        (1 - h(0)) / h(0) = sum_{j=0}^{D} prod_{i=0}^{j} down_i / up_i,
+        (1 - h(0)) / h(0) = sum_{j=0}^{D} prod_{i=0}^{j} down_i / up_i = (down_0 / up_0) S,
 
-    in logarithms (log-sum-exp): a sum of non-negative terms, so, like the solver, it keeps
-    its relative accuracy however small h(0) is. +inf where some up_i = 0 (the accident is
-    never reached), -inf where down_0 = 0 and no up_i is (the trip never ends).
+        S = 1 + sum_{j=1}^{D} prod_{i=1}^{j} down_i / up_i,
 
-    Every term carries row 0's factor down_0 / up_0, so the log-odds are
-
-        log(down_0 / up_0) + log S,    S = sum_{j=0}^{D} prod_{i=1}^{j} down_i / up_i,
-
-    and S (rows 1..D alone) is the log-odds of the same chain with down_0 = up_0: integrals
-    over a posterior compute log S once per (alpha, beta) and add row 0's part."""
+    in logarithms (`log_ruin_sum` for log S): a sum of non-negative terms, so, like the
+    solver, it keeps its relative accuracy however small h(0) is. +inf where some up_i = 0
+    (the accident is never reached), -inf where down_0 = 0 and no up_i is (the trip never
+    ends). S depends on rows 1..D alone, so integrals over a posterior compute it once per
+    (alpha, beta) and add row 0's log(down_0 / up_0)."""
     up_arr = np.asarray(up, dtype=np.float64)
     down_arr = np.asarray(down, dtype=np.float64)
     blocked = np.any(up_arr == 0.0, axis=-1)
-    with np.errstate(divide="ignore"):  # log 0 = -inf: a term that vanishes
-        log_ratio = np.log(down_arr) - np.log(np.where(up_arr == 0.0, 1.0, up_arr))
-        partial = np.cumsum(log_ratio, axis=-1)
-        # log-sum-exp by hand (scipy's costs more than the sum on the short last axis): the
-        # largest term factored out, the rest summed as exponentials in (0, 1].
-        largest = partial.max(axis=-1, keepdims=True)
-        shift = np.where(np.isfinite(largest), largest, 0.0)
-        total = np.log(np.exp(partial - shift).sum(axis=-1)) + shift[..., 0]
-    log_odds: NDArray[np.float64] = np.where(blocked, np.inf, total)
-    return log_odds
+    with np.errstate(divide="ignore", invalid="ignore"):  # log 0 = -inf: a term that vanishes
+        log_ratios = np.log(down_arr) - np.log(np.where(up_arr == 0.0, 1.0, up_arr))
+        log_odds = log_ratios[..., 0] + log_ruin_sum(log_ratios[..., 1:])
+    result: NDArray[np.float64] = np.where(blocked, np.inf, log_odds)
+    return result
+
+
+def log_ruin_sum(log_ratios: ArrayLike) -> NDArray[np.float64]:
+    """log S, S = 1 + sum_{j=1}^{n} prod_{i=1}^{j} r_i, from log r_i = log(down_i / up_i) on
+    the last axis: the gambler's-ruin sum of `exit_log_odds_from_zero` over rows 1..D, for
+    callers that have the log-ratios without the bands (`models.chain.chain_log_ratios`).
+    log r_i = +inf (up_i = 0: the row is never left upward) makes S infinite, whatever
+    follows; -inf (down_i = 0) ends the products.
+
+    Log-sum-exp by hand, the largest term (at least the leading 1) factored out so that the
+    rest are exponentials in (0, 1]; scipy's costs more than the sum on the short axis. The
+    sums run over the state axis moved to the front (contiguous), so that each step is one
+    vector operation over all the chains (`chain_log_ratios` returns that layout already)."""
+    ratios = np.ascontiguousarray(np.moveaxis(np.asarray(log_ratios, dtype=np.float64), -1, 0))
+    with np.errstate(invalid="ignore"):  # inf - inf: only where S is infinite anyway
+        if ratios.shape[0] > 0 and ratios.shape[0] * 64 <= ratios.size:
+            # Many chains: the running sum state by state, each step one vector addition
+            # (numpy's cumsum along a short axis pays a call per chain); the same additions
+            # in the same order as cumsum's.
+            partial = np.empty_like(ratios)
+            partial[0] = ratios[0]
+            for i in range(1, ratios.shape[0]):
+                np.add(partial[i - 1], ratios[i], out=partial[i])
+        else:
+            partial = np.cumsum(ratios, axis=0)
+        largest = np.maximum(partial.max(axis=0, initial=0.0), 0.0)
+        total = largest + np.log(np.exp(-largest) + np.exp(partial - largest).sum(axis=0))
+    log_s: NDArray[np.float64] = np.where(np.isnan(total), np.inf, total)
+    return log_s
 
 
 def exit_probabilities_from_zero(up: ArrayLike, down: ArrayLike) -> NDArray[np.float64]:

@@ -9,7 +9,9 @@ with kappa the claims per crash (calibration, default 1). An exposure in driving
 trips through the share-weighted expected trip length: trips = hours * 3600 / sum_j s_j L_j.
 
 Aggregate loss. Compound Poisson with claim severity of mean mu and coefficient of variation cv:
-E[S] = lambda mu and Var[S] = lambda mu^2 (1 + cv^2).
+E[S] = lambda mu and Var[S] = lambda mu^2 (1 + cv^2). When lambda itself is uncertain (a
+posterior over the chain's parameters, SPEC 9), the claim count is mixed Poisson and, by the
+law of total variance, Var[S] = E[lambda] mu^2 (1 + cv^2) + Var(lambda) mu^2.
 
 Premium principles. expected_value: (1 + theta) E[S]; standard_deviation: E[S] + theta sd(S);
 variance: E[S] + theta Var(S). Gross = risk premium / (1 - expense_ratio).
@@ -129,13 +131,21 @@ class LossMoments:
 
 
 def compound_poisson_moments(
-    expected_claims: float, *, severity_mean: float, severity_cv: float
+    expected_claims: float,
+    *,
+    severity_mean: float,
+    severity_cv: float,
+    claims_variance: float = 0.0,
 ) -> LossMoments:
-    """E[S] = lambda mu, Var[S] = lambda mu^2 (1 + cv^2)."""
+    """E[S] = lambda mu, Var[S] = lambda mu^2 (1 + cv^2) + Var(lambda) mu^2: compound
+    Poisson, mixed over an uncertain lambda when `claims_variance` (Var(lambda)) is given."""
     lam = _require("expected_claims_per_year", expected_claims)
     mu = _require("severity.mean", severity_mean)
     cv = _require("severity.cv", severity_cv)
-    moments = LossMoments(mean=lam * mu, variance=lam * mu * mu * (1.0 + cv * cv))
+    spread = _require("claims_variance", claims_variance)
+    moments = LossMoments(
+        mean=lam * mu, variance=lam * mu * mu * (1.0 + cv * cv) + spread * mu * mu
+    )
     if not (math.isfinite(moments.mean) and math.isfinite(moments.variance)):
         raise InvalidParameterError(
             "severity", (lam, mu, cv), "the aggregate loss's moments overflow float64"

@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from models import RiskChain, StateSpace, validate_transition_matrix
+from models.chain import chain_bands, chain_log_ratios
 from models.errors import InvalidParameterError
 
 
@@ -107,3 +108,43 @@ def test_every_valid_chain_is_stochastic(
     np.testing.assert_array_equal(chain.up, P[rows, rows + 1])
     np.testing.assert_array_equal(chain.down[1:], P[rows[1:], rows[1:] - 1])
     assert chain.down[0] == P[0, D + 2]
+
+
+_probability_or_edge = st.one_of(st.sampled_from([0.0, 1.0]), st.floats(1e-9, 1.0))
+
+
+@given(
+    alpha=_probability_or_edge,
+    beta_share=_probability_or_edge,
+    D=st.integers(1, 40),
+    c_share=st.floats(0.0, 1.0),
+)
+def test_the_log_ratios_are_those_of_the_bands(
+    alpha: float, beta_share: float, D: int, c_share: float
+) -> None:
+    """chain_log_ratios against log(down / up) of chain_bands' rows 1..D, with its +inf
+    where up = 0 (edges included: alpha = 0, gamma = 1, gamma = 0). 1e-15 relative and
+    absolute: a difference of two logarithms against the logarithm of a quotient, each
+    within a few eps of the logarithms' size."""
+    c = 1 + min(D - 1, int(c_share * D))
+    beta = beta_share * (1.0 - alpha)
+    space = space_with(D, c)
+    up, down, _ = chain_bands(space, alpha, beta, 0.5, 0.25, 0.25)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expected = np.where(up[1:] == 0.0, np.inf, np.log(down[1:] / up[1:]))
+    got = chain_log_ratios(space, alpha, beta)
+    assert got.shape == (D,)
+    finite = np.isfinite(expected)
+    np.testing.assert_array_equal(got[~finite], expected[~finite])
+    np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-15, atol=1e-15)
+
+
+def test_the_log_ratios_broadcast_like_the_bands() -> None:
+    space = space_with(8, 2)
+    alpha = np.array([[0.01], [0.2]])
+    beta = np.array([0.1, 0.3, 0.5])
+    got = chain_log_ratios(space, alpha, beta)
+    assert got.shape == (2, 3, 8)
+    for i in range(2):
+        for j in range(3):
+            np.testing.assert_array_equal(got[i, j], chain_log_ratios(space, alpha[i, 0], beta[j]))

@@ -1,4 +1,5 @@
-"""Beta priors, conjugate posteriors and the empirical-Bayes fit against independent references."""
+"""Beta priors, conjugate posteriors, the empirical-Bayes fit and the Beta rules against
+independent references."""
 
 from __future__ import annotations
 
@@ -8,10 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from scipy import optimize, stats
+from scipy import integrate, optimize, special, stats
 
-from models import InvalidParameterError, RiskChain, StateSpace, TransitionCounts, exit_analysis
-from models.chain import chain_bands
+from models import InvalidParameterError, StateSpace, TransitionCounts
 from models.credibility import (
     MAX_CONCENTRATION,
     PARTS,
@@ -19,12 +19,12 @@ from models.credibility import (
     FleetPrior,
     PartCounts,
     beta_binomial_log_likelihood,
+    beta_jacobi,
     beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
-    posterior_mean_h0,
+    logit_beta_quadrature,
 )
-from models.exit import exit_probabilities_from_zero
 
 
 def test_the_conjugate_update_by_hand() -> None:
@@ -162,43 +162,68 @@ def test_the_beta_rule_integrates_moments_exactly(a: float, b: float) -> None:
 SPACE = StateSpace.from_config()
 
 
+def test_a_rule_with_fewer_nodes_comes_from_the_same_jacobi_matrix() -> None:
+    """The Jacobi matrices of a distribution are nested: the leading m x m block of the
+    n-node matrix is the m-node one, so both rules of an error estimate come from one."""
+    prior = BetaPrior(26.0, 74.0)
+    matrix = beta_jacobi(prior, 12)
+    for m in (1, 6, 12):
+        nodes, weights = matrix.rule(m)
+        alone = beta_quadrature(prior, m)
+        # Same matrix block, same LAPACK call: equal up to the eigensolver's rounding.
+        np.testing.assert_allclose(nodes, alone[0], rtol=1e-14)
+        np.testing.assert_allclose(weights, alone[1], rtol=1e-12)
+    with pytest.raises(InvalidParameterError, match="nodes"):
+        matrix.rule(13)
+
+
 @pytest.mark.parametrize(
-    ("gamma", "theta"),
-    [
-        (BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0)),  # a thin vehicle: a few deviations seen
-        (BetaPrior(1.5, 12.0), BetaPrior(1.0, 1.0)),  # thinner: the prior nearly alone
-        (BetaPrior(400.0, 6000.0), BetaPrior(150.0, 260.0)),  # hours of driving
-    ],
+    ("a", "b"),
+    [(5.0, 330.0), (1.5, 150.0), (0.4, 20.0), (40.0, 10.0), (2.0, 2.0), (3e5, 7e5), (1e6, 9e6)],
 )
-def test_the_posterior_mean_of_h0_is_a_million_draws_mean(
-    gamma: BetaPrior, theta: BetaPrior
-) -> None:
-    """E[h0] by the quadrature against the mean of 10^6 draws of (gamma, theta), within four
-    of the draws' standard errors plus the rule's stated error; the stated error is < 1%."""
-    result = posterior_mean_h0(SPACE, gamma, theta, p0=0.9, p3=0.01)
-    assert result.relative_error < 0.01
-    rng = np.random.default_rng(11)
-    g = rng.beta(gamma.a, gamma.b, size=10**6)
-    t = rng.beta(theta.a, theta.b, size=10**6)
-    up, down, _ = chain_bands(SPACE, g * t, g * (1 - t), 0.99 * 0.9, 0.99 * 0.1, 0.01)
-    h0 = exit_probabilities_from_zero(up, down)
-    mean, standard_error = h0.mean(), h0.std() / 1000
-    assert abs(result.value - mean) <= 4 * standard_error + result.relative_error * mean
+def test_the_logit_rule_integrates_the_cumulants_of_logit_beta(a: float, b: float) -> None:
+    """U = logit X, X ~ Beta(a, b), has cumulants k_n = psi^(n-1)(a) + (-1)^n psi^(n-1)(b)
+    (polygamma): the rule's first four central moments against them, for thin, very
+    skewed and very narrow posteriors. 1e-9 relative: the grid's trapezoid error and its
+    e^-40 tails are far below it; the rule itself is exact for these degrees."""
+    u, w = logit_beta_quadrature(BetaPrior(a, b), 8)
+    assert w.sum() == pytest.approx(1.0, rel=1e-14)
+    k1 = special.digamma(a) - special.digamma(b)
+    k2, k3, k4 = (
+        special.polygamma(n - 1, a) + (-1) ** n * special.polygamma(n - 1, b) for n in (2, 3, 4)
+    )
+    centred = u - k1
+    assert float(w @ u) == pytest.approx(k1, rel=1e-9, abs=1e-9 * math.sqrt(k2))
+    assert float(w @ centred**2) == pytest.approx(k2, rel=1e-9)
+    assert float(w @ centred**3) == pytest.approx(k3, rel=1e-8, abs=1e-9 * k2**1.5)
+    assert float(w @ centred**4) == pytest.approx(k4 + 3 * k2 * k2, rel=1e-8)
 
 
-def test_the_posterior_mean_of_h0_is_above_its_plug_in_value() -> None:
-    """h0 is convex where it matters (it grows like alpha^(D-c)): Jensen puts E[h0] above
-    h0 at the posterior means, far above for a thin vehicle, and the two meet as data grow."""
-    thin = posterior_mean_h0(SPACE, BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0), p0=0.9, p3=0.01)
-    thick = posterior_mean_h0(SPACE, BetaPrior(5e4, 7e5), BetaPrior(4e4, 3e4), p0=0.9, p3=0.01)
+def test_the_logit_rule_converges_where_gauss_jacobi_does_not() -> None:
+    """E[1 / (1 + K p / (1 - p))] for p ~ Beta(3, 1000) (h0's shape in p3, K = 10^5): a pole
+    at p = 0 for Gauss-Jacobi in p, a sigmoid in logit p. The reference is scipy's adaptive
+    quad on the Beta density (to 1e-12); the docstring's figures, within a factor 3."""
 
-    def plug_in(gamma: BetaPrior, theta: BetaPrior) -> float:
-        alpha, beta = gamma.mean * theta.mean, gamma.mean * (1 - theta.mean)
-        chain = RiskChain.from_parameters(SPACE, alpha=alpha, beta=beta, p0=0.9, p3=0.01)
-        return exit_analysis(chain).h0
+    def h(p: np.ndarray) -> np.ndarray:
+        result: np.ndarray = 1 / (1 + 1e5 * p / (1 - p))
+        return result
 
-    assert thin.value > 2 * plug_in(BetaPrior(5.0, 70.0), BetaPrior(4.0, 3.0))
-    assert thick.value == pytest.approx(plug_in(BetaPrior(5e4, 7e5), BetaPrior(4e4, 3e4)), rel=0.02)
+    prior = BetaPrior(3.0, 1000.0)
+    reference = integrate.quad(
+        lambda p: float(h(np.array(p)) * stats.beta.pdf(p, 3.0, 1000.0)),
+        0,
+        1,
+        points=[prior.mean],
+        limit=1000,
+        epsabs=0,
+        epsrel=1e-12,
+    )[0]
+    x, wx = beta_quadrature(prior, 8)
+    u, wu = logit_beta_quadrature(prior, 8)
+    jacobi_error = abs(float(wx @ h(x)) - reference) / reference
+    logit_error = abs(float(wu @ h(special.expit(u))) - reference) / reference
+    assert 0.7e-2 < jacobi_error < 6e-2
+    assert logit_error < 6e-7
 
 
 #: The counts of tests/app/test_state_counts.py's SPARSE upload (D = 8, c = 2, T = 10).

@@ -27,9 +27,9 @@ from models import (
     exit_analysis,
     simulate_trips,
 )
-from models.chain import chain_bands
+from models.chain import chain_bands, chain_log_ratios
 from models.errors import InvalidParameterError
-from models.exit import exit_probabilities_from_zero
+from models.exit import exit_log_odds_from_zero, exit_probabilities_from_zero, log_ruin_sum
 
 # The contract: every component within 1e-10 relative of the high-precision reference.
 RELATIVE = 1e-10
@@ -431,3 +431,60 @@ def test_h0_of_many_chains_from_the_chains_own_bands() -> None:
         ],
         rel=1e-12,
     )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(1, 12).flatmap(
+        lambda n: st.tuples(
+            st.lists(_band_value, min_size=n, max_size=n),
+            st.lists(_band_value, min_size=n, max_size=n),
+        )
+    )
+)
+def test_the_log_odds_are_the_solvers(bands: tuple[list[float], list[float]]) -> None:
+    """log((1 - h0) / h0) from the closed form against the O(D) solver's safe and exit
+    probabilities (each computed directly there): 1e-11 relative on the odds, as above."""
+    up, down = np.array(bands[0]), np.array(bands[1])
+    analysis = birth_death_exit_analysis(up, down)
+    h0, safe0 = analysis.h0, float(analysis.safe_probability[0])
+    got = float(exit_log_odds_from_zero(up, down))
+    if h0 == 0.0:
+        assert got == math.inf
+    elif safe0 == 0.0:
+        assert got == -math.inf
+    else:
+        assert math.exp(got) == pytest.approx(safe0 / h0, rel=1e-11)
+
+
+def test_the_log_odds_factor_through_row_0() -> None:
+    """(1 - h0) / h0 = (down_0 / up_0) S with S from rows 1..D (log_ruin_sum of the chain's
+    log-ratios): against the solver on the paper's chain and a rare-accident one."""
+    space = StateSpace.from_config()
+    for alpha, beta, p0, p3 in ((0.15, 0.15, 0.8, 0.1), (0.001, 0.3, 0.95, 0.01)):
+        chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=p3)
+        analysis = exit_analysis(chain)
+        log_s = float(log_ruin_sum(chain_log_ratios(space, alpha, beta)))
+        row0 = math.log(p3 / ((1 - p3) * (1 - p0)))
+        odds = float(analysis.safe_probability[0]) / analysis.h0
+        # A few D eps on both sides, times the log-odds' size (up to about 40 here).
+        assert row0 + log_s == pytest.approx(math.log(odds), rel=1e-13)
+
+
+def test_the_ruin_sum_of_many_chains_is_the_same_sum() -> None:
+    """Many chains take the state-by-state running sum, few take numpy's cumsum: the same
+    partial sums, then numpy's sums of the exponentials, pairwise along a contiguous axis or
+    row by row, which part in the last bits (1e-15 absolute in log S is 1e-15 relative in S,
+    what h0 sees); against log1p of the plain sum of products too; and +inf (a row never
+    left upward) wins."""
+    rng = np.random.default_rng(3)
+    ratios = rng.normal(0.0, 3.0, size=(2000, 9))
+    ratios[5, 4] = np.inf
+    ratios[6, 2], ratios[6, 5] = -np.inf, np.inf
+    many = log_ruin_sum(ratios)
+    few = np.array([log_ruin_sum(row[None, :])[0] for row in ratios])
+    np.testing.assert_allclose(many, few, rtol=2e-15, atol=1e-15)
+    assert many[5] == many[6] == few[5] == few[6] == np.inf
+    expected = np.log1p(np.exp(np.cumsum(ratios[:4], axis=-1)).sum(axis=-1))
+    np.testing.assert_allclose(many[:4], expected, rtol=1e-14, atol=1e-15)
+    assert log_ruin_sum(np.zeros((3, 0))).tolist() == [0.0, 0.0, 0.0]  # no rows: S = 1

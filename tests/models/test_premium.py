@@ -169,6 +169,40 @@ def test_compound_poisson_moments_match_monte_carlo() -> None:
     assert 4.5 * se_variance < 0.5 * lam * mu**2 * cv**2
 
 
+def test_mixed_poisson_moments_by_hand() -> None:
+    """SPEC 9: Var(S) = E[lambda] mu^2 (1 + cv^2) + Var(lambda) mu^2; the mean unchanged."""
+    got = compound_poisson_moments(0.5, severity_mean=200.0, severity_cv=0.5, claims_variance=0.04)
+    assert got.mean == 100.0
+    assert got.variance == 25_000.0 + 0.04 * 200.0**2  # exact in binary: 26,600
+
+
+def test_mixed_poisson_moments_match_monte_carlo() -> None:
+    """lambda ~ Gamma (mean 3, variance 2.25), claims ~ Poisson(lambda), Gamma severities:
+    the total's mean and variance against 400,000 simulated years, within 4.5 standard
+    errors as above; the tolerance is tight enough to see the Var(lambda) mu^2 term."""
+    lam, lam_var, mu, cv = 3.0, 2.25, 1000.0, 0.8
+    rng = np.random.default_rng(20251218)
+    years = 400_000
+    rates = rng.gamma(lam**2 / lam_var, lam_var / lam, size=years)
+    claims = rng.poisson(rates)
+    severities = rng.gamma(1.0 / cv**2, mu * cv**2, size=int(claims.sum()))
+    totals = np.bincount(np.repeat(np.arange(years), claims), weights=severities, minlength=years)
+    got = compound_poisson_moments(lam, severity_mean=mu, severity_cv=cv, claims_variance=lam_var)
+    mean, variance = float(totals.mean()), float(totals.var(ddof=1))
+    se_mean = math.sqrt(variance / years)
+    fourth = float(np.mean((totals - mean) ** 4))
+    se_variance = math.sqrt((fourth - variance**2) / years)
+    assert abs(got.mean - mean) < 4.5 * se_mean
+    assert abs(got.variance - variance) < 4.5 * se_variance
+    assert 4.5 * se_variance < 0.5 * lam_var * mu**2
+
+
+def test_a_negative_claims_variance_is_refused() -> None:
+    with pytest.raises(InvalidParameterError) as raised:
+        compound_poisson_moments(1.0, severity_mean=1.0, severity_cv=0.5, claims_variance=-1e-9)
+    assert raised.value.field == "claims_variance"
+
+
 @pytest.mark.parametrize(
     ("inputs", "field"),
     [
