@@ -17,6 +17,8 @@ module, re-exported here:
 * `fitting`       MLE of alpha, beta, p0(k), p3
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
 * `calibration`   kappa (and b) from claims, validation, cross-validation, severity (SPEC 10)
+* `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
+                  its accidents per trip over a traffic profile, overrides applied (SPEC 9)
 * `entropy`       risk entropy (eq. 5)
 * `premium`       frequency, compound Poisson moments, premium principles
 * `simulate`      Monte Carlo trips of the chain
@@ -70,13 +72,12 @@ from models.credibility import (
     FleetPrior,
     FleetPriorFit,
     PartCounts,
-    PosteriorMeanH0,
     VehiclePosterior,
     beta_binomial_log_likelihood,
     beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
-    posterior_mean_h0,
+    logit_beta_quadrature,
     product_median,
 )
 from models.entropy import (
@@ -95,6 +96,7 @@ from models.exit import (
     ExitAnalysis,
     birth_death_exit_analysis,
     exit_analysis,
+    exit_log_odds_from_zero,
     exit_probabilities_from_zero,
 )
 from models.fitting import (
@@ -109,6 +111,18 @@ from models.fitting import (
     fit_p0,
     fit_p3,
     fit_risk_model,
+)
+from models.posterior import (
+    BAND_DRAWS,
+    BAND_LEVELS,
+    TARGET_RELATIVE_ERROR,
+    LogisticP0,
+    PosteriorBand,
+    PosteriorFrequency,
+    PosteriorMeanH0,
+    PricingPosterior,
+    QuadratureNodes,
+    posterior_mean_h0,
 )
 from models.premium import (
     SECONDS_PER_HOUR,
@@ -146,6 +160,8 @@ from models.warmup import warm_up
 MODEL_VERSION = "1.1.0"
 
 __all__ = [
+    "BAND_DRAWS",
+    "BAND_LEVELS",
     "CHI2_95",
     "DEFAULT_CONFLICT_THRESHOLD_S",
     "DEFAULT_DEADLINE_S",
@@ -163,6 +179,7 @@ __all__ = [
     "ROW_SUM_TOLERANCE",
     "SECONDS_PER_HOUR",
     "SEGMENT_GAP_PERIODS",
+    "TARGET_RELATIVE_ERROR",
     "AlphaBetaFit",
     "BaselineFit",
     "BetaBinomialFit",
@@ -182,15 +199,20 @@ __all__ = [
     "H0ElasticitiesOverP0",
     "InvalidParameterError",
     "InvalidTelemetryError",
+    "LogisticP0",
     "LossMoments",
     "ModelError",
     "P0Model",
     "ParameterEstimate",
     "PartCounts",
+    "PosteriorBand",
+    "PosteriorFrequency",
     "PosteriorMeanH0",
     "PremiumBreakdown",
     "PremiumPrinciple",
+    "PricingPosterior",
     "ProportionalFit",
+    "QuadratureNodes",
     "RiskChain",
     "RiskEntropy",
     "RiskFit",
@@ -225,6 +247,7 @@ __all__ = [
     "density_key",
     "empirical_risk_entropy",
     "exit_analysis",
+    "exit_log_odds_from_zero",
     "exit_probabilities_from_zero",
     "fit_alpha_beta",
     "fit_baseline",
@@ -238,6 +261,7 @@ __all__ = [
     "fit_severity",
     "h0_elasticities",
     "h0_elasticities_over_p0",
+    "logit_beta_quadrature",
     "model_risk_entropy",
     "occupancy_entropy",
     "ordered_lorenz_gini",

@@ -169,6 +169,13 @@ def test_compound_poisson_moments_match_monte_carlo() -> None:
     assert 4.5 * se_variance < 0.5 * lam * mu**2 * cv**2
 
 
+def test_mixed_poisson_moments_by_hand() -> None:
+    """SPEC 9: Var(S) = E[lambda] mu^2 (1 + cv^2) + Var(lambda) mu^2; the mean unchanged."""
+    got = compound_poisson_moments(0.5, severity_mean=200.0, severity_cv=0.5, claims_variance=0.04)
+    assert got.mean == 100.0
+    assert got.variance == 25_000.0 + 0.04 * 200.0**2  # exact in binary: 26,600
+
+
 def test_mixed_poisson_moments_match_monte_carlo() -> None:
     # lambda ~ Gamma (a posterior's spread), N | lambda ~ Poisson, Gamma severities: the law of
     # total variance gives E[lambda] mu^2 (1 + cv^2) + Var[lambda] mu^2.
