@@ -16,12 +16,13 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api import batches, health, model, priors, quotes, vehicles
+from app.api import batches, calibrations, health, model, priors, quotes, vehicles
 from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.errors import install_handlers
+from app.schemas.calibrations import CalibrationRequest
 from app.schemas.priors import PriorRequest
 from app.schemas.quotes import QuoteRequest
 from app.schemas.solve import SolveRequest
@@ -202,6 +203,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         quotes.router,
         vehicles.router,
         priors.router,
+        calibrations.router,
         model.router,
         batches.router,
         health.router,
@@ -227,6 +229,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 SolveRequest,
                 StateCountsRequest,
                 PriorRequest,
+                CalibrationRequest,
             ):
                 body = body_model.model_json_schema(
                     ref_template="#/components/schemas/{model}", mode="validation"

@@ -23,7 +23,8 @@ from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.db import repositories
 from app.errors import ServiceError
-from app.schemas.quotes import QuoteOut, QuoteRequest
+from app.responses import json_response
+from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import quotes
 from app.services.group_commit import GroupCommit, Refused
 from app.services.idempotency import (
@@ -43,6 +44,14 @@ router = APIRouter(prefix="/v1/quotes", tags=["quotes"])
 CREATE_QUOTE_OPENAPI = {
     "parameters": [
         {
+            "name": "dry_run",
+            "in": "query",
+            "required": False,
+            "description": "Price and explain without storing anything: the answer is a 200 "
+            "with the quote's figures and no quote_id (an Idempotency-Key is then ignored).",
+            "schema": {"type": "boolean", "default": False, "title": "Dry Run"},
+        },
+        {
             "name": "Idempotency-Key",
             "in": "header",
             "required": False,
@@ -59,7 +68,7 @@ CREATE_QUOTE_OPENAPI = {
                 "title": "Idempotency-Key",
                 "description": IDEMPOTENCY_KEY_DESCRIPTION,
             },
-        }
+        },
     ],
     "requestBody": {
         "required": True,
@@ -75,6 +84,21 @@ _IDEMPOTENCY_KEY = TypeAdapter(
         StringConstraints(max_length=IDEMPOTENCY_KEY_MAX_LENGTH, pattern=IDEMPOTENCY_KEY_PATTERN),
     ]
 )
+
+
+def _dry_run(request: Request) -> bool:
+    """The dry_run query parameter, read as FastAPI reads a bool."""
+    value = request.query_params.get("dry_run")
+    if value is None:
+        return False
+    try:
+        return bool(_BOOLEAN.validate_python(value))
+    except ValidationError as exc:
+        errors = [{**error, "loc": ("query", "dry_run")} for error in exc.errors(include_url=False)]
+        raise RequestValidationError(errors) from exc
+
+
+_BOOLEAN = TypeAdapter(bool)
 
 
 def _idempotency_key(request: Request) -> str | None:
@@ -97,13 +121,22 @@ def _idempotency_key(request: Request) -> str | None:
     operation_id="create_quote",
     response_model=QuoteOut,
     status_code=201,
-    responses=PROBLEMS,
+    responses={
+        200: {"model": QuotePreview, "description": "A dry run: priced, nothing stored."},
+        **PROBLEMS,
+    },
     openapi_extra=CREATE_QUOTE_OPENAPI,
 )
 async def create_quote(request: Request) -> Response:
-    """Price a vehicle from its latest profile and store the quote."""
+    """Price a vehicle from its latest profile and store the quote (or, as a dry run, not)."""
     key = bearer_key(request)  # before the body: a request without a key is a 401
+    dry_run = _dry_run(request)
     raw = await request.body()
+    if dry_run:
+        body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
+        with unit_of_work(request, key) as (session, tenant):
+            preview = quotes.price_quote(session, tenant, body).preview
+        return json_response(preview)
     idempotency = Idempotency.of(_idempotency_key(request), request, raw)
     body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
     tenant = tenant_of(request, key)  # a key the cache knows costs no session

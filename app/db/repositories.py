@@ -187,6 +187,30 @@ def get_profile(session: Session, vehicle_pk: int, version: int) -> RiskProfile 
     )
 
 
+def latest_profiles(
+    session: Session, tenant_id: int, vehicle_ids: list[str], *, chunk: int = 1000
+) -> dict[str, dict[str, Any]]:
+    """The latest profile's body of each of the tenant's vehicles among `vehicle_ids` that has
+    one (unknown vehicles, and vehicles without a profile, are left out)."""
+    found: dict[str, dict[str, Any]] = {}
+    for start in range(0, len(vehicle_ids), chunk):
+        rows = session.execute(
+            select(Vehicle.vehicle_id, RiskProfile.body)
+            .join(
+                RiskProfile,
+                (RiskProfile.vehicle_pk == Vehicle.id)
+                & (RiskProfile.version == Vehicle.profile_version),
+            )
+            .where(
+                Vehicle.tenant_id == tenant_id,
+                Vehicle.vehicle_id.in_(vehicle_ids[start : start + chunk]),
+            )
+        )
+        for vehicle_id, body in rows:
+            found[vehicle_id] = body
+    return found
+
+
 def list_profiles(
     session: Session, vehicle_pk: int, *, before_version: int | None, limit: int
 ) -> list[RiskProfile]:

@@ -27,6 +27,11 @@ class P0ModelOut(BaseModel):
     slope_per_veh_per_km: float = Field(description="0 for an intercept-only fit.")
     intercept_se: float | None = Field(description="Standard error of the intercept.")
     slope_se: float | None = Field(description="Standard error of the slope, per veh/km.")
+    intercept_slope_cov: float | None = Field(
+        None,
+        description="Covariance of the intercept and slope estimates (null for an intercept-"
+        "only fit, and in profiles fitted before it was recorded).",
+    )
     slope_identifiable: bool = Field(
         description="False for an intercept-only fit (no or one density, or separated data)."
     )

@@ -133,8 +133,19 @@ class Pricing(Strict):
     expense_ratio: float = Field(
         0.0, ge=0, lt=1, allow_inf_nan=False, description="Gross = risk premium / (1 - ratio)."
     )
-    claims_per_crash: float = Field(
-        1.0, ge=0, allow_inf_nan=False, description="Calibration kappa."
+    claims_per_crash: float | None = Field(
+        None,
+        ge=0,
+        allow_inf_nan=False,
+        description="Claims per chain accident, kappa. Default: the active calibration's, "
+        "else 1. A quote echoes the value it used.",
+    )
+    basis: Literal["posterior_mean", "mle"] | None = Field(
+        None,
+        description="The frequency basis: posterior_mean, E[h0] under the vehicle's posterior "
+        "(SPEC 9; needs an active prior made under the vehicle's state space), or mle, h0 at "
+        "the vehicle's own estimate. Default: posterior_mean where the active prior serves "
+        "the vehicle, else mle. A quote echoes the basis it used.",
     )
 
 
@@ -161,9 +172,19 @@ class QuoteRequest(Strict):
         max_length=100,
         description="Traffic profile; default: all trips at the profile's reference density.",
     )
-    severity: Severity
+    severity: Severity | None = Field(
+        None,
+        description="Claim severity. May be omitted when the tenant has an active calibration "
+        "with claim amounts: its Gamma fit is used. A quote echoes the severity it used.",
+    )
     pricing: Pricing = Field(default_factory=Pricing)
     overrides: Overrides | None = Field(None, description="What-if parameters.")
+    new_vehicle: bool = Field(
+        False,
+        description="Price a vehicle id not yet seen at the tenant's active prior, creating "
+        "nothing (without it an unknown vehicle is a 404). For a known vehicle it changes "
+        "nothing.",
+    )
 
     model_config = ConfigDict(
         extra="forbid",
@@ -201,12 +222,82 @@ class TrafficResult(BaseModel):
     expected_trip_s: float | None = Field(description="Expected trip length, seconds.")
 
 
-class QuoteOut(BaseModel):
-    """An issued quote: inputs, results and the versions it was computed with."""
+class Quantiles(BaseModel):
+    """The 5%, 50% and 95% points of a distribution."""
 
-    quote_id: str = Field(description="The quote's id.")
+    q05: float = Field(description="5% quantile.")
+    q50: float = Field(description="Median.")
+    q95: float = Field(description="95% quantile.")
+
+
+class MoneyQuantiles(BaseModel):
+    """The 5%, 50% and 95% points of an amount of money, as decimal strings."""
+
+    q05: str = Field(description="5% quantile, decimal string in the currency.")
+    q50: str = Field(description="Median, decimal string.")
+    q95: str = Field(description="95% quantile, decimal string.")
+
+
+class QuoteBand(BaseModel):
+    """Where the parameters' posterior puts the quote's frequency (SPEC 9): quantiles of
+    seeded draws of the parameters, reproducible from the quote's versions."""
+
+    expected_claims_per_year: Quantiles = Field(description="Of lambda, claims per year.")
+    pure_premium: MoneyQuantiles = Field(description="Of lambda x mean severity.")
+    draws: int = Field(description="Parameter draws behind the quantiles.")
+    rejected_draws: int = Field(
+        description="Draws refused because an override made alpha + beta > 1."
+    )
+
+
+class QuoteCredibility(BaseModel):
+    """How much of the quote is the vehicle's own data (SPEC 9 and 12)."""
+
+    z_gamma: float = Field(description="Credibility factor of gamma = alpha + beta.")
+    z_theta: float = Field(description="Credibility factor of theta = alpha / gamma.")
+    z_p3: float = Field(description="Credibility factor of p3.")
+    z_p0: float = Field(description="Credibility factor of p0 (without a density model).")
+    h0_mle: float | None = Field(description="h0 at the vehicle's MLE (null: not identified).")
+    h0_prior: float = Field(description="E[h0] under the prior alone.")
+    h0_posterior_mean: float = Field(description="E[h0] under the vehicle's posterior.")
+    h0_numerical_error: float = Field(description="Relative numerical error of E[h0] (< 0.01).")
+
+
+class Elasticities(BaseModel):
+    """d log(accidents per trip) / d log(parameter) at the point estimate."""
+
+    alpha: float | None = Field(description="Of the error probability alpha.")
+    beta: float | None = Field(description="Of the delay probability beta.")
+    p0: float | None = Field(description="Of the free-driving probability p0.")
+    p3: float | None = Field(description="Of the trip-end probability p3.")
+
+
+class QuoteExplanation(BaseModel):
+    """Why the quote is what it is."""
+
+    traffic_shares_of_claims: list[float] = Field(
+        description="Per traffic item, its share of the expected claims (they sum to 1)."
+    )
+    elasticities: Elasticities = Field(
+        description="Exact through the chain's linear system; null where h0 = 0."
+    )
+    gross_premium_alpha_at_prior_median: str | None = Field(
+        description="The gross premium with alpha at the prior's median (beta kept): the "
+        "vehicle's errors made typical of the fleet. Null without an active prior."
+    )
+    gross_premium_alpha_halved: str | None = Field(
+        description="The gross premium with alpha halved (beta kept): what an autopilot kit "
+        "that halves errors is worth. Null where the quote does not determine alpha."
+    )
+
+
+class QuotePreview(BaseModel):
+    """A priced quote: inputs, results and the versions it was computed with."""
+
     vehicle_id: str = Field(description="The vehicle priced.")
-    profile_version: int = Field(description="Version of the profile priced.")
+    profile_version: int | None = Field(
+        description="Version of the profile priced; null for a new vehicle priced at the prior."
+    )
     model_version: str = Field(description="Version of the model's mathematics.")
     created_at: datetime = Field(description="When the quote was issued (UTC).")
     currency: str = Field(description="ISO 4217 code of the money fields.")
@@ -225,3 +316,23 @@ class QuoteOut(BaseModel):
     risk_loading: str = Field(description="Risk premium minus E[S], decimal string.")
     expense_loading: str = Field(description="Gross minus risk premium, decimal string.")
     gross_premium: str = Field(description="Risk premium / (1 - expense ratio), decimal.")
+    # Quotes issued before these fields existed are read back with their defaults: the MLE,
+    # no prior, no calibration, no band and no explanation.
+    basis: Literal["posterior_mean", "mle"] = Field("mle", description="The frequency basis.")
+    prior_id: str | None = Field(None, description="The prior used (null: none, the MLE).")
+    calibration_id: str | None = Field(None, description="The calibration used (null: none).")
+    calibration_stale: bool = Field(
+        False,
+        description="The calibration was fitted under another prior than the active one.",
+    )
+    credibility: QuoteCredibility | None = Field(None, description="Null on the mle basis.")
+    band: QuoteBand | None = Field(None, description="Null on the mle basis.")
+    explanation: QuoteExplanation | None = Field(
+        None, description="Why the quote is what it is (null only for quotes issued before 1.1)."
+    )
+
+
+class QuoteOut(QuotePreview):
+    """An issued quote, stored as issued."""
+
+    quote_id: str = Field(description="The quote's id.")

@@ -10,9 +10,11 @@ import numpy as np
 
 from app.errors import FieldIssue, InvalidInputError
 from app.schemas.common import ResolvedStateSpace, StateSpaceConfig
+from app.schemas.profiles import P0ModelOut
 from models import (
     InvalidParameterError,
     InvalidTelemetryError,
+    P0Model,
     StateSpace,
     StateZeroObservations,
     TransitionCounts,
@@ -126,4 +128,31 @@ def counts_from_json(space: StateSpace, data: dict[str, Any]) -> TransitionCount
         ),
         n_trips=int(data["n_trips"]),
         n_frames=int(data["n_frames"]),
+    )
+
+
+def p0_model_from(stored: P0ModelOut) -> P0Model:
+    """The model's P0Model back from a profile (an infinite intercept is stored as null)."""
+    intercept = stored.intercept
+    if intercept is None:
+        intercept = math.inf if stored.p0_at_reference >= 0.5 else -math.inf
+    return P0Model(
+        intercept=intercept,
+        slope_per_veh_per_km=stored.slope_per_veh_per_km,
+        intercept_se=math.nan if stored.intercept_se is None else stored.intercept_se,
+        slope_se=math.nan if stored.slope_se is None else stored.slope_se,
+        # Profiles fitted before the covariance was recorded read it as 0 (independent
+        # estimates), which is what their quotes' bands then assume.
+        intercept_slope_cov=(
+            (0.0 if stored.slope_identifiable else math.nan)
+            if stored.intercept_slope_cov is None
+            else stored.intercept_slope_cov
+        ),
+        slope_identifiable=stored.slope_identifiable,
+        n_observations=stored.n_observations,
+        reference_density_veh_per_km=(
+            math.nan
+            if stored.reference_density_veh_per_km is None
+            else stored.reference_density_veh_per_km
+        ),
     )

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.db import priors as queries
+from app.db import versioned
 from app.db.base import utc_now
 from app.db.tables import Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
@@ -23,11 +24,9 @@ from app.schemas.common import Page, ResolvedStateSpace
 from app.schemas.priors import (
     BetaParameters,
     PartCapped,
-    PartPosterior,
     PartVehicles,
     PriorOut,
     PriorRequest,
-    ProfileCredibility,
 )
 from app.schemas.profiles import ProfileOut
 from app.services.codec import counts_from_json, resolved, space_from_json, space_to_json
@@ -38,11 +37,8 @@ from models import (
     BetaPrior,
     FleetPrior,
     InvalidParameterError,
-    PartCounts,
     StateSpace,
-    TransitionCounts,
     fit_fleet_prior,
-    posterior_mean_h0,
 )
 
 #: What a prior id is: "pr_" and 32 lowercase hex digits.
@@ -73,7 +69,7 @@ def create_prior(
     """Fit (source "fleet") or take (source "manual") a prior under the tenant's default state
     space, store it as the tenant's next version, and activate it if asked."""
     space = default_space(tenant, settings)
-    queries.lock_tenant(session, tenant.id)
+    versioned.lock_tenant(session, tenant.id)
     n_vehicles = capped = None
     if request.source == "fleet":
         fleet = [
@@ -96,9 +92,9 @@ def create_prior(
         capped = PartCapped(**{name: fitted.fits[name].capped for name in PARTS})
     else:
         parts = {name: getattr(request, name) for name in PARTS}  # all four: the schema says
-    version = queries.next_version(session, tenant.id)
+    version = versioned.next_version(session, Prior, tenant.id)
     if request.activate:
-        queries.deactivate_priors(session, tenant.id)
+        versioned.deactivate(session, Prior, tenant.id)
     prior = PriorOut(
         prior_id="pr_" + secrets.token_hex(16),
         version=version,
@@ -125,7 +121,7 @@ def create_prior(
 
 
 def _found(session: Session, tenant: TenantRef, prior_id: str) -> Prior:
-    row = queries.get_prior(session, tenant.id, prior_id)
+    row = versioned.get(session, Prior, tenant.id, prior_id)
     if row is None:
         raise NotFoundError(f"prior {prior_id!r} not found")
     return row
@@ -138,7 +134,7 @@ def read_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorOut:
 
 def read_active_prior(session: Session, tenant: TenantRef) -> PriorOut:
     """The tenant's active prior; 404 when quotes use the MLE."""
-    row = queries.get_active_prior(session, tenant.id)
+    row = versioned.get_active(session, Prior, tenant.id)
     if row is None:
         raise NotFoundError("the tenant has no active prior: quotes use the MLE")
     return _out(row)
@@ -148,8 +144,8 @@ def list_priors(
     session: Session, tenant: TenantRef, *, limit: int, cursor: str | None
 ) -> Page[PriorOut]:
     """The tenant's priors, newest first; the cursor is the last version seen."""
-    rows = queries.list_priors(
-        session, tenant.id, before_version=decode_cursor(cursor), limit=limit + 1
+    rows = versioned.list_versions(
+        session, Prior, tenant.id, before_version=decode_cursor(cursor), limit=limit + 1
     )
     items = [_out(row) for row in rows[:limit]]
     next_cursor = str(items[-1].version) if len(rows) > limit else None
@@ -158,10 +154,10 @@ def list_priors(
 
 def activate_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorOut:
     """Make the prior the tenant's active one (the one active before is no longer)."""
-    queries.lock_tenant(session, tenant.id)
+    versioned.lock_tenant(session, tenant.id)
     row = _found(session, tenant, prior_id)
     if not row.active:
-        queries.deactivate_priors(session, tenant.id)
+        versioned.deactivate(session, Prior, tenant.id)
         row.active = True
         session.flush()
     return _out(row)
@@ -169,8 +165,8 @@ def activate_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorO
 
 def deactivate_prior(session: Session, tenant: TenantRef) -> None:
     """No prior is active: quotes go back to the MLE."""
-    queries.lock_tenant(session, tenant.id)
-    queries.deactivate_priors(session, tenant.id)
+    versioned.lock_tenant(session, tenant.id)
+    versioned.deactivate(session, Prior, tenant.id)
 
 
 #: Parsed priors by (database, primary key): a prior's body never changes, and whether it is
@@ -186,7 +182,7 @@ def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
         found = _PRIORS.get(key)
     if found is not None:
         return found
-    row = queries.get_prior_by_pk(session, prior_pk)
+    row = versioned.get_by_pk(session, Prior, prior_pk)
     if row is None:  # the caller read the key in this transaction
         raise LookupError(f"no prior with primary key {prior_pk}")
     prior = _out(row)
@@ -198,60 +194,3 @@ def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
 def serves(prior: PriorOut, profile: ProfileOut) -> bool:
     """A prior serves only the vehicles under the state space it was made under (SPEC 9)."""
     return prior.config == profile.config
-
-
-def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
-    posterior = prior.posterior(successes, trials)
-    return PartPosterior(
-        successes=successes,
-        trials=trials,
-        estimate=successes / trials if trials else None,
-        prior_mean=prior.mean,
-        posterior=BetaParameters(a=posterior.a, b=posterior.b),
-        posterior_mean=posterior.mean,
-        z=prior.credibility(trials),
-    )
-
-
-def profile_counts(profile: ProfileOut) -> TransitionCounts:
-    """The profile's counts (its matrix under its state space)."""
-    return TransitionCounts.from_matrix(space_of(profile.config), profile.transition_counts)
-
-
-def profile_credibility(profile: ProfileOut, prior: PriorOut) -> ProfileCredibility:
-    """Each part's estimate, prior, posterior and Z, and h0 at the MLE, under the prior and
-    under the posterior, at the profile's reference density (p0 and p3 at their posterior
-    means; a p0 with a density model is the model's, not shrunk: SPEC 9)."""
-    fleet = fleet_prior_of(prior)
-    data = PartCounts.of(profile_counts(profile))
-    parts = {name: _part(fleet.part(name), *data.part(name)) for name in PARTS}
-    space = space_of(profile.config)
-    p0_model = profile.p0_model
-    p0 = (
-        p0_model.p0_at_reference
-        if p0_model is not None and p0_model.slope_identifiable
-        else parts["p0"].posterior_mean
-    )
-
-    def beta(part: PartPosterior) -> BetaPrior:
-        return BetaPrior(part.posterior.a, part.posterior.b)
-
-    at_prior = posterior_mean_h0(
-        space, fleet.gamma, fleet.theta, p0=fleet.p0.mean, p3=fleet.p3.mean
-    )
-    posterior = posterior_mean_h0(
-        space,
-        beta(parts["gamma"]),
-        beta(parts["theta"]),
-        p0=p0,
-        p3=parts["p3"].posterior_mean,
-    )
-    return ProfileCredibility(
-        prior_id=prior.prior_id,
-        prior_version=prior.version,
-        **parts,
-        h0_mle=profile.h0,
-        h0_prior=at_prior.value,
-        h0_posterior_mean=posterior.value,
-        h0_numerical_error=max(posterior.relative_error, at_prior.relative_error),
-    )

@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import math
-
 from sqlalchemy.orm import Session
 
-from app.db import priors as prior_queries
-from app.db import repositories
+from app.db import repositories, versioned
 from app.db.base import utc_now
-from app.db.tables import RiskProfile, Vehicle
+from app.db.tables import Prior, RiskProfile, Vehicle
 from app.errors import NotFoundError
 from app.schemas.common import Page
 from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
 from app.services import priors
 from app.services.codec import counts_from_json, finite_or_none, resolved, space_from_json
 from app.services.pagination import decode_cursor
+from app.services.posteriors import profile_credibility
 from models import (
     MODEL_VERSION,
     InvalidParameterError,
@@ -41,6 +39,7 @@ def _p0_out(model: P0Model) -> P0ModelOut:
         slope_per_veh_per_km=model.slope_per_veh_per_km,
         intercept_se=finite_or_none(model.intercept_se),
         slope_se=finite_or_none(model.slope_se),
+        intercept_slope_cov=finite_or_none(model.intercept_slope_cov),
         slope_identifiable=model.slope_identifiable,
         reference_density_veh_per_km=finite_or_none(model.reference_density_veh_per_km),
         p0_at_reference=model.p0(),
@@ -150,33 +149,13 @@ def _with_credibility(
 ) -> list[ProfileOut]:
     """The profiles as read under the tenant's active prior (SPEC 9): each with its
     credibility block, where the prior serves its state space."""
-    row = prior_queries.get_active_prior(session, tenant_id)
+    row = versioned.get_active(session, Prior, tenant_id)
     if row is None:
         return profiles
     prior = priors.prior_by_pk(session, row.id)
     return [
-        profile.model_copy(update={"credibility": priors.profile_credibility(profile, prior)})
+        profile.model_copy(update={"credibility": profile_credibility(profile, prior)})
         if priors.serves(prior, profile)
         else profile
         for profile in profiles
     ]
-
-
-def p0_model_from(stored: P0ModelOut) -> P0Model:
-    """The model's P0Model back from a profile (an infinite intercept is stored as null)."""
-    intercept = stored.intercept
-    if intercept is None:
-        intercept = math.inf if stored.p0_at_reference >= 0.5 else -math.inf
-    return P0Model(
-        intercept=intercept,
-        slope_per_veh_per_km=stored.slope_per_veh_per_km,
-        intercept_se=math.nan if stored.intercept_se is None else stored.intercept_se,
-        slope_se=math.nan if stored.slope_se is None else stored.slope_se,
-        slope_identifiable=stored.slope_identifiable,
-        n_observations=stored.n_observations,
-        reference_density_veh_per_km=(
-            math.nan
-            if stored.reference_density_veh_per_km is None
-            else stored.reference_density_veh_per_km
-        ),
-    )

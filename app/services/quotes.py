@@ -1,205 +1,32 @@
-"""Quotes: a premium from a vehicle's latest profile, stored as issued (SPEC 7).
+"""Quotes: a premium from a vehicle's latest profile, stored as issued (SPEC 7, 9, 10).
 
-A quote keeps its inputs, the profile version and the model version; recomputing it from
-those gives the same figures.
+A quote keeps its inputs, the profile, prior and calibration it used and the model version;
+recomputing it from those gives the same figures (`quote_pricing` computes them).
 """
 
 from __future__ import annotations
 
 import secrets
 import threading
-from functools import lru_cache
+from dataclasses import dataclass
 
 from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
-from app.db import repositories
-from app.db.base import utc_now
-from app.errors import FieldIssue, NotFoundError, NotPriceableError
-from app.schemas.common import Page, ResolvedStateSpace
+from app.db import repositories, versioned
+from app.db.tables import Calibration, Prior
+from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
-from app.schemas.quotes import MINOR_UNIT_DIGITS, QuoteOut, QuoteRequest, TrafficResult
-from app.services.codec import fields_under, finite_or_none
+from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
+from app.services import calibrations, priors
 from app.services.pagination import decode_cursor
-from app.services.profiles import p0_model_from
+from app.services.quote_pricing import PricingContext, compute_quote
 from app.services.tenants import TenantRef
-from models import (
-    MODEL_VERSION,
-    RiskChain,
-    StateSpace,
-    TrafficExposure,
-    claim_frequency,
-    compound_poisson_moments,
-    exit_analysis,
-    price,
-)
 
-# What is a pure function of its arguments is memoised with functools.lru_cache (bounded,
-# least recently used first, thread-safe, in C): the state spaces and the exit figures. The
-# profiles are read through a session, which is not part of their key, so they are kept in a
-# cachetools LRUCache by hand (below).
-
-#: A stored state space: frame period, Thrd_detect, Thrd_deadline, D and c.
-_ConfigKey = tuple[float, float, float, int, int]
-
-
-@lru_cache(maxsize=1024)
-def _state_space(
-    config: _ConfigKey, conflict_state: int | None, conflict_threshold_s: float | None
-) -> StateSpace:
-    """The profile's state space, or the same with another conflict state (memoised: building
-    one checks its decimal edges, which costs more than the rest of a quote)."""
-    frame_period_s, detect_s, deadline_s, n_intervals, stored_conflict_state = config
-    if conflict_state is None and conflict_threshold_s is None:
-        return StateSpace(
-            frame_period_s=frame_period_s,
-            detect_s=detect_s,
-            deadline_s=deadline_s,
-            n_intervals=n_intervals,
-            conflict_state=stored_conflict_state,
-        )
-    return StateSpace.from_config(
-        frame_period_s=frame_period_s,
-        detect_s=detect_s,
-        deadline_s=deadline_s,
-        n_intervals=n_intervals,
-        conflict_state=conflict_state,
-        conflict_threshold_s=conflict_threshold_s,
-    )
-
-
-def _space_for(config: ResolvedStateSpace, request: QuoteRequest) -> StateSpace:
-    key = (
-        config.frame_period_s,
-        config.detect_s,
-        config.deadline_s,
-        config.n_intervals,
-        config.conflict_state,
-    )
-    overrides = request.overrides
-    if overrides and (overrides.conflict_state or overrides.conflict_threshold_s):
-        with fields_under("overrides"):
-            return _state_space(key, overrides.conflict_state, overrides.conflict_threshold_s)
-    return _state_space(key, None, None)
-
-
-@lru_cache(maxsize=16_384)
-def _exit_figures(
-    space: StateSpace, alpha: float, beta: float, p0: float, p3: float
-) -> tuple[float, float]:
-    """h(0) and the expected trip length (s) of the chain with these parameters: a pure
-    function, so memoised. It raises on parameters that make no chain (never cached)."""
-    chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=p3)
-    analysis = exit_analysis(chain)
-    return analysis.h0, analysis.expected_trip_s
-
-
-#: What a quote id is: "q_" and 32 lowercase hex digits, as `compute_quote` issues them. A path
+#: What a quote id is: "q_" and 32 lowercase hex digits, as `create_quote` issues them. A path
 #: segment of another shape is a 422 naming it (an unknown one of this shape is a 404).
 QUOTE_ID_PATTERN = r"^q_[0-9a-f]{32}$"
-
-
-def compute_quote(profile: ProfileOut, request: QuoteRequest) -> QuoteOut:
-    """The quote's figures from a profile and the request (pure: nothing stored)."""
-    overrides = request.overrides
-    alpha = overrides.alpha if overrides and overrides.alpha is not None else profile.alpha
-    beta = overrides.beta if overrides and overrides.beta is not None else profile.beta
-    # What the data do not determine is the fit's to say (`RiskFit.unidentifiable_parameters`,
-    # stored with the profile); an override supplies alpha or beta.
-    missing = [
-        name
-        for name in profile.unidentifiable_parameters
-        if not (name == "alpha" and overrides and overrides.alpha is not None)
-        and not (name == "beta" and overrides and overrides.beta is not None)
-    ]
-    if missing:
-        raise NotPriceableError(
-            f"profile {profile.version} of {profile.vehicle_id!r} does not determine "
-            f"{', '.join(missing)}: post more data"
-            + (" or give overrides.alpha and overrides.beta" if "alpha" in missing else ""),
-            [
-                FieldIssue(
-                    f"overrides.{name}" if name in ("alpha", "beta") else "vehicle_id",
-                    f"{name} is not identifiable from the vehicle's data",
-                )
-                for name in missing
-            ],
-        )
-    # As the profile's list says:
-    assert alpha is not None
-    assert beta is not None
-    assert profile.p3 is not None
-    assert profile.p0_model is not None
-    space = _space_for(profile.config, request)
-    p0_model = p0_model_from(profile.p0_model)
-    items = request.traffic or []
-    densities: list[float | None] = [item.density for item in items] or [None]
-    shares = [item.share for item in items] or [1.0]
-    exposures, results = [], []
-    for index, (share, density) in enumerate(zip(shares, densities, strict=True)):
-        with fields_under(f"traffic[{index}]" if items else ""):
-            p0 = p0_model.p0(density)
-        with fields_under("overrides" if overrides else ""):
-            h0, trip_s = _exit_figures(space, alpha, beta, p0, profile.p3)
-        exposures.append(TrafficExposure(share, h0, trip_s))
-        results.append(
-            TrafficResult(
-                share=share,
-                density_veh_per_km=(
-                    density
-                    if density is not None
-                    else finite_or_none(p0_model.reference_density_veh_per_km)
-                ),
-                p0=p0,
-                h0=h0,
-                expected_trip_s=finite_or_none(trip_s),
-            )
-        )
-    with fields_under(""):
-        frequency = claim_frequency(
-            exposures,
-            trips_per_year=request.exposure.trips_per_year,
-            driving_hours_per_year=request.exposure.driving_hours_per_year,
-            claims_per_crash=request.pricing.claims_per_crash,
-        )
-        moments = compound_poisson_moments(
-            frequency.expected_claims_per_year,
-            severity_mean=request.severity.mean,
-            severity_cv=request.severity.cv,
-        )
-    with fields_under("pricing"):
-        money = price(
-            moments,
-            principle=request.pricing.principle,
-            loading=request.pricing.loading,
-            expense_ratio=request.pricing.expense_ratio,
-            currency=request.currency,
-            # The schema admits only the table's currencies (see MINOR_UNIT_DIGITS).
-            minor_unit_digits=MINOR_UNIT_DIGITS[request.currency],
-        )
-    return QuoteOut(
-        quote_id="q_" + secrets.token_hex(16),
-        vehicle_id=request.vehicle_id,
-        profile_version=profile.version,
-        model_version=MODEL_VERSION,
-        created_at=utc_now(),
-        currency=request.currency,
-        exposure=request.exposure,
-        traffic=request.traffic,
-        severity=request.severity,
-        pricing=request.pricing,
-        overrides=request.overrides,
-        trips_per_year=frequency.trips_per_year,
-        accidents_per_trip=frequency.accidents_per_trip,
-        expected_claims_per_year=frequency.expected_claims_per_year,
-        aggregate_loss_mean=moments.mean,
-        aggregate_loss_sd=moments.standard_deviation,
-        traffic_results=results,
-        pure_premium=str(money.pure_premium),
-        risk_loading=str(money.risk_loading),
-        expense_loading=str(money.expense_loading),
-        gross_premium=str(money.gross_premium),
-    )
 
 
 #: Parsed profiles by (database, vehicle, version): a profile never changes once written, so
@@ -229,38 +56,92 @@ def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | No
 
 
 _VEHICLES = "riskpricing.vehicle_versions"
+_ACTIVE = "riskpricing.active_priors_and_calibrations"
 
 
 def read_vehicles(session: Session, keys: list[tuple[int, str]]) -> None:
-    """Read the (tenant id, vehicle id) vehicles that this transaction's quotes will price,
-    with one query (a group commit's `prepare`); `create_quote` takes them from the session."""
+    """Read the (tenant id, vehicle id) vehicles that this transaction's quotes will price, and
+    their tenants' active prior and calibration, with one query each (a group commit's
+    `prepare`); `create_quote` takes them from the session."""
     if keys:
-        session.info[_VEHICLES] = repositories.get_vehicle_versions(session.connection(), keys)
+        connection = session.connection()
+        session.info[_VEHICLES] = repositories.get_vehicle_versions(connection, keys)
+        session.info[_ACTIVE] = _active(session, {tenant_id for tenant_id, _ in keys})
 
 
-def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuoteOut:
-    """Price the vehicle's latest profile and queue the quote's INSERT; the transaction sends
-    it with `repositories.insert_queued_quotes` before committing."""
+def _active(session: Session, tenant_ids: set[int]) -> dict[int, tuple[int | None, int | None]]:
+    """Each tenant's active (prior, calibration) primary keys, read in this transaction."""
+    connection = session.connection()
+    prior_pks = versioned.active_pks(connection, Prior, tenant_ids)
+    calibration_pks = versioned.active_pks(connection, Calibration, tenant_ids)
+    return {
+        tenant_id: (prior_pks.get(tenant_id), calibration_pks.get(tenant_id))
+        for tenant_id in tenant_ids
+    }
+
+
+def pricing_context(session: Session, tenant: TenantRef) -> PricingContext:
+    """The tenant's active prior and calibration, as this transaction sees them."""
+    active = session.info.get(_ACTIVE, {}).get(tenant.id)
+    if active is None:  # not read ahead
+        active = _active(session, {tenant.id})[tenant.id]
+    prior_pk, calibration_pk = active
+    prior = priors.prior_by_pk(session, prior_pk) if prior_pk is not None else None
+    calibration = (
+        calibrations.calibration_by_pk(session, calibration_pk, prior)
+        if calibration_pk is not None
+        else None
+    )
+    return PricingContext(tenant.id, prior, calibration)
+
+
+def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> Priced:
+    """Price the vehicle's latest profile (or, for `new_vehicle`, an unknown vehicle at the
+    prior), storing nothing."""
     found = session.info.get(_VEHICLES, {}).get((tenant.id, request.vehicle_id))
     if found is None:  # not read ahead (or unknown: then this says so)
         found = repositories.get_vehicle_version(
             session.connection(), tenant.id, request.vehicle_id
         )
+    context = pricing_context(session, tenant)
     if found is None:
-        raise NotFoundError(
-            f"vehicle {request.vehicle_id!r} not found",
-            [FieldIssue("vehicle_id", "no such vehicle")],
-        )
+        if not request.new_vehicle:
+            raise NotFoundError(
+                f"vehicle {request.vehicle_id!r} not found",
+                [FieldIssue("vehicle_id", "no such vehicle (new_vehicle prices one at the prior)")],
+            )
+        if context.prior is None:
+            raise InvalidInputError(
+                "new_vehicle: a new vehicle is priced at the tenant's active prior, and it has "
+                "none",
+                [FieldIssue("new_vehicle", "the tenant has no active prior")],
+            )
+        return Priced(None, compute_quote(None, request, context))
     vehicle_pk, version = found
     profile = _profile(session, vehicle_pk, version)
     if profile is None:
         raise NotFoundError(f"vehicle {request.vehicle_id!r} has no profile yet")
-    quote = compute_quote(profile, request)
+    return Priced(vehicle_pk, compute_quote(profile, request, context))
+
+
+@dataclass(frozen=True, slots=True)
+class Priced:
+    """A priced quote and the vehicle row it is for (None: a new vehicle)."""
+
+    vehicle_pk: int | None
+    preview: QuotePreview
+
+
+def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuoteOut:
+    """Price the quote and queue its INSERT; the transaction sends it with
+    `repositories.insert_queued_quotes` before committing."""
+    priced = price_quote(session, tenant, request)
+    quote = QuoteOut(quote_id="q_" + secrets.token_hex(16), **dict(priced.preview))
     repositories.queue_quote(
         session,
         quote_id=quote.quote_id,
         tenant_id=tenant.id,
-        vehicle_pk=vehicle_pk,
+        vehicle_pk=priced.vehicle_pk,
         profile_version=quote.profile_version,
         model_version=quote.model_version,
         created_at=quote.created_at,

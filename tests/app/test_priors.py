@@ -12,11 +12,11 @@ from models import (
     BetaPrior,
     FleetPrior,
     PartCounts,
+    PricingPosterior,
     RiskChain,
     StateSpace,
     TransitionCounts,
     fit_fleet_prior,
-    posterior_mean_h0,
     simulate_trips,
 )
 from tests.app.conftest import TenantKey
@@ -190,15 +190,12 @@ def test_a_profile_read_under_the_active_prior_shows_each_parts_credibility(
         assert (block[part]["successes"], block[part]["trials"]) == (k, n)
         assert block[part]["posterior"] == {"a": a + k, "b": b + n - k}
         assert block[part]["z"] == pytest.approx(n / (n + a + b), rel=1e-15)
-    posterior = prior.posterior(counts)
-    expected = posterior_mean_h0(
-        StateSpace.from_config(),
-        posterior.gamma,
-        posterior.theta,
-        p0=posterior.p0.mean,
-        p3=posterior.p3.mean,
-    )
-    assert block["h0_posterior_mean"] == pytest.approx(expected.value, rel=1e-12)
+    # E[h0] at the reference density over the whole posterior (gamma, theta, p3 and p0: the
+    # vehicle's p0 has no density model), as models.posterior integrates it.
+    expected = PricingPosterior(
+        space=StateSpace.from_config(), posterior=prior.posterior(counts), shares=[1.0]
+    ).frequency()
+    assert block["h0_posterior_mean"] == pytest.approx(expected.mean, rel=1e-12)
     assert block["h0_numerical_error"] < 0.01
     assert block["h0_mle"] == profile["h0"]
     # The stored profile is unchanged: the block is computed when read.

@@ -1,0 +1,81 @@
+"""Queries of a tenant's versioned records, priors and calibrations: numbered per tenant, never
+changed but for `active`, at most one active (a partial unique index says so). They never
+commit."""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from typing import TypeVar
+
+from sqlalchemy import Connection, bindparam, func, select, update
+from sqlalchemy.orm import InstrumentedAttribute, Session
+
+from app.db.base import below
+from app.db.tables import Calibration, Prior, Tenant
+
+Record = TypeVar("Record", Prior, Calibration)
+
+
+def _public_id(model: type[Prior] | type[Calibration]) -> InstrumentedAttribute[str]:
+    return Prior.prior_id if model is Prior else Calibration.calibration_id
+
+
+def lock_tenant(session: Session, tenant_id: int) -> None:
+    """Serialise a tenant's writes of these records (numbering and activation): a row lock on
+    PostgreSQL; SQLite's write transaction (BEGIN IMMEDIATE) is the lock already."""
+    session.execute(select(Tenant.id).where(Tenant.id == tenant_id).with_for_update())
+
+
+def next_version(session: Session, model: type[Record], tenant_id: int) -> int:
+    latest = session.scalar(select(func.max(model.version)).where(model.tenant_id == tenant_id))
+    return int(latest or 0) + 1
+
+
+def get(session: Session, model: type[Record], tenant_id: int, public_id: str) -> Record | None:
+    """The tenant's record with this id (`prior_id` or `calibration_id`)."""
+    return session.scalar(
+        select(model).where(model.tenant_id == tenant_id, _public_id(model) == public_id)
+    )
+
+
+def get_active(session: Session, model: type[Record], tenant_id: int) -> Record | None:
+    return session.scalar(select(model).where(model.tenant_id == tenant_id, model.active))
+
+
+def get_by_pk(session: Session, model: type[Record], pk: int) -> Record | None:
+    return session.get(model, pk)
+
+
+def list_versions(
+    session: Session,
+    model: type[Record],
+    tenant_id: int,
+    *,
+    before_version: int | None,
+    limit: int,
+) -> list[Record]:
+    """The tenant's records, newest first, below a version."""
+    query = select(model).where(model.tenant_id == tenant_id)
+    if before_version is not None:
+        query = query.where(below(model.version, before_version))
+    return list(session.scalars(query.order_by(model.version.desc()).limit(limit)))
+
+
+def deactivate(session: Session, model: type[Record], tenant_id: int) -> None:
+    """None of the tenant's records is active (run before another is made active, so the
+    partial unique index on the active one never sees two)."""
+    session.execute(
+        update(model).where(model.tenant_id == tenant_id, model.active).values(active=False)
+    )
+
+
+def active_pks(
+    connection: Connection, model: type[Record], tenant_ids: Collection[int]
+) -> dict[int, int]:
+    """The active record's primary key of each tenant that has one (one query, Core: the quote
+    path reads it with its vehicles)."""
+    query = select(model.tenant_id, model.id).where(
+        model.tenant_id.in_(bindparam("tenant_ids", expanding=True)), model.active
+    )
+    rows = connection.execute(query, {"tenant_ids": sorted(set(tenant_ids))})
+    return {int(tenant_id): int(pk) for tenant_id, pk in rows}

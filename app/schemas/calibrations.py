@@ -1,0 +1,210 @@
+"""Calibrations to claims experience (SPEC 10 and 12)."""
+
+from __future__ import annotations
+
+from datetime import date, datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from app.schemas.common import StoredIdentifier, Strict
+from app.schemas.quotes import CurrencyCode
+
+#: The most claim rows one calibration takes.
+MAX_CLAIM_ROWS = 1_000_000
+
+
+class ClaimRow(Strict):
+    """One vehicle's claims experience over one period."""
+
+    vehicle_id: StoredIdentifier = Field(description="The vehicle, as its data were posted.")
+    period_start: date = Field(description="First day of the period.")
+    period_end: date = Field(description="Last day of the period (not before its start).")
+    exposure_trips: float | None = Field(
+        None, ge=0, allow_inf_nan=False, description="Exposure in trips."
+    )
+    exposure_hours: float | None = Field(
+        None,
+        ge=0,
+        allow_inf_nan=False,
+        description="Exposure in driving hours (turned into trips by the vehicle's expected "
+        "trip length).",
+    )
+    claim_count: int = Field(ge=0, le=2**31 - 1, description="Claims in the period.")
+    claim_amounts: list[float] | None = Field(
+        None,
+        max_length=100_000,
+        description="The claims' amounts in the calibration's currency (each > 0), for the "
+        "severity fit; when given, one per claim.",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ClaimRow:
+        if (self.exposure_trips is None) == (self.exposure_hours is None):
+            raise ValueError("give exactly one of exposure_trips and exposure_hours")
+        if self.period_end < self.period_start:
+            raise ValueError("period_end is before period_start")
+        exposure = self.exposure_trips if self.exposure_trips is not None else self.exposure_hours
+        if exposure == 0 and self.claim_count > 0:
+            raise ValueError("claims need exposure: the exposure is 0 and claim_count > 0")
+        if self.claim_amounts is not None:
+            if len(self.claim_amounts) != self.claim_count:
+                raise ValueError(
+                    f"claim_amounts has {len(self.claim_amounts)} amounts for "
+                    f"{self.claim_count} claims"
+                )
+            if not all(amount > 0 and amount < float("inf") for amount in self.claim_amounts):
+                raise ValueError("every claim amount must be a finite number > 0")
+        return self
+
+
+class CalibrationRequest(Strict):
+    """Claims experience to calibrate the tenant's frequency and severity on."""
+
+    currency: CurrencyCode
+    rows: list[ClaimRow] = Field(
+        min_length=1, max_length=MAX_CLAIM_ROWS, description="One row per vehicle and period."
+    )
+    model: Literal["proportional", "elastic"] = Field(
+        "proportional",
+        description="Which fit quotes use: proportional E[N] = kappa mu, or elastic "
+        "log E[N] = log exposure + log kappa + b log h0.",
+    )
+    activate: bool = Field(False, description="Make it the tenant's active calibration at once.")
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "currency": "EUR",
+                    "model": "proportional",
+                    "activate": True,
+                    "rows": [
+                        {
+                            "vehicle_id": "VIN-5YJ3E1EA7KF000001",
+                            "period_start": "2025-01-01",
+                            "period_end": "2025-12-31",
+                            "exposure_trips": 1450,
+                            "claim_count": 1,
+                            "claim_amounts": [3810.5],
+                        },
+                        {
+                            "vehicle_id": "VIN-5YJ3E1EA7KF000002",
+                            "period_start": "2025-01-01",
+                            "period_end": "2025-12-31",
+                            "exposure_hours": 380,
+                            "claim_count": 0,
+                        },
+                    ],
+                }
+            ]
+        },
+    )
+
+
+class Interval95(BaseModel):
+    """A 95% interval."""
+
+    low: float = Field(description="Lower end.")
+    high: float = Field(description="Upper end.")
+
+
+class ProportionalOut(BaseModel):
+    """E[N] = kappa mu, mu = trips x h0 (closed form)."""
+
+    kappa: float = Field(description="Claims per chain accident: sum N / sum mu.")
+    kappa_ci95: Interval95 = Field(description="Exact (Garwood) Poisson interval.")
+    deviance: float = Field(description="Poisson deviance.")
+    aic: float = Field(description="Akaike's information criterion.")
+    cv_deviance: float | None = Field(
+        description="5-fold cross-validated deviance, folds by vehicle (null: too few)."
+    )
+
+
+class ElasticOut(BaseModel):
+    """log E[N] = log exposure + log kappa + b log h0 (Poisson GLM)."""
+
+    kappa: float = Field(description="exp of the intercept.")
+    b: float = Field(description="Elasticity of claims in h0 (1: proportional).")
+    b_se: float = Field(description="Standard error of b.")
+    b_ci95: Interval95 = Field(description="Wald interval of b.")
+    p_value_b_equals_1: float = Field(description="Likelihood-ratio test of b = 1.")
+    deviance: float = Field(description="Poisson deviance.")
+    aic: float = Field(description="Akaike's information criterion.")
+    cv_deviance: float | None = Field(description="Cross-validated deviance (null: too few).")
+
+
+class BaselineOut(BaseModel):
+    """log E[N] = log exposure + c: exposure only, no telemetry."""
+
+    rate_per_trip: float = Field(description="Claims per trip: sum N / sum trips.")
+    deviance: float = Field(description="Poisson deviance.")
+    aic: float = Field(description="Akaike's information criterion.")
+    cv_deviance: float | None = Field(description="Cross-validated deviance (null: too few).")
+
+
+class ValidationGroup(BaseModel):
+    """One group of vehicles sorted by predicted claims per unit exposure."""
+
+    exposure: float = Field(description="Trips of the group.")
+    actual: float = Field(description="Claims observed.")
+    expected: float = Field(description="Claims the quoted model expects.")
+    actual_over_expected: float | None = Field(description="Null when none is expected.")
+
+
+class ValidationOut(BaseModel):
+    """How well the model orders and scales the claims."""
+
+    groups: list[ValidationGroup] = Field(
+        description="Ten groups of as equal exposure as whole vehicles allow (five below 50 "
+        "vehicles), lowest predicted rate first."
+    )
+    gini: float = Field(description="Gini index of the ordered Lorenz curve.")
+
+
+class SeverityOut(BaseModel):
+    """Claim severity by Gamma maximum likelihood."""
+
+    mean: float = Field(description="Mean claim, in the calibration's currency.")
+    mean_ci95: Interval95 = Field(description="95% interval of the mean.")
+    cv: float = Field(description="Coefficient of variation, 1 / sqrt(shape).")
+    cv_ci95: Interval95 = Field(description="95% interval of the cv.")
+    shape: float = Field(description="Gamma shape.")
+    scale: float = Field(description="Gamma scale.")
+    n_claims: int = Field(description="Amounts fitted on.")
+
+
+class ExcludedVehicle(BaseModel):
+    """A vehicle left out of the fit, and why."""
+
+    vehicle_id: str = Field(description="The vehicle.")
+    reason: str = Field(description="Why it was left out.")
+
+
+class CalibrationOut(BaseModel):
+    """A stored calibration."""
+
+    calibration_id: str = Field(description="The calibration's id.")
+    version: int = Field(description="1 for the tenant's first; every new one adds one.")
+    active: bool = Field(description="Whether quotes use it now.")
+    stale: bool = Field(
+        description="It was fitted under another prior than the one active now: fit a new one."
+    )
+    created_at: datetime = Field(description="When it was fitted (UTC).")
+    currency: str = Field(description="The currency of the claim amounts and the severity.")
+    model: Literal["proportional", "elastic"] = Field(description="The fit quotes use.")
+    basis: Literal["posterior_mean", "mle"] = Field(description="The h0 regressed on.")
+    prior_id: str | None = Field(description="The prior of that basis (null: the MLE).")
+    model_family: Literal["paper"] = Field(description="The chain's family.")
+    n_rows: int = Field(description="Claim rows fitted on.")
+    n_vehicles: int = Field(description="Vehicles fitted on.")
+    proportional: ProportionalOut
+    elastic: ElasticOut | None = Field(description="Null when h0 does not vary.")
+    baseline: BaselineOut
+    validation: ValidationOut
+    severity: SeverityOut | None = Field(description="Null without claim amounts.")
+    unknown_vehicles: list[str] = Field(description="Rows' vehicles the tenant does not have.")
+    excluded_vehicles: list[ExcludedVehicle] = Field(
+        description="Known vehicles left out of the fit (h0 = 0, or no profile)."
+    )

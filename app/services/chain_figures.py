@@ -1,0 +1,66 @@
+"""The chain at a point of its parameters, and the state spaces quotes price under: pure
+functions of their arguments, memoised with functools.lru_cache (bounded, least recently used
+first, thread-safe, in C)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+from app.schemas.common import ResolvedStateSpace
+from app.schemas.quotes import QuoteRequest
+from app.services.codec import fields_under
+from models import RiskChain, StateSpace, exit_analysis
+
+#: A stored state space: frame period, Thrd_detect, Thrd_deadline, D and c.
+_ConfigKey = tuple[float, float, float, int, int]
+
+
+@lru_cache(maxsize=1024)
+def _state_space(
+    config: _ConfigKey, conflict_state: int | None, conflict_threshold_s: float | None
+) -> StateSpace:
+    """The profile's state space, or the same with another conflict state (memoised: building
+    one checks its decimal edges, which costs more than the rest of a quote)."""
+    frame_period_s, detect_s, deadline_s, n_intervals, stored_conflict_state = config
+    if conflict_state is None and conflict_threshold_s is None:
+        return StateSpace(
+            frame_period_s=frame_period_s,
+            detect_s=detect_s,
+            deadline_s=deadline_s,
+            n_intervals=n_intervals,
+            conflict_state=stored_conflict_state,
+        )
+    return StateSpace.from_config(
+        frame_period_s=frame_period_s,
+        detect_s=detect_s,
+        deadline_s=deadline_s,
+        n_intervals=n_intervals,
+        conflict_state=conflict_state,
+        conflict_threshold_s=conflict_threshold_s,
+    )
+
+
+def space_for(config: ResolvedStateSpace, request: QuoteRequest) -> StateSpace:
+    key = (
+        config.frame_period_s,
+        config.detect_s,
+        config.deadline_s,
+        config.n_intervals,
+        config.conflict_state,
+    )
+    overrides = request.overrides
+    if overrides and (overrides.conflict_state or overrides.conflict_threshold_s):
+        with fields_under("overrides"):
+            return _state_space(key, overrides.conflict_state, overrides.conflict_threshold_s)
+    return _state_space(key, None, None)
+
+
+@lru_cache(maxsize=16_384)
+def exit_figures(
+    space: StateSpace, alpha: float, beta: float, p0: float, p3: float
+) -> tuple[float, float]:
+    """h(0) and the expected trip length (s) of the chain with these parameters: a pure
+    function, so memoised. It raises on parameters that make no chain (never cached)."""
+    chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=p3)
+    analysis = exit_analysis(chain)
+    return analysis.h0, analysis.expected_trip_s

@@ -1,0 +1,198 @@
+"""A vehicle's posterior under the tenant's prior, as quotes, profiles and calibrations see it
+(SPEC 9): each part's credibility, and the frequency of a traffic profile with its band.
+
+One rule for all three: E[h_j] and Var(sum_j s_j h_j) by `models.PricingPosterior`'s tensor
+quadrature over gamma, theta, p3 and p0 (p0 from the profile's logistic at each density where
+it has one, else from its Beta), the band from its seeded draws. A vehicle with no profile (a
+new vehicle) has the prior as its posterior.
+
+Results are memoised per (prior, vehicle, profile version, state space, densities, shares,
+overrides): prior ids are unique and profiles never change, so an entry is never stale.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from cachetools import LRUCache
+
+from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
+from app.schemas.profiles import ProfileOut
+from app.services.chain_figures import exit_figures
+from app.services.codec import p0_model_from
+from app.services.priors import fleet_prior_of, space_of
+from models import (
+    PARTS,
+    BetaPrior,
+    LogisticP0,
+    PartCounts,
+    PosteriorBand,
+    PosteriorFrequency,
+    PricingPosterior,
+    StateSpace,
+    TransitionCounts,
+    VehiclePosterior,
+)
+
+
+def profile_counts(profile: ProfileOut) -> TransitionCounts:
+    """The profile's counts (its matrix under its state space)."""
+    return TransitionCounts.from_matrix(space_of(profile.config), profile.transition_counts)
+
+
+def vehicle_posterior(profile: ProfileOut | None, prior: PriorOut) -> VehiclePosterior:
+    """Each part's conjugate posterior and Z (no profile: the prior, Z = 0)."""
+    counts = (
+        TransitionCounts.zeros(space_of(prior.config))
+        if profile is None
+        else profile_counts(profile)
+    )
+    return fleet_prior_of(prior).posterior(counts)
+
+
+def logistic_p0(profile: ProfileOut | None) -> LogisticP0 | None:
+    """The profile's p0 density model as a normal about its MLE; None where p0 has no density
+    model (then its Beta is used). Profiles fitted before the intercept-slope covariance was
+    stored read it as 0."""
+    if profile is None or profile.p0_model is None or not profile.p0_model.slope_identifiable:
+        return None
+    return LogisticP0.of(p0_model_from(profile.p0_model))
+
+
+@dataclass(frozen=True, slots=True)
+class Figures:
+    """A posterior's frequency over a traffic profile, its band, and its point estimate."""
+
+    frequency: PosteriorFrequency
+    band: PosteriorBand | None
+    alpha: float
+    """The point's alpha: the override, or the posterior mean E[gamma] E[theta]."""
+    beta: float
+    """The point's beta: the override, or E[gamma] (1 - E[theta])."""
+    p3: float
+    """The posterior mean of p3."""
+    p0: tuple[float, ...]
+    """Per item, p0 at the point: the logistic's MLE at the density, or the Beta's mean."""
+    posterior: VehiclePosterior
+
+
+_FIGURES: LRUCache[tuple[Any, ...], Figures] = LRUCache(maxsize=16_384)
+_FIGURES_LOCK = threading.Lock()
+
+
+def posterior_figures(
+    profile: ProfileOut | None,
+    prior: PriorOut,
+    space: StateSpace,
+    densities: Sequence[float | None],
+    shares: Sequence[float],
+    *,
+    alpha: float | None = None,
+    beta: float | None = None,
+    seed: Sequence[int] | None = None,
+) -> Figures:
+    """E[h_j], Var and (with a seed) the band of the vehicle's posterior over the traffic
+    profile, with alpha or beta fixed where given (memoised). A density of None is the
+    profile's reference density."""
+    vehicle = None if profile is None else (profile.vehicle_id, profile.version)
+    key = (prior.prior_id, vehicle, space, tuple(densities), tuple(shares), alpha, beta, seed)
+    with _FIGURES_LOCK:
+        found = _FIGURES.get(key)
+    if found is not None:
+        return found
+    posterior = vehicle_posterior(profile, prior)
+    logistic = logistic_p0(profile)
+    model = (
+        p0_model_from(profile.p0_model)
+        if logistic is not None and profile is not None and profile.p0_model is not None
+        else None
+    )
+    at = (
+        [
+            density if density is not None else model.reference_density_veh_per_km
+            for density in densities
+        ]
+        if model is not None
+        else None
+    )
+    pricing = PricingPosterior(
+        space=space,
+        posterior=posterior,
+        shares=list(shares),
+        densities_veh_per_km=at,
+        p0_model=logistic,
+        alpha=alpha,
+        beta=beta,
+    )
+    frequency = pricing.frequency()
+    band = pricing.band(list(seed)) if seed is not None else None
+    p0 = (
+        tuple(model.p0(density) for density in at)
+        if model is not None and at is not None
+        else (posterior.p0.mean,) * len(shares)
+    )
+    gamma, theta = posterior.gamma.mean, posterior.theta.mean
+    found = Figures(
+        frequency=frequency,
+        band=band,
+        alpha=gamma * theta if alpha is None else alpha,
+        beta=gamma * (1 - theta) if beta is None else beta,
+        p3=posterior.p3.mean,
+        p0=p0,
+        posterior=posterior,
+    )
+    with _FIGURES_LOCK:
+        _FIGURES[key] = found
+    return found
+
+
+def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
+    posterior = prior.posterior(successes, trials)
+    return PartPosterior(
+        successes=successes,
+        trials=trials,
+        estimate=successes / trials if trials else None,
+        prior_mean=prior.mean,
+        posterior=BetaParameters(a=posterior.a, b=posterior.b),
+        posterior_mean=posterior.mean,
+        z=prior.credibility(trials),
+    )
+
+
+def profile_credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibility:
+    """Each part's estimate, prior, posterior and Z, and h0 at the MLE, under the prior alone
+    and under the posterior, at the profile's reference density (no profile: a vehicle with
+    no data)."""
+    fleet = fleet_prior_of(prior)
+    space = space_of(prior.config if profile is None else profile.config)
+    counts = TransitionCounts.zeros(space) if profile is None else profile_counts(profile)
+    data = PartCounts.of(counts)
+    parts = {name: _part(fleet.part(name), *data.part(name)) for name in PARTS}
+    at_prior = posterior_figures(None, prior, space, [None], [1.0]).frequency
+    posterior = posterior_figures(profile, prior, space, [None], [1.0]).frequency
+    return ProfileCredibility(
+        prior_id=prior.prior_id,
+        prior_version=prior.version,
+        **parts,
+        h0_mle=profile.h0 if profile is not None else None,
+        h0_prior=at_prior.mean,
+        h0_posterior_mean=posterior.mean,
+        h0_numerical_error=max(posterior.relative_error, at_prior.relative_error),
+    )
+
+
+def reference_frequency(profile: ProfileOut, prior: PriorOut | None) -> tuple[float | None, float]:
+    """The h0 quotes use at the profile's reference density, and the expected trip length
+    there (s): E[h0] under the posterior where the prior serves the vehicle, else the MLE
+    (None where the data do not determine it)."""
+    if prior is not None and prior.config == profile.config:
+        figures = posterior_figures(profile, prior, space_of(profile.config), [None], [1.0])
+        space = space_of(profile.config)
+        at_point = exit_figures(space, figures.alpha, figures.beta, figures.p0[0], figures.p3)
+        return float(figures.frequency.mean), at_point[1]
+    stored = profile.expected_trip_s
+    return profile.h0, math.inf if stored is None else stored

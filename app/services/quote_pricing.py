@@ -1,0 +1,542 @@
+"""A quote's figures from a profile, the tenant's active prior and calibration, and the request
+(pure: nothing is read or stored here). SPEC 7, 9 and 10.
+
+The frequency basis is the vehicle's MLE (`mle`) or E[h0] under its posterior given the active
+prior (`posterior_mean`). On the posterior the quote also gets its band (seeded draws: the same
+versions give the same band) and its loadings include the parameters' uncertainty (the mixed
+compound Poisson). A calibration, when the tenant has one active, supplies kappa and severity
+and, for its elastic model, the exponent b of h0. Every quote explains itself: each traffic
+item's share of the claims, the elasticities at the point estimate, and two what-ifs on alpha.
+
+What is a pure function of its arguments is memoised with functools.lru_cache (bounded, least
+recently used first, thread-safe): state spaces, exit figures and posterior integrations. The
+posterior's key is (tenant, vehicle, profile version, prior, densities, shares, overrides),
+so a repeated quote costs no new integration.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Literal
+
+import numpy as np
+
+from app.db.base import utc_now
+from app.errors import FieldIssue, InvalidInputError, NotPriceableError
+from app.schemas.calibrations import CalibrationOut
+from app.schemas.priors import PriorOut
+from app.schemas.profiles import ProfileOut
+from app.schemas.quotes import (
+    MINOR_UNIT_DIGITS,
+    Elasticities,
+    MoneyQuantiles,
+    Quantiles,
+    QuoteBand,
+    QuoteCredibility,
+    QuoteExplanation,
+    QuotePreview,
+    QuoteRequest,
+    Severity,
+    TrafficResult,
+)
+from app.services.chain_figures import exit_figures, space_for
+from app.services.codec import fields_under, finite_or_none, p0_model_from
+from app.services.posteriors import posterior_figures, profile_credibility
+from app.services.priors import serves
+from models import (
+    MODEL_VERSION,
+    BetaPrior,
+    PremiumBreakdown,
+    StateSpace,
+    TrafficExposure,
+    calibrated_claim_frequency,
+    compound_poisson_moments,
+    h0_elasticities_over_p0,
+    price,
+    product_median,
+    to_money,
+)
+
+Basis = Literal["posterior_mean", "mle"]
+
+
+@dataclass(frozen=True, slots=True)
+class PricingContext:
+    """What a quote is priced with besides its profile: the tenant and what it has active."""
+
+    tenant_id: int
+    prior: PriorOut | None
+    calibration: CalibrationOut | None
+
+
+@dataclass(frozen=True, slots=True)
+class _Point:
+    """A point of the parameters: the MLE, or the posterior's means."""
+
+    alpha: float
+    beta: float
+    p3: float
+    p0: tuple[float, ...]  # per traffic item
+
+
+@dataclass(frozen=True, slots=True)
+class _Frequency:
+    """What the basis says per trip, per traffic item, before exposure and money."""
+
+    h: tuple[float, ...]
+    """h_j: h0 at the point (mle), or E[h0] under the posterior (posterior_mean)."""
+    trip_s: tuple[float, ...]
+    """Expected trip length at the point, seconds."""
+    point: _Point
+    accidents_variance: float
+    """Var[sum_j s_j h_j^b] under the posterior (0 on the MLE)."""
+    band: tuple[float, float, float] | None
+    """The 5%, 50% and 95% points of sum_j s_j h_j^b under the posterior."""
+    draws: int
+    rejected_draws: int
+    numerical_error: float
+
+
+def _missing_parameters(profile: ProfileOut, request: QuoteRequest) -> None:
+    """On the MLE, what the data do not determine is a 422 unless an override supplies it
+    (the fit's list, `RiskFit.unidentifiable_parameters`, is stored with the profile)."""
+    overrides = request.overrides
+    missing = [
+        name
+        for name in profile.unidentifiable_parameters
+        if not (name == "alpha" and overrides and overrides.alpha is not None)
+        and not (name == "beta" and overrides and overrides.beta is not None)
+    ]
+    if missing:
+        raise NotPriceableError(
+            f"profile {profile.version} of {profile.vehicle_id!r} does not determine "
+            f"{', '.join(missing)}: post more data, activate a fleet prior"
+            + (" or give overrides.alpha and overrides.beta" if "alpha" in missing else ""),
+            [
+                FieldIssue(
+                    f"overrides.{name}" if name in ("alpha", "beta") else "vehicle_id",
+                    f"{name} is not identifiable from the vehicle's data",
+                )
+                for name in missing
+            ],
+        )
+
+
+def _mle_frequency(
+    profile: ProfileOut,
+    space: StateSpace,
+    densities: list[float | None],
+    *,
+    alpha: float | None,
+    beta: float | None,
+) -> _Frequency:
+    """h0 at the vehicle's MLE (with any override), per traffic item."""
+    alpha = profile.alpha if alpha is None else alpha
+    beta = profile.beta if beta is None else beta
+    # `_missing_parameters` said so:
+    assert alpha is not None
+    assert beta is not None
+    assert profile.p3 is not None
+    assert profile.p0_model is not None
+    p0_model = p0_model_from(profile.p0_model)
+    p0s, hs, trips = [], [], []
+    for index, density in enumerate(densities):
+        with fields_under(f"traffic[{index}]" if density is not None else ""):
+            p0 = p0_model.p0(density)
+        with fields_under("overrides"):
+            h0, trip_s = exit_figures(space, alpha, beta, p0, profile.p3)
+        p0s.append(p0)
+        hs.append(h0)
+        trips.append(trip_s)
+    return _Frequency(
+        h=tuple(hs),
+        trip_s=tuple(trips),
+        point=_Point(alpha, beta, profile.p3, tuple(p0s)),
+        accidents_variance=0.0,
+        band=None,
+        draws=0,
+        rejected_draws=0,
+        numerical_error=0.0,
+    )
+
+
+def _basis(profile: ProfileOut | None, request: QuoteRequest, prior: PriorOut | None) -> Basis:
+    """The basis asked for, or the default: the posterior where the active prior serves the
+    vehicle (a new vehicle has only that), else the MLE."""
+    serving = prior is not None and (profile is None or serves(prior, profile))
+    asked = request.pricing.basis
+    if asked == "posterior_mean" and not serving:
+        reason = (
+            "the tenant has no active prior"
+            if prior is None
+            else "the active prior was made under another state space than the vehicle's"
+        )
+        raise InvalidInputError(
+            f"pricing.basis: posterior_mean needs a prior: {reason}",
+            [FieldIssue("pricing.basis", reason)],
+        )
+    if asked == "mle" and profile is None:
+        raise InvalidInputError(
+            "pricing.basis: a new vehicle has no data, hence no MLE: price it at the prior",
+            [FieldIssue("pricing.basis", "a new vehicle has no MLE")],
+        )
+    if asked is not None:
+        return asked
+    return "posterior_mean" if serving else "mle"
+
+
+def _seed(context: PricingContext, vehicle_id: str, profile: ProfileOut | None) -> tuple[int, ...]:
+    """The band's seed material (SPEC 9): tenant, vehicle, profile version, prior version."""
+    assert context.prior is not None
+    digest = hashlib.sha256(vehicle_id.encode("utf-8")).digest()
+    vehicle_words = tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
+    version = profile.version if profile is not None else 0
+    return (context.tenant_id, *vehicle_words, version, context.prior.version)
+
+
+@dataclass(frozen=True, slots=True)
+class _Terms:
+    """kappa, the exponent b of h0 and the severity a quote uses: the request's own, else the
+    active calibration's (SPEC 10), else kappa 1 and b 1 (severity has no default)."""
+
+    claims_per_crash: float
+    b: float
+    severity: Severity
+
+
+def _terms(request: QuoteRequest, calibration: CalibrationOut | None) -> _Terms:
+    kappa = request.pricing.claims_per_crash
+    b = 1.0
+    if calibration is not None:
+        if calibration.model == "elastic" and calibration.elastic is not None:
+            b = calibration.elastic.b
+            kappa = calibration.elastic.kappa if kappa is None else kappa
+        elif kappa is None:
+            kappa = calibration.proportional.kappa
+    severity = request.severity
+    if severity is None:
+        if calibration is None or calibration.severity is None:
+            reason = (
+                "the tenant has no active calibration"
+                if calibration is None
+                else "the active calibration had no claim amounts"
+            )
+            raise InvalidInputError(
+                f"severity: give the claim severity ({reason} to take it from)",
+                [FieldIssue("severity", f"required: {reason}")],
+            )
+        severity = Severity(mean=calibration.severity.mean, cv=calibration.severity.cv)
+    return _Terms(1.0 if kappa is None else kappa, b, severity)
+
+
+@dataclass(frozen=True, slots=True)
+class _Priced:
+    """A frequency turned into money."""
+
+    trips_per_year: float
+    accidents_per_trip: float
+    expected_claims_per_year: float
+    loss_mean: float
+    loss_sd: float
+    money: PremiumBreakdown
+
+
+def _priced(
+    frequency: _Frequency, shares: list[float], request: QuoteRequest, terms: _Terms
+) -> _Priced:
+    """lambda = kappa trips sum_j s_j h_j^b, the (mixed) compound Poisson moments and the
+    premium under the request's principle."""
+    with fields_under(""):
+        claims = calibrated_claim_frequency(
+            [
+                TrafficExposure(share, h, trip_s)
+                for share, h, trip_s in zip(shares, frequency.h, frequency.trip_s, strict=True)
+            ],
+            kappa=terms.claims_per_crash,
+            b=terms.b,
+            trips_per_year=request.exposure.trips_per_year,
+            driving_hours_per_year=request.exposure.driving_hours_per_year,
+        )
+        scale = terms.claims_per_crash * claims.trips_per_year
+        moments = compound_poisson_moments(
+            claims.expected_claims_per_year,
+            severity_mean=terms.severity.mean,
+            severity_cv=terms.severity.cv,
+            claims_variance=scale * scale * frequency.accidents_variance,
+        )
+    with fields_under("pricing"):
+        money = price(
+            moments,
+            principle=request.pricing.principle,
+            loading=request.pricing.loading,
+            expense_ratio=request.pricing.expense_ratio,
+            currency=request.currency,
+            # The schema admits only the table's currencies (see MINOR_UNIT_DIGITS).
+            minor_unit_digits=MINOR_UNIT_DIGITS[request.currency],
+        )
+    return _Priced(
+        trips_per_year=claims.trips_per_year,
+        accidents_per_trip=claims.accidents_per_trip,
+        expected_claims_per_year=claims.expected_claims_per_year,
+        loss_mean=moments.mean,
+        loss_sd=moments.standard_deviation,
+        money=money,
+    )
+
+
+def _frequency(
+    profile: ProfileOut | None,
+    request: QuoteRequest,
+    context: PricingContext,
+    basis: Basis,
+    space: StateSpace,
+    *,
+    alpha: float | None,
+    beta: float | None,
+    b: float,
+    band: bool,
+) -> _Frequency:
+    """The basis's frequency per traffic item, with alpha or beta fixed where given."""
+    items = request.traffic or []
+    densities: list[float | None] = [item.density for item in items] or [None]
+    if basis == "mle":
+        assert profile is not None
+        return _mle_frequency(profile, space, densities, alpha=alpha, beta=beta)
+    assert context.prior is not None
+    shares = [item.share for item in items] or [1.0]
+    with fields_under("overrides"):
+        figures = posterior_figures(
+            profile,
+            context.prior,
+            space,
+            densities,
+            shares,
+            alpha=alpha,
+            beta=beta,
+            seed=_seed(context, request.vehicle_id, profile) if band else None,
+        )
+        trip_s = tuple(
+            exit_figures(space, figures.alpha, figures.beta, p0, figures.p3)[1] for p0 in figures.p0
+        )
+    frequency, drawn = figures.frequency, figures.band
+    h = tuple(float(value) for value in frequency.item_means)
+    # The elastic model prices sum_j s_j E[h_j]^b (SPEC 10); its spread and band are carried
+    # through to first order: Var(X_b) ~ b^2 (X_b / X)^2 Var(X), quantiles q -> X_b (q / X)^b,
+    # both exact for one traffic item (a monotone transform of it) and for b = 1.
+    mean = frequency.mean
+    mean_b = math.fsum(share * value**b for share, value in zip(shares, h, strict=True))
+    ratio = mean_b / mean if mean > 0 else 0.0
+    return _Frequency(
+        h=h,
+        trip_s=trip_s,
+        point=_Point(figures.alpha, figures.beta, figures.p3, figures.p0),
+        accidents_variance=frequency.variance if b == 1 else (b * ratio) ** 2 * frequency.variance,
+        band=(
+            None
+            if drawn is None
+            else tuple(  # type: ignore[arg-type]
+                q if b == 1 else (mean_b * (q / mean) ** b if mean > 0 else 0.0)
+                for q in (drawn.q05, drawn.q50, drawn.q95)
+            )
+        ),
+        draws=drawn.n_draws if drawn is not None else 0,
+        rejected_draws=drawn.n_rejected if drawn is not None else 0,
+        numerical_error=frequency.relative_error,
+    )
+
+
+def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
+    overrides = request.overrides
+    if overrides is None:
+        return None, None
+    return overrides.alpha, overrides.beta
+
+
+def compute_quote(
+    profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
+) -> QuotePreview:
+    """The quote's figures from a profile (None: a new vehicle, priced at the prior), the
+    request and what the tenant has active (pure: nothing stored)."""
+    basis = _basis(profile, request, context.prior)
+    if basis == "mle":
+        assert profile is not None
+        _missing_parameters(profile, request)
+    config = profile.config if profile is not None else context.prior.config  # type: ignore[union-attr]
+    space = space_for(config, request)
+    terms = _terms(request, context.calibration)
+    items = request.traffic or []
+    shares = [item.share for item in items] or [1.0]
+    alpha, beta = _overrides(request)
+    frequency = _frequency(
+        profile, request, context, basis, space, alpha=alpha, beta=beta, b=terms.b, band=True
+    )
+    priced = _priced(frequency, shares, request, terms)
+    digits = MINOR_UNIT_DIGITS[request.currency]
+
+    def what_if(new_alpha: float) -> str | None:
+        """The gross premium with alpha at `new_alpha`, beta kept; None where that makes no
+        chain (alpha + beta > 1 at the MLE's beta)."""
+        try:
+            changed = _frequency(
+                profile,
+                request,
+                context,
+                basis,
+                space,
+                alpha=new_alpha,
+                beta=beta,
+                b=terms.b,
+                band=False,
+            )
+            return str(_priced(changed, shares, request, terms).money.gross_premium)
+        except InvalidInputError:
+            return None
+
+    prior = context.prior
+    reference = (
+        profile.p0_model.reference_density_veh_per_km
+        if profile is not None and profile.p0_model is not None
+        else None
+    )
+    results = [
+        TrafficResult(
+            share=share,
+            density_veh_per_km=(item.density if item is not None else reference),
+            p0=p0,
+            h0=h,
+            expected_trip_s=finite_or_none(trip_s),
+        )
+        for share, item, p0, h, trip_s in zip(
+            shares,
+            items or [None],  # type: ignore[list-item]  # no traffic: the reference density
+            frequency.point.p0,
+            frequency.h,
+            frequency.trip_s,
+            strict=True,
+        )
+    ]
+    band = None
+    if frequency.band is not None:
+        scale = terms.claims_per_crash * priced.trips_per_year
+        claims = [scale * q for q in frequency.band]
+        pure = [str(to_money(c * terms.severity.mean, digits)) for c in claims]
+        band = QuoteBand(
+            expected_claims_per_year=Quantiles(q05=claims[0], q50=claims[1], q95=claims[2]),
+            pure_premium=MoneyQuantiles(q05=pure[0], q50=pure[1], q95=pure[2]),
+            draws=frequency.draws,
+            rejected_draws=frequency.rejected_draws,
+        )
+    return QuotePreview(
+        vehicle_id=request.vehicle_id,
+        profile_version=profile.version if profile is not None else None,
+        model_version=MODEL_VERSION,
+        created_at=utc_now(),
+        currency=request.currency,
+        exposure=request.exposure,
+        traffic=request.traffic,
+        severity=terms.severity,
+        pricing=request.pricing.model_copy(
+            update={"claims_per_crash": terms.claims_per_crash, "basis": basis}
+        ),
+        overrides=request.overrides,
+        trips_per_year=priced.trips_per_year,
+        accidents_per_trip=priced.accidents_per_trip,
+        expected_claims_per_year=priced.expected_claims_per_year,
+        aggregate_loss_mean=priced.loss_mean,
+        aggregate_loss_sd=priced.loss_sd,
+        traffic_results=results,
+        pure_premium=str(priced.money.pure_premium),
+        risk_loading=str(priced.money.risk_loading),
+        expense_loading=str(priced.money.expense_loading),
+        gross_premium=str(priced.money.gross_premium),
+        basis=basis,
+        prior_id=prior.prior_id if basis == "posterior_mean" and prior is not None else None,
+        calibration_id=(
+            context.calibration.calibration_id if context.calibration is not None else None
+        ),
+        calibration_stale=context.calibration is not None and context.calibration.stale,
+        credibility=(
+            _credibility(profile, prior, frequency) if basis == "posterior_mean" else None
+        ),
+        band=band,
+        explanation=QuoteExplanation(
+            traffic_shares_of_claims=_shares_of_claims(shares, frequency.h, terms.b),
+            elasticities=_elasticities(space, shares, frequency, terms.b),
+            gross_premium_alpha_at_prior_median=(
+                what_if(_prior_alpha_median(prior)) if prior is not None else None
+            ),
+            gross_premium_alpha_halved=what_if(frequency.point.alpha / 2),
+        ),
+    )
+
+
+def _shares_of_claims(shares: list[float], h: tuple[float, ...], b: float) -> list[float]:
+    """s_j h_j^b / sum_k s_k h_k^b: each traffic item's share of the claims (all 0 when no
+    claim is expected)."""
+    parts = [share * value**b for share, value in zip(shares, h, strict=True)]
+    total = math.fsum(parts)
+    return [part / total if total > 0 else 0.0 for part in parts]
+
+
+@lru_cache(maxsize=16_384)
+def _point_elasticities(
+    space: StateSpace, alpha: float, beta: float, p3: float, p0: tuple[float, ...]
+) -> tuple[tuple[float, ...], ...]:
+    """Per traffic item (alpha, beta, p0, p3) elasticities of h0 at the point (memoised)."""
+    found = h0_elasticities_over_p0(space, np.array(p0), alpha=alpha, beta=beta, p3=p3)
+    return tuple(
+        tuple(float(value) for value in values)
+        for values in zip(found.alpha, found.beta, found.p0, found.p3, strict=True)
+    )
+
+
+def _elasticities(
+    space: StateSpace, shares: list[float], frequency: _Frequency, b: float
+) -> Elasticities:
+    """d log(sum_j s_j h_j^b) / d log(parameter) at the point estimate: the items' exact
+    elasticities of h0 (models.sensitivity), weighted by their shares of the claims and
+    times b. Null where no claim is expected."""
+    point = frequency.point
+    weights = _shares_of_claims(shares, frequency.h, b)
+    if not any(weights):
+        return Elasticities(alpha=None, beta=None, p0=None, p3=None)
+    per_item = _point_elasticities(space, point.alpha, point.beta, point.p3, point.p0)
+    combined = [
+        b * math.fsum(weight * item[k] for weight, item in zip(weights, per_item, strict=True))
+        for k in range(4)
+    ]
+    alpha, beta, p0, p3 = (finite_or_none(value) for value in combined)
+    return Elasticities(alpha=alpha, beta=beta, p0=p0, p3=p3)
+
+
+@lru_cache(maxsize=256)
+def _alpha_median(gamma: tuple[float, float], theta: tuple[float, float]) -> float:
+    return product_median(BetaPrior(*gamma), BetaPrior(*theta))
+
+
+def _prior_alpha_median(prior: PriorOut) -> float:
+    """The median of alpha = gamma theta under the prior (memoised per prior)."""
+    return _alpha_median((prior.gamma.a, prior.gamma.b), (prior.theta.a, prior.theta.b))
+
+
+def _credibility(
+    profile: ProfileOut | None, prior: PriorOut | None, frequency: _Frequency
+) -> QuoteCredibility:
+    """Each part's Z, and h0 at the MLE, under the prior and under the posterior at the
+    reference density (the profile's block); the error is the larger of the block's and of
+    the quote's own frequency."""
+    assert prior is not None
+    block = profile_credibility(profile, prior)
+    return QuoteCredibility(
+        z_gamma=block.gamma.z,
+        z_theta=block.theta.z,
+        z_p3=block.p3.z,
+        z_p0=block.p0.z,
+        h0_mle=block.h0_mle,
+        h0_prior=block.h0_prior,
+        h0_posterior_mean=block.h0_posterior_mean,
+        h0_numerical_error=max(block.h0_numerical_error, frequency.numerical_error),
+    )

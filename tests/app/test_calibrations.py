@@ -1,0 +1,250 @@
+"""Calibrations to claims: fitted from JSON or CSV rows on the quotes' basis, stored,
+versioned, one active; quotes take kappa and severity from it."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from models import calibrate
+from tests.app.conftest import TenantKey
+from tests.app.test_priors import MANUAL, fleet_counts, post_fleet
+from tests.app.test_quotes import QUOTE
+
+KAPPA = 0.5
+
+
+def claim_rows(client: TestClient, tenant: TenantKey, n_vehicles: int) -> list[dict[str, Any]]:
+    """Two yearly rows per vehicle, claims Poisson(kappa trips h0) at the vehicles' MLE h0."""
+    rng = np.random.default_rng(5)
+    rows = []
+    for index in range(n_vehicles):
+        profile = client.get(f"/v1/vehicles/v-{index}/profile", headers=tenant.headers).json()
+        for year in (2024, 2025):
+            trips = float(rng.integers(200, 2000))
+            claims = int(rng.poisson(KAPPA * trips * profile["h0"]))
+            rows.append(
+                {
+                    "vehicle_id": f"v-{index}",
+                    "period_start": f"{year}-01-01",
+                    "period_end": f"{year}-12-31",
+                    "exposure_trips": trips,
+                    "claim_count": claims,
+                    "claim_amounts": [float(a) for a in rng.gamma(2.0, 1500.0, size=claims)],
+                }
+            )
+    return rows
+
+
+@pytest.fixture
+def fleet(client: TestClient, tenant: TenantKey) -> list[dict[str, Any]]:
+    post_fleet(client, tenant, fleet_counts(30, seed=3))
+    return claim_rows(client, tenant, 30)
+
+
+def expected(client: TestClient, tenant: TenantKey, rows: list[dict[str, Any]]) -> Any:
+    h0 = {
+        row["vehicle_id"]: client.get(
+            f"/v1/vehicles/{row['vehicle_id']}/profile", headers=tenant.headers
+        ).json()["h0"]
+        for row in rows
+    }
+    return calibrate(
+        [row["vehicle_id"] for row in rows],
+        [row["exposure_trips"] for row in rows],
+        [row["claim_count"] for row in rows],
+        [h0[row["vehicle_id"]] for row in rows],
+        claim_amounts=[a for row in rows for a in row["claim_amounts"]],
+    )
+
+
+def test_a_calibration_is_models_calibrate_on_the_mle_basis(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    unknown_row = {**fleet[0], "vehicle_id": "nobody"}
+    answer = client.post(
+        "/v1/calibrations",
+        json={"currency": "EUR", "rows": [*fleet, unknown_row]},
+        headers=tenant.headers,
+    )
+    assert answer.status_code == 201, answer.text
+    body = answer.json()
+    reference = expected(client, tenant, fleet)
+    # The same inputs through the same fits: only JSON's round trip of floats between.
+    assert body["proportional"]["kappa"] == pytest.approx(reference.proportional.kappa, rel=1e-12)
+    assert body["elastic"]["b"] == pytest.approx(reference.elastic.b, rel=1e-9)
+    assert body["baseline"]["deviance"] == pytest.approx(reference.baseline.deviance, rel=1e-9)
+    assert body["proportional"]["cv_deviance"] == pytest.approx(
+        reference.cross_validation.proportional, rel=1e-9
+    )
+    assert body["validation"]["gini"] == pytest.approx(reference.validation.gini, rel=1e-9)
+    assert body["severity"]["mean"] == pytest.approx(reference.severity.mean, rel=1e-9)
+    assert len(body["validation"]["groups"]) == 5  # below 50 vehicles
+    assert body["unknown_vehicles"] == ["nobody"]
+    assert (body["basis"], body["prior_id"], body["active"], body["stale"]) == (
+        "mle",
+        None,
+        False,
+        False,
+    )
+    assert body["n_vehicles"] == 30
+    # The interval holds the truth here (one fleet: a sanity check, not a coverage test).
+    assert body["proportional"]["kappa_ci95"]["low"] < body["proportional"]["kappa"]
+
+
+def test_a_csv_upload_fits_like_the_same_rows_as_json(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    text = io.StringIO()
+    writer = csv.DictWriter(
+        text,
+        fieldnames=[
+            "vehicle_id",
+            "period_start",
+            "period_end",
+            "exposure_trips",
+            "claim_count",
+            "claim_amounts",
+        ],
+    )
+    writer.writeheader()
+    for row in fleet:
+        writer.writerow({**row, "claim_amounts": json.dumps(row["claim_amounts"])})
+    answer = client.post(
+        "/v1/calibrations?currency=EUR&activate=true",
+        content=text.getvalue().encode(),
+        headers={**tenant.headers, "Content-Type": "text/csv"},
+    )
+    assert answer.status_code == 201, answer.text
+    body = answer.json()
+    reference = expected(client, tenant, fleet)
+    assert body["proportional"]["kappa"] == pytest.approx(reference.proportional.kappa, rel=1e-12)
+    assert body["active"] is True
+    active = client.get("/v1/calibrations", headers=tenant.headers).json()["items"]
+    assert [item["active"] for item in active] == [True]
+
+
+@pytest.mark.parametrize(
+    ("line", "field", "bad"),
+    [
+        (3, "claim_count", "-1"),
+        (2, "period_start", "yesterday"),
+        (4, "exposure_trips", "lots"),
+    ],
+)
+def test_a_bad_csv_row_is_named_by_line_and_column_and_nothing_is_stored(
+    client: TestClient,
+    tenant: TenantKey,
+    fleet: list[dict[str, Any]],
+    line: int,
+    field: str,
+    bad: str,
+) -> None:
+    lines = ["vehicle_id,period_start,period_end,exposure_trips,claim_count"]
+    for row in fleet[:4]:
+        lines.append(
+            f"{row['vehicle_id']},{row['period_start']},{row['period_end']},"
+            f"{row['exposure_trips']},{row['claim_count']}"
+        )
+    columns = lines[0].split(",")
+    cells = lines[line - 1].split(",")
+    cells[columns.index(field)] = bad
+    lines[line - 1] = ",".join(cells)
+    answer = client.post(
+        "/v1/calibrations?currency=EUR",
+        content="\n".join(lines).encode(),
+        headers={**tenant.headers, "Content-Type": "text/csv"},
+    )
+    assert answer.status_code == 422, answer.text
+    issue = answer.json()["errors"][0]
+    assert issue["field"] == f"rows.{line - 2}.{field}"
+    assert f"line {line}" in issue["detail"]
+    assert client.get("/v1/calibrations", headers=tenant.headers).json()["items"] == []
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"claim_count": -1}, "rows.0.claim_count"),
+        ({"exposure_trips": 0.0, "claim_count": 2, "claim_amounts": [1.0, 2.0]}, "rows.0"),
+        ({"claim_amounts": [-5.0]}, "rows.0"),
+    ],
+)
+def test_bad_json_rows_are_named_and_nothing_is_stored(
+    client: TestClient,
+    tenant: TenantKey,
+    fleet: list[dict[str, Any]],
+    change: dict[str, Any],
+    field: str,
+) -> None:
+    rows = [{**fleet[0], "claim_count": 1, "claim_amounts": [10.0], **change}, *fleet[1:]]
+    answer = client.post(
+        "/v1/calibrations", json={"currency": "EUR", "rows": rows}, headers=tenant.headers
+    )
+    assert answer.status_code == 422, answer.text
+    assert answer.json()["errors"][0]["field"] == field
+    assert client.get("/v1/calibrations", headers=tenant.headers).json()["items"] == []
+
+
+def test_a_csv_without_a_currency_is_a_problem_naming_it(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    answer = client.post(
+        "/v1/calibrations",
+        content=b"vehicle_id,period_start,period_end,exposure_trips,claim_count\n",
+        headers={**tenant.headers, "Content-Type": "text/csv"},
+    )
+    assert answer.status_code == 422
+    assert answer.json()["errors"][0]["field"] == "query.currency"
+
+
+def test_unknown_and_malformed_calibration_ids(client: TestClient, tenant: TenantKey) -> None:
+    unknown = "cal_" + "0" * 32
+    assert client.get(f"/v1/calibrations/{unknown}", headers=tenant.headers).status_code == 404
+    activated = client.post(f"/v1/calibrations/{unknown}/activate", headers=tenant.headers)
+    assert activated.status_code == 404
+    assert client.get("/v1/calibrations/cal_x", headers=tenant.headers).status_code == 422
+
+
+def test_quotes_use_the_active_calibration_and_say_when_it_is_stale(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    made = client.post(
+        "/v1/calibrations",
+        json={"currency": "EUR", "rows": fleet, "activate": True},
+        headers=tenant.headers,
+    ).json()
+    request = {key: value for key, value in QUOTE.items() if key != "severity"}
+    quote = client.post("/v1/quotes", json={**request, "vehicle_id": "v-1"}, headers=tenant.headers)
+    assert quote.status_code == 201, quote.text
+    body = quote.json()
+    assert body["calibration_id"] == made["calibration_id"]
+    assert body["calibration_stale"] is False
+    assert body["pricing"]["claims_per_crash"] == made["proportional"]["kappa"]
+    assert body["severity"] == {"mean": made["severity"]["mean"], "cv": made["severity"]["cv"]}
+    profile = client.get("/v1/vehicles/v-1/profile", headers=tenant.headers).json()
+    assert body["expected_claims_per_year"] == pytest.approx(
+        made["proportional"]["kappa"] * body["trips_per_year"] * profile["h0"], rel=1e-12
+    )
+    # A request's own values win.
+    own = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "v-1", "pricing": {"claims_per_crash": 2.0}},
+        headers=tenant.headers,
+    ).json()
+    assert own["pricing"]["claims_per_crash"] == 2.0
+    assert own["severity"] == QUOTE["severity"]
+    # Another prior makes the calibration stale until a new one is fitted.
+    client.post("/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers)
+    later = client.post(
+        "/v1/quotes", json={**QUOTE, "vehicle_id": "v-1"}, headers=tenant.headers
+    ).json()
+    assert later["calibration_stale"] is True
+    read = client.get(f"/v1/calibrations/{made['calibration_id']}", headers=tenant.headers)
+    assert read.json()["stale"] is True
