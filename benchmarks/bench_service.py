@@ -7,6 +7,10 @@ Needs wrk (Debian: `apt-get install wrk`). Reports, in one run:
 * quotes per second and p50/p99 latency of POST /v1/quotes, beside a no-op FastAPI endpoint
   in the same process (both with wrk, one thread, the same connection count): for one
   vehicle, and spread round-robin over a fleet of `--fleet` vehicles;
+* the same two quote runs again with an active fleet prior and calibration (SPEC 9, 10), warm
+  (each vehicle's posterior integrated once, then cached), and the cold rate: quotes of
+  `--cold` vehicles never quoted before, each once (its posterior integrated and its band drawn
+  on the request);
 * frames per second of POST /v1/vehicles/{id}/trips with 100,000-frame columnar trips (sent
   one after another), beside what orjson plus numpy decoding of the same bodies does alone.
 """
@@ -30,6 +34,7 @@ import numpy as np
 import orjson
 
 from benchmarks.synthetic import car_following_columns
+from models import RiskChain, StateSpace, simulate_trips
 
 KEY = "bench-key-0123456789abcdef0123456789"
 QUOTE = {
@@ -65,6 +70,57 @@ def trip_bodies(n_trips: int, frames: int) -> list[bytes]:
     return bodies
 
 
+def thin_fleet(n_vehicles: int, *, seed: int) -> list[list[list[int]]]:
+    """Transition counts of vehicles whose alpha and beta differ, three trips each."""
+    space = StateSpace.from_config()
+    rng = np.random.default_rng(seed)
+    fleet = []
+    for index in range(n_vehicles):
+        gamma, theta = rng.beta(6, 14), rng.beta(4, 6)
+        chain = RiskChain.from_parameters(
+            space, alpha=gamma * theta, beta=gamma * (1 - theta), p0=0.9, p3=0.02
+        )
+        fleet.append(simulate_trips(chain, 3, seed=seed * 10_000 + index).counts().matrix.tolist())
+    return fleet
+
+
+def claim_rows(http: httpx.Client, vehicle_ids: list[str], *, seed: int) -> list[dict[str, object]]:
+    """A year of claims per vehicle, Poisson(0.5 x trips x h0) at its MLE h0."""
+    rng = np.random.default_rng(seed)
+    rows: list[dict[str, object]] = []
+    for vehicle_id in vehicle_ids:
+        h0 = http.get(f"/v1/vehicles/{vehicle_id}/profile").json()["h0"] or 0.0
+        trips = float(rng.integers(200, 2000))
+        claims = int(rng.poisson(0.5 * trips * h0))
+        rows.append(
+            {
+                "vehicle_id": vehicle_id,
+                "period_start": "2025-01-01",
+                "period_end": "2025-12-31",
+                "exposure_trips": trips,
+                "claim_count": claims,
+                "claim_amounts": [float(a) for a in rng.gamma(2.0, 2000.0, size=claims)],
+            }
+        )
+    return rows
+
+
+def sequence_script(path: Path, template: str, count: int) -> None:
+    """A wrk script posting `template` with vehicle ids 0, 1, 2, ... (never one twice while
+    fewer than `count` are sent)."""
+    path.write_text(
+        'wrk.method = "POST"\n'
+        'wrk.headers["Content-Type"] = "application/json"\n'
+        f'wrk.headers["Authorization"] = "Bearer {KEY}"\n'
+        "local n = 0\n"
+        "request = function()\n"
+        f"  local body = string.format({json.dumps(template)}, n % {count})\n"
+        "  n = n + 1\n"
+        "  return wrk.format(nil, nil, nil, body)\n"
+        "end\n"
+    )
+
+
 def decode_only(body: bytes) -> int:
     """orjson plus numpy: the floor of any JSON trip endpoint."""
     document = orjson.loads(body)
@@ -81,12 +137,30 @@ def wrk(
     if script is not None:
         command += ["-s", str(script)]
     output = subprocess.run([*command, url], capture_output=True, text=True, check=True).stdout
-    rate = float(re.search(r"Requests/sec:\s+([\d.]+)", output).group(1))  # type: ignore[union-attr]
-    p50 = re.search(r"50%\s+(\S+)", output).group(1)  # type: ignore[union-attr]
-    p99 = re.search(r"99%\s+(\S+)", output).group(1)  # type: ignore[union-attr]
     if "Non-2xx" in output:
         raise RuntimeError("wrk saw errors:\n" + output)
+    return _figures(output)
+
+
+def _figures(output: str) -> tuple[float, str, str]:
+    """Requests/sec and the p50 and p99 latency of wrk's report (the latency distribution's
+    lines, which start with the percentile: "Req/Sec" lines have percentages too)."""
+    rate = float(re.search(r"Requests/sec:\s+([\d.]+)", output).group(1))  # type: ignore[union-attr]
+    p50 = re.search(r"^\s+50%\s+(\S+)$", output, re.M).group(1)  # type: ignore[union-attr]
+    p99 = re.search(r"^\s+99%\s+(\S+)$", output, re.M).group(1)  # type: ignore[union-attr]
     return rate, p50, p99
+
+
+def wrk_counted(
+    url: str, *, duration: int, connections: int, script: Path
+) -> tuple[tuple[float, str, str], int]:
+    """`wrk` and how many requests it sent."""
+    command = ["wrk", "-t1", f"-c{connections}", f"-d{duration}s", "--latency", "-s", str(script)]
+    output = subprocess.run([*command, url], capture_output=True, text=True, check=True).stdout
+    if "Non-2xx" in output:
+        raise RuntimeError("wrk saw errors:\n" + output)
+    sent = int(re.search(r"(\d+) requests in", output).group(1))  # type: ignore[union-attr]
+    return _figures(output), sent
 
 
 def main() -> None:
@@ -96,6 +170,10 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--frames", type=int, default=100_000)
     parser.add_argument("--fleet", type=int, default=100, help="Vehicles of the fleet run.")
+    parser.add_argument(
+        "--cold", type=int, default=3000, help="Vehicles for the cold run (each quoted once)."
+    )
+    parser.add_argument("--cold-duration", type=int, default=2)
     args = parser.parse_args()
     if shutil.which("wrk") is None:
         sys.exit("wrk is needed: apt-get install wrk")
@@ -185,6 +263,48 @@ def main() -> None:
             script=fleet_script,
         )
         group = httpx.get(base + "/noop/group-commit").json()
+
+        # The same runs with an active fleet prior and calibration.
+        with httpx.Client(base_url=base, headers=headers, timeout=600) as http:
+            cold_ids = [f"cold-{index}" for index in range(args.cold)]
+            for vehicle_id, matrix in zip(cold_ids, thin_fleet(args.cold, seed=3), strict=True):
+                http.post(
+                    f"/v1/vehicles/{vehicle_id}/state-counts",
+                    json={"config": {}, "transition_counts": matrix, "n_trips": 3},
+                ).raise_for_status()
+            start = time.perf_counter()
+            http.post("/v1/priors", json={"source": "fleet", "activate": True}).raise_for_status()
+            prior_s = time.perf_counter() - start
+            rows = claim_rows(http, cold_ids[:1000], seed=4)
+            start = time.perf_counter()
+            http.post(
+                "/v1/calibrations", json={"currency": "EUR", "rows": rows, "activate": True}
+            ).raise_for_status()
+            calibration_s = time.perf_counter() - start
+            priced = http.post("/v1/quotes", json=QUOTE).json()
+            if priced["basis"] != "posterior_mean" or priced["calibration_id"] is None:
+                raise RuntimeError(f"the quote did not use the prior and calibration: {priced}")
+        warm_quotes = wrk(
+            base + "/v1/quotes", duration=args.duration, connections=args.connections, script=script
+        )
+        # Warm the fleet's posteriors (one pass), then measure.
+        wrk(base + "/v1/quotes", duration=1, connections=args.connections, script=fleet_script)
+        warm_fleet = wrk(
+            base + "/v1/quotes",
+            duration=args.duration,
+            connections=args.connections,
+            script=fleet_script,
+        )
+        cold_script = workdir / "cold.lua"
+        sequence_script(cold_script, json.dumps({**QUOTE, "vehicle_id": "cold-%d"}), args.cold)
+        cold, cold_requests = wrk_counted(
+            base + "/v1/quotes",
+            duration=args.cold_duration,
+            connections=args.connections,
+            script=cold_script,
+        )
+        if cold_requests >= args.cold:
+            print(f"warning: the cold run sent {cold_requests} quotes for {args.cold} vehicles")
     finally:
         server.terminate()
         server.wait(timeout=30)
@@ -201,6 +321,23 @@ def main() -> None:
         f"p99 {fleet[2]:>8}   ({100 * fleet[0] / noop[0]:.0f}% of the no-op rate)"
     )
     print(f"  quotes per group commit: {group['units'] / max(group['groups'], 1):.1f}")
+    print(
+        f"with a fleet prior ({prior_s:.2f} s to fit over {args.cold + args.fleet + 2} vehicles) "
+        f"and a calibration ({calibration_s:.2f} s over 1,000 vehicles), warm:"
+    )
+    print(
+        f"POST /v1/quotes:  {warm_quotes[0]:9.0f} req/s   p50 {warm_quotes[1]:>8}  "
+        f"p99 {warm_quotes[2]:>8}   ({100 * warm_quotes[0] / noop[0]:.0f}% of the no-op rate; "
+        "target >= 40%)"
+    )
+    print(
+        f"  over {args.fleet} vehicles: {warm_fleet[0]:5.0f} req/s   p50 {warm_fleet[1]:>8}  "
+        f"p99 {warm_fleet[2]:>8}   ({100 * warm_fleet[0] / noop[0]:.0f}% of the no-op rate)"
+    )
+    print(
+        f"  cold, {cold_requests} vehicles each quoted once: {cold[0]:5.0f} req/s   "
+        f"p50 {cold[1]:>8}  p99 {cold[2]:>8}   ({100 * cold[0] / noop[0]:.0f}% of the no-op rate)"
+    )
     post_rate, decode_rate = frames / post_s, frames / decode_s
     print(
         f"POST .../trips ({args.trips} trips of {args.frames:,} frames): "

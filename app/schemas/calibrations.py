@@ -185,6 +185,72 @@ class ExcludedVehicle(BaseModel):
 class CalibrationOut(BaseModel):
     """A stored calibration."""
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "calibration_id": "cal_9bf7e38ac1193e60f9f2d7e242bff883",
+                    "version": 1,
+                    "active": True,
+                    "stale": False,
+                    "created_at": "2026-12-18T10:00:00Z",
+                    "currency": "EUR",
+                    "model": "proportional",
+                    "basis": "posterior_mean",
+                    "prior_id": "pr_0c5663ea9e5457a7dea89f96f376264f",
+                    "model_family": "paper",
+                    "n_rows": 60,
+                    "n_vehicles": 60,
+                    "proportional": {
+                        "kappa": 0.4128,
+                        "kappa_ci95": {"low": 0.3324, "high": 0.5068},
+                        "deviance": 39.14,
+                        "aic": 111.42,
+                        "cv_deviance": 40.62,
+                    },
+                    "elastic": {
+                        "kappa": 0.3458,
+                        "b": 0.9635,
+                        "b_se": 0.1119,
+                        "b_ci95": {"low": 0.7442, "high": 1.1829},
+                        "p_value_b_equals_1": 0.7472,
+                        "deviance": 39.04,
+                        "aic": 113.31,
+                        "cv_deviance": 41.93,
+                    },
+                    "baseline": {
+                        "rate_per_trip": 0.001275,
+                        "deviance": 203.98,
+                        "aic": 276.25,
+                        "cv_deviance": 210.30,
+                    },
+                    "validation": {
+                        "groups": [
+                            {
+                                "exposure": 6793.0,
+                                "actual": 5.0,
+                                "expected": 5.39,
+                                "actual_over_expected": 0.928,
+                            }
+                        ],
+                        "gini": 0.6956,
+                    },
+                    "severity": {
+                        "mean": 4585.57,
+                        "mean_ci95": {"low": 3935.18, "high": 5343.47},
+                        "cv": 0.7445,
+                        "cv_ci95": {"low": 0.6511, "high": 0.8512},
+                        "shape": 1.8043,
+                        "scale": 2541.52,
+                        "n_claims": 91,
+                    },
+                    "unknown_vehicles": [],
+                    "excluded_vehicles": [],
+                }
+            ]
+        }
+    )
+
     calibration_id: str = Field(description="The calibration's id.")
     version: int = Field(description="1 for the tenant's first; every new one adds one.")
     active: bool = Field(description="Whether quotes use it now.")

@@ -163,10 +163,27 @@ def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
     )
 
 
+_CREDIBILITY: LRUCache[tuple[str, tuple[str, int] | None], ProfileCredibility] = LRUCache(
+    maxsize=16_384
+)
+_CREDIBILITY_LOCK = threading.Lock()
+
+
 def profile_credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibility:
     """Each part's estimate, prior, posterior and Z, and h0 at the MLE, under the prior alone
     and under the posterior, at the profile's reference density (no profile: a vehicle with
-    no data)."""
+    no data). Memoised, as `posterior_figures` is."""
+    key = (prior.prior_id, None if profile is None else (profile.vehicle_id, profile.version))
+    with _CREDIBILITY_LOCK:
+        found = _CREDIBILITY.get(key)
+    if found is None:
+        found = _credibility(profile, prior)
+        with _CREDIBILITY_LOCK:
+            _CREDIBILITY[key] = found
+    return found
+
+
+def _credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibility:
     fleet = fleet_prior_of(prior)
     space = space_of(prior.config if profile is None else profile.config)
     counts = TransitionCounts.zeros(space) if profile is None else profile_counts(profile)

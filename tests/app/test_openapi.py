@@ -32,6 +32,10 @@ OPERATIONS = {
     ("post", "/v1/priors/active/deactivate"): "deactivate_prior",
     ("get", "/v1/priors/{prior_id}"): "read_prior",
     ("post", "/v1/priors/{prior_id}/activate"): "activate_prior",
+    ("post", "/v1/calibrations"): "create_calibration",
+    ("get", "/v1/calibrations"): "list_calibrations",
+    ("get", "/v1/calibrations/{calibration_id}"): "read_calibration",
+    ("post", "/v1/calibrations/{calibration_id}/activate"): "activate_calibration",
 }
 
 
@@ -65,7 +69,15 @@ def test_every_field_is_documented_and_main_requests_have_examples() -> None:
         if "description" not in body and "$ref" not in body
     ]
     assert undocumented == []
-    for name in ("TripRequest", "QuoteRequest", "SolveRequest", "PriorRequest", "PriorOut"):
+    for name in (
+        "TripRequest",
+        "QuoteRequest",
+        "SolveRequest",
+        "PriorRequest",
+        "PriorOut",
+        "CalibrationRequest",
+        "CalibrationOut",
+    ):
         assert schemas[name].get("examples"), name
     # Every /v1 operation needs the bearer key and documents its problems.
     for path, methods in committed()["paths"].items():
