@@ -352,12 +352,16 @@ class _LogitGrid:
         a, b = prior.a, prior.b
         mode = math.log(a / b)
         scale = math.sqrt(1 / a + 1 / b)
-        grid = cls(a, b, mode, scale, 0.0, 0.0, 0.0)
+        softplus_mode = _softplus(mode)
+
+        def log_density(u: float) -> float:
+            return a * (u - mode) - (a + b) * (_softplus(u) - softplus_mode)
+
         low = mode - max(9 * scale, 45 / a)
         high = mode + max(9 * scale, 45 / b)
-        while grid.log_density(np.array([low]))[0] > -_TAIL_LOG:
+        while log_density(low) > -_TAIL_LOG:
             low -= high - low
-        while grid.log_density(np.array([high]))[0] > -_TAIL_LOG:
+        while log_density(high) > -_TAIL_LOG:
             high += high - low
         # The first w on a geometric ladder where log |E[e^(i w U)]| <= -40.
         ladder = (2.0 / scale) * 2.0 ** (np.arange(64) / 4)
@@ -375,6 +379,11 @@ class _LogitGrid:
             np.logaddexp(0.0, u) - np.logaddexp(0.0, self.mode)
         )
         return relative
+
+
+def _softplus(u: float) -> float:
+    """log(1 + e^u) of a float, without overflow."""
+    return u + math.log1p(math.exp(-u)) if u > 0.0 else math.log1p(math.exp(u))
 
 
 def _lanczos(

@@ -23,31 +23,46 @@ down_0 / up_0. So h0 = expit(-(L + U + F)): L is computed once per (alpha, beta)
 parts are added on the tensor grid, with no solve and no Python loop over points.
 
 The rule. E[X], each E[h_j] and Var(X) = E[(X - E[X])^2] come from one tensor rule:
-Gauss-Jacobi in gamma and in theta (`beta_quadrature`; h0 is a ratio of polynomials in them);
-Gauss in the log-odds of p3 and of a Beta p0 (`logit_beta_quadrature`), because h0 grows like
+Gauss-Jacobi in gamma and in theta (`beta_jacobi`; h0 is a ratio of polynomials in them);
+Gauss in the log-odds of p3 and of a Beta p0 (`logit_beta_jacobi`), because h0 grows like
 1 / p3 near p3 = 0, a pole at the end of p3's support that Gauss-Jacobi in p3 approaches only
-algebraically, while in logit p3 it is a sigmoid; Gauss-Hermite in the two standard normals
-of the logistic's (a, b). Its relative error is estimated by the change from the rule with half
-the nodes in every dimension; above `target_relative_error` (1%, SPEC 9) the nodes are doubled
-(at most `max_refinements` times).
+algebraically, while in logit p3 h0 is a sigmoid; Gauss-Hermite in the two standard normals
+of the logistic's (a, b). Default nodes 12 x 12 x 8 x 6 (x 4 x 4 for the logistic). The
+relative error is estimated by the change from the rule with half the nodes in every
+dimension (from the same Jacobi matrices); above `target_relative_error` (1%, SPEC 9) the
+nodes are doubled, at most `max_refinements` times. Against a rule with four times the nodes
+the stated error is above the actual one on every posterior the tests try (the actual errors
+of E[X] are 4e-14 to 3e-6, the stated ones 4e-13 to 6e-4).
 
 Why p0 and p3 are integrated rather than set at their posterior means: for small h0,
 h0 ~ (1 - p0)(1 - p3) / (p3 S), and E[(1 - p3) / p3] = b / (a - 1) against b / a at the mean,
-a relative error of 1 / (a - 1): a thin vehicle in a fleet whose trip lengths vary has a of a
-few, and the plug-in is off by tens of percent (tests/models/test_posterior.py measures it).
+so the plug-in is low by about 1 / a: a thin vehicle in a fleet whose trip lengths vary has a
+of a few (p3 ~ Beta(5, 330): 20% low); a logistic p0 with a thin vehicle's standard errors is
+low by more than 1% at its MLE too. tests/models/test_posterior.py measures both.
 
 Overrides (SPEC 9). alpha given: alpha is fixed and beta keeps its posterior marginal, beta =
 gamma (1 - theta) under the joint posterior; beta given: alpha = gamma theta; both: a point.
-p3 and p0 keep their posteriors. Points with alpha + beta > 1 are infeasible: the rule keeps
-only its feasible nodes and renormalises their weights (`feasible_share` is the mass kept), and
-the band's draws there are rejected and counted. With no data the posterior is the prior, and
-all of this works the same.
+p3 and p0 keep their posteriors. Points with alpha + beta > 1 are infeasible, and the moments
+are conditional on the feasible region, whose posterior mass is `feasible_share`. The rule
+integrates only that region: gamma's rule is split at the kink K = 1 - (the given value),
+below which every theta is feasible, each side with its own Gauss rule
+(`truncated_beta_jacobi`), and above K each gamma node bounds theta, whose nodes are then those
+of its Gauss rule on the feasible range, weighted by theta's Beta CDF there; so no rule
+integrates an indicator (dropping the infeasible nodes of the plain rule and renormalising
+was 1% off where a tenth of the posterior is cut). The band's draws there are rejected and
+counted. With no data the posterior is the prior, and all of this works the same.
 
 The band: seeded draws (numpy's PCG64 from a SeedSequence of the caller's integers), drawn in
 a fixed order (gamma, theta, p3, then p0's Beta or the logistic's two standard normals, the
 same with or without overrides), X for every draw at once, and its 5%, 50% and 95% quantiles
-(numpy's default linear interpolation) over the accepted draws. The same seed material gives
+(numpy's default linear definition) over the accepted draws. The same seed material gives
 bit-identical quantiles on the same numpy; a stored quote keeps its figures anyway (SPEC 9).
+
+Cost (benchmarks/bench_posterior.py, D = 8, two items, on the project's two-vCPU VM): about
+1.1 ms for the moments (both rules) and 1.6 ms for a 4000-draw band, more than half of which
+is numpy drawing the 16,000 Betas; nothing is cached between quotes here (the service caches
+per profile version, prior version and densities). An override that cuts the posterior costs
+a Gauss rule per gamma node above the cut, about 15 ms.
 """
 
 from __future__ import annotations
@@ -199,13 +214,14 @@ class PosteriorFrequency:
     """Var(X): the parameter uncertainty of the frequency (the mixed Poisson's Var(lambda)
     is (kappa trips)^2 times it)."""
     relative_error: float
-    """|E_n[X] - E_{n/2}[X]| / E_n[X]: the change from the rule with half the nodes, an upper
-    bound on the numerical error of `mean` (Gauss rules converge fast); 0 when E[X] = 0."""
+    """|E_n[X] - E_{n/2}[X]| / E_n[X]: the change from the rule with half the nodes, meant
+    as an upper bound on the numerical error of `mean` (Gauss rules converge fast, so the
+    finer rule is far closer than the coarser); 0 when E[X] = 0."""
     variance_relative_error: float
     """The same for `variance`."""
     feasible_share: float
-    """The posterior mass (by the rule) where alpha + beta <= 1: 1 without overrides; with
-    one, the moments are conditional on this region."""
+    """The posterior mass where alpha + beta <= 1 (theta's Beta CDF over gamma's rule): 1
+    without an override, and with both; with one, the moments are conditional on it."""
     nodes: QuadratureNodes
     """The rule that gave these figures (after any refinement)."""
 
@@ -317,6 +333,12 @@ class PricingPosterior:
         doubled while that error is above `target_relative_error` (at most `max_refinements`
         times). An override no node of the posterior can meet is an InvalidParameterError."""
         nodes = QuadratureNodes() if nodes is None else nodes
+        if not (math.isfinite(target_relative_error) and target_relative_error > 0.0):
+            raise InvalidParameterError(
+                "target_relative_error", target_relative_error, "must be a number > 0"
+            )
+        if not (isinstance(max_refinements, int) and max_refinements >= 0):
+            raise InvalidParameterError("max_refinements", max_refinements, "must be >= 0")
         matrices = self._matrices(nodes)
         coarse = self._moments(matrices, nodes.halved())
         fine = self._moments(matrices, nodes)
@@ -348,25 +370,24 @@ class PricingPosterior:
         gamma = rng.beta(post.gamma.a, post.gamma.b, size=n_draws)
         theta = rng.beta(post.theta.a, post.theta.b, size=n_draws)
         p3 = rng.beta(post.p3.a, post.p3.b, size=n_draws)
-        if self.p0_model is None:
-            p0_logit = special.logit(rng.beta(post.p0.a, post.p0.b, size=n_draws))[:, None]
+        if self.p0_model is None:  # row 0's -log(1 - p0): one column for every item
+            row0 = -np.log1p(-rng.beta(post.p0.a, post.p0.b, size=n_draws))[:, None]
         else:
-            p0_logit = self.p0_model.logits(rng.standard_normal((n_draws, 2)), self._densities)
+            logits = self.p0_model.logits(rng.standard_normal((n_draws, 2)), self._densities)
+            row0 = np.logaddexp(0.0, logits)
         alpha, beta = self._alpha_beta(gamma, theta)
-        feasible = alpha + beta <= 1.0 + ROW_SUM_TOLERANCE
-        kept = int(np.count_nonzero(feasible))
-        if kept == 0:
-            raise self._infeasible()
-        if kept < n_draws:
-            alpha, beta = alpha[feasible], beta[feasible]
-            p3, p0_logit = p3[feasible], p0_logit[feasible]
-        log_odds = (
-            _log_s(self.space, alpha, beta)[:, None]
-            + special.logit(p3)[:, None]
-            + np.logaddexp(0.0, p0_logit)
-        )
+        kept = n_draws
+        if self.alpha is not None or self.beta is not None:
+            feasible = alpha + beta <= 1.0 + ROW_SUM_TOLERANCE
+            kept = int(np.count_nonzero(feasible))
+            if kept == 0:
+                raise self._infeasible()
+            if kept < n_draws:
+                alpha, beta = alpha[feasible], beta[feasible]
+                p3, row0 = p3[feasible], row0[feasible]
+        log_odds = (_log_s(self.space, alpha, beta) + special.logit(p3))[:, None] + row0
         per_trip = _accidents_per_trip(log_odds, self._shares)
-        q05, q50, q95 = np.quantile(per_trip, BAND_LEVELS).tolist()
+        q05, q50, q95 = _quantiles(per_trip, BAND_LEVELS)
         return PosteriorBand(q05=q05, q50=q50, q95=q95, n_draws=n_draws, n_rejected=n_draws - kept)
 
     def _alpha_beta(
@@ -555,6 +576,20 @@ class _Moments:
 
 def _relative_change(fine: float, coarse: float) -> float:
     return abs(fine - coarse) / abs(fine) if fine != 0.0 else 0.0
+
+
+def _quantiles(values: NDArray[np.float64], levels: Sequence[float]) -> list[float]:
+    """numpy's default (linear) quantiles: at position p (n - 1) of the sorted values,
+    interpolated between its two neighbours. From one partition around those positions
+    rather than np.quantile's general machinery (a tenth of a millisecond on 4000 draws)."""
+    n = values.size
+    positions = np.asarray(levels, dtype=np.float64) * (n - 1)
+    below = np.floor(positions).astype(np.int64)
+    above = np.minimum(below + 1, n - 1)
+    ordered = np.partition(values, np.unique(np.concatenate((below, above))))
+    low, high = ordered[below], ordered[above]
+    result: list[float] = (low + (positions - below) * (high - low)).tolist()
+    return result
 
 
 def _log_s(

@@ -24,6 +24,7 @@ from models.credibility import (
     fit_beta_binomial,
     fit_fleet_prior,
     logit_beta_quadrature,
+    truncated_beta_jacobi,
 )
 
 
@@ -197,6 +198,39 @@ def test_the_logit_rule_integrates_the_cumulants_of_logit_beta(a: float, b: floa
     assert float(w @ centred**2) == pytest.approx(k2, rel=1e-9)
     assert float(w @ centred**3) == pytest.approx(k3, rel=1e-8, abs=1e-9 * k2**1.5)
     assert float(w @ centred**4) == pytest.approx(k4 + 3 * k2 * k2, rel=1e-8)
+
+
+@pytest.mark.parametrize(
+    ("a", "b", "low", "high"),
+    [
+        (16.0, 24.0, 0.4, 1.0),  # above an override's kink
+        (16.0, 24.0, 0.0, 0.4),  # below it
+        (3.0, 9.0, 0.05, 0.3),  # both ends cut
+        (2000.0, 3000.0, 0.395, 0.41),  # a narrow posterior cut through its middle
+        (1.5, 150.0, 0.0, 0.002),  # a thin one cut in its left tail
+    ],
+)
+def test_the_truncated_rule_integrates_the_truncated_moments(
+    a: float, b: float, low: float, high: float
+) -> None:
+    """E[X^k | low <= X <= high] = B(a + k, b) / B(a, b) (I_high(a + k, b) - I_low(a + k, b))
+    / (I_high(a, b) - I_low(a, b)), by scipy's regularised incomplete Beta: the first three
+    moments to 1e-10 relative (the composite Gauss-Legendre discretisation is exact to
+    rounding for a smooth density; the rule is exact for these degrees)."""
+    x, w = truncated_beta_jacobi(BetaPrior(a, b), 6, low, high).rule()
+    assert np.all((x >= low) & (x <= high))
+    mass = special.betainc(a, b, high) - special.betainc(a, b, low)
+    for k in (1, 2, 3):
+        part = special.betainc(a + k, b, high) - special.betainc(a + k, b, low)
+        expected = math.exp(special.betaln(a + k, b) - special.betaln(a, b)) * part / mass
+        assert float(w @ x**k) == pytest.approx(expected, rel=1e-10)
+
+
+def test_a_truncated_range_must_hold_mass() -> None:
+    with pytest.raises(InvalidParameterError, match="no mass"):
+        truncated_beta_jacobi(BetaPrior(2000.0, 3000.0), 6, 0.9, 1.0)  # 60 sd above the mean
+    with pytest.raises(InvalidParameterError, match="low"):
+        truncated_beta_jacobi(BetaPrior(2.0, 3.0), 6, 0.5, 0.5)
 
 
 def test_the_logit_rule_converges_where_gauss_jacobi_does_not() -> None:

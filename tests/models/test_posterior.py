@@ -461,6 +461,33 @@ def test_the_band_is_the_posteriors_quantiles(posterior: VehiclePosterior, logis
         assert low <= got <= high, level
 
 
+def test_the_band_is_the_quantiles_of_its_documented_draws() -> None:
+    """Replaying the documented draw order (gamma, theta, p3, then the logistic's two
+    normals) with numpy, X by the chain's own bands and numpy's quantile: the band's figures
+    to 1e-12 (two routes to h0, each within a few eps of the solver's)."""
+    model = pricing(THIN, logistic=True)
+    band = model.band([3, 1, 4], n_draws=1000)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([3, 1, 4])))
+    g = rng.beta(THIN.gamma.a, THIN.gamma.b, size=1000)
+    t = rng.beta(THIN.theta.a, THIN.theta.b, size=1000)
+    p3 = rng.beta(THIN.p3.a, THIN.p3.b, size=1000)
+    z = rng.standard_normal((1000, 2))
+    logits = LOGISTIC.logits(z, np.array(DENSITIES))
+    p0 = special.expit(logits)
+    h = np.column_stack(
+        [
+            exit_probabilities_from_zero(
+                *chain_bands(
+                    SPACE, g * t, g * (1 - t), (1 - p3) * p0[:, j], (1 - p3) * (1 - p0[:, j]), p3
+                )[:2]
+            )
+            for j in range(2)
+        ]
+    )
+    expected = np.quantile(h @ np.array(SHARES), [0.05, 0.5, 0.95])
+    np.testing.assert_allclose([band.q05, band.q50, band.q95], expected, rtol=1e-12)
+
+
 @pytest.mark.parametrize("seed", [-1, [1, -2], [], 1.5, [True], "7"])
 def test_seed_material_must_be_non_negative_integers(seed: object) -> None:
     with pytest.raises(InvalidParameterError) as raised:
