@@ -24,7 +24,13 @@ module, re-exported here:
 The compiled inner loops they call live in `_kernels`.
 """
 
-from models.chain import ROW_SUM_TOLERANCE, RiskChain, chain_bands, validate_transition_matrix
+from models.chain import (
+    ROW_SUM_TOLERANCE,
+    RiskChain,
+    chain_bands,
+    chain_log_ratios,
+    validate_transition_matrix,
+)
 from models.counting import count_trip, count_trips
 from models.counts import (
     DENSITY_SCALE,
@@ -41,13 +47,17 @@ from models.credibility import (
     BetaPrior,
     FleetPrior,
     FleetPriorFit,
+    JacobiMatrix,
     PartCounts,
     VehiclePosterior,
     beta_binomial_log_likelihood,
+    beta_jacobi,
     beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
+    logit_beta_jacobi,
     logit_beta_quadrature,
+    truncated_beta_jacobi,
 )
 from models.entropy import (
     RiskEntropy,
@@ -67,6 +77,7 @@ from models.exit import (
     exit_analysis,
     exit_log_odds_from_zero,
     exit_probabilities_from_zero,
+    log_ruin_sum,
 )
 from models.fitting import (
     CHI2_95,
@@ -149,6 +160,7 @@ __all__ = [
     "FleetPriorFit",
     "InvalidParameterError",
     "InvalidTelemetryError",
+    "JacobiMatrix",
     "LogisticP0",
     "LossMoments",
     "ModelError",
@@ -176,9 +188,11 @@ __all__ = [
     "TripSummary",
     "VehiclePosterior",
     "beta_binomial_log_likelihood",
+    "beta_jacobi",
     "beta_quadrature",
     "birth_death_exit_analysis",
     "chain_bands",
+    "chain_log_ratios",
     "claim_frequency",
     "classify_transitions",
     "compound_poisson_moments",
@@ -195,6 +209,8 @@ __all__ = [
     "fit_p0",
     "fit_p3",
     "fit_risk_model",
+    "log_ruin_sum",
+    "logit_beta_jacobi",
     "logit_beta_quadrature",
     "model_risk_entropy",
     "occupancy_entropy",
@@ -204,6 +220,7 @@ __all__ = [
     "simulate_trips",
     "time_to_accident",
     "time_to_collision",
+    "truncated_beta_jacobi",
     "validate_transition_matrix",
     "warm_up",
 ]

@@ -24,10 +24,13 @@ over the mean mu = a / (a + b) and the concentration s = a + b, with the score i
 a vehicle's counts; `FleetPrior` holds the four priors and updates them; `fit_fleet_prior`
 fits them to a fleet.
 
-Integrals over a posterior (`models.posterior`) use two Gauss rules for a Beta part:
-`beta_quadrature` (Gauss-Jacobi, in the probability) for gamma and theta, in which h0 is
-smooth, and `logit_beta_quadrature` (in the log-odds) for p3 and p0, in which it is smooth
-while in p3 it has a pole at 0.
+Integrals over a posterior (`models.posterior`) take Gauss rules of a Beta part from its
+Jacobi matrix (`JacobiMatrix`: one matrix serves a rule and the one with half its nodes):
+Gauss-Jacobi in the probability (`beta_jacobi`, `beta_quadrature`) for gamma and theta, in
+which h0 is a ratio of polynomials; Gauss in the log-odds (`logit_beta_jacobi`,
+`logit_beta_quadrature`) for p3 and p0, since h0 has a pole at p3 = 0 but is a sigmoid in
+logit p3; and Gauss on a truncated range (`truncated_beta_jacobi`) for the two sides of an
+override's cut.
 """
 
 from __future__ import annotations

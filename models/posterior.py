@@ -67,6 +67,7 @@ a Gauss rule per gamma node above the cut, about 15 ms.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from collections.abc import Sequence
@@ -430,11 +431,15 @@ class PricingPosterior:
         cut = self._cut()
         if cut is not None:
             kink, mass_above = cut
-            above = _Piece(truncated_beta_jacobi(post.gamma, n, kink, 1.0), mass_above)
-            if mass_above < 1.0 - _NEGLIGIBLE_CUT:
-                below = _Piece(truncated_beta_jacobi(post.gamma, n, 0.0, kink), 1.0 - mass_above)
+            # A side beyond gamma's e^-40 tails holds no mass worth a rule: left out.
+            with contextlib.suppress(InvalidParameterError):
+                above = _Piece(truncated_beta_jacobi(post.gamma, n, kink, 1.0), mass_above)
+            if above is not None and mass_above < 1.0 - _NEGLIGIBLE_CUT:
+                with contextlib.suppress(InvalidParameterError):
+                    matrix = truncated_beta_jacobi(post.gamma, n, 0.0, kink)
+                    below = _Piece(matrix, 1.0 - mass_above)
         return _Matrices(
-            gamma=None if both or cut is not None else beta_jacobi(post.gamma, n),
+            gamma=None if both or above is not None else beta_jacobi(post.gamma, n),
             theta=None if both else beta_jacobi(post.theta, n),
             gamma_below=below,
             gamma_above=above,
@@ -456,7 +461,7 @@ class PricingPosterior:
         theta <= (1 - beta) / g), the feasible mass S(g) is theta's Beta CDF at the bound,
         and theta's nodes are those of its Gauss rule on the feasible range (again
         `truncated_beta_jacobi`). Gauss-Jacobi nodes with the infeasible ones dropped would
-        integrate an indicator: 1% off where 10% of the posterior is cut, against 0.05% this
+        integrate an indicator: 1% off where 10% of the posterior is cut, against 0.005% this
         way. A negligible cut (below 1e-15 of the mass) is not split off."""
         theta = matrices.theta
         if theta is None:
