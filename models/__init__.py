@@ -54,7 +54,13 @@ from models.calibration import (
     poisson_deviance,
     split_claim_rows,
 )
-from models.chain import ROW_SUM_TOLERANCE, RiskChain, chain_bands, validate_transition_matrix
+from models.chain import (
+    ROW_SUM_TOLERANCE,
+    RiskChain,
+    chain_bands,
+    chain_log_ratios,
+    validate_transition_matrix,
+)
 from models.counting import count_trip, count_trips
 from models.counts import (
     DENSITY_SCALE,
@@ -71,14 +77,18 @@ from models.credibility import (
     BetaPrior,
     FleetPrior,
     FleetPriorFit,
+    JacobiMatrix,
     PartCounts,
     VehiclePosterior,
     beta_binomial_log_likelihood,
+    beta_jacobi,
     beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
+    logit_beta_jacobi,
     logit_beta_quadrature,
     product_median,
+    truncated_beta_jacobi,
 )
 from models.entropy import (
     RiskEntropy,
@@ -98,6 +108,7 @@ from models.exit import (
     exit_analysis,
     exit_log_odds_from_zero,
     exit_probabilities_from_zero,
+    log_ruin_sum,
 )
 from models.fitting import (
     CHI2_95,
@@ -199,6 +210,7 @@ __all__ = [
     "H0ElasticitiesOverP0",
     "InvalidParameterError",
     "InvalidTelemetryError",
+    "JacobiMatrix",
     "LogisticP0",
     "LossMoments",
     "ModelError",
@@ -231,11 +243,13 @@ __all__ = [
     "ValidationGroup",
     "VehiclePosterior",
     "beta_binomial_log_likelihood",
+    "beta_jacobi",
     "beta_quadrature",
     "birth_death_exit_analysis",
     "calibrate",
     "calibrated_claim_frequency",
     "chain_bands",
+    "chain_log_ratios",
     "claim_frequency",
     "claims_validation",
     "classify_transitions",
@@ -261,6 +275,8 @@ __all__ = [
     "fit_severity",
     "h0_elasticities",
     "h0_elasticities_over_p0",
+    "log_ruin_sum",
+    "logit_beta_jacobi",
     "logit_beta_quadrature",
     "model_risk_entropy",
     "occupancy_entropy",
@@ -275,6 +291,7 @@ __all__ = [
     "time_to_accident",
     "time_to_collision",
     "to_money",
+    "truncated_beta_jacobi",
     "validate_transition_matrix",
     "warm_up",
 ]
