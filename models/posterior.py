@@ -259,7 +259,11 @@ class PricingPosterior:
     alpha or beta. Validated here; `frequency` integrates it, `band` draws from it.
 
     p0 comes from `p0_model` (the logistic, at each item's density) when given, else from
-    `posterior.p0` (its Beta, the same in every item)."""
+    `posterior.p0` (its Beta, the same in every item). `alpha_scale` multiplies alpha
+    wherever the posterior puts it (alpha = alpha_scale gamma theta): "what if the vehicle
+    erred half as often?" keeps the posterior's spread, where fixing alpha at half its mean
+    would drop it; in (0, 1], so that no point of the posterior becomes infeasible by it, and
+    not with an alpha override, which fixes alpha instead."""
 
     space: StateSpace
     posterior: VehiclePosterior
@@ -268,6 +272,7 @@ class PricingPosterior:
     p0_model: LogisticP0 | None = None
     alpha: float | None = None
     beta: float | None = None
+    alpha_scale: float = 1.0
     _shares: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _densities: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
@@ -317,6 +322,12 @@ class PricingPosterior:
         ):
             raise InvalidParameterError(
                 "beta", self.beta, f"alpha + beta = {self.alpha + self.beta!r} exceeds 1"
+            )
+        if not (math.isfinite(self.alpha_scale) and 0.0 < self.alpha_scale <= 1.0):
+            raise InvalidParameterError("alpha_scale", self.alpha_scale, "must lie in (0, 1]")
+        if self.alpha is not None and self.alpha_scale != 1.0:
+            raise InvalidParameterError(
+                "alpha_scale", self.alpha_scale, "scales the posterior's alpha: not with alpha"
             )
         shares.flags.writeable = False
         densities.flags.writeable = False
@@ -395,7 +406,11 @@ class PricingPosterior:
         self, gamma: NDArray[np.float64], theta: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """alpha and beta at points (or draws) of (gamma, theta), overrides applied."""
-        alpha = gamma * theta if self.alpha is None else np.full_like(gamma, self.alpha)
+        alpha = (
+            self.alpha_scale * gamma * theta
+            if self.alpha is None
+            else np.full_like(gamma, self.alpha)
+        )
         beta = gamma * (1.0 - theta) if self.beta is None else np.full_like(gamma, self.beta)
         return alpha, beta
 
@@ -416,9 +431,12 @@ class PricingPosterior:
             return None
         value = self.alpha if self.alpha is not None else self.beta
         assert value is not None
-        kink = 1.0 - value
+        # beta given: alpha_scale gamma theta <= 1 - beta for every theta up to this gamma.
+        kink = 1.0 - value if self.alpha is not None else (1.0 - value) / self.alpha_scale
         if kink <= 0.0:  # alpha (or beta) = 1: the other must be 0, a point of no mass
             raise self._infeasible()
+        if kink >= 1.0:  # a scaled alpha leaves every gamma feasible
+            return None
         above = float(special.betaincc(self.posterior.gamma.a, self.posterior.gamma.b, kink))
         return (kink, above) if above > _NEGLIGIBLE_CUT else None
 
@@ -495,7 +513,7 @@ class PricingPosterior:
         else:
             assert self.beta is not None
             low = np.zeros_like(g)
-            high = np.clip((1.0 - self.beta) / g, 0.0, 1.0)
+            high = np.clip((1.0 - self.beta) / (self.alpha_scale * g), 0.0, 1.0)
         kept = special.betainc(post_theta.a, post_theta.b, high) - special.betainc(
             post_theta.a, post_theta.b, low
         )

@@ -70,7 +70,7 @@ class Figures:
     frequency: PosteriorFrequency
     band: PosteriorBand | None
     alpha: float
-    """The point's alpha: the override, or the posterior mean E[gamma] E[theta]."""
+    """The point's alpha: the override, or the posterior mean E[gamma] E[theta] (scaled)."""
     beta: float
     """The point's beta: the override, or E[gamma] (1 - E[theta])."""
     p3: float
@@ -93,13 +93,24 @@ def posterior_figures(
     *,
     alpha: float | None = None,
     beta: float | None = None,
+    alpha_scale: float = 1.0,
     seed: Sequence[int] | None = None,
 ) -> Figures:
     """E[h_j], Var and (with a seed) the band of the vehicle's posterior over the traffic
-    profile, with alpha or beta fixed where given (memoised). A density of None is the
-    profile's reference density."""
+    profile, with alpha or beta fixed where given, or alpha scaled (memoised). A density of
+    None is the profile's reference density."""
     vehicle = None if profile is None else (profile.vehicle_id, profile.version)
-    key = (prior.prior_id, vehicle, space, tuple(densities), tuple(shares), alpha, beta, seed)
+    key = (
+        prior.prior_id,
+        vehicle,
+        space,
+        tuple(densities),
+        tuple(shares),
+        alpha,
+        beta,
+        alpha_scale,
+        None if seed is None else tuple(seed),
+    )
     with _FIGURES_LOCK:
         found = _FIGURES.get(key)
     if found is not None:
@@ -127,6 +138,7 @@ def posterior_figures(
         p0_model=logistic,
         alpha=alpha,
         beta=beta,
+        alpha_scale=alpha_scale,
     )
     frequency = pricing.frequency()
     band = pricing.band(list(seed)) if seed is not None else None
@@ -139,7 +151,7 @@ def posterior_figures(
     found = Figures(
         frequency=frequency,
         band=band,
-        alpha=gamma * theta if alpha is None else alpha,
+        alpha=alpha_scale * gamma * theta if alpha is None else alpha,
         beta=gamma * (1 - theta) if beta is None else beta,
         p3=posterior.p3.mean,
         p0=p0,

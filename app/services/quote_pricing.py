@@ -298,12 +298,18 @@ def _frequency(
     beta: float | None,
     b: float,
     band: bool,
+    alpha_scale: float = 1.0,
 ) -> _Frequency:
-    """The basis's frequency per traffic item, with alpha or beta fixed where given."""
+    """The basis's frequency per traffic item, with alpha or beta fixed where given, or alpha
+    scaled (on the MLE: its point; on the posterior: wherever the posterior puts it)."""
     items = request.traffic or []
     densities: list[float | None] = [item.density for item in items] or [None]
     if basis == "mle":
         assert profile is not None
+        if alpha_scale != 1.0:
+            point = profile.alpha if alpha is None else alpha
+            assert point is not None  # `_missing_parameters` said so
+            alpha = alpha_scale * point
         return _mle_frequency(profile, space, densities, alpha=alpha, beta=beta)
     assert context.prior is not None
     shares = [item.share for item in items] or [1.0]
@@ -316,6 +322,7 @@ def _frequency(
             shares,
             alpha=alpha,
             beta=beta,
+            alpha_scale=alpha_scale,
             seed=_seed(context, request.vehicle_id, profile) if band else None,
         )
         trip_s = tuple(
@@ -376,9 +383,9 @@ def compute_quote(
     priced = _priced(frequency, shares, request, terms)
     digits = MINOR_UNIT_DIGITS[request.currency]
 
-    def what_if(new_alpha: float) -> str | None:
-        """The gross premium with alpha at `new_alpha`, beta kept; None where that makes no
-        chain (alpha + beta > 1 at the MLE's beta)."""
+    def what_if(*, new_alpha: float | None = None, scale: float = 1.0) -> str | None:
+        """The gross premium with alpha at `new_alpha`, or scaled by `scale`, beta kept; None
+        where that makes no chain (alpha + beta > 1 at the MLE's beta)."""
         try:
             changed = _frequency(
                 profile,
@@ -386,10 +393,11 @@ def compute_quote(
                 context,
                 basis,
                 space,
-                alpha=new_alpha,
+                alpha=alpha if new_alpha is None else new_alpha,
                 beta=beta,
                 b=terms.b,
                 band=False,
+                alpha_scale=scale,
             )
             return str(_priced(changed, shares, request, terms).money.gross_premium)
         except InvalidInputError:
@@ -466,9 +474,11 @@ def compute_quote(
             traffic_shares_of_claims=_shares_of_claims(shares, frequency.h, terms.b),
             elasticities=_elasticities(space, shares, frequency, terms.b),
             gross_premium_alpha_at_prior_median=(
-                what_if(_prior_alpha_median(prior)) if prior is not None else None
+                what_if(new_alpha=_prior_alpha_median(prior)) if prior is not None else None
             ),
-            gross_premium_alpha_halved=what_if(frequency.point.alpha / 2),
+            gross_premium_alpha_halved=(
+                what_if(new_alpha=alpha / 2) if alpha is not None else what_if(scale=0.5)
+            ),
         ),
     )
 

@@ -15,6 +15,8 @@ from models import (
     PricingPosterior,
     StateSpace,
     TransitionCounts,
+    compound_poisson_moments,
+    price,
     product_median,
 )
 from tests.app.conftest import TenantKey
@@ -181,16 +183,34 @@ def test_an_alpha_override_keeps_betas_posterior_marginal(
     assert body["accidents_per_trip"] == pytest.approx(expected.mean, rel=1e-12)
 
 
-def test_the_what_ifs_are_the_quotes_with_alpha_overridden(
+def test_the_what_ifs_on_alpha(
     client: TestClient, tenant: TenantKey, counts: TransitionCounts
 ) -> None:
-    body = quote(client, tenant)
+    exposure = {"trips_per_year": 1000}
+    body = quote(client, tenant, exposure=exposure)
     explanation = body["explanation"]
+    # The prior's median of alpha, fixed, beta's posterior marginal kept: the quote with
+    # that override.
     median = product_median(PRIOR.gamma, PRIOR.theta)
-    at_median = quote(client, tenant, overrides={"alpha": median})
+    at_median = quote(client, tenant, exposure=exposure, overrides={"alpha": median})
     assert explanation["gross_premium_alpha_at_prior_median"] == at_median["gross_premium"]
-    posterior = PRIOR.posterior(counts)
-    halved = quote(
-        client, tenant, overrides={"alpha": posterior.gamma.mean * posterior.theta.mean / 2}
+    # Alpha halved wherever the posterior puts it (its spread kept), priced as SPEC 7 and 9 say.
+    halved = PricingPosterior(
+        space=SPACE, posterior=PRIOR.posterior(counts), shares=[1.0], alpha_scale=0.5
+    ).frequency()
+    severity, pricing = QUOTE["severity"], QUOTE["pricing"]
+    moments = compound_poisson_moments(
+        1000 * halved.mean,
+        severity_mean=severity["mean"],
+        severity_cv=severity["cv"],
+        claims_variance=1000**2 * halved.variance,
     )
-    assert explanation["gross_premium_alpha_halved"] == halved["gross_premium"]
+    expected = price(
+        moments,
+        principle=pricing["principle"],
+        loading=pricing["loading"],
+        expense_ratio=pricing["expense_ratio"],
+        currency="EUR",
+    )
+    assert explanation["gross_premium_alpha_halved"] == str(expected.gross_premium)
+    assert float(explanation["gross_premium_alpha_halved"]) < float(body["gross_premium"])

@@ -114,7 +114,7 @@ def reference_draws(
             ]
             ab = rng.multivariate_normal([m.intercept, m.slope_per_veh_per_km], cov, size)
             p0 = special.expit(ab[:, :1] + ab[:, 1:] * np.array(model.densities_veh_per_km))
-        alpha = g * t if model.alpha is None else np.full(size, model.alpha)
+        alpha = model.alpha_scale * g * t if model.alpha is None else np.full(size, model.alpha)
         beta = g * (1 - t) if model.beta is None else np.full(size, model.beta)
         ok = alpha + beta <= 1.0
         rejected += int(size - ok.sum())
@@ -351,6 +351,45 @@ def test_an_override_keeps_the_other_parameters_marginal(
     se = x.std() / math.sqrt(x.size)
     assert abs(got.mean - x.mean()) <= 4 * se + got.relative_error * got.mean
     assert got.relative_error < 0.01
+
+
+@pytest.mark.parametrize("beta", [None, 0.6])
+def test_a_scaled_alpha_keeps_the_posteriors_spread(beta: float | None) -> None:
+    """alpha = s gamma theta, s = 1/2 (the what-if of a kit that halves errors): E[X] against
+    10^6 plain draws, within four standard errors plus the stated error; with beta = 0.6
+    fixed as well, the feasible part (s gamma theta <= 0.4) is cut as for an override. Below
+    the plug-in's drop: fixing alpha at half its mean gives another (lower) figure."""
+    wide = vehicle((16.0, 24.0), (3.0, 9.0), (5.0, 330.0), (340.0, 40.0))
+    model = PricingPosterior(SPACE, wide, SHARES, beta=beta, alpha_scale=0.5)
+    got = model.frequency()
+    x, _, rejected = reference_draws(model, 10**6, seed=14)
+    assert got.feasible_share == pytest.approx(1.0 - rejected / 10**6, abs=0.02)
+    se = x.std() / math.sqrt(x.size)
+    assert abs(got.mean - x.mean()) <= 4 * se + got.relative_error * got.mean
+    assert got.relative_error < 0.01
+    if beta is None:
+        assert rejected == 0  # s <= 1 never makes a point infeasible
+        unscaled = PricingPosterior(SPACE, wide, SHARES).frequency().mean
+        fixed = PricingPosterior(
+            SPACE, wide, SHARES, alpha=0.5 * wide.gamma.mean * wide.theta.mean
+        ).frequency()
+        assert got.mean < unscaled
+        assert abs(fixed.mean - got.mean) > 10 * se  # another question, another figure
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"alpha_scale": 0.0}, "alpha_scale"),
+        ({"alpha_scale": 1.5}, "alpha_scale"),
+        ({"alpha_scale": math.nan}, "alpha_scale"),
+        ({"alpha_scale": 0.5, "alpha": 0.1}, "alpha_scale"),
+    ],
+)
+def test_a_bad_alpha_scale_is_refused(kwargs: dict[str, float], field: str) -> None:
+    with pytest.raises(InvalidParameterError) as raised:
+        PricingPosterior(SPACE, THIN, SHARES, **kwargs)  # type: ignore[arg-type]
+    assert raised.value.field == field
 
 
 def test_an_override_that_cuts_the_posterior_conditions_on_the_feasible_part() -> None:
