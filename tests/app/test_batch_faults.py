@@ -244,8 +244,10 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
         assert leftovers(service.batch_dir) == []
     finally:
         service.kill()
-    # Resumed within a few heartbeats of the restart (the lease is 1 s: four beats).
-    assert max(resumed_after_s) < 3.0, resumed_after_s
+    # Resumed once the dead worker's 1 s lease ran out: typically 0.1 to 2.5 s after the
+    # restart, up to 6 s with other test suites loading both cores. The bound is a guard
+    # against a lease not honoured (a job left waiting), not a speed check, so it is generous.
+    assert max(resumed_after_s) < 15.0, resumed_after_s
     # Where the kills fell, by the progress the database held (saved four times a second).
     assert sum(phases.values()) == KILLS, phases
     assert min(phases["upload"], phases["read"], phases["apply"]) >= 3, phases
@@ -301,7 +303,8 @@ def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
         back_at = service.start()
         while read_job(service.url, tenant, job["job_id"])["attempts"] < 2:
             time.sleep(0.02)
-        assert time.monotonic() - back_at < 3.0  # not the 60 s of the lease
+        # Resumed at once, not after the 60 s lease (a generous bound: see the kills' test).
+        assert time.monotonic() - back_at < 15.0
         for who, job_id in ((tenant, job["job_id"]), (other, answers[0].json()["job_id"])):
             done = wait_done(service.url, who, job_id)
             assert (done["status"], done["failures"]) == ("succeeded", 0), done
