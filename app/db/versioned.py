@@ -69,6 +69,16 @@ def deactivate(session: Session, model: type[Record], tenant_id: int) -> None:
     )
 
 
+def activate(session: Session, row: Record) -> None:
+    """Make `row` its tenant's active record (the one active before is no longer); the caller
+    holds the tenant's lock (`lock_tenant`)."""
+    if not row.active:
+        model: type[Record] = type(row)
+        deactivate(session, model, row.tenant_id)
+        row.active = True
+        session.flush()
+
+
 def active_pks(
     connection: Connection, model: type[Record], tenant_ids: Collection[int]
 ) -> dict[int, int]:

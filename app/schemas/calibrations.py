@@ -266,7 +266,7 @@ class CalibrationOut(BaseModel):
     n_rows: int = Field(description="Claim rows fitted on.")
     n_vehicles: int = Field(description="Vehicles fitted on.")
     proportional: ProportionalOut
-    elastic: ElasticOut | None = Field(description="Null when h0 does not vary.")
+    elastic: ElasticOut
     baseline: BaselineOut
     validation: ValidationOut
     severity: SeverityOut | None = Field(description="Null without claim amounts.")

@@ -95,10 +95,7 @@ def activate_calibration(
     """Make the calibration the one quotes use (the one active before is no longer)."""
     versioned.lock_tenant(session, tenant.id)
     row = _found(session, tenant, calibration_id)
-    if not row.active:
-        versioned.deactivate(session, Calibration, tenant.id)
-        row.active = True
-        session.flush()
+    versioned.activate(session, row)
     return _out(row, _active_prior_id(session, tenant))
 
 

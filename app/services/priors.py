@@ -156,10 +156,7 @@ def activate_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorO
     """Make the prior the tenant's active one (the one active before is no longer)."""
     versioned.lock_tenant(session, tenant.id)
     row = _found(session, tenant, prior_id)
-    if not row.active:
-        versioned.deactivate(session, Prior, tenant.id)
-        row.active = True
-        session.flush()
+    versioned.activate(session, row)
     return _out(row)
 
 

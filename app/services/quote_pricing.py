@@ -8,10 +8,10 @@ compound Poisson). A calibration, when the tenant has one active, supplies kappa
 and, for its elastic model, the exponent b of h0. Every quote explains itself: each traffic
 item's share of the claims, the elasticities at the point estimate, and two what-ifs on alpha.
 
-What is a pure function of its arguments is memoised with functools.lru_cache (bounded, least
-recently used first, thread-safe): state spaces, exit figures and posterior integrations. The
-posterior's key is (tenant, vehicle, profile version, prior, densities, shares, overrides),
-so a repeated quote costs no new integration.
+The expensive parts are memoised where they are computed: the chain at a point
+(`chain_figures`), the posterior's integrals and band (`posteriors`, per prior, vehicle,
+profile version, state space, densities, shares and overrides) and the elasticities (here), so
+a repeated quote costs no new integration.
 """
 
 from __future__ import annotations
@@ -211,7 +211,7 @@ def _terms(request: QuoteRequest, calibration: CalibrationOut | None) -> _Terms:
     kappa = request.pricing.claims_per_crash
     b = 1.0
     if calibration is not None:
-        if calibration.model == "elastic" and calibration.elastic is not None:
+        if calibration.model == "elastic":
             b = calibration.elastic.b
             kappa = calibration.elastic.kappa if kappa is None else kappa
         elif kappa is None:
