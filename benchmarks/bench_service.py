@@ -145,10 +145,12 @@ def wrk(
 def _figures(output: str) -> tuple[float, str, str]:
     """Requests/sec and the p50 and p99 latency of wrk's report (the latency distribution's
     lines, which start with the percentile: "Req/Sec" lines have percentages too)."""
-    rate = float(re.search(r"Requests/sec:\s+([\d.]+)", output).group(1))  # type: ignore[union-attr]
-    p50 = re.search(r"^\s+50%\s+(\S+)$", output, re.M).group(1)  # type: ignore[union-attr]
-    p99 = re.search(r"^\s+99%\s+(\S+)$", output, re.M).group(1)  # type: ignore[union-attr]
-    return rate, p50, p99
+    rate = re.search(r"Requests/sec:\s+([\d.]+)", output)
+    p50 = re.search(r"^\s+50%\s+(\S+)\s*$", output, re.M)
+    p99 = re.search(r"^\s+99%\s+(\S+)\s*$", output, re.M)
+    if rate is None or p50 is None or p99 is None:
+        raise RuntimeError("wrk's report is not the one expected:\n" + output)
+    return float(rate.group(1)), p50.group(1), p99.group(1)
 
 
 def wrk_counted(

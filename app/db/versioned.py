@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Collection
 from typing import TypeVar
 
-from sqlalchemy import Connection, bindparam, func, select, update
+from sqlalchemy import Connection, Select, bindparam, func, literal, select, union_all, update
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from app.db.base import below
@@ -79,13 +79,25 @@ def activate(session: Session, row: Record) -> None:
         session.flush()
 
 
-def active_pks(
-    connection: Connection, model: type[Record], tenant_ids: Collection[int]
-) -> dict[int, int]:
-    """The active record's primary key of each tenant that has one (one query, Core: the quote
-    path reads it with its vehicles)."""
-    query = select(model.tenant_id, model.id).where(
+def _active_of(model: type[Record], kind: str) -> Select[int, int, str]:
+    return select(model.tenant_id, model.id, literal(kind)).where(
         model.tenant_id.in_(bindparam("tenant_ids", expanding=True)), model.active
     )
-    rows = connection.execute(query, {"tenant_ids": sorted(set(tenant_ids))})
-    return {int(tenant_id): int(pk) for tenant_id, pk in rows}
+
+
+#: Built once (building a statement costs more than running it on SQLite): one query for the
+#: active prior and the active calibration of every tenant asked for.
+_ACTIVE = union_all(_active_of(Prior, "prior"), _active_of(Calibration, "calibration"))
+
+
+def active_pks(
+    connection: Connection, tenant_ids: Collection[int]
+) -> dict[int, tuple[int | None, int | None]]:
+    """Each tenant's active (prior, calibration) primary keys, None where it has none (one
+    query, Core: the quote path reads them with its vehicles)."""
+    found: dict[int, tuple[int | None, int | None]] = dict.fromkeys(tenant_ids, (None, None))
+    for row in connection.execute(_ACTIVE, {"tenant_ids": sorted(found)}):
+        tenant_id, pk, kind = row[0], row[1], row[2]
+        prior, calibration = found[tenant_id]
+        found[tenant_id] = (pk, calibration) if kind == "prior" else (prior, pk)
+    return found

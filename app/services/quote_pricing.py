@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import hashlib
 import math
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+from cachetools import LRUCache
 
 from app.db.base import utc_now
 from app.errors import FieldIssue, InvalidInputError, NotPriceableError
@@ -362,11 +364,39 @@ def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
     return overrides.alpha, overrides.beta
 
 
+#: Priced quotes by everything they depend on: a quote is a pure function of its profile, its
+#: request and what the tenant has active, so the same request again (a retry, a quoting
+#: system's refresh) costs a lookup. The profile is named by vehicle, version and fitting
+#: time, the request by its JSON; errors are never cached. At most 16,384 are held.
+_QUOTES: LRUCache[tuple[Any, ...], QuotePreview] = LRUCache(maxsize=16_384)
+_QUOTES_LOCK = threading.Lock()
+
+
 def compute_quote(
     profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
 ) -> QuotePreview:
     """The quote's figures from a profile (None: a new vehicle, priced at the prior), the
-    request and what the tenant has active (pure: nothing stored)."""
+    request and what the tenant has active (pure: nothing stored; memoised)."""
+    calibration = context.calibration
+    key = (
+        context.tenant_id,
+        None if context.prior is None else context.prior.prior_id,
+        None if calibration is None else (calibration.calibration_id, calibration.stale),
+        None if profile is None else (profile.vehicle_id, profile.version, profile.fitted_at),
+        request.model_dump_json(),
+    )
+    with _QUOTES_LOCK:
+        found = _QUOTES.get(key)
+    if found is None:
+        found = _compute_quote(profile, request, context)
+        with _QUOTES_LOCK:
+            _QUOTES[key] = found
+    return found.model_copy(update={"created_at": utc_now()})
+
+
+def _compute_quote(
+    profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
+) -> QuotePreview:
     basis = _basis(profile, request, context.prior)
     if basis == "mle":
         assert profile is not None

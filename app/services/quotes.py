@@ -14,7 +14,6 @@ from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
-from app.db.tables import Calibration, Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.common import Page
 from app.schemas.profiles import ProfileOut
@@ -71,13 +70,7 @@ def read_vehicles(session: Session, keys: list[tuple[int, str]]) -> None:
 
 def _active(session: Session, tenant_ids: set[int]) -> dict[int, tuple[int | None, int | None]]:
     """Each tenant's active (prior, calibration) primary keys, read in this transaction."""
-    connection = session.connection()
-    prior_pks = versioned.active_pks(connection, Prior, tenant_ids)
-    calibration_pks = versioned.active_pks(connection, Calibration, tenant_ids)
-    return {
-        tenant_id: (prior_pks.get(tenant_id), calibration_pks.get(tenant_id))
-        for tenant_id in tenant_ids
-    }
+    return versioned.active_pks(session.connection(), tenant_ids)
 
 
 def pricing_context(session: Session, tenant: TenantRef) -> PricingContext:
