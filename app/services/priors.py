@@ -1,5 +1,5 @@
 """Fleet priors (SPEC 9): fit one from the tenant's vehicles or set one by hand, keep every
-version, and activate at most one; and a profile's credibility under the active prior.
+version, and activate at most one (a vehicle's posterior under one: `services.posteriors`).
 
 A prior never changes once made, but for its `active` flag, so its parsed form is cached by
 primary key. Making, activating and deactivating a prior lock the tenant's row first: two
