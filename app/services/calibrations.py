@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import math
 import secrets
-import threading
 
 import numpy as np
-from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
@@ -38,6 +36,7 @@ from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.services import priors
 from app.services.codec import finite_or_none
+from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.posteriors import reference_frequency
 from app.services.tenants import TenantRef
@@ -100,24 +99,21 @@ def activate_calibration(
 
 
 #: Parsed calibrations by (database, primary key), as stored (stale is set per read).
-_CALIBRATIONS: LRUCache[tuple[str, int], CalibrationOut] = LRUCache(maxsize=256)
-_CALIBRATIONS_LOCK = threading.Lock()
+_CALIBRATIONS: Memo[tuple[str, int], CalibrationOut] = Memo(maxsize=256)
 
 
 def calibration_by_pk(
     session: Session, calibration_pk: int, active_prior: PriorOut | None
 ) -> CalibrationOut:
     """A calibration read and parsed once per process; `stale` against `active_prior`."""
-    key = (str(session.get_bind().engine.url), calibration_pk)
-    with _CALIBRATIONS_LOCK:
-        found = _CALIBRATIONS.get(key)
-    if found is None:
+
+    def read() -> CalibrationOut:
         row = versioned.get_by_pk(session, Calibration, calibration_pk)
         if row is None:  # the caller read the key in this transaction
             raise LookupError(f"no calibration with primary key {calibration_pk}")
-        found = CalibrationOut.model_validate({**row.body, "active": True, "stale": False})
-        with _CALIBRATIONS_LOCK:
-            _CALIBRATIONS[key] = found
+        return CalibrationOut.model_validate({**row.body, "active": True, "stale": False})
+
+    found = _CALIBRATIONS.get((str(session.get_bind().engine.url), calibration_pk), read)
     stale = _stale(found, active_prior.prior_id if active_prior is not None else None)
     return found.model_copy(update={"stale": stale}) if stale else found
 

@@ -13,18 +13,16 @@ overrides): prior ids are unique and profiles never change, so an entry is never
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
-
-from cachetools import LRUCache
 
 from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
 from app.schemas.profiles import ProfileOut
 from app.services.chain_figures import exit_figures
 from app.services.codec import p0_model_from
-from app.services.priors import fleet_prior_of, space_of
+from app.services.memo import Memo
+from app.services.priors import fleet_prior_of, serves, space_of
 from models import (
     PARTS,
     BetaPrior,
@@ -80,8 +78,7 @@ class Figures:
     posterior: VehiclePosterior
 
 
-_FIGURES: LRUCache[tuple[Any, ...], Figures] = LRUCache(maxsize=16_384)
-_FIGURES_LOCK = threading.Lock()
+_FIGURES: Memo[tuple[Any, ...], Figures] = Memo(maxsize=16_384)
 
 
 def posterior_figures(
@@ -111,10 +108,34 @@ def posterior_figures(
         alpha_scale,
         None if seed is None else tuple(seed),
     )
-    with _FIGURES_LOCK:
-        found = _FIGURES.get(key)
-    if found is not None:
-        return found
+    return _FIGURES.get(
+        key,
+        lambda: _figures(
+            profile,
+            prior,
+            space,
+            densities,
+            shares,
+            alpha=alpha,
+            beta=beta,
+            alpha_scale=alpha_scale,
+            seed=seed,
+        ),
+    )
+
+
+def _figures(
+    profile: ProfileOut | None,
+    prior: PriorOut,
+    space: StateSpace,
+    densities: Sequence[float | None],
+    shares: Sequence[float],
+    *,
+    alpha: float | None,
+    beta: float | None,
+    alpha_scale: float,
+    seed: Sequence[int] | None,
+) -> Figures:
     posterior = vehicle_posterior(profile, prior)
     logistic = logistic_p0(profile)
     model = (
@@ -148,7 +169,7 @@ def posterior_figures(
         else (posterior.p0.mean,) * len(shares)
     )
     gamma, theta = posterior.gamma.mean, posterior.theta.mean
-    found = Figures(
+    return Figures(
         frequency=frequency,
         band=band,
         alpha=alpha_scale * gamma * theta if alpha is None else alpha,
@@ -157,9 +178,6 @@ def posterior_figures(
         p0=p0,
         posterior=posterior,
     )
-    with _FIGURES_LOCK:
-        _FIGURES[key] = found
-    return found
 
 
 def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
@@ -175,10 +193,7 @@ def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
     )
 
 
-_CREDIBILITY: LRUCache[tuple[str, tuple[str, int] | None], ProfileCredibility] = LRUCache(
-    maxsize=16_384
-)
-_CREDIBILITY_LOCK = threading.Lock()
+_CREDIBILITY: Memo[tuple[str, tuple[str, int] | None], ProfileCredibility] = Memo(maxsize=16_384)
 
 
 def profile_credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibility:
@@ -186,13 +201,7 @@ def profile_credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileC
     and under the posterior, at the profile's reference density (no profile: a vehicle with
     no data). Memoised, as `posterior_figures` is."""
     key = (prior.prior_id, None if profile is None else (profile.vehicle_id, profile.version))
-    with _CREDIBILITY_LOCK:
-        found = _CREDIBILITY.get(key)
-    if found is None:
-        found = _credibility(profile, prior)
-        with _CREDIBILITY_LOCK:
-            _CREDIBILITY[key] = found
-    return found
+    return _CREDIBILITY.get(key, lambda: _credibility(profile, prior))
 
 
 def _credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibility:
@@ -218,7 +227,7 @@ def reference_frequency(profile: ProfileOut, prior: PriorOut | None) -> tuple[fl
     """The h0 quotes use at the profile's reference density, and the expected trip length
     there (s): E[h0] under the posterior where the prior serves the vehicle, else the MLE
     (None where the data do not determine it)."""
-    if prior is not None and prior.config == profile.config:
+    if prior is not None and serves(prior, profile):
         figures = posterior_figures(profile, prior, space_of(profile.config), [None], [1.0])
         space = space_of(profile.config)
         at_point = exit_figures(space, figures.alpha, figures.beta, figures.p0[0], figures.p3)

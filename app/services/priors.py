@@ -9,9 +9,7 @@ such writes of one tenant never interleave (its numbering and its one active pri
 from __future__ import annotations
 
 import secrets
-import threading
 
-from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.config import Settings
@@ -30,6 +28,7 @@ from app.schemas.priors import (
 )
 from app.schemas.profiles import ProfileOut
 from app.services.codec import counts_from_json, resolved, space_from_json, space_to_json
+from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.tenants import TenantRef, default_space
 from models import (
@@ -168,24 +167,19 @@ def deactivate_prior(session: Session, tenant: TenantRef) -> None:
 
 #: Parsed priors by (database, primary key): a prior's body never changes, and whether it is
 #: active is read from the database by each transaction that prices, not from here.
-_PRIORS: LRUCache[tuple[str, int], PriorOut] = LRUCache(maxsize=256)
-_PRIORS_LOCK = threading.Lock()
+_PRIORS: Memo[tuple[str, int], PriorOut] = Memo(maxsize=256)
 
 
 def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
     """A prior read and parsed once per process (its `active` as it was when first read)."""
-    key = (str(session.get_bind().engine.url), prior_pk)
-    with _PRIORS_LOCK:
-        found = _PRIORS.get(key)
-    if found is not None:
-        return found
-    row = versioned.get_by_pk(session, Prior, prior_pk)
-    if row is None:  # the caller read the key in this transaction
-        raise LookupError(f"no prior with primary key {prior_pk}")
-    prior = _out(row)
-    with _PRIORS_LOCK:
-        _PRIORS[key] = prior
-    return prior
+
+    def read() -> PriorOut:
+        row = versioned.get_by_pk(session, Prior, prior_pk)
+        if row is None:  # the caller read the key in this transaction
+            raise LookupError(f"no prior with primary key {prior_pk}")
+        return _out(row)
+
+    return _PRIORS.get((str(session.get_bind().engine.url), prior_pk), read)
 
 
 def serves(prior: PriorOut, profile: ProfileOut) -> bool:

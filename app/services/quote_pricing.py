@@ -18,13 +18,11 @@ from __future__ import annotations
 
 import hashlib
 import math
-import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
-from cachetools import LRUCache
 
 from app.db.base import utc_now
 from app.errors import FieldIssue, InvalidInputError, NotPriceableError
@@ -46,6 +44,7 @@ from app.schemas.quotes import (
 )
 from app.services.chain_figures import exit_figures, space_for
 from app.services.codec import fields_under, finite_or_none, p0_model_from
+from app.services.memo import Memo
 from app.services.posteriors import posterior_figures, profile_credibility
 from app.services.priors import serves
 from models import (
@@ -134,8 +133,10 @@ def _mle_frequency(
     *,
     alpha: float | None,
     beta: float | None,
+    overrides_field: str,
 ) -> _Frequency:
-    """h0 at the vehicle's MLE (with any override), per traffic item."""
+    """h0 at the vehicle's MLE (with any override), per traffic item; a chain the parameters
+    cannot make is an error under `overrides_field`."""
     alpha = profile.alpha if alpha is None else alpha
     beta = profile.beta if beta is None else beta
     # `_missing_parameters` said so:
@@ -148,7 +149,7 @@ def _mle_frequency(
     for index, density in enumerate(densities):
         with fields_under(f"traffic[{index}]" if density is not None else ""):
             p0 = p0_model.p0(density)
-        with fields_under("overrides"):
+        with fields_under(overrides_field):
             h0, trip_s = exit_figures(space, alpha, beta, p0, profile.p3)
         p0s.append(p0)
         hs.append(h0)
@@ -306,16 +307,20 @@ def _frequency(
     scaled (on the MLE: its point; on the posterior: wherever the posterior puts it)."""
     items = request.traffic or []
     densities: list[float | None] = [item.density for item in items] or [None]
+    # As before posteriors existed: a model error is the overrides' only where there are some.
+    overrides_field = "overrides" if request.overrides else ""
     if basis == "mle":
         assert profile is not None
         if alpha_scale != 1.0:
             point = profile.alpha if alpha is None else alpha
             assert point is not None  # `_missing_parameters` said so
             alpha = alpha_scale * point
-        return _mle_frequency(profile, space, densities, alpha=alpha, beta=beta)
+        return _mle_frequency(
+            profile, space, densities, alpha=alpha, beta=beta, overrides_field=overrides_field
+        )
     assert context.prior is not None
     shares = [item.share for item in items] or [1.0]
-    with fields_under("overrides"):
+    with fields_under(overrides_field):
         figures = posterior_figures(
             profile,
             context.prior,
@@ -368,8 +373,7 @@ def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
 #: request and what the tenant has active, so the same request again (a retry, a quoting
 #: system's refresh) costs a lookup. The profile is named by vehicle, version and fitting
 #: time, the request by its JSON; errors are never cached. At most 16,384 are held.
-_QUOTES: LRUCache[tuple[Any, ...], QuotePreview] = LRUCache(maxsize=16_384)
-_QUOTES_LOCK = threading.Lock()
+_QUOTES: Memo[tuple[Any, ...], QuotePreview] = Memo(maxsize=16_384)
 
 
 def compute_quote(
@@ -385,12 +389,7 @@ def compute_quote(
         None if profile is None else (profile.vehicle_id, profile.version, profile.fitted_at),
         request.model_dump_json(),
     )
-    with _QUOTES_LOCK:
-        found = _QUOTES.get(key)
-    if found is None:
-        found = _compute_quote(profile, request, context)
-        with _QUOTES_LOCK:
-            _QUOTES[key] = found
+    found = _QUOTES.get(key, lambda: _compute_quote(profile, request, context))
     return found.model_copy(update={"created_at": utc_now()})
 
 
