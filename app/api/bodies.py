@@ -7,7 +7,7 @@ that is not JSON, the `body` field).
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
@@ -17,10 +17,23 @@ from app.errors import unreadable_body
 M = TypeVar("M", bound=BaseModel)
 
 
+def media_type(content_type: str | None) -> str:
+    """The media type of a Content-Type header, lower case, without its parameters (none:
+    application/json)."""
+    return (content_type or "application/json").split(";")[0].strip().lower()
+
+
+def json_request_body(schema: str, *, also: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A body read by hand (after the key), documented as FastAPI would for a declared one of
+    the component `schema`; `also` adds other media types it takes."""
+    content = {"application/json": {"schema": {"$ref": f"#/components/schemas/{schema}"}}}
+    return {"requestBody": {"required": True, "content": {**content, **(also or {})}}}
+
+
 def require_json(content_type: str | None) -> None:
     """Refuse a body whose Content-Type says it is not JSON: a body is JSON when its
     Content-Type is application/json or application/*+json, or when it has none."""
-    media = (content_type or "application/json").split(";")[0].strip().lower()
+    media = media_type(content_type)
     if not (
         media == "application/json"
         or (media.startswith("application/") and media.endswith("+json"))

@@ -9,7 +9,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel
 from starlette.responses import Response
 
-from app.api.bodies import json_body
+from app.api.bodies import json_body, json_request_body, media_type
 from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
@@ -30,27 +30,23 @@ CSV_COLUMNS = (
     "claim_count and optionally claim_amounts (a JSON array in its field)"
 )
 
-CREATE_CALIBRATION_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "application/json": {"schema": {"$ref": "#/components/schemas/CalibrationRequest"}},
-            "text/csv": {
-                "schema": {"type": "string"},
-                "example": (
-                    "vehicle_id,period_start,period_end,exposure_trips,claim_count,claim_amounts\n"
-                    'VIN-1,2025-01-01,2025-12-31,1450,1,"[3810.5]"\n'
-                    "VIN-2,2025-01-01,2025-12-31,980,0,\n"
-                ),
-            },
-        },
-    }
-}
+CREATE_CALIBRATION_BODY = json_request_body(
+    "CalibrationRequest",
+    also={
+        "text/csv": {
+            "schema": {"type": "string"},
+            "example": (
+                "vehicle_id,period_start,period_end,exposure_trips,claim_count,claim_amounts\n"
+                'VIN-1,2025-01-01,2025-12-31,1450,1,"[3810.5]"\n'
+                "VIN-2,2025-01-01,2025-12-31,980,0,\n"
+            ),
+        }
+    },
+)
 
 
 def _is_csv(request: Request) -> bool:
-    media = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
-    return media == "text/csv"
+    return media_type(request.headers.get("content-type")) == "text/csv"
 
 
 @router.post(

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel
 from starlette.responses import Response
 
-from app.api.bodies import json_body
+from app.api.bodies import json_body, json_request_body
 from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
@@ -20,12 +20,7 @@ router = APIRouter(prefix="/v1/priors", tags=["priors"])
 
 PriorId = Annotated[str, Path(pattern=priors.PRIOR_ID_PATTERN, description="The prior's id.")]
 
-CREATE_PRIOR_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/PriorRequest"}}},
-    }
-}
+CREATE_PRIOR_BODY = json_request_body("PriorRequest")
 
 
 @router.post(

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.api.bodies import json_body, require_json
+from app.api.bodies import json_body, json_request_body, require_json
 from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
@@ -69,18 +69,8 @@ def _post(
         return idempotency.respond(session, tenant, produce)
 
 
-def _json_request_body(schema: str) -> dict[str, Any]:
-    """A body read by hand (after the key), documented as FastAPI would for a declared one."""
-    return {
-        "requestBody": {
-            "required": True,
-            "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{schema}"}}},
-        }
-    }
-
-
-TRIP_BODY = _json_request_body("TripRequest")
-STATE_COUNTS_BODY = _json_request_body("StateCountsRequest")
+TRIP_BODY = json_request_body("TripRequest")
+STATE_COUNTS_BODY = json_request_body("StateCountsRequest")
 
 
 @router.post(
