@@ -8,7 +8,7 @@ hands the quote to the app's group commit (`services.group_commit`).
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from fastapi import APIRouter, Path, Request
 from fastapi.exceptions import RequestValidationError
@@ -86,33 +86,31 @@ _IDEMPOTENCY_KEY = TypeAdapter(
 )
 
 
-def _dry_run(request: Request) -> bool:
-    """The dry_run query parameter, read as FastAPI reads a bool."""
-    value = request.query_params.get("dry_run")
-    if value is None:
-        return False
+_BOOLEAN = TypeAdapter(bool)
+
+T = TypeVar("T")
+
+
+def _checked(adapter: TypeAdapter[T], value: str, loc: tuple[str, str]) -> T:
+    """A parameter read by hand, checked as a declared one is (a 422 naming `loc`)."""
     try:
-        return bool(_BOOLEAN.validate_python(value))
+        return adapter.validate_python(value)
     except ValidationError as exc:
-        errors = [{**error, "loc": ("query", "dry_run")} for error in exc.errors(include_url=False)]
+        errors = [{**error, "loc": loc} for error in exc.errors(include_url=False)]
         raise RequestValidationError(errors) from exc
 
 
-_BOOLEAN = TypeAdapter(bool)
+def _dry_run(request: Request) -> bool:
+    """The dry_run query parameter, read as FastAPI reads a bool."""
+    value = request.query_params.get("dry_run")
+    return False if value is None else _checked(_BOOLEAN, value, ("query", "dry_run"))
 
 
 def _idempotency_key(request: Request) -> str | None:
     """The Idempotency-Key header, checked as the other routes' declared Header is."""
     key = request.headers.get("idempotency-key")
     if key is not None:
-        try:
-            _IDEMPOTENCY_KEY.validate_python(key)
-        except ValidationError as exc:
-            errors = [
-                {**error, "loc": ("header", "Idempotency-Key")}
-                for error in exc.errors(include_url=False)
-            ]
-            raise RequestValidationError(errors) from exc
+        _checked(_IDEMPOTENCY_KEY, key, ("header", "Idempotency-Key"))
     return key
 
 
