@@ -147,6 +147,7 @@ from models.premium import (
     price,
     risk_premium,
     to_money,
+    trips_from_hours,
 )
 from models.sensitivity import (
     H0Elasticities,
@@ -291,6 +292,7 @@ __all__ = [
     "time_to_accident",
     "time_to_collision",
     "to_money",
+    "trips_from_hours",
     "truncated_beta_jacobi",
     "validate_transition_matrix",
     "warm_up",

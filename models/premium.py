@@ -103,13 +103,7 @@ def claim_frequency(
         for index, item in enumerate(traffic):
             _require(f"traffic[{index}].expected_trip_s", item.expected_trip_s)
         mean_trip_s = math.fsum(item.share * item.expected_trip_s for item in traffic)
-        if not (math.isfinite(mean_trip_s) and mean_trip_s > 0.0):
-            raise InvalidParameterError(
-                "driving_hours_per_year",
-                hours,
-                f"cannot be turned into trips: the expected trip length is {mean_trip_s} s",
-            )
-        trips = hours * SECONDS_PER_HOUR / mean_trip_s
+        trips = trips_from_hours(hours, mean_trip_s, field="driving_hours_per_year")
     per_trip = math.fsum(item.share * item.accident_probability for item in traffic)
     return ClaimFrequency(
         trips_per_year=trips,
@@ -117,6 +111,18 @@ def claim_frequency(
         claims_per_crash=kappa,
         expected_claims_per_year=kappa * trips * per_trip,
     )
+
+
+def trips_from_hours(hours: float, mean_trip_s: float, *, field: str) -> float:
+    """Driving hours as trips: hours * 3600 / the expected trip length (s); a length that is
+    not finite and > 0 is an InvalidParameterError naming `field`."""
+    if not (math.isfinite(mean_trip_s) and mean_trip_s > 0.0):
+        raise InvalidParameterError(
+            field,
+            hours,
+            f"cannot be turned into trips: the expected trip length is {mean_trip_s} s",
+        )
+    return hours * SECONDS_PER_HOUR / mean_trip_s
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,7 +8,6 @@ cached by primary key and `stale` set on each read.
 
 from __future__ import annotations
 
-import math
 import secrets
 
 import numpy as np
@@ -35,13 +34,13 @@ from app.schemas.common import Page
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.services import priors
-from app.services.codec import finite_or_none
+from app.services.codec import fields_under, finite_or_none
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.posteriors import reference_frequency
 from app.services.tenants import TenantRef
-from models import SECONDS_PER_HOUR, InvalidParameterError, calibrate, split_claim_rows
 from models import Calibration as ModelCalibration
+from models import InvalidParameterError, calibrate, split_claim_rows, trips_from_hours
 
 #: What a calibration id is: "cal_" and 32 lowercase hex digits.
 CALIBRATION_ID_PATTERN = r"^cal_[0-9a-f]{32}$"
@@ -160,14 +159,12 @@ def create_calibration(
             row = request.rows[index]
             if row.exposure_trips is not None:
                 trips[index] = row.exposure_trips
-            elif math.isfinite(trip_s) and trip_s > 0:
-                trips[index] = row.exposure_hours * SECONDS_PER_HOUR / trip_s  # type: ignore[operator]
             else:
-                raise InvalidInputError(
-                    f"rows[{index}].exposure_hours: {vehicle_id!r} has no finite expected "
-                    "trip length to turn hours into trips: give exposure_trips",
-                    [FieldIssue(f"rows[{index}].exposure_hours", "cannot be turned into trips")],
-                )
+                assert row.exposure_hours is not None  # the schema asks for one of them
+                with fields_under(f"rows[{index}]"):
+                    trips[index] = trips_from_hours(
+                        row.exposure_hours, trip_s, field="exposure_hours"
+                    )
             h0[index] = h
             kept.append(index)
     if not kept:

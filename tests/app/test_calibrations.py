@@ -248,3 +248,37 @@ def test_quotes_use_the_active_calibration_and_say_when_it_is_stale(
     assert later["calibration_stale"] is True
     read = client.get(f"/v1/calibrations/{made['calibration_id']}", headers=tenant.headers)
     assert read.json()["stale"] is True
+
+
+def test_an_exposure_in_hours_becomes_trips_by_the_expected_trip_length(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    profiles = {
+        row["vehicle_id"]: client.get(
+            f"/v1/vehicles/{row['vehicle_id']}/profile", headers=tenant.headers
+        ).json()
+        for row in fleet
+    }
+    # Hours chosen so that each row's trips are as before: trips x trip length / 3600.
+    in_hours = [
+        {
+            key: value
+            for key, value in {
+                **row,
+                "exposure_hours": row["exposure_trips"]
+                * profiles[row["vehicle_id"]]["expected_trip_s"]
+                / 3600,
+            }.items()
+            if key != "exposure_trips"
+        }
+        for row in fleet
+    ]
+    answer = client.post(
+        "/v1/calibrations", json={"currency": "EUR", "rows": in_hours}, headers=tenant.headers
+    )
+    assert answer.status_code == 201, answer.text
+    reference = expected(client, tenant, fleet)
+    # hours * 3600 / L recovers the trips to rounding (a few ulps).
+    assert answer.json()["proportional"]["kappa"] == pytest.approx(
+        reference.proportional.kappa, rel=1e-12
+    )
