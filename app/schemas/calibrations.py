@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.schemas.common import StoredIdentifier, Strict
+from app.schemas.profiles import Interval
 from app.schemas.quotes import CurrencyCode
 
 #: The most claim rows one calibration takes.
@@ -103,18 +104,11 @@ class CalibrationRequest(Strict):
     )
 
 
-class Interval95(BaseModel):
-    """A 95% interval."""
-
-    low: float = Field(description="Lower end.")
-    high: float = Field(description="Upper end.")
-
-
 class ProportionalOut(BaseModel):
     """E[N] = kappa mu, mu = trips x h0 (closed form)."""
 
     kappa: float = Field(description="Claims per chain accident: sum N / sum mu.")
-    kappa_ci95: Interval95 = Field(description="Exact (Garwood) Poisson interval.")
+    kappa_ci95: Interval = Field(description="Exact (Garwood) Poisson interval.")
     deviance: float = Field(description="Poisson deviance.")
     aic: float = Field(description="Akaike's information criterion.")
     cv_deviance: float | None = Field(
@@ -128,7 +122,7 @@ class ElasticOut(BaseModel):
     kappa: float = Field(description="exp of the intercept.")
     b: float = Field(description="Elasticity of claims in h0 (1: proportional).")
     b_se: float = Field(description="Standard error of b.")
-    b_ci95: Interval95 = Field(description="Wald interval of b.")
+    b_ci95: Interval = Field(description="Wald interval of b.")
     p_value_b_equals_1: float = Field(description="Likelihood-ratio test of b = 1.")
     deviance: float = Field(description="Poisson deviance.")
     aic: float = Field(description="Akaike's information criterion.")
@@ -167,9 +161,9 @@ class SeverityOut(BaseModel):
     """Claim severity by Gamma maximum likelihood."""
 
     mean: float = Field(description="Mean claim, in the calibration's currency.")
-    mean_ci95: Interval95 = Field(description="95% interval of the mean.")
+    mean_ci95: Interval = Field(description="95% interval of the mean.")
     cv: float = Field(description="Coefficient of variation, 1 / sqrt(shape).")
-    cv_ci95: Interval95 = Field(description="95% interval of the cv.")
+    cv_ci95: Interval = Field(description="95% interval of the cv.")
     shape: float = Field(description="Gamma shape.")
     scale: float = Field(description="Gamma scale.")
     n_claims: int = Field(description="Amounts fitted on.")

@@ -24,7 +24,6 @@ from app.schemas.calibrations import (
     ClaimRow,
     ElasticOut,
     ExcludedVehicle,
-    Interval95,
     ProportionalOut,
     SeverityOut,
     ValidationGroup,
@@ -32,7 +31,7 @@ from app.schemas.calibrations import (
 )
 from app.schemas.common import Page
 from app.schemas.priors import PriorOut
-from app.schemas.profiles import ProfileOut
+from app.schemas.profiles import Interval, ProfileOut
 from app.services import priors
 from app.services.codec import fields_under, finite_or_none
 from app.services.memo import Memo
@@ -225,8 +224,8 @@ def create_calibration(
     return calibration
 
 
-def _interval(low: float, high: float) -> Interval95:
-    return Interval95(low=low, high=high)
+def _interval(low: float, high: float) -> Interval:
+    return Interval(low=low, high=high)
 
 
 def _calibration_out(
