@@ -75,7 +75,6 @@ class Figures:
     """The posterior mean of p3."""
     p0: tuple[float, ...]
     """Per item, p0 at the point: the logistic's MLE at the density, or the Beta's mean."""
-    posterior: VehiclePosterior
 
 
 _FIGURES: Memo[tuple[Any, ...], Figures] = Memo(maxsize=16_384)
@@ -176,7 +175,6 @@ def _figures(
         beta=gamma * (1 - theta) if beta is None else beta,
         p3=posterior.p3.mean,
         p0=p0,
-        posterior=posterior,
     )
 
 
