@@ -15,6 +15,8 @@ module, re-exported here:
 * `exit`          exit distribution h and exit time g (eq. 12-15)
 * `sensitivity`   elasticities of h(0) in alpha, beta, p0, p3
 * `fitting`       MLE of alpha, beta, p0(k), p3
+* `families`      the `paper` and `per_state` families of rows 1..D: per-row fit, shrinkage,
+                  its empirical-Bayes strength, LR test and BIC (SPEC 11)
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
 * `calibration`   kappa (and b) from claims, validation, cross-validation, severity (SPEC 10)
 * `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
@@ -110,6 +112,22 @@ from models.exit import (
     exit_probabilities_from_zero,
     log_ruin_sum,
 )
+from models.families import (
+    Family,
+    FamilyComparison,
+    FamilyFit,
+    PerStateEstimate,
+    PerStateStrength,
+    StrengthFit,
+    beta_binomial_mean_fixed_log_likelihood,
+    compare_families,
+    fit_per_state,
+    fit_per_state_strength,
+    per_state_bands,
+    per_state_exit,
+    row_counts,
+    shrink_per_state,
+)
 from models.fitting import (
     CHI2_95,
     AlphaBetaFit,
@@ -117,6 +135,8 @@ from models.fitting import (
     P0Model,
     ParameterEstimate,
     RiskFit,
+    RowCounts,
+    classify_rows,
     classify_transitions,
     fit_alpha_beta,
     fit_p0,
@@ -155,7 +175,7 @@ from models.sensitivity import (
     h0_elasticities,
     h0_elasticities_over_p0,
 )
-from models.simulate import SimulatedTrips, simulate_trips
+from models.simulate import SimulatedTrips, simulate_band_trips, simulate_trips
 from models.states import (
     DEFAULT_CONFLICT_THRESHOLD_S,
     DEFAULT_DEADLINE_S,
@@ -205,6 +225,9 @@ __all__ = [
     "ElasticFit",
     "ExclusionReason",
     "ExitAnalysis",
+    "Family",
+    "FamilyComparison",
+    "FamilyFit",
     "FleetPrior",
     "FleetPriorFit",
     "H0Elasticities",
@@ -218,6 +241,8 @@ __all__ = [
     "P0Model",
     "ParameterEstimate",
     "PartCounts",
+    "PerStateEstimate",
+    "PerStateStrength",
     "PosteriorBand",
     "PosteriorFrequency",
     "PosteriorMeanH0",
@@ -229,11 +254,13 @@ __all__ = [
     "RiskChain",
     "RiskEntropy",
     "RiskFit",
+    "RowCounts",
     "RowSplit",
     "SeverityFit",
     "SimulatedTrips",
     "StateSpace",
     "StateZeroObservations",
+    "StrengthFit",
     "TTCSource",
     "Telemetry",
     "TrafficExposure",
@@ -244,6 +271,7 @@ __all__ = [
     "ValidationGroup",
     "VehiclePosterior",
     "beta_binomial_log_likelihood",
+    "beta_binomial_mean_fixed_log_likelihood",
     "beta_jacobi",
     "beta_quadrature",
     "birth_death_exit_analysis",
@@ -253,7 +281,9 @@ __all__ = [
     "chain_log_ratios",
     "claim_frequency",
     "claims_validation",
+    "classify_rows",
     "classify_transitions",
+    "compare_families",
     "compound_poisson_moments",
     "count_trip",
     "count_trips",
@@ -271,6 +301,8 @@ __all__ = [
     "fit_fleet_prior",
     "fit_p0",
     "fit_p3",
+    "fit_per_state",
+    "fit_per_state_strength",
     "fit_proportional",
     "fit_risk_model",
     "fit_severity",
@@ -282,11 +314,16 @@ __all__ = [
     "model_risk_entropy",
     "occupancy_entropy",
     "ordered_lorenz_gini",
+    "per_state_bands",
+    "per_state_exit",
     "poisson_deviance",
     "posterior_mean_h0",
     "price",
     "product_median",
     "risk_premium",
+    "row_counts",
+    "shrink_per_state",
+    "simulate_band_trips",
     "simulate_trips",
     "split_claim_rows",
     "time_to_accident",

@@ -94,29 +94,88 @@ class DirectionCounts:
         return self.non_adjacent / self.total if self.total else math.nan
 
 
-def classify_transitions(matrix: NDArray[np.int64], conflict_state: int) -> DirectionCounts:
-    """Sort the transitions out of rows 1..D of a (D+3) x (D+3) count matrix by direction."""
+@dataclass(frozen=True, slots=True)
+class RowCounts:
+    """Transitions out of each row 1..D by their role in the likelihood: SPEC 5's
+    classification kept per row (index 0 is row 1). `DirectionCounts` is their sum; the
+    `per_state` family (`models.families`) fits each row from its own."""
+
+    conflict_state: int
+    """c: the row whose moves are `conflict_moves` and whose stays are `intended`."""
+    errors: NDArray[np.int64]
+    """A_i: moves against the intended direction (0 in row c)."""
+    delays: NDArray[np.int64]
+    """B_i: stays in a tension or relaxation row (0 in row c)."""
+    conflict_moves: NDArray[np.int64]
+    """M: moves out of the conflict state (0 in every other row)."""
+    intended: NDArray[np.int64]
+    """N_i: intended moves, and stays in the conflict state."""
+    non_adjacent: NDArray[np.int64]
+    """Jumps of more than one state out of the row, included above by direction."""
+
+    def __post_init__(self) -> None:
+        for name in ("errors", "delays", "conflict_moves", "intended", "non_adjacent"):
+            getattr(self, name).flags.writeable = False
+
+    @property
+    def n_rows(self) -> int:
+        """D."""
+        return int(self.errors.size)
+
+    @property
+    def deviations(self) -> NDArray[np.int64]:
+        """k_i = A_i + B_i + M_i: the row's moves with probability gamma_i (or gamma_c / 2)."""
+        total: NDArray[np.int64] = self.errors + self.delays + self.conflict_moves
+        return total
+
+    @property
+    def totals(self) -> NDArray[np.int64]:
+        """n_i: all transitions out of the row."""
+        total: NDArray[np.int64] = self.deviations + self.intended
+        return total
+
+    def directions(self) -> DirectionCounts:
+        """The counts of the paper family: each role summed over the rows."""
+        return DirectionCounts(
+            errors=int(self.errors.sum()),
+            delays=int(self.delays.sum()),
+            conflict_moves=int(self.conflict_moves.sum()),
+            intended=int(self.intended.sum()),
+            non_adjacent=int(self.non_adjacent.sum()),
+        )
+
+
+def classify_rows(matrix: NDArray[np.int64], conflict_state: int) -> RowCounts:
+    """Sort the transitions out of each row 1..D of a (D+3) x (D+3) count matrix by
+    direction (SPEC 5): the one place the classification is written."""
     counts = np.asarray(matrix, dtype=np.int64)
     D = counts.shape[0] - 3
     c = conflict_state
-    rows = np.arange(counts.shape[0])[:, None]
-    cols = np.arange(counts.shape[1])[None, :]
-    transient = (rows >= 1) & (rows <= D) & (cols <= D + 1)
-    tension = transient & (rows < c)
-    relaxation = transient & (rows > c)
-    conflict = transient & (rows == c)
-    up, down, same = cols > rows, cols < rows, cols == rows
+    rows = np.arange(1, D + 1)[:, None]
+    cols = np.arange(D + 2)[None, :]
+    block = counts[1 : D + 1, : D + 2]  # the terminal column is 0 in rows 1..D
 
-    def total(mask: NDArray[np.bool_]) -> int:
-        return int(counts[mask].sum())
+    def by_row(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+        summed: NDArray[np.int64] = np.where(mask, block, 0).sum(axis=1)
+        return summed
 
-    return DirectionCounts(
-        errors=total(tension & down) + total(relaxation & up),
-        delays=total((tension | relaxation) & same),
-        conflict_moves=total(conflict & ~same),
-        intended=total(tension & up) + total(relaxation & down) + total(conflict & same),
-        non_adjacent=total(transient & (np.abs(cols - rows) > 1)),
+    below, same, above = by_row(cols < rows), by_row(cols == rows), by_row(cols > rows)
+    state = rows[:, 0]
+    tension, conflict, relaxation = state < c, state == c, state > c
+    zero = np.zeros(D, dtype=np.int64)
+    return RowCounts(
+        conflict_state=c,
+        errors=np.where(tension, below, np.where(relaxation, above, zero)),
+        delays=np.where(conflict, zero, same),
+        conflict_moves=np.where(conflict, below + above, zero),
+        intended=np.where(tension, above, np.where(relaxation, below, same)),
+        non_adjacent=by_row(np.abs(cols - rows) > 1),
     )
+
+
+def classify_transitions(matrix: NDArray[np.int64], conflict_state: int) -> DirectionCounts:
+    """Sort the transitions out of rows 1..D of a (D+3) x (D+3) count matrix by direction."""
+    return classify_rows(matrix, conflict_state).directions()
 
 
 def _log_likelihood(A: int, B: int, M: int, N: int, alpha: float, beta: float) -> float:

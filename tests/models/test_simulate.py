@@ -34,7 +34,7 @@ def chain_of(space: StateSpace = SPACE, **overrides: float) -> RiskChain:
 
 def direct_count(trips: SimulatedTrips) -> NDArray[np.int64]:
     """Transition counts of the trips, one pair of consecutive states at a time."""
-    n = trips.chain.space.n_states
+    n = trips.space.n_states
     counts = [[0] * n for _ in range(n)]
     for index in range(trips.n_trips):
         path = [int(s) for s in trips.trip(index)]
@@ -135,7 +135,7 @@ def telemetry_count(trips: SimulatedTrips) -> TransitionCounts:
     Each frame carries a TTC inside its state's interval (the interval midpoint; no leader
     in sight for state 0, a TTC below the deadline for the crash).
     """
-    space = trips.chain.space
+    space = trips.space
     ttc_of_state = np.concatenate(([np.nan], -space.tta_values_s[1:]))
     paths = [trips.trip(i) for i in range(trips.n_trips)]
     frames = [path[path != space.terminal_state] for path in paths]
