@@ -15,6 +15,8 @@ module, re-exported here:
 * `exit`          exit distribution h and exit time g (eq. 12-15)
 * `sensitivity`   elasticities of h(0) in alpha, beta, p0, p3
 * `fitting`       MLE of alpha, beta, p0(k), p3
+* `goodness_of_fit` the G-test of the paper's chain against the saturated rows, and the
+                  drift test between a vehicle's older and newer trips (SPEC 11)
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
 * `calibration`   kappa (and b) from claims, validation, cross-validation, severity (SPEC 10)
 * `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
@@ -122,6 +124,19 @@ from models.fitting import (
     fit_p0,
     fit_p3,
     fit_risk_model,
+    gamma_share_mle,
+)
+from models.goodness_of_fit import (
+    DEFAULT_BOOTSTRAP,
+    GoodnessOfFit,
+    Homogeneity,
+    RowFit,
+    TripHalves,
+    bootstrap_g_statistics,
+    direction_cells,
+    goodness_of_fit,
+    homogeneity_test,
+    split_halves,
 )
 from models.posterior import (
     BAND_DRAWS,
@@ -175,6 +190,7 @@ __all__ = [
     "BAND_DRAWS",
     "BAND_LEVELS",
     "CHI2_95",
+    "DEFAULT_BOOTSTRAP",
     "DEFAULT_CONFLICT_THRESHOLD_S",
     "DEFAULT_DEADLINE_S",
     "DEFAULT_DETECT_S",
@@ -207,8 +223,10 @@ __all__ = [
     "ExitAnalysis",
     "FleetPrior",
     "FleetPriorFit",
+    "GoodnessOfFit",
     "H0Elasticities",
     "H0ElasticitiesOverP0",
+    "Homogeneity",
     "InvalidParameterError",
     "InvalidTelemetryError",
     "JacobiMatrix",
@@ -229,6 +247,7 @@ __all__ = [
     "RiskChain",
     "RiskEntropy",
     "RiskFit",
+    "RowFit",
     "RowSplit",
     "SeverityFit",
     "SimulatedTrips",
@@ -239,6 +258,7 @@ __all__ = [
     "TrafficExposure",
     "TransitionCounts",
     "TripCounter",
+    "TripHalves",
     "TripSummary",
     "Validation",
     "ValidationGroup",
@@ -247,6 +267,7 @@ __all__ = [
     "beta_jacobi",
     "beta_quadrature",
     "birth_death_exit_analysis",
+    "bootstrap_g_statistics",
     "calibrate",
     "calibrated_claim_frequency",
     "chain_bands",
@@ -260,6 +281,7 @@ __all__ = [
     "cross_validate",
     "cross_validation_folds",
     "density_key",
+    "direction_cells",
     "empirical_risk_entropy",
     "exit_analysis",
     "exit_log_odds_from_zero",
@@ -274,8 +296,11 @@ __all__ = [
     "fit_proportional",
     "fit_risk_model",
     "fit_severity",
+    "gamma_share_mle",
+    "goodness_of_fit",
     "h0_elasticities",
     "h0_elasticities_over_p0",
+    "homogeneity_test",
     "log_ruin_sum",
     "logit_beta_jacobi",
     "logit_beta_quadrature",
@@ -289,6 +314,7 @@ __all__ = [
     "risk_premium",
     "simulate_trips",
     "split_claim_rows",
+    "split_halves",
     "time_to_accident",
     "time_to_collision",
     "to_money",

@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, special, stats
 
 from models.chain import RiskChain
@@ -181,6 +181,29 @@ class AlphaBetaFit:
     """2 x 2 covariance of (alpha, beta) from the observed information; NaN if unidentifiable."""
 
 
+def gamma_share_mle(
+    errors: ArrayLike, delays: ArrayLike, conflict_moves: ArrayLike, intended: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The closed-form MLE (gamma, w = alpha / gamma) for counts that broadcast together:
+
+        gamma = (A+B+M) / (A+B+M+N),    w = A / (A+B),
+
+    NaN where the data do not determine them (no data; A + B = 0 for w). `fit_alpha_beta`
+    takes its point estimates from here, and so does the goodness-of-fit bootstrap, which
+    refits many replicates at once."""
+    A, B, M, N = np.broadcast_arrays(
+        *(
+            np.asarray(value, dtype=np.float64)
+            for value in (errors, delays, conflict_moves, intended)
+        )
+    )
+    n, errors_delays = A + B + M + N, A + B
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gamma = np.where(n > 0, (errors_delays + M) / n, math.nan)
+        w = np.where(errors_delays > 0, A / errors_delays, math.nan)
+    return gamma, w
+
+
 def fit_alpha_beta(directions: DirectionCounts) -> AlphaBetaFit:
     """Closed-form MLE of alpha and beta, standard errors and profile 95% intervals."""
     A, B, M, N = (
@@ -194,14 +217,15 @@ def fit_alpha_beta(directions: DirectionCounts) -> AlphaBetaFit:
     if n == 0:
         none = ParameterEstimate.unidentifiable()
         return AlphaBetaFit(directions, none, none, none, nan_cov)
-    gamma = (A + B + M) / n
+    gamma_mle, w_mle = gamma_share_mle(A, B, M, N)
+    gamma = float(gamma_mle)
     var_gamma = gamma * (1.0 - gamma) / n
     gamma_low, gamma_high = _binomial_profile_interval(A + B + M, N)
     gamma_est = ParameterEstimate(gamma, math.sqrt(var_gamma), gamma_low, gamma_high, True)
     if A + B == 0:
         none = ParameterEstimate.unidentifiable()
         return AlphaBetaFit(directions, none, none, gamma_est, nan_cov)
-    w = A / (A + B)
+    w = float(w_mle)
     alpha, beta = gamma * w, gamma * (1.0 - w)
     # Observed information is block-diagonal in (gamma, w); the delta method maps it back.
     var_w = w * (1.0 - w) / (A + B)
