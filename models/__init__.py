@@ -17,6 +17,8 @@ module, re-exported here:
 * `fitting`       MLE of alpha, beta, p0(k), p3
 * `families`      the `paper` and `per_state` families of rows 1..D: per-row fit, shrinkage,
                   its empirical-Bayes strength, LR test and BIC (SPEC 11)
+* `goodness_of_fit` the G-test of the paper's chain against the saturated rows, and the
+                  drift test between a vehicle's older and newer trips (SPEC 11)
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
 * `calibration`   kappa (and b) from claims, validation, cross-validation, severity (SPEC 10)
 * `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
@@ -142,6 +144,19 @@ from models.fitting import (
     fit_p0,
     fit_p3,
     fit_risk_model,
+    gamma_share_mle,
+)
+from models.goodness_of_fit import (
+    DEFAULT_BOOTSTRAP,
+    GoodnessOfFit,
+    Homogeneity,
+    RowFit,
+    TripHalves,
+    bootstrap_g_statistics,
+    direction_cells,
+    goodness_of_fit,
+    homogeneity_test,
+    split_halves,
 )
 from models.posterior import (
     BAND_DRAWS,
@@ -195,6 +210,7 @@ __all__ = [
     "BAND_DRAWS",
     "BAND_LEVELS",
     "CHI2_95",
+    "DEFAULT_BOOTSTRAP",
     "DEFAULT_CONFLICT_THRESHOLD_S",
     "DEFAULT_DEADLINE_S",
     "DEFAULT_DETECT_S",
@@ -230,8 +246,10 @@ __all__ = [
     "FamilyFit",
     "FleetPrior",
     "FleetPriorFit",
+    "GoodnessOfFit",
     "H0Elasticities",
     "H0ElasticitiesOverP0",
+    "Homogeneity",
     "InvalidParameterError",
     "InvalidTelemetryError",
     "JacobiMatrix",
@@ -255,6 +273,7 @@ __all__ = [
     "RiskEntropy",
     "RiskFit",
     "RowCounts",
+    "RowFit",
     "RowSplit",
     "SeverityFit",
     "SimulatedTrips",
@@ -266,6 +285,7 @@ __all__ = [
     "TrafficExposure",
     "TransitionCounts",
     "TripCounter",
+    "TripHalves",
     "TripSummary",
     "Validation",
     "ValidationGroup",
@@ -275,6 +295,7 @@ __all__ = [
     "beta_jacobi",
     "beta_quadrature",
     "birth_death_exit_analysis",
+    "bootstrap_g_statistics",
     "calibrate",
     "calibrated_claim_frequency",
     "chain_bands",
@@ -290,6 +311,7 @@ __all__ = [
     "cross_validate",
     "cross_validation_folds",
     "density_key",
+    "direction_cells",
     "empirical_risk_entropy",
     "exit_analysis",
     "exit_log_odds_from_zero",
@@ -306,8 +328,11 @@ __all__ = [
     "fit_proportional",
     "fit_risk_model",
     "fit_severity",
+    "gamma_share_mle",
+    "goodness_of_fit",
     "h0_elasticities",
     "h0_elasticities_over_p0",
+    "homogeneity_test",
     "log_ruin_sum",
     "logit_beta_jacobi",
     "logit_beta_quadrature",
@@ -326,6 +351,7 @@ __all__ = [
     "simulate_band_trips",
     "simulate_trips",
     "split_claim_rows",
+    "split_halves",
     "time_to_accident",
     "time_to_collision",
     "to_money",
