@@ -42,6 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     tenant = commands.add_parser("create-tenant", help="create a tenant and print its API key")
     tenant.add_argument("name")
     tenant.add_argument("--state-space", help="JSON state-space config for its new vehicles")
+    tenant.add_argument(
+        "--model-family",
+        default="paper",
+        help="the model family its quotes use, paper or per_state (SPEC 11; default: paper)",
+    )
     export = commands.add_parser("export-openapi", help="write the OpenAPI document")
     export.add_argument("path", nargs="?", type=Path, default=OPENAPI_PATH)
     upload = commands.add_parser(
@@ -102,22 +107,30 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "migrate":
         return 0
     if args.command == "create-tenant":
-        return _create_tenant(args.name, args.state_space)
+        return _create_tenant(args.name, args.state_space, args.model_family)
     import uvicorn
 
     uvicorn.run("app.main:app", host=args.host, port=args.port, workers=args.workers)
     return 0
 
 
-def _create_tenant(name: str, state_space: str | None) -> int:
+def _create_tenant(name: str, state_space: str | None, model_family: str) -> int:
     from app.config import get_settings
     from app.db.engine import make_engine, make_session_factory, make_write_engine
     from app.errors import ServiceError
-    from app.schemas.common import StateSpaceConfig
+    from app.schemas.common import MODEL_FAMILIES, StateSpaceConfig
     from app.services.codec import space_from_config, space_to_json
     from app.services.tenants import create_tenant
 
     settings = get_settings()
+    family = next((known for known in MODEL_FAMILIES if known == model_family), None)
+    if family is None:
+        print(
+            f"riskpricing: invalid --model-family {model_family!r}: one of "
+            + ", ".join(MODEL_FAMILIES),
+            file=sys.stderr,
+        )
+        return 2
     config = None
     if state_space:
         try:
@@ -132,7 +145,7 @@ def _create_tenant(name: str, state_space: str | None) -> int:
     engine = make_write_engine(make_engine(settings.database_url))
     try:
         with make_session_factory(engine).begin() as session:
-            _, key = create_tenant(session, name, state_space=config)
+            _, key = create_tenant(session, name, state_space=config, model_family=family)
     except ServiceError as exc:
         print(f"riskpricing: {exc.detail}", file=sys.stderr)
         return 1

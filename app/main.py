@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api import batches, calibrations, health, model, priors, quotes, vehicles
+from app.api import batches, calibrations, health, model, priors, quotes, tenant, vehicles
 from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
@@ -26,6 +26,7 @@ from app.schemas.calibrations import CalibrationRequest
 from app.schemas.priors import PriorRequest
 from app.schemas.quotes import QuoteRequest
 from app.schemas.solve import SolveRequest
+from app.schemas.tenants import TenantPatch
 from app.schemas.trips import StateCountsRequest, TripRequest
 from app.services import quotes as quote_service
 from app.services.group_commit import GroupCommit
@@ -204,6 +205,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         vehicles.router,
         priors.router,
         calibrations.router,
+        tenant.router,
         model.router,
         batches.router,
         health.router,
@@ -230,6 +232,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 StateCountsRequest,
                 PriorRequest,
                 CalibrationRequest,
+                TenantPatch,
             ):
                 body = body_model.model_json_schema(
                     ref_template="#/components/schemas/{model}", mode="validation"

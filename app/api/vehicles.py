@@ -21,10 +21,11 @@ from app.schemas.common import (
     STORED_IDENTIFIER_PATTERN,
     Page,
 )
+from app.schemas.fit import FitReport
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
-from app.services import ingest, profiles, quotes
+from app.services import ingest, model_fit, profiles, quotes
 from app.services.idempotency import Idempotency
 from app.services.tenants import TenantRef
 
@@ -159,6 +160,20 @@ async def list_profiles(
         return profiles.list_profiles(
             session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
         )
+
+
+@router.get(
+    "/{vehicle_id}/fit",
+    operation_id="read_fit",
+    response_model=FitReport,
+    responses=PROBLEMS,
+)
+async def read_fit(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep) -> FitReport:
+    """How well the chain describes the vehicle (SPEC 11): the latest profile's G-test with
+    every row, both model families' fits, and behaviour drift between the older and newer
+    halves of its trips (computed now, from the trips as recorded)."""
+    with unit_of_work(request, key) as (session, tenant):
+        return model_fit.fit_report(session, tenant.id, vehicle_id)
 
 
 @router.get(

@@ -41,6 +41,12 @@ def get_tenant(session: Session, tenant_id: int) -> Tenant:
     return session.get_one(Tenant, tenant_id)
 
 
+def model_family(connection: Connection, tenant_id: int) -> str:
+    """The tenant's model family, as this transaction sees it (Core: the quote path reads it
+    with its vehicles; a request's `TenantRef` may be older than a `PATCH /v1/tenant`)."""
+    return str(connection.scalar(select(Tenant.model_family).where(Tenant.id == tenant_id)))
+
+
 def get_tenant_by_name(session: Session, name: str) -> Tenant | None:
     return session.scalar(select(Tenant).where(Tenant.name == name))
 
@@ -163,6 +169,24 @@ def recorded_trip_ids(session: Session, vehicle_pk: int, trip_ids: list[str]) ->
             )
         )
     return recorded
+
+
+def trip_transition_counts(session: Session, vehicle_pk: int) -> list[list[list[int]]]:
+    """Each recorded trip's (D+3) x (D+3) transition counts, in the order the trips were
+    recorded (their primary keys). Only that member of the stored summary is read: the
+    database extracts it, so a long history costs one small JSON value per trip."""
+    counts = Trip.summary["transition_counts"]
+    rows = session.execute(
+        select(counts).where(Trip.vehicle_pk == vehicle_pk).order_by(Trip.id)
+    ).scalars()
+    return list(rows)
+
+
+def count_uploads(session: Session, vehicle_pk: int) -> int:
+    """How many aggregate count uploads the vehicle has."""
+    return int(
+        session.scalar(select(func.count()).where(CountUpload.vehicle_pk == vehicle_pk)) or 0
+    )
 
 
 def insert_trips(session: Session, rows: list[dict[str, Any]]) -> None:

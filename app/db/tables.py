@@ -9,6 +9,7 @@ from sqlalchemy import (
     JSON,
     BigInteger,
     Boolean,
+    CheckConstraint,
     ForeignKey,
     Index,
     Integer,
@@ -23,13 +24,19 @@ from app.db.base import Base, UTCDateTime, utc_now
 
 
 class Tenant(Base):
-    """An insurer: it owns vehicles, profiles and quotes, and holds API keys."""
+    """An insurer: it owns vehicles, profiles and quotes, and holds API keys. Its model family
+    may change (`PATCH /v1/tenant`); its name and state space do not."""
 
     __tablename__ = "tenants"
+    __table_args__ = (
+        CheckConstraint("model_family IN ('paper', 'per_state')", name="model_family"),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     state_space: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
+    #: The model family its vehicles are priced with (SPEC 11): "paper" or "per_state".
+    model_family: Mapped[str] = mapped_column(String(16), default="paper", server_default="paper")
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
 

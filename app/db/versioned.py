@@ -5,6 +5,7 @@ commit."""
 from __future__ import annotations
 
 from collections.abc import Collection
+from dataclasses import dataclass
 from typing import TypeVar
 
 from sqlalchemy import Connection, Select, bindparam, func, literal, select, union_all, update
@@ -79,6 +80,16 @@ def activate(session: Session, row: Record) -> None:
         session.flush()
 
 
+@dataclass(frozen=True, slots=True)
+class Active:
+    """What a tenant prices with now: its active prior and calibration (primary keys, None
+    where it has none) and its model family."""
+
+    prior_pk: int | None
+    calibration_pk: int | None
+    model_family: str
+
+
 def _active_of(model: type[Record], kind: str) -> Select[int, int, str]:
     return select(model.tenant_id, model.id, literal(kind)).where(
         model.tenant_id.in_(bindparam("tenant_ids", expanding=True)), model.active
@@ -86,18 +97,32 @@ def _active_of(model: type[Record], kind: str) -> Select[int, int, str]:
 
 
 #: Built once (building a statement costs more than running it on SQLite): one query for the
-#: active prior and the active calibration of every tenant asked for.
-_ACTIVE = union_all(_active_of(Prior, "prior"), _active_of(Calibration, "calibration"))
+#: active prior, the active calibration and the model family of every tenant asked for. The
+#: tenant's own row carries its family where the others carry their kind.
+_ACTIVE = union_all(
+    _active_of(Prior, "prior"),
+    _active_of(Calibration, "calibration"),
+    select(Tenant.id, Tenant.id, Tenant.model_family).where(
+        Tenant.id.in_(bindparam("tenant_ids", expanding=True))
+    ),
+)
 
 
-def active_pks(
-    connection: Connection, tenant_ids: Collection[int]
-) -> dict[int, tuple[int | None, int | None]]:
-    """Each tenant's active (prior, calibration) primary keys, None where it has none (one
-    query, Core: the quote path reads them with its vehicles)."""
-    found: dict[int, tuple[int | None, int | None]] = dict.fromkeys(tenant_ids, (None, None))
-    for row in connection.execute(_ACTIVE, {"tenant_ids": sorted(found)}):
+def active_for(connection: Connection, tenant_ids: Collection[int]) -> dict[int, Active]:
+    """Each tenant's `Active`, in one query (Core: the quote path reads it with its
+    vehicles). A tenant id that does not exist is left out."""
+    pks: dict[int, tuple[int | None, int | None]] = dict.fromkeys(tenant_ids, (None, None))
+    families: dict[int, str] = {}
+    for row in connection.execute(_ACTIVE, {"tenant_ids": sorted(pks)}):
         tenant_id, pk, kind = row[0], row[1], row[2]
-        prior, calibration = found[tenant_id]
-        found[tenant_id] = (pk, calibration) if kind == "prior" else (prior, pk)
-    return found
+        prior, calibration = pks[tenant_id]
+        if kind == "prior":
+            pks[tenant_id] = (pk, calibration)
+        elif kind == "calibration":
+            pks[tenant_id] = (prior, pk)
+        else:
+            families[tenant_id] = kind
+    return {
+        tenant_id: Active(*pks[tenant_id], model_family=family)
+        for tenant_id, family in families.items()
+    }

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.schemas.common import StoredIdentifier, Strict
+from app.schemas.common import ModelFamily, StoredIdentifier, Strict
 from app.schemas.profiles import Interval
 from app.schemas.quotes import CurrencyCode
 
@@ -249,14 +249,15 @@ class CalibrationOut(BaseModel):
     version: int = Field(description="1 for the tenant's first; every new one adds one.")
     active: bool = Field(description="Whether quotes use it now.")
     stale: bool = Field(
-        description="It was fitted under another prior than the one active now: fit a new one."
+        description="It was fitted under another prior than the one active now, or another "
+        "model family than the tenant's: fit a new one."
     )
     created_at: datetime = Field(description="When it was fitted (UTC).")
     currency: str = Field(description="The currency of the claim amounts and the severity.")
     model: Literal["proportional", "elastic"] = Field(description="The fit quotes use.")
     basis: Literal["posterior_mean", "mle"] = Field(description="The h0 regressed on.")
     prior_id: str | None = Field(description="The prior of that basis (null: the MLE).")
-    model_family: Literal["paper"] = Field(description="The chain's family.")
+    model_family: ModelFamily = Field(description="The model family of that basis.")
     n_rows: int = Field(description="Claim rows fitted on.")
     n_vehicles: int = Field(description="Vehicles fitted on.")
     proportional: ProportionalOut

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from typing import Annotated, Generic, TypeVar
+from typing import Annotated, Generic, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
@@ -13,6 +13,7 @@ from models import (
     DEFAULT_DETECT_S,
     DEFAULT_FRAME_PERIOD_S,
     MAX_DENSITY_VEH_PER_KM,
+    Family,
 )
 
 #: What a client-chosen identifier (vehicle, trip, upload) is: 1 to 128 of A-Z a-z 0-9 . _ : -,
@@ -56,6 +57,12 @@ Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
 
 Density = Annotated[float, Field(ge=0.0, le=MAX_DENSITY_VEH_PER_KM, allow_inf_nan=False)]
 """A traffic density, veh/km."""
+
+
+ModelFamily = Family
+"""A model family (SPEC 11, `models.families`): `paper`, alpha and beta shared by all
+conflict rows, or `per_state`, alpha_i and beta_i per row shrunk toward the shared estimate."""
+MODEL_FAMILIES: tuple[ModelFamily, ...] = get_args(Family)
 
 
 class Strict(BaseModel):

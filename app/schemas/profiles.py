@@ -7,6 +7,7 @@ from datetime import datetime
 from pydantic import BaseModel, Field
 
 from app.schemas.common import ResolvedStateSpace
+from app.schemas.fit import FamiliesOut, GoodnessOfFitOut
 from app.schemas.priors import ProfileCredibility
 
 
@@ -78,6 +79,17 @@ class ProfileOut(BaseModel):
     empirical_risk_entropy_s: float | None = Field(description="H(TTA) of the data, seconds.")
     empirical_shannon_entropy_bits: float | None = Field(
         description="Entropy of the data's occupancy, bits."
+    )
+    fit: GoodnessOfFitOut | None = Field(
+        None,
+        description="The G-test of the paper's chain against the saturated chain on rows 1..D "
+        "(SPEC 11): fitted with the profile, and for profiles fitted before it existed computed "
+        "from their counts when read. `GET /v1/vehicles/{vehicle_id}/fit` lists every row.",
+    )
+    families: FamiliesOut | None = Field(
+        None,
+        description="Both model families' fits to the counts, the likelihood-ratio test and "
+        "BIC, whichever family the tenant prices with (as `fit`, for older profiles).",
     )
     credibility: ProfileCredibility | None = Field(
         None,

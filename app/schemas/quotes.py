@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import iso4217
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from app.schemas.common import Density, Probability, StoredIdentifier, Strict
+from app.schemas.common import Density, ModelFamily, Probability, StoredIdentifier, Strict
 from models import MAX_DENSITY_VEH_PER_KM
 
 #: The currencies a quote can be priced in, by ISO 4217 code, with the number of decimal digits
@@ -323,10 +323,19 @@ class QuotePreview(BaseModel):
     calibration_id: str | None = Field(None, description="The calibration used (null: none).")
     calibration_stale: bool = Field(
         False,
-        description="The calibration was fitted under another prior than the active one.",
+        description="The calibration was fitted under another prior than the active one, or "
+        "another model family than the quote's.",
     )
-    credibility: QuoteCredibility | None = Field(None, description="Null on the mle basis.")
-    band: QuoteBand | None = Field(None, description="Null on the mle basis.")
+    model_family: ModelFamily = Field(
+        "paper",
+        description="The model family the quote was priced with (the tenant's when issued).",
+    )
+    credibility: QuoteCredibility | None = Field(
+        None, description="Null on the mle basis and for the per_state family."
+    )
+    band: QuoteBand | None = Field(
+        None, description="Null on the mle basis and for the per_state family."
+    )
     explanation: QuoteExplanation | None = Field(
         None, description="Why the quote is what it is (null only for quotes issued before 1.1)."
     )

@@ -2,13 +2,14 @@
 activate at most one; quotes take kappa, b and severity from the active one.
 
 A calibration never changes once made, but for its `active` flag; whether it is stale (fitted
-under another prior than the active one) is decided when it is read, so its parsed form is
-cached by primary key and `stale` set on each read.
+under another prior than the active one, or another model family than the tenant's) is decided
+when it is read, so its parsed form is cached by primary key and `stale` set on each read.
 """
 
 from __future__ import annotations
 
 import secrets
+from dataclasses import dataclass
 
 import numpy as np
 from sqlalchemy.orm import Session
@@ -45,20 +46,31 @@ from models import InvalidParameterError, calibrate, split_claim_rows, trips_fro
 CALIBRATION_ID_PATTERN = r"^cal_[0-9a-f]{32}$"
 
 
-def _stale(calibration: CalibrationOut, active_prior_id: str | None) -> bool:
+@dataclass(frozen=True, slots=True)
+class _Basis:
+    """What quotes are priced on now, against which a calibration is stale or not."""
+
+    prior_id: str | None
+    model_family: str
+
+
+def _stale(calibration: CalibrationOut, now: _Basis) -> bool:
     """Fitted under another basis than quotes use now (SPEC 10): another prior, or a prior
-    where there is none now, or none where there is one."""
-    return calibration.prior_id != active_prior_id
+    where there is none now, or none where there is one; or another model family."""
+    return calibration.prior_id != now.prior_id or calibration.model_family != now.model_family
 
 
-def _out(row: Calibration, active_prior_id: str | None) -> CalibrationOut:
+def _out(row: Calibration, now: _Basis) -> CalibrationOut:
     stored = CalibrationOut.model_validate({**row.body, "active": row.active, "stale": False})
-    return stored.model_copy(update={"stale": _stale(stored, active_prior_id)})
+    return stored.model_copy(update={"stale": _stale(stored, now)})
 
 
-def _active_prior_id(session: Session, tenant: TenantRef) -> str | None:
+def _basis_now(session: Session, tenant: TenantRef) -> _Basis:
     prior = versioned.get_active(session, Prior, tenant.id)
-    return prior.prior_id if prior is not None else None
+    return _Basis(
+        prior.prior_id if prior is not None else None,
+        repositories.model_family(session.connection(), tenant.id),
+    )
 
 
 def _found(session: Session, tenant: TenantRef, calibration_id: str) -> Calibration:
@@ -70,7 +82,7 @@ def _found(session: Session, tenant: TenantRef, calibration_id: str) -> Calibrat
 
 def read_calibration(session: Session, tenant: TenantRef, calibration_id: str) -> CalibrationOut:
     """A stored calibration, `stale` as of now."""
-    return _out(_found(session, tenant, calibration_id), _active_prior_id(session, tenant))
+    return _out(_found(session, tenant, calibration_id), _basis_now(session, tenant))
 
 
 def list_calibrations(
@@ -80,8 +92,8 @@ def list_calibrations(
     rows = versioned.list_versions(
         session, Calibration, tenant.id, before_version=decode_cursor(cursor), limit=limit + 1
     )
-    prior_id = _active_prior_id(session, tenant)
-    items = [_out(row, prior_id) for row in rows[:limit]]
+    now = _basis_now(session, tenant)
+    items = [_out(row, now) for row in rows[:limit]]
     next_cursor = str(items[-1].version) if len(rows) > limit else None
     return Page[CalibrationOut](items=items, next_cursor=next_cursor)
 
@@ -93,7 +105,7 @@ def activate_calibration(
     versioned.lock_tenant(session, tenant.id)
     row = _found(session, tenant, calibration_id)
     versioned.activate(session, row)
-    return _out(row, _active_prior_id(session, tenant))
+    return _out(row, _basis_now(session, tenant))
 
 
 #: Parsed calibrations by (database, primary key), as stored (stale is set per read).
@@ -101,9 +113,10 @@ _CALIBRATIONS: Memo[tuple[str, int], CalibrationOut] = Memo(maxsize=256)
 
 
 def calibration_by_pk(
-    session: Session, calibration_pk: int, active_prior: PriorOut | None
+    session: Session, calibration_pk: int, active_prior: PriorOut | None, model_family: str
 ) -> CalibrationOut:
-    """A calibration read and parsed once per process; `stale` against `active_prior`."""
+    """A calibration read and parsed once per process; `stale` against the active prior and
+    the tenant's model family."""
 
     def read() -> CalibrationOut:
         row = versioned.get_by_pk(session, Calibration, calibration_pk)
@@ -112,7 +125,9 @@ def calibration_by_pk(
         return CalibrationOut.model_validate({**row.body, "active": True, "stale": False})
 
     found = _CALIBRATIONS.get((str(session.get_bind().engine.url), calibration_pk), read)
-    stale = _stale(found, active_prior.prior_id if active_prior is not None else None)
+    stale = _stale(
+        found, _Basis(active_prior.prior_id if active_prior is not None else None, model_family)
+    )
     return found.model_copy(update={"stale": stale}) if stale else found
 
 

@@ -12,6 +12,7 @@ from app.schemas.common import Page
 from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
 from app.services import priors
 from app.services.codec import counts_from_json, finite_or_none, resolved, space_from_json
+from app.services.model_fit import fit_blocks, with_fit_blocks
 from app.services.pagination import decode_cursor
 from app.services.posteriors import profile_credibility
 from models import (
@@ -64,6 +65,7 @@ def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -
             entropy_s, shannon = entropy.risk_entropy_s, entropy.shannon_entropy_bits
         except InvalidParameterError:
             pass  # trips may never end: no occupancy distribution
+    fit_block, families = fit_blocks(counts)
     empirical_s = empirical_bits = None
     if counts.n_transitions > 0:
         empirical = empirical_risk_entropy(counts)
@@ -97,6 +99,8 @@ def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -
         shannon_entropy_bits=shannon,
         empirical_risk_entropy_s=empirical_s,
         empirical_shannon_entropy_bits=empirical_bits,
+        fit=fit_block,
+        families=families,
     )
 
 
@@ -125,7 +129,7 @@ def read_latest_profile(session: Session, tenant_id: int, vehicle_id: str) -> Pr
     row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
     if row is None:
         raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
-    return _with_credibility(session, tenant_id, [ProfileOut.model_validate(row.body)])[0]
+    return _as_read(session, tenant_id, [ProfileOut.model_validate(row.body)])[0]
 
 
 def list_profiles(
@@ -139,16 +143,14 @@ def list_profiles(
     rows = repositories.list_profiles(session, vehicle.id, before_version=before, limit=limit + 1)
     items = [ProfileOut.model_validate(row.body) for row in rows[:limit]]
     next_cursor = str(items[-1].version) if len(rows) > limit else None
-    return Page[ProfileOut](
-        items=_with_credibility(session, tenant_id, items), next_cursor=next_cursor
-    )
+    return Page[ProfileOut](items=_as_read(session, tenant_id, items), next_cursor=next_cursor)
 
 
-def _with_credibility(
-    session: Session, tenant_id: int, profiles: list[ProfileOut]
-) -> list[ProfileOut]:
-    """The profiles as read under the tenant's active prior (SPEC 9): each with its
-    credibility block, where the prior serves its state space."""
+def _as_read(session: Session, tenant_id: int, profiles: list[ProfileOut]) -> list[ProfileOut]:
+    """The profiles as read: each with its fit blocks (`model_fit.with_fit_blocks`) and,
+    under the tenant's active prior (SPEC 9), its credibility block where the prior serves its
+    state space."""
+    profiles = [with_fit_blocks(profile) for profile in profiles]
     row = versioned.get_active(session, Prior, tenant_id)
     if row is None:
         return profiles

@@ -27,6 +27,7 @@ import numpy as np
 from app.db.base import utc_now
 from app.errors import FieldIssue, InvalidInputError, NotPriceableError
 from app.schemas.calibrations import CalibrationOut
+from app.schemas.common import ModelFamily
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import (
@@ -71,6 +72,7 @@ class PricingContext:
     tenant_id: int
     prior: PriorOut | None
     calibration: CalibrationOut | None
+    model_family: ModelFamily = "paper"
 
 
 @dataclass(frozen=True, slots=True)
@@ -387,6 +389,7 @@ def compute_quote(
         None if context.prior is None else context.prior.prior_id,
         None if calibration is None else (calibration.calibration_id, calibration.stale),
         None if profile is None else (profile.vehicle_id, profile.version, profile.fitted_at),
+        context.model_family,
         request.model_dump_json(),
     )
     found = _QUOTES.get(key, lambda: _compute_quote(profile, request, context))
@@ -495,6 +498,7 @@ def _compute_quote(
             context.calibration.calibration_id if context.calibration is not None else None
         ),
         calibration_stale=context.calibration is not None and context.calibration.stale,
+        model_family=context.model_family,
         credibility=(
             _credibility(profile, prior, frequency) if basis == "posterior_mean" else None
         ),

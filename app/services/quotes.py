@@ -9,13 +9,14 @@ from __future__ import annotations
 import secrets
 import threading
 from dataclasses import dataclass
+from typing import cast
 
 from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
-from app.schemas.common import Page
+from app.schemas.common import ModelFamily, Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import calibrations, priors
@@ -60,32 +61,30 @@ _ACTIVE = "riskpricing.active_priors_and_calibrations"
 
 def read_vehicles(session: Session, keys: list[tuple[int, str]]) -> None:
     """Read the (tenant id, vehicle id) vehicles that this transaction's quotes will price, and
-    their tenants' active prior and calibration, with one query each (a group commit's
-    `prepare`); `create_quote` takes them from the session."""
+    what their tenants have active, with one query each (a group commit's `prepare`);
+    `create_quote` takes them from the session."""
     if keys:
         connection = session.connection()
         session.info[_VEHICLES] = repositories.get_vehicle_versions(connection, keys)
-        session.info[_ACTIVE] = _active(session, {tenant_id for tenant_id, _ in keys})
-
-
-def _active(session: Session, tenant_ids: set[int]) -> dict[int, tuple[int | None, int | None]]:
-    """Each tenant's active (prior, calibration) primary keys, read in this transaction."""
-    return versioned.active_pks(session.connection(), tenant_ids)
+        session.info[_ACTIVE] = versioned.active_for(
+            connection, {tenant_id for tenant_id, _ in keys}
+        )
 
 
 def pricing_context(session: Session, tenant: TenantRef) -> PricingContext:
-    """The tenant's active prior and calibration, as this transaction sees them."""
+    """The tenant's active prior and calibration and its model family, as this transaction
+    sees them."""
     active = session.info.get(_ACTIVE, {}).get(tenant.id)
     if active is None:  # not read ahead
-        active = _active(session, {tenant.id})[tenant.id]
-    prior_pk, calibration_pk = active
-    prior = priors.prior_by_pk(session, prior_pk) if prior_pk is not None else None
+        active = versioned.active_for(session.connection(), {tenant.id})[tenant.id]
+    prior = priors.prior_by_pk(session, active.prior_pk) if active.prior_pk is not None else None
     calibration = (
-        calibrations.calibration_by_pk(session, calibration_pk, prior)
-        if calibration_pk is not None
+        calibrations.calibration_by_pk(session, active.calibration_pk, prior, active.model_family)
+        if active.calibration_pk is not None
         else None
     )
-    return PricingContext(tenant.id, prior, calibration)
+    family = cast(ModelFamily, active.model_family)  # the column holds only these
+    return PricingContext(tenant.id, prior, calibration, family)
 
 
 def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> Priced:

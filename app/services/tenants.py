@@ -9,17 +9,18 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from cachetools import TTLCache
 from sqlalchemy.orm import Session
 
 from app.config import Settings
-from app.db import repositories
+from app.db import repositories, versioned
 from app.db.tables import ApiKey, Tenant
 from app.errors import ConflictError, UnauthenticatedError
-from app.schemas.common import StateSpaceConfig
-from app.services.codec import space_from_config
+from app.schemas.common import ModelFamily, StateSpaceConfig
+from app.schemas.tenants import TenantOut, TenantPatch
+from app.services.codec import resolved, space_from_config
 from models import StateSpace
 
 KEY_PREFIX = "rpk_"
@@ -43,12 +44,13 @@ def create_tenant(
     *,
     key: str | None = None,
     state_space: dict[str, Any] | None = None,
+    model_family: ModelFamily = "paper",
 ) -> tuple[Tenant, str]:
     """A new tenant with one API key (generated unless given); returns the key in clear."""
     if repositories.get_tenant_by_name(session, name) is not None:
         raise ConflictError(f"a tenant named {name!r} exists already")
     key = key or generate_key()
-    tenant = Tenant(name=name, state_space=state_space)
+    tenant = Tenant(name=name, state_space=state_space, model_family=model_family)
     session.add(tenant)
     session.flush()
     session.add(ApiKey(tenant_id=tenant.id, key_sha256=key_sha256(key), label="initial"))
@@ -58,8 +60,10 @@ def create_tenant(
 
 @dataclass(frozen=True, slots=True)
 class TenantRef:
-    """What a request knows of its tenant. Tenants are never changed once created, so this
-    may outlive the session it was read in."""
+    """What a request knows of its tenant. A tenant's name and state space never change once
+    it is created, so this may outlive the session it was read in. Its model family may
+    change (`set_model_family`), so it is not here: read it in the transaction that uses it
+    (`repositories.model_family`)."""
 
     id: int
     name: str
@@ -74,6 +78,29 @@ def default_space(tenant: TenantRef, settings: Settings) -> StateSpace:
     """The state space of a tenant's new vehicles: the tenant's own, or the service default."""
     config = StateSpaceConfig.model_validate(tenant.state_space or {})
     return space_from_config(config, max_intervals=settings.max_intervals)
+
+
+def read_tenant(session: Session, tenant: TenantRef, settings: Settings) -> TenantOut:
+    """The tenant as it sees itself."""
+    row = repositories.get_tenant(session, tenant.id)
+    return TenantOut(
+        name=row.name,
+        model_family=cast(ModelFamily, row.model_family),
+        config=resolved(default_space(tenant, settings)),
+        created_at=row.created_at,
+    )
+
+
+def set_model_family(
+    session: Session, tenant: TenantRef, patch: TenantPatch, settings: Settings
+) -> TenantOut:
+    """Price the tenant's vehicles with another model family from now on (SPEC 11). Profiles
+    carry both families' figures, so nothing is refitted; quotes record the family they used,
+    and a calibration fitted under the other family reads as stale."""
+    versioned.lock_tenant(session, tenant.id)
+    repositories.get_tenant(session, tenant.id).model_family = patch.model_family
+    session.flush()
+    return read_tenant(session, tenant, settings)
 
 
 class KeyCache:

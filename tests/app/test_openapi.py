@@ -36,6 +36,9 @@ OPERATIONS = {
     ("get", "/v1/calibrations"): "list_calibrations",
     ("get", "/v1/calibrations/{calibration_id}"): "read_calibration",
     ("post", "/v1/calibrations/{calibration_id}/activate"): "activate_calibration",
+    ("get", "/v1/tenant"): "read_tenant",
+    ("patch", "/v1/tenant"): "update_tenant",
+    ("get", "/v1/vehicles/{vehicle_id}/fit"): "read_fit",
 }
 
 
@@ -77,6 +80,7 @@ def test_every_field_is_documented_and_main_requests_have_examples() -> None:
         "PriorOut",
         "CalibrationRequest",
         "CalibrationOut",
+        "TenantPatch",
     ):
         assert schemas[name].get("examples"), name
     # Every /v1 operation needs the bearer key and documents its problems.

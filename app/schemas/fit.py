@@ -1,0 +1,98 @@
+"""How well the chain describes a vehicle (SPEC 11, 12): the goodness of fit of the paper's
+chain, the comparison of the model families, and behaviour drift."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+from app.schemas.common import ModelFamily
+
+CELLS = "(down, stay, up): toward state 0, staying, toward the crash"
+
+
+class RowFitOut(BaseModel):
+    """One conflict row's moves, observed and as the fitted paper chain expects them. Jumps of
+    more than one state are counted in their direction's adjacent cell."""
+
+    row: int = Field(description="The state 1..D.")
+    kind: Literal["tension", "conflict", "relaxation"] = Field(
+        description="Below the conflict state, the conflict state, or above it."
+    )
+    observed: list[int] = Field(description=f"Moves out of the row, {CELLS}.")
+    expected: list[float] = Field(description=f"Expected moves under the fit, {CELLS}.")
+    residuals: list[float | None] = Field(
+        description=f"Standardised residuals, {CELLS}; null where nothing is expected."
+    )
+
+
+class GoodnessOfFitOut(BaseModel):
+    """The G-test of the paper's chain against the saturated chain on rows 1..D."""
+
+    g_statistic: float | None = Field(description="G = 2 sum O ln(O / E); null without data.")
+    df: int = Field(
+        description="Free cells of the saturated rows with data minus the paper parameters "
+        "those data identify."
+    )
+    p_value: float | None = Field(description="P(G at least this large | the paper's chain).")
+    p_value_method: Literal["chi_square", "bootstrap"] | None = Field(
+        description="chi_square, or bootstrap (seeded, refitted) when more than 20% of the "
+        "expected cells are below 5; null when there is nothing to test."
+    )
+    bootstrap_replicates: int = Field(description="Replicates drawn (0 on chi_square).")
+    pearson_x2: float | None = Field(description="Pearson's X^2 over the same cells.")
+    small_expected_share: float | None = Field(description="Share of the expected cells below 5.")
+    worst_rows: list[RowFitOut] = Field(
+        description="The rows that contribute most to G, worst first (at most three)."
+    )
+
+
+class FamilyFitOut(BaseModel):
+    """One family's fit to the vehicle's counts, at its maximum-likelihood estimate."""
+
+    log_likelihood: float | None = Field(description="log L over rows 1..D; null without data.")
+    n_parameters: int = Field(description="Parameters the data identify.")
+    bic: float | None = Field(description="-2 log L + n_parameters ln(transitions in rows 1..D).")
+
+
+class FamiliesOut(BaseModel):
+    """Which family the data support: the likelihood-ratio test of `paper` within
+    `per_state`, and BIC."""
+
+    paper: FamilyFitOut
+    per_state: FamilyFitOut
+    lr_statistic: float | None = Field(description="2 (log L per_state - log L paper).")
+    lr_df: int = Field(description="Identified per_state parameters minus the paper's.")
+    lr_p_value: float | None = Field(description="chi-square(lr_df) p-value of lr_statistic.")
+    preferred: ModelFamily | None = Field(
+        description="The family with the lower BIC (paper on a tie); null without data."
+    )
+
+
+class DriftOut(BaseModel):
+    """The homogeneity test of the vehicle's older and newer transitions (trips in the order
+    they were recorded, cut where half of the rows 1..D transitions are behind)."""
+
+    g_statistic: float = Field(description="G of the two halves against their pooled rows.")
+    df: int = Field(description="Degrees of freedom.")
+    p_value: float | None = Field(description="chi-square(df) p-value; null when df = 0.")
+    older_trips: int = Field(description="Trips in the older half.")
+    newer_trips: int = Field(description="Trips in the newer half.")
+
+
+class FitReport(BaseModel):
+    """A vehicle's full goodness of fit: every row, the families and drift."""
+
+    vehicle_id: str = Field(description="The client's id of the vehicle.")
+    profile_version: int = Field(description="The profile whose counts were tested.")
+    fit: GoodnessOfFitOut
+    rows: list[RowFitOut] = Field(description="Every row 1..D.")
+    families: FamiliesOut
+    drift: DriftOut | None = Field(
+        description="Null when it cannot be computed; `drift_unavailable` says why."
+    )
+    drift_unavailable: str | None = Field(
+        description="Why there is no drift test (e.g. the vehicle was fed by state counts "
+        "only, or fewer than two trips); null when there is one."
+    )

@@ -1,0 +1,169 @@
+"""How well the chain describes a vehicle (SPEC 11): the goodness-of-fit and family blocks a
+profile carries, and the fit route's full report with behaviour drift.
+
+The blocks are pure functions of a profile's counts, computed when the profile is fitted and
+stored with it; the bootstrap behind a small-sample p-value is seeded from the counts
+themselves, so the same counts always give the same p-value. Drift is computed on demand, from
+the per-trip counts the trips table keeps, never at a refit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app.db import repositories
+from app.errors import NotFoundError
+from app.schemas.fit import (
+    DriftOut,
+    FamiliesOut,
+    FamilyFitOut,
+    FitReport,
+    GoodnessOfFitOut,
+    RowFitOut,
+)
+from app.schemas.profiles import ProfileOut
+from app.services.codec import finite_or_none, space_from_json
+from models import (
+    FamilyComparison,
+    FamilyFit,
+    GoodnessOfFit,
+    RowFit,
+    TransitionCounts,
+    compare_families,
+    goodness_of_fit,
+    homogeneity_test,
+    split_halves,
+)
+
+#: The rows a profile's block lists; the fit route lists them all.
+WORST_ROWS = 3
+
+
+def _counts_of(profile: ProfileOut) -> TransitionCounts:
+    """The profile's counts as the tests need them: the matrix under its state space (rows
+    1..D are all they read)."""
+    space = space_from_json(profile.config.model_dump(exclude={"sigma_s"}))
+    return TransitionCounts.from_matrix(space, profile.transition_counts)
+
+
+def _seed(counts: TransitionCounts) -> np.random.SeedSequence:
+    """The bootstrap's seed: a digest of the counts (and their state space's size), so that a
+    p-value is a function of the data alone."""
+    digest = hashlib.sha256(np.ascontiguousarray(counts.matrix, dtype=np.int64).tobytes())
+    return np.random.SeedSequence(int.from_bytes(digest.digest()[:16], "little"))
+
+
+def _row_out(row: RowFit) -> RowFitOut:
+    return RowFitOut(
+        row=row.row,
+        kind=row.role,
+        observed=list(row.observed),
+        expected=list(row.expected),
+        residuals=[
+            finite_or_none(value) if expected > 0 else None
+            for value, expected in zip(row.residuals, row.expected, strict=True)
+        ],
+    )
+
+
+def _fit_out(fit: GoodnessOfFit) -> GoodnessOfFitOut:
+    tested = fit.p_value_method != "none"
+    return GoodnessOfFitOut(
+        g_statistic=fit.g_statistic if fit.rows_with_data else None,
+        df=fit.df,
+        p_value=finite_or_none(fit.p_value) if tested else None,
+        p_value_method=fit.p_value_method if fit.p_value_method != "none" else None,
+        bootstrap_replicates=fit.n_bootstrap,
+        pearson_x2=fit.pearson_x2 if fit.rows_with_data else None,
+        small_expected_share=finite_or_none(fit.small_expected_share),
+        worst_rows=[_row_out(row) for row in fit.worst_rows(WORST_ROWS)],
+    )
+
+
+def _family_out(fit: FamilyFit, n_transitions: int) -> FamilyFitOut:
+    if n_transitions == 0:
+        return FamilyFitOut(log_likelihood=None, n_parameters=0, bic=None)
+    return FamilyFitOut(
+        log_likelihood=fit.log_likelihood, n_parameters=fit.n_parameters, bic=fit.bic
+    )
+
+
+def _families_out(comparison: FamilyComparison) -> FamiliesOut:
+    n = comparison.n_transitions
+    return FamiliesOut(
+        paper=_family_out(comparison.paper, n),
+        per_state=_family_out(comparison.per_state, n),
+        lr_statistic=comparison.lr_statistic if n else None,
+        lr_df=comparison.lr_df,
+        lr_p_value=finite_or_none(comparison.lr_p_value) if n else None,
+        preferred=comparison.preferred if n else None,
+    )
+
+
+def fit_blocks(counts: TransitionCounts) -> tuple[GoodnessOfFitOut, FamiliesOut]:
+    """The `fit` and `families` blocks of a profile of these counts."""
+    return _fit_out(goodness_of_fit(counts, seed=_seed(counts))), _families_out(
+        compare_families(counts)
+    )
+
+
+def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
+    """The profile with its blocks: as stored, or, for a profile fitted before they were
+    stored (model version 1.1 and older), computed from its counts as they would have been."""
+    if profile.fit is not None and profile.families is not None:
+        return profile
+    fit, families = fit_blocks(_counts_of(profile))
+    return profile.model_copy(update={"fit": fit, "families": families})
+
+
+def _drift(session: Session, vehicle_pk: int) -> tuple[DriftOut | None, str | None]:
+    trips = repositories.trip_transition_counts(session, vehicle_pk)
+    uploads = repositories.count_uploads(session, vehicle_pk)
+    if len(trips) < 2:
+        reason = (
+            "the vehicle was fed by state counts only: aggregated counts have no trip order"
+            if not trips and uploads
+            else "drift compares two halves of the vehicle's trips: it needs at least two"
+        )
+        return None, reason
+    halves = split_halves(np.asarray(trips, dtype=np.int64))
+    if halves.n_newer_trips == 0:
+        return None, "no trip has a transition out of states 1..D: there is nothing to compare"
+    test = homogeneity_test(halves.older, halves.newer)
+    return (
+        DriftOut(
+            g_statistic=test.g_statistic,
+            df=test.df,
+            p_value=None if math.isnan(test.p_value) else test.p_value,
+            older_trips=halves.n_older_trips,
+            newer_trips=halves.n_newer_trips,
+        ),
+        None,
+    )
+
+
+def fit_report(session: Session, tenant_id: int, vehicle_id: str) -> FitReport:
+    """The latest profile's full goodness of fit (every row), its families and drift."""
+    vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
+    if vehicle is None:
+        raise NotFoundError(f"vehicle {vehicle_id!r} not found")
+    row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
+    if row is None:
+        raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
+    profile = ProfileOut.model_validate(row.body)
+    counts = _counts_of(profile)
+    fit = goodness_of_fit(counts, seed=_seed(counts))
+    drift, unavailable = _drift(session, vehicle.id)
+    return FitReport(
+        vehicle_id=vehicle_id,
+        profile_version=profile.version,
+        fit=_fit_out(fit),
+        rows=[_row_out(row) for row in fit.rows],
+        families=_families_out(compare_families(counts)),
+        drift=drift,
+        drift_unavailable=unavailable,
+    )

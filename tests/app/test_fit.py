@@ -1,0 +1,151 @@
+"""Profiles' goodness of fit and family blocks, and the fit route with drift (SPEC 11, 12),
+against the models computed directly on the same counts."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi.testclient import TestClient
+from sqlalchemy import select, update
+
+from app.db.engine import make_engine
+from app.db.tables import RiskProfile, Tenant, Vehicle
+from models import (
+    RiskChain,
+    StateSpace,
+    TransitionCounts,
+    compare_families,
+    goodness_of_fit,
+    homogeneity_test,
+    simulate_trips,
+    split_halves,
+)
+from tests.app.conftest import TenantKey
+from tests.app.trips import simulated_trips
+
+SPACE = StateSpace.from_config()
+
+
+def thick_counts(seed: int) -> TransitionCounts:
+    chain = RiskChain.from_parameters(SPACE, alpha=0.1, beta=0.3, p0=0.8, p3=0.01)
+    return simulate_trips(chain, 400, seed=seed).counts()
+
+
+def post_counts(client: TestClient, tenant: TenantKey, vehicle: str, matrix: Any) -> Any:
+    answer = client.post(
+        f"/v1/vehicles/{vehicle}/state-counts",
+        json={"config": {}, "transition_counts": np.asarray(matrix).tolist()},
+        headers=tenant.headers,
+    )
+    assert answer.status_code == 201, answer.text
+    return answer.json()["profile"]
+
+
+def test_a_profile_carries_the_g_test_and_both_families(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    counts = thick_counts(seed=3)
+    profile = post_counts(client, tenant, "thick", counts.matrix)
+    expected = goodness_of_fit(counts, seed=0)  # chi-square here: the seed plays no part
+    assert expected.p_value_method == "chi_square"
+    fit = profile["fit"]
+    assert fit["p_value_method"] == "chi_square"
+    assert fit["df"] == expected.df == 2 * 8 - 2
+    assert np.isclose(fit["g_statistic"], expected.g_statistic, rtol=1e-12)
+    assert np.isclose(fit["pearson_x2"], expected.pearson_x2, rtol=1e-12)
+    assert np.isclose(fit["p_value"], expected.p_value, rtol=1e-12)
+    assert [row["row"] for row in fit["worst_rows"]] == [row.row for row in expected.worst_rows(3)]
+    comparison = compare_families(counts)
+    families = profile["families"]
+    assert families["paper"]["n_parameters"] == 2
+    assert families["per_state"]["n_parameters"] == comparison.per_state.n_parameters == 15
+    assert np.isclose(families["lr_statistic"], comparison.lr_statistic, rtol=1e-12)
+    assert families["preferred"] == comparison.preferred
+    read = client.get("/v1/vehicles/thick/profile", headers=tenant.headers).json()
+    assert read["fit"] == fit
+    assert read["families"] == families
+
+
+def test_a_thin_vehicle_gets_a_seeded_bootstrap_p_value_that_repeats(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    matrix = np.zeros((11, 11), dtype=np.int64)
+    matrix[0, 0], matrix[0, 1], matrix[1, 2], matrix[2, 1], matrix[1, 0] = 20, 3, 2, 2, 3
+    first = post_counts(client, tenant, "thin-a", matrix)["fit"]
+    second = post_counts(client, tenant, "thin-b", matrix)["fit"]
+    assert first["p_value_method"] == "bootstrap"
+    assert first["bootstrap_replicates"] == 999
+    assert 0 < first["p_value"] <= 1
+    assert first == second  # the seed is the counts'
+
+
+def test_a_vehicle_without_conflict_data_has_no_test(client: TestClient, tenant: TenantKey) -> None:
+    matrix = np.zeros((11, 11), dtype=np.int64)
+    matrix[0, 0], matrix[0, 10] = 30, 2
+    profile = post_counts(client, tenant, "free", matrix)
+    assert profile["fit"]["p_value"] is None
+    assert profile["fit"]["p_value_method"] is None
+    assert profile["fit"]["g_statistic"] is None
+    assert profile["families"]["preferred"] is None
+    report = client.get("/v1/vehicles/free/fit", headers=tenant.headers).json()
+    assert report["drift"] is None
+    assert "state counts only" in report["drift_unavailable"]
+
+
+def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    older = simulated_trips(40, seed=11, alpha=0.05, beta=0.3, p3=0.004)
+    newer = simulated_trips(40, seed=12, alpha=0.1, beta=0.3, p3=0.004)
+    matrices = []
+    for body in older + newer:
+        answer = client.post("/v1/vehicles/drifter/trips", json=body, headers=tenant.headers)
+        assert answer.status_code == 201, answer.text
+        matrices.append(answer.json()["trip"]["transition_counts"])
+    report = client.get("/v1/vehicles/drifter/fit", headers=tenant.headers)
+    assert report.status_code == 200, report.text
+    body = report.json()
+    assert [row["row"] for row in body["rows"]] == list(range(1, 9))
+    assert body["profile_version"] == 80
+    halves = split_halves(np.asarray(matrices))
+    expected = homogeneity_test(halves.older, halves.newer)
+    drift = body["drift"]
+    assert drift["older_trips"] + drift["newer_trips"] == 80
+    assert np.isclose(drift["g_statistic"], expected.g_statistic, rtol=1e-12)
+    assert drift["df"] == expected.df
+    assert drift["p_value"] < 0.01
+    assert body["drift_unavailable"] is None
+
+
+def test_the_fit_route_of_an_unknown_vehicle_is_a_404(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    answer = client.get("/v1/vehicles/nobody/fit", headers=tenant.headers)
+    assert answer.status_code == 404
+    assert answer.headers["content-type"].startswith("application/problem+json")
+
+
+def test_a_profile_stored_before_the_blocks_existed_reads_with_them(
+    client: TestClient, tenant: TenantKey, database_url: str
+) -> None:
+    counts = thick_counts(seed=5)
+    stored = post_counts(client, tenant, "legacy", counts.matrix)
+    engine = make_engine(database_url)
+    try:
+        with engine.begin() as connection:
+            row = connection.execute(
+                select(RiskProfile.id, RiskProfile.body)
+                .join(Vehicle, Vehicle.id == RiskProfile.vehicle_pk)
+                .join(Tenant, Tenant.id == Vehicle.tenant_id)
+                .where(Vehicle.vehicle_id == "legacy", Tenant.name == tenant.name)
+            ).one()
+            body = {k: v for k, v in row.body.items() if k not in ("fit", "families")}
+            connection.execute(
+                update(RiskProfile).where(RiskProfile.id == row.id).values(body=body)
+            )
+    finally:
+        engine.dispose()
+    read = client.get("/v1/vehicles/legacy/profile", headers=tenant.headers).json()
+    assert read["fit"] == stored["fit"]
+    assert read["families"] == stored["families"]
