@@ -63,6 +63,7 @@ from models.chain import (
     RiskChain,
     chain_bands,
     chain_log_ratios,
+    row0_probabilities,
     validate_transition_matrix,
 )
 from models.counting import count_trip, count_trips
@@ -346,6 +347,7 @@ __all__ = [
     "price",
     "product_median",
     "risk_premium",
+    "row0_probabilities",
     "row_counts",
     "shrink_per_state",
     "simulate_band_trips",

@@ -27,6 +27,32 @@ class PriorParts(Strict):
     p0: BetaParameters
 
 
+class PerStateStrength(Strict):
+    """How strongly the per_state family shrinks each conflict row toward the vehicle's
+    shared estimate (SPEC 11): row i's gamma_i ~ Beta(s_g g, s_g (1 - g)) and theta_i ~
+    Beta(s_t t, s_t (1 - t)) about the shared (g, t). A concentration is the number of the
+    row's own transitions the shared estimate is worth."""
+
+    gamma: float = Field(
+        gt=0, le=1e6, allow_inf_nan=False, description="s_g, the concentration of gamma_i."
+    )
+    theta: float = Field(
+        gt=0, le=1e6, allow_inf_nan=False, description="s_t, the concentration of theta_i."
+    )
+
+
+class PerStateFit(BaseModel):
+    """The empirical-Bayes fit of the per_state strengths over the fleet's (vehicle, row)
+    units, each unit's mean fixed at its vehicle's shared estimate."""
+
+    gamma_units: int = Field(description="(vehicle, row) units gamma's fit used.")
+    theta_units: int = Field(description="(vehicle, row) units theta's fit used.")
+    gamma_capped: bool = Field(
+        description="s_g ran to the cap (10^6): the rows do not differ beyond the noise."
+    )
+    theta_capped: bool = Field(description="s_t ran to the cap (10^6).")
+
+
 class PriorRequest(Strict):
     """The body of POST /v1/priors: fit the prior from the tenant's vehicles by empirical
     Bayes (`source` "fleet"), or give the four parts' hyperparameters (`source` "manual")."""
@@ -38,6 +64,11 @@ class PriorRequest(Strict):
     theta: BetaParameters | None = Field(None, description="Manual only: theta's Beta.")
     p3: BetaParameters | None = Field(None, description="Manual only: p3's Beta.")
     p0: BetaParameters | None = Field(None, description="Manual only: p0's Beta.")
+    per_state: PerStateStrength | None = Field(
+        None,
+        description="Manual only, optional: the per_state family's shrinkage (a fleet prior "
+        "fits it). Without it the per_state family prices each row at its own MLE.",
+    )
     min_vehicles: int = Field(
         20,
         ge=2,
@@ -69,6 +100,8 @@ class PriorRequest(Strict):
         if self.source == "manual" and len(given) < 4:
             missing = sorted({"gamma", "theta", "p3", "p0"} - set(given))
             raise ValueError(f"a manual prior gives every part: {', '.join(missing)} missing")
+        if self.per_state is not None:
+            given.append("per_state")
         if self.source == "fleet" and given:
             raise ValueError(f"a fleet prior is fitted, not given: drop {', '.join(given)}")
         return self
@@ -110,6 +143,15 @@ class PriorOut(PriorParts):
     capped: PartCapped | None = Field(
         description="Per part, whether the fit hit the concentration cap (null: manual)."
     )
+    per_state: PerStateStrength | None = Field(
+        None,
+        description="The per_state family's shrinkage strengths: fitted for a fleet prior "
+        "(null when the fleet has too few vehicles with data in two or more rows), given or "
+        "null for a manual one.",
+    )
+    per_state_fit: PerStateFit | None = Field(
+        None, description="How the fleet's strengths were fitted (null: manual or none)."
+    )
 
     model_config = ConfigDict(
         json_schema_extra={
@@ -134,6 +176,13 @@ class PriorOut(PriorParts):
                     "p0": {"a": 310.0, "b": 41.0},
                     "n_vehicles": {"gamma": 412, "theta": 398, "p3": 415, "p0": 415},
                     "capped": {"gamma": False, "theta": False, "p3": False, "p0": False},
+                    "per_state": {"gamma": 48.0, "theta": 21.5},
+                    "per_state_fit": {
+                        "gamma_units": 2870,
+                        "theta_units": 2455,
+                        "gamma_capped": False,
+                        "theta_capped": False,
+                    },
                 }
             ]
         }

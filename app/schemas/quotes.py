@@ -291,6 +291,18 @@ class QuoteExplanation(BaseModel):
     )
 
 
+class RowParameters(BaseModel):
+    """The per_state family's conflict rows a quote was priced with."""
+
+    alpha: list[float] = Field(description="alpha_i of rows 1..D.")
+    beta: list[float] = Field(description="beta_i of rows 1..D (row c: only alpha + beta counts).")
+    shrunk: bool = Field(
+        description="Whether the rows were shrunk toward the shared estimate with the active "
+        "prior's strengths, or are each row's own MLE (the shared estimate where a row has no "
+        "data)."
+    )
+
+
 class QuotePreview(BaseModel):
     """A priced quote: inputs, results and the versions it was computed with."""
 
@@ -335,6 +347,9 @@ class QuotePreview(BaseModel):
     )
     band: QuoteBand | None = Field(
         None, description="Null on the mle basis and for the per_state family."
+    )
+    row_parameters: RowParameters | None = Field(
+        None, description="The per_state family's rows (null for the paper family)."
     )
     explanation: QuoteExplanation | None = Field(
         None, description="Why the quote is what it is (null only for quotes issued before 1.1)."

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import secrets
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from sqlalchemy.orm import Session
@@ -30,10 +31,10 @@ from app.schemas.calibrations import (
     ValidationGroup,
     ValidationOut,
 )
-from app.schemas.common import Page
+from app.schemas.common import ModelFamily, Page
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import Interval, ProfileOut
-from app.services import priors
+from app.services import per_state_pricing, priors
 from app.services.codec import fields_under, finite_or_none
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
@@ -148,6 +149,10 @@ def create_calibration(
     versioned.lock_tenant(session, tenant.id)
     prior_row = versioned.get_active(session, Prior, tenant.id)
     prior = priors.prior_by_pk(session, prior_row.id) if prior_row is not None else None
+    family = cast(ModelFamily, repositories.model_family(session.connection(), tenant.id))
+    frequency_of = (
+        per_state_pricing.reference_frequency if family == "per_state" else reference_frequency
+    )
     by_vehicle = _rows_by_vehicle(request.rows)
     profiles = repositories.latest_profiles(session, tenant.id, list(by_vehicle))
     unknown = sorted(vehicle_id for vehicle_id in by_vehicle if vehicle_id not in profiles)
@@ -160,7 +165,7 @@ def create_calibration(
         if stored is None:
             continue
         profile = ProfileOut.model_validate(stored)
-        h, trip_s = reference_frequency(profile, prior)
+        h, trip_s = frequency_of(profile, prior)
         if h is None or not h > 0:
             reason = (
                 "its data do not determine alpha and beta, and no prior serves it"
@@ -221,6 +226,7 @@ def create_calibration(
         request,
         version=version,
         prior=prior,
+        model_family=family,
         unknown=unknown,
         excluded=excluded,
     )
@@ -249,6 +255,7 @@ def _calibration_out(
     *,
     version: int,
     prior: PriorOut | None,
+    model_family: ModelFamily,
     unknown: list[str],
     excluded: list[ExcludedVehicle],
 ) -> CalibrationOut:
@@ -265,7 +272,7 @@ def _calibration_out(
         model=request.model,
         basis="posterior_mean" if prior is not None else "mle",
         prior_id=prior.prior_id if prior is not None else None,
-        model_family="paper",
+        model_family=model_family,
         n_rows=fitted.n_rows,
         n_vehicles=fitted.n_vehicles,
         proportional=ProportionalOut(

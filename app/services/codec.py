@@ -10,7 +10,7 @@ import numpy as np
 
 from app.errors import FieldIssue, InvalidInputError
 from app.schemas.common import ResolvedStateSpace, StateSpaceConfig
-from app.schemas.profiles import P0ModelOut
+from app.schemas.profiles import P0ModelOut, ProfileOut
 from models import (
     InvalidParameterError,
     InvalidTelemetryError,
@@ -89,6 +89,17 @@ def space_to_json(space: StateSpace) -> dict[str, Any]:
 def space_from_json(data: dict[str, Any]) -> StateSpace:
     """A stored state space."""
     return StateSpace(**data)
+
+
+def space_of(config: ResolvedStateSpace) -> StateSpace:
+    """The StateSpace of a stored config."""
+    return space_from_json(config.model_dump(exclude={"sigma_s"}))
+
+
+def profile_counts(profile: ProfileOut) -> TransitionCounts:
+    """A profile's counts: its matrix under its state space (state-0 observations at no
+    density; the profile's own p0 model keeps the densities)."""
+    return TransitionCounts.from_matrix(space_of(profile.config), profile.transition_counts)
 
 
 def resolved(space: StateSpace) -> ResolvedStateSpace:

@@ -26,7 +26,7 @@ from app.schemas.fit import (
     RowFitOut,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.codec import finite_or_none, space_from_json
+from app.services.codec import finite_or_none, profile_counts
 from models import (
     FamilyComparison,
     FamilyFit,
@@ -41,13 +41,6 @@ from models import (
 
 #: The rows a profile's block lists; the fit route lists them all.
 WORST_ROWS = 3
-
-
-def _counts_of(profile: ProfileOut) -> TransitionCounts:
-    """The profile's counts as the tests need them: the matrix under its state space (rows
-    1..D are all they read)."""
-    space = space_from_json(profile.config.model_dump(exclude={"sigma_s"}))
-    return TransitionCounts.from_matrix(space, profile.transition_counts)
 
 
 def _seed(counts: TransitionCounts) -> np.random.SeedSequence:
@@ -116,7 +109,7 @@ def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
     stored (model version 1.1 and older), computed from its counts as they would have been."""
     if profile.fit is not None and profile.families is not None:
         return profile
-    fit, families = fit_blocks(_counts_of(profile))
+    fit, families = fit_blocks(profile_counts(profile))
     return profile.model_copy(update={"fit": fit, "families": families})
 
 
@@ -155,7 +148,7 @@ def fit_report(session: Session, tenant_id: int, vehicle_id: str) -> FitReport:
     if row is None:
         raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
     profile = ProfileOut.model_validate(row.body)
-    counts = _counts_of(profile)
+    counts = profile_counts(profile)
     fit = goodness_of_fit(counts, seed=_seed(counts))
     drift, unavailable = _drift(session, vehicle.id)
     return FitReport(

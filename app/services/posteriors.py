@@ -20,9 +20,9 @@ from typing import Any
 from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
 from app.schemas.profiles import ProfileOut
 from app.services.chain_figures import exit_figures
-from app.services.codec import p0_model_from
+from app.services.codec import p0_model_from, profile_counts, space_of
 from app.services.memo import Memo
-from app.services.priors import fleet_prior_of, serves, space_of
+from app.services.priors import fleet_prior_of, serves
 from models import (
     PARTS,
     BetaPrior,
@@ -35,11 +35,6 @@ from models import (
     TransitionCounts,
     VehiclePosterior,
 )
-
-
-def profile_counts(profile: ProfileOut) -> TransitionCounts:
-    """The profile's counts (its matrix under its state space)."""
-    return TransitionCounts.from_matrix(space_of(profile.config), profile.transition_counts)
 
 
 def vehicle_posterior(profile: ProfileOut | None, prior: PriorOut) -> VehiclePosterior:

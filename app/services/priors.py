@@ -8,6 +8,7 @@ such writes of one tenant never interleave (its numbering and its one active pri
 
 from __future__ import annotations
 
+import math
 import secrets
 
 from sqlalchemy.orm import Session
@@ -18,16 +19,18 @@ from app.db import versioned
 from app.db.base import utc_now
 from app.db.tables import Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
-from app.schemas.common import Page, ResolvedStateSpace
+from app.schemas.common import Page
 from app.schemas.priors import (
     BetaParameters,
     PartCapped,
     PartVehicles,
+    PerStateFit,
+    PerStateStrength,
     PriorOut,
     PriorRequest,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.codec import counts_from_json, resolved, space_from_json, space_to_json
+from app.services.codec import counts_from_json, resolved, space_to_json
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.tenants import TenantRef, default_space
@@ -36,9 +39,12 @@ from models import (
     BetaPrior,
     FleetPrior,
     InvalidParameterError,
-    StateSpace,
+    StrengthFit,
+    TransitionCounts,
     fit_fleet_prior,
+    fit_per_state_strength,
 )
+from models import PerStateStrength as ModelPerStateStrength
 
 #: What a prior id is: "pr_" and 32 lowercase hex digits.
 PRIOR_ID_PATTERN = r"^pr_[0-9a-f]{32}$"
@@ -54,11 +60,6 @@ def fleet_prior_of(prior: PriorOut) -> FleetPrior:
     return FleetPrior(**{name: BetaPrior(part.a, part.b) for name, part in parts.items()})
 
 
-def space_of(config: ResolvedStateSpace) -> StateSpace:
-    """The StateSpace of a stored config."""
-    return space_from_json(config.model_dump(exclude={"sigma_s"}))
-
-
 def create_prior(
     session: Session,
     tenant: TenantRef,
@@ -69,7 +70,8 @@ def create_prior(
     space, store it as the tenant's next version, and activate it if asked."""
     space = default_space(tenant, settings)
     versioned.lock_tenant(session, tenant.id)
-    n_vehicles = capped = None
+    n_vehicles = capped = per_state_fit = None
+    per_state = request.per_state
     if request.source == "fleet":
         fleet = [
             counts_from_json(space, stored)
@@ -89,6 +91,7 @@ def create_prior(
         }
         n_vehicles = PartVehicles(**{name: fitted.fits[name].n_units for name in PARTS})
         capped = PartCapped(**{name: fitted.fits[name].capped for name in PARTS})
+        per_state, per_state_fit = _per_state_strength(fleet, min_units=request.min_vehicles)
     else:
         parts = {name: getattr(request, name) for name in PARTS}  # all four: the schema says
     version = versioned.next_version(session, Prior, tenant.id)
@@ -103,6 +106,8 @@ def create_prior(
         config=resolved(space),
         n_vehicles=n_vehicles,
         capped=capped,
+        per_state=per_state,
+        per_state_fit=per_state_fit,
         **parts,
     )
     session.add(
@@ -117,6 +122,38 @@ def create_prior(
     )
     session.flush()
     return prior
+
+
+def _per_state_strength(
+    fleet: list[TransitionCounts], *, min_units: int
+) -> tuple[PerStateStrength | None, PerStateFit | None]:
+    """The per_state family's strengths fitted over the fleet, or none where it has too few
+    (vehicle, row) units (the paper parts may still be fitted then)."""
+    try:
+        fitted = fit_per_state_strength(fleet, min_units=min_units)
+    except InvalidParameterError:
+        return None, None
+    return (
+        PerStateStrength(gamma=fitted.gamma.concentration, theta=fitted.theta.concentration),
+        PerStateFit(
+            gamma_units=fitted.gamma.n_units,
+            theta_units=fitted.theta.n_units,
+            gamma_capped=fitted.gamma.capped,
+            theta_capped=fitted.theta.capped,
+        ),
+    )
+
+
+def per_state_strength_of(prior: PriorOut) -> ModelPerStateStrength | None:
+    """The model's strengths of a stored prior (None: it has none). Only the concentrations
+    enter the shrinkage; the fit's record stays with the prior."""
+    if prior.per_state is None:
+        return None
+    gamma, theta = prior.per_state.gamma, prior.per_state.theta
+    return ModelPerStateStrength(
+        gamma=StrengthFit(gamma, math.nan, 0, 0, False),
+        theta=StrengthFit(theta, math.nan, 0, 0, False),
+    )
 
 
 def _found(session: Session, tenant: TenantRef, prior_id: str) -> Prior:

@@ -40,12 +40,19 @@ from app.schemas.quotes import (
     QuoteExplanation,
     QuotePreview,
     QuoteRequest,
+    RowParameters,
     Severity,
     TrafficResult,
 )
 from app.services.chain_figures import exit_figures, space_for
 from app.services.codec import fields_under, finite_or_none, p0_model_from
 from app.services.memo import Memo
+from app.services.per_state_pricing import (
+    PerStatePoint,
+    per_state_figures,
+    per_state_point,
+    refuse_conflict_override,
+)
 from app.services.posteriors import posterior_figures, profile_credibility
 from app.services.priors import serves
 from models import (
@@ -101,6 +108,8 @@ class _Frequency:
     draws: int
     rejected_draws: int
     numerical_error: float
+    rows: PerStatePoint | None = None
+    """The per_state family's rows (None: the paper family, whose point is `point`)."""
 
 
 def _missing_parameters(profile: ProfileOut, request: QuoteRequest) -> None:
@@ -311,6 +320,17 @@ def _frequency(
     densities: list[float | None] = [item.density for item in items] or [None]
     # As before posteriors existed: a model error is the overrides' only where there are some.
     overrides_field = "overrides" if request.overrides else ""
+    if context.model_family == "per_state":
+        return _per_state_frequency(
+            profile,
+            context.prior if basis == "posterior_mean" else None,
+            space,
+            densities,
+            alpha=alpha,
+            beta=beta,
+            alpha_scale=alpha_scale,
+            overrides_field=overrides_field,
+        )
     if basis == "mle":
         assert profile is not None
         if alpha_scale != 1.0:
@@ -364,6 +384,43 @@ def _frequency(
     )
 
 
+def _per_state_frequency(
+    profile: ProfileOut | None,
+    prior: PriorOut | None,
+    space: StateSpace,
+    densities: list[float | None],
+    *,
+    alpha: float | None,
+    beta: float | None,
+    alpha_scale: float,
+    overrides_field: str,
+) -> _Frequency:
+    """h0 of the per_state chain at the basis's point, per traffic item (a plug-in: no band,
+    no parameter variance; `per_state_pricing`)."""
+    with fields_under(overrides_field):
+        rows = per_state_point(
+            profile, prior, space, densities, alpha=alpha, beta=beta, alpha_scale=alpha_scale
+        )
+    hs, trips = [], []
+    for p0 in rows.p0:
+        with fields_under(overrides_field):
+            h0, trip_s = per_state_figures(space, rows.alpha, rows.beta, p0, rows.p3)
+        hs.append(h0)
+        trips.append(trip_s)
+    nan = math.nan
+    return _Frequency(
+        h=tuple(hs),
+        trip_s=tuple(trips),
+        point=_Point(nan, nan, rows.p3, rows.p0),
+        accidents_variance=0.0,
+        band=None,
+        draws=0,
+        rejected_draws=0,
+        numerical_error=0.0,
+        rows=rows,
+    )
+
+
 def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
     overrides = request.overrides
     if overrides is None:
@@ -403,6 +460,9 @@ def _compute_quote(
     if basis == "mle":
         assert profile is not None
         _missing_parameters(profile, request)
+    per_state = context.model_family == "per_state"
+    if per_state:
+        refuse_conflict_override(request)
     config = profile.config if profile is not None else context.prior.config  # type: ignore[union-attr]
     space = space_for(config, request)
     terms = _terms(request, context.calibration)
@@ -500,14 +560,31 @@ def _compute_quote(
         calibration_stale=context.calibration is not None and context.calibration.stale,
         model_family=context.model_family,
         credibility=(
-            _credibility(profile, prior, frequency) if basis == "posterior_mean" else None
+            _credibility(profile, prior, frequency)
+            if basis == "posterior_mean" and not per_state
+            else None
         ),
         band=band,
+        row_parameters=(
+            None
+            if frequency.rows is None
+            else RowParameters(
+                alpha=list(frequency.rows.alpha),
+                beta=list(frequency.rows.beta),
+                shrunk=frequency.rows.shrunk,
+            )
+        ),
         explanation=QuoteExplanation(
             traffic_shares_of_claims=_shares_of_claims(shares, frequency.h, terms.b),
-            elasticities=_elasticities(space, shares, frequency, terms.b),
+            elasticities=(
+                _elasticities(space, shares, frequency, terms.b)
+                if not per_state
+                else Elasticities(alpha=None, beta=None, p0=None, p3=None)
+            ),
             gross_premium_alpha_at_prior_median=(
-                what_if(new_alpha=_prior_alpha_median(prior)) if prior is not None else None
+                what_if(new_alpha=_prior_alpha_median(prior))
+                if prior is not None and not per_state
+                else None
             ),
             gross_premium_alpha_halved=(
                 what_if(new_alpha=alpha / 2) if alpha is not None else what_if(scale=0.5)
