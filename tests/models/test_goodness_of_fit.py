@@ -450,21 +450,25 @@ def drift_p_values(alpha_after: float, n_vehicles: int, trips_per_half: int) -> 
     return p_values
 
 
+#: Trips per half in the drift checks: about 17,000 transitions in rows 1..D per vehicle (a
+#: trip of this chain spends some 720 steps there, circling the conflict state).
+DRIFT_TRIPS = 12
+
+
 def test_drift_detects_alpha_doubling() -> None:
-    trips = 150
-    p_values = drift_p_values(0.10, 100, trips)
+    p_values = drift_p_values(0.10, 100, DRIFT_TRIPS)
     power = float(np.mean(p_values < 0.05))
-    print(f"\ndrift power at 5%, alpha 0.05 -> 0.10 after {trips} of {2 * trips} trips: {power}")
+    trips = 2 * DRIFT_TRIPS
+    print(f"\ndrift power at 5%, alpha 0.05 -> 0.10 after {DRIFT_TRIPS} of {trips} trips: {power}")
     assert power > 0.8
 
 
-@pytest.mark.slow
 def test_drift_holds_its_level_without_change() -> None:
-    p_values = drift_p_values(0.05, 300, 150)
+    p_values = drift_p_values(0.05, 400, DRIFT_TRIPS)
     share = float(np.mean(p_values < 0.05))
-    print(f"\ndrift rejections at 5% without change, 300 vehicles: {share:.4f}")
-    # Binomial sd of a share of 300 at 0.05 is 0.0126; 3.5 sd (false alarm 5e-4) = 0.044.
-    assert abs(share - 0.05) < 0.044
+    print(f"\ndrift rejections at 5% without change, 400 vehicles: {share:.4f}")
+    # Binomial sd of a share of 400 at 0.05 is 0.0109; 3.5 sd (false alarm 5e-4) = 0.038.
+    assert abs(share - 0.05) < 0.038
 
 
 def test_homogeneity_matches_chi2_contingency_row_by_row() -> None:
