@@ -466,7 +466,12 @@ def split_halves(trip_matrices: Sequence[ArrayLike] | NDArray[np.int64]) -> Trip
     if stacked is None:
         if len(trip_matrices) == 0:
             raise InvalidParameterError("trip_matrices", 0, "needs at least one trip")
-        stacked = np.stack([np.asarray(matrix) for matrix in trip_matrices])
+        try:  # one C-level copy into an n x (D+3) x (D+3) array
+            stacked = np.asarray(trip_matrices)
+        except ValueError as error:
+            raise InvalidParameterError(
+                "trip_matrices", len(trip_matrices), "must all have one shape"
+            ) from error
     if stacked.ndim != 3 or stacked.shape[0] == 0 or stacked.shape[1] != stacked.shape[2]:
         raise InvalidParameterError(
             "trip_matrices", stacked.shape, "must be n >= 1 square (D+3) x (D+3) matrices"

@@ -304,6 +304,8 @@ def test_rejects_bad_arguments() -> None:
         homogeneity_test(np.zeros((3, 3), dtype=np.int64), np.zeros((3, 3), dtype=np.int64))
     with pytest.raises(InvalidParameterError, match="trip_matrices"):
         split_halves([])
+    with pytest.raises(InvalidParameterError, match="one shape"):
+        split_halves([np.zeros((5, 5), dtype=np.int64), np.zeros((6, 6), dtype=np.int64)])
 
 
 # Monte Carlo: fleets drawn row by row from a chain on D = 8, c = 2.
