@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 
 from models import (
     RiskChain,
@@ -71,9 +72,9 @@ def main() -> None:
     stacked[:, n - 2 :, :] = 0  # the crash and terminal states are never left
     as_list = list(stacked)
 
-    def drift(trips: object) -> Callable[[int], object]:
+    def drift(trips: list[NDArray[np.int64]] | NDArray[np.int64]) -> Callable[[int], object]:
         def run(_: int) -> object:
-            halves = split_halves(trips)  # type: ignore[arg-type]
+            halves = split_halves(trips)
             return homogeneity_test(halves.older, halves.newer)
 
         return run
