@@ -26,8 +26,9 @@ from app.schemas.fit import (
     RowFitOut,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.codec import finite_or_none, profile_counts
+from app.services.codec import count_matrices, finite_or_none, profile_counts
 from models import (
+    AlphaBetaFit,
     FamilyComparison,
     FamilyFit,
     GoodnessOfFit,
@@ -97,11 +98,13 @@ def _families_out(comparison: FamilyComparison) -> FamiliesOut:
     )
 
 
-def fit_blocks(counts: TransitionCounts) -> tuple[GoodnessOfFitOut, FamiliesOut]:
-    """The `fit` and `families` blocks of a profile of these counts."""
-    return _fit_out(goodness_of_fit(counts, seed=_seed(counts))), _families_out(
-        compare_families(counts)
-    )
+def fit_blocks(
+    counts: TransitionCounts, alpha_beta: AlphaBetaFit | None = None
+) -> tuple[GoodnessOfFitOut, FamiliesOut]:
+    """The `fit` and `families` blocks of a profile of these counts (`alpha_beta`: their
+    paper fit, where the caller has it)."""
+    fit = goodness_of_fit(counts, seed=_seed(counts), fit=alpha_beta)
+    return _fit_out(fit), _families_out(compare_families(counts))
 
 
 def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
@@ -113,7 +116,7 @@ def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
     return profile.model_copy(update={"fit": fit, "families": families})
 
 
-def _drift(session: Session, vehicle_pk: int) -> tuple[DriftOut | None, str | None]:
+def _drift(session: Session, vehicle_pk: int, n_states: int) -> tuple[DriftOut | None, str | None]:
     trips = repositories.trip_transition_counts(session, vehicle_pk)
     uploads = repositories.count_uploads(session, vehicle_pk)
     if len(trips) < 2:
@@ -123,7 +126,7 @@ def _drift(session: Session, vehicle_pk: int) -> tuple[DriftOut | None, str | No
             else "drift compares two halves of the vehicle's trips: it needs at least two"
         )
         return None, reason
-    halves = split_halves(np.asarray(trips, dtype=np.int64))
+    halves = split_halves(count_matrices(trips, n_states))
     if halves.n_newer_trips == 0:
         return None, "no trip has a transition out of states 1..D: there is nothing to compare"
     test = homogeneity_test(halves.older, halves.newer)
@@ -150,7 +153,7 @@ def fit_report(session: Session, tenant_id: int, vehicle_id: str) -> FitReport:
     profile = ProfileOut.model_validate(row.body)
     counts = profile_counts(profile)
     fit = goodness_of_fit(counts, seed=_seed(counts))
-    drift, unavailable = _drift(session, vehicle.id)
+    drift, unavailable = _drift(session, vehicle.id, counts.space.n_states)
     return FitReport(
         vehicle_id=vehicle_id,
         profile_version=profile.version,

@@ -65,7 +65,7 @@ def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -
             entropy_s, shannon = entropy.risk_entropy_s, entropy.shannon_entropy_bits
         except InvalidParameterError:
             pass  # trips may never end: no occupancy distribution
-    fit_block, families = fit_blocks(counts)
+    fit_block, families = fit_blocks(counts, fit.alpha_beta)
     empirical_s = empirical_bits = None
     if counts.n_transitions > 0:
         empirical = empirical_risk_entropy(counts)
