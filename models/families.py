@@ -464,10 +464,11 @@ def _fit_strength(
         negative, bounds=(low, high), method="bounded", options={"xatol": 1e-9}
     )
     best, value = float(result.x), float(result.fun)
-    # The bounded search never evaluates its ends: they win when no interior point beats them.
+    # The bounded search never evaluates its ends: an end wins unless the interior point
+    # beats it by more than the rounding of the sum (the likelihood flattens toward the cap).
     for end in (low, high):
         at_end = negative(end)
-        if at_end <= value:
+        if at_end <= value + 1e-10 * (1.0 + abs(value)):
             best, value = end, at_end
     return StrengthFit(
         concentration=math.exp(best),
