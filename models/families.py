@@ -83,7 +83,7 @@ from scipy import optimize, special, stats
 from models.chain import ROW_SUM_TOLERANCE, chain_bands
 from models.counts import TransitionCounts
 from models.credibility import MAX_CONCENTRATION, MIN_UNITS
-from models.errors import InvalidParameterError
+from models.errors import ConfigMismatchError, InvalidParameterError
 from models.exit import ExitAnalysis, birth_death_exit_analysis
 from models.fitting import RowCounts, classify_rows
 from models.states import StateSpace
@@ -400,33 +400,20 @@ class _Units:
     n_skipped: int
 
 
-def _part_units(
-    pairs: Sequence[tuple[NDArray[np.int64], NDArray[np.int64]]],
-) -> _Units:
-    """Units with data of every vehicle's (successes per row, trials per row), the mean fixed
-    at the vehicle's pooled ratio; a mean of 0 or 1, or a vehicle's only unit, is skipped."""
-    successes: list[NDArray[np.int64]] = []
-    trials: list[NDArray[np.int64]] = []
-    means: list[NDArray[np.float64]] = []
-    skipped = 0
-    for k, n in pairs:
-        seen = n > 0
-        units = int(seen.sum())
-        k_total, n_total = int(k[seen].sum()), int(n[seen].sum())
-        if units < 2 or k_total in (0, n_total):
-            skipped += units
-            continue
-        successes.append(k[seen])
-        trials.append(n[seen])
-        means.append(np.full(units, k_total / n_total))
-    if not successes:
-        empty = np.zeros(0)
-        return _Units(empty, empty, empty, skipped)
+def _part_units(successes: NDArray[np.int64], trials: NDArray[np.int64]) -> _Units:
+    """Units with data of a fleet's (vehicles x rows) successes and trials, each unit's mean
+    at its vehicle's pooled ratio; a mean of 0 or 1, or a vehicle's only unit, is skipped."""
+    seen = trials > 0
+    units = seen.sum(axis=1)
+    k_total, n_total = successes.sum(axis=1), trials.sum(axis=1)
+    usable = (units >= 2) & (k_total > 0) & (k_total < n_total)
+    keep = seen & usable[:, None]
+    means = np.broadcast_to((k_total / np.where(n_total > 0, n_total, 1))[:, None], successes.shape)
     return _Units(
-        np.concatenate(successes).astype(np.float64),
-        np.concatenate(trials).astype(np.float64),
-        np.concatenate(means),
-        skipped,
+        successes[keep].astype(np.float64),
+        trials[keep].astype(np.float64),
+        means[keep].astype(np.float64),
+        int(units[~usable].sum()),
     )
 
 
@@ -489,24 +476,32 @@ def fit_per_state_strength(
     beta-binomial marginal likelihood of the (vehicle, row) units with data, each unit's mean
     at its vehicle's pooled MLE (gamma: k_i of n_i over rows 1..D; theta: A_i of A_i + B_i
     over rows other than c). Fewer than `min_units` units for a part is an
-    InvalidParameterError naming it ("gamma" or "theta")."""
-    gamma_pairs = []
-    theta_pairs = []
-    for counts in fleet:
-        rows = row_counts(counts)
-        keep = np.arange(1, rows.n_rows + 1) != rows.conflict_state
-        gamma_pairs.append((rows.deviations, rows.totals))
-        theta_pairs.append((rows.errors[keep], (rows.errors + rows.delays)[keep]))
+    InvalidParameterError naming it ("gamma" or "theta"); vehicles under different state
+    spaces, a ConfigMismatchError."""
+    for counts in fleet[1:]:
+        if counts.space != fleet[0].space:
+            raise ConfigMismatchError(
+                f"a strength is fitted under one state space: {counts.space} is not "
+                f"{fleet[0].space}"
+            )
+    rows = [row_counts(counts) for counts in fleet]
+    D = rows[0].n_rows if rows else 0
+    shape = (len(rows), D)
+    k = np.array([r.deviations for r in rows], dtype=np.int64).reshape(shape)
+    n = np.array([r.totals for r in rows], dtype=np.int64).reshape(shape)
+    errors = np.array([r.errors for r in rows], dtype=np.int64).reshape(shape)
+    deviations = errors + np.array([r.delays for r in rows], dtype=np.int64).reshape(shape)
+    # Row c has no theta: its A and B are 0 by the classification, so it is never a unit.
     return PerStateStrength(
         gamma=_fit_strength(
             "gamma",
-            _part_units(gamma_pairs),
+            _part_units(k, n),
             min_units=min_units,
             max_concentration=max_concentration,
         ),
         theta=_fit_strength(
             "theta",
-            _part_units(theta_pairs),
+            _part_units(errors, deviations),
             min_units=min_units,
             max_concentration=max_concentration,
         ),

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from scipy import optimize, stats
 
 from models import (
+    ConfigMismatchError,
     InvalidParameterError,
     PerStateStrength,
     RiskChain,
@@ -704,3 +705,10 @@ def test_per_state_fits_at_least_as_well_as_paper(matrix: NDArray[np.int64], c: 
     assert comparison.lr_statistic >= 0.0
     assert 0.0 <= comparison.lr_p_value <= 1.0
     assert comparison.per_state.n_parameters >= comparison.paper.n_parameters
+
+
+def test_a_strength_is_fitted_under_one_state_space() -> None:
+    fleet = simulated_fleet(51, 30, s_g=50.0, s_t=20.0, transitions=50)
+    other = TransitionCounts.zeros(space_with(D=8, c=3))
+    with pytest.raises(ConfigMismatchError):
+        fit_per_state_strength([*fleet, other])
