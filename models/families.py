@@ -56,7 +56,7 @@ counted. A vehicle with a single unit in a part is skipped too: its mean is that
 proportion, so it says nothing of how rows differ and would pull s toward the cap. Fixing each
 mean at the same data's pooled MLE still biases s upward a little (as the ML variance divides
 by n, not n - 1): with R rows per vehicle, by about R / (R - 1) when the rows differ much more
-than the binomial noise (docs/per_state.md).
+than the binomial noise (docs/model.md, section 14).
 
 Comparison (`compare_families`). Each family's log-likelihood at its MLE over rows 1..D, the
 2^-M constant included in both (each is then the log-probability of the classified moves);

@@ -17,6 +17,7 @@ from models import (
     StateSpace,
     TransitionCounts,
     fit_fleet_prior,
+    fit_per_state_strength,
     simulate_trips,
 )
 from tests.app.conftest import TenantKey
@@ -71,10 +72,40 @@ def test_a_fleet_prior_is_the_empirical_bayes_fit_of_the_tenants_vehicles(
         assert body[part]["b"] == pytest.approx(expected.prior.part(part).b, rel=1e-12)
         assert body["n_vehicles"][part] == expected.fits[part].n_units
         assert body["capped"][part] == expected.fits[part].capped
+    strength = fit_per_state_strength(fleet)
+    assert body["per_state"]["gamma"] == pytest.approx(strength.gamma.concentration, rel=1e-12)
+    assert body["per_state"]["theta"] == pytest.approx(strength.theta.concentration, rel=1e-12)
+    assert body["per_state_fit"] == {
+        "gamma_units": strength.gamma.n_units,
+        "theta_units": strength.theta.n_units,
+        "gamma_capped": strength.gamma.capped,
+        "theta_capped": strength.theta.capped,
+    }
     assert body["version"] == 1
     assert body["active"] is False
     assert body["source"] == "fleet"
     assert client.get("/v1/priors/active", headers=tenant.headers).status_code == 404
+
+
+def test_a_manual_prior_may_give_per_state_strengths_and_a_fleet_prior_may_not(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    plain = client.post("/v1/priors", json=MANUAL, headers=tenant.headers).json()
+    assert plain["per_state"] is None
+    refused = client.post(
+        "/v1/priors",
+        json={**MANUAL, "per_state": {"gamma": 0.0, "theta": 5.0}},
+        headers=tenant.headers,
+    )
+    assert refused.status_code == 422
+    assert refused.json()["errors"][0]["field"] == "per_state.gamma"
+    fleet = client.post(
+        "/v1/priors",
+        json={"source": "fleet", "per_state": {"gamma": 5.0, "theta": 5.0}},
+        headers=tenant.headers,
+    )
+    assert fleet.status_code == 422
+    assert "per_state" in fleet.json()["detail"]
 
 
 def test_a_fleet_too_small_is_refused_by_part_and_nothing_is_stored(

@@ -4,7 +4,7 @@ References: the row likelihoods written out here cell by cell and maximised with
 scipy.optimize; a dense solve of the per_state chain's exit equations; simulations of chains
 with known per-row parameters; the conjugate update done by hand; the beta-binomial marginal
 likelihood of scipy.stats maximised by another optimiser. The shares that BIC and the LR test
-give on seeded vehicles are printed as tables (run with -s) for docs/per_state.md.
+give on seeded vehicles are printed as tables (run with -s) for docs/model.md (section 14).
 """
 
 from __future__ import annotations
