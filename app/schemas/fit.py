@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 from app.schemas.common import ModelFamily
 
@@ -81,8 +81,59 @@ class DriftOut(BaseModel):
     newer_trips: int = Field(description="Trips in the newer half.")
 
 
+_ROW_EXAMPLE: dict[str, JsonValue] = {
+    "row": 3,
+    "kind": "relaxation",
+    "observed": [41, 12, 9],
+    "expected": [44.1, 14.9, 3.0],
+    "residuals": [-0.47, -0.75, 3.46],
+}
+
+
 class FitReport(BaseModel):
     """A vehicle's full goodness of fit: every row, the families and drift."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "vehicle_id": "VIN-0001",
+                    "profile_version": 42,
+                    "fit": {
+                        "g_statistic": 19.8,
+                        "df": 14,
+                        "p_value": 0.137,
+                        "p_value_method": "chi_square",
+                        "bootstrap_replicates": 0,
+                        "pearson_x2": 21.3,
+                        "small_expected_share": 0.125,
+                        "worst_rows": [_ROW_EXAMPLE],
+                    },
+                    "rows": [_ROW_EXAMPLE],
+                    "families": {
+                        "paper": {"log_likelihood": -1702.4, "n_parameters": 2, "bic": 3420.1},
+                        "per_state": {
+                            "log_likelihood": -1693.9,
+                            "n_parameters": 15,
+                            "bic": 3496.0,
+                        },
+                        "lr_statistic": 17.0,
+                        "lr_df": 13,
+                        "lr_p_value": 0.199,
+                        "preferred": "paper",
+                    },
+                    "drift": {
+                        "g_statistic": 12.4,
+                        "df": 16,
+                        "p_value": 0.716,
+                        "older_trips": 21,
+                        "newer_trips": 21,
+                    },
+                    "drift_unavailable": None,
+                }
+            ]
+        }
+    )
 
     vehicle_id: str = Field(description="The client's id of the vehicle.")
     profile_version: int = Field(description="The profile whose counts were tested.")

@@ -20,6 +20,26 @@ class TenantOut(BaseModel):
     config: ResolvedStateSpace = Field(description="The state space of its new vehicles.")
     created_at: datetime = Field(description="When the tenant was created (UTC).")
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "default",
+                    "model_family": "per_state",
+                    "config": {
+                        "frame_period_s": 0.0667,
+                        "detect_s": 2.4,
+                        "deadline_s": 0.8,
+                        "n_intervals": 8,
+                        "sigma_s": 0.2,
+                        "conflict_state": 2,
+                    },
+                    "created_at": "2026-12-18T09:30:00Z",
+                }
+            ]
+        }
+    )
+
 
 class TenantPatch(BaseModel):
     """What a tenant may change about itself."""

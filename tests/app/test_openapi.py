@@ -81,6 +81,8 @@ def test_every_field_is_documented_and_main_requests_have_examples() -> None:
         "CalibrationRequest",
         "CalibrationOut",
         "TenantPatch",
+        "TenantOut",
+        "FitReport",
     ):
         assert schemas[name].get("examples"), name
     # Every /v1 operation needs the bearer key and documents its problems.
