@@ -173,7 +173,8 @@ async def read_fit(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep
     every row, both model families' fits, and behaviour drift between the older and newer
     halves of its trips (computed now, from the trips as recorded)."""
     with unit_of_work(request, key) as (session, tenant):
-        return model_fit.fit_report(session, tenant.id, vehicle_id)
+        vehicle_pk, profile = profiles.latest_stored_profile(session, tenant.id, vehicle_id)
+        return model_fit.fit_report(session, vehicle_pk, profile)
 
 
 @router.get(

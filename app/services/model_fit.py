@@ -16,7 +16,6 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import repositories
-from app.errors import NotFoundError
 from app.schemas.fit import (
     DriftOut,
     FamiliesOut,
@@ -142,20 +141,14 @@ def _drift(session: Session, vehicle_pk: int, n_states: int) -> tuple[DriftOut |
     )
 
 
-def fit_report(session: Session, tenant_id: int, vehicle_id: str) -> FitReport:
-    """The latest profile's full goodness of fit (every row), its families and drift."""
-    vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
-    if vehicle is None:
-        raise NotFoundError(f"vehicle {vehicle_id!r} not found")
-    row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
-    if row is None:
-        raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
-    profile = ProfileOut.model_validate(row.body)
+def fit_report(session: Session, vehicle_pk: int, profile: ProfileOut) -> FitReport:
+    """The profile's full goodness of fit (every row), its families, and the vehicle's
+    drift."""
     counts = profile_counts(profile)
     fit = goodness_of_fit(counts, seed=_seed(counts))
-    drift, unavailable = _drift(session, vehicle.id, counts.space.n_states)
+    drift, unavailable = _drift(session, vehicle_pk, counts.space.n_states)
     return FitReport(
-        vehicle_id=vehicle_id,
+        vehicle_id=profile.vehicle_id,
         profile_version=profile.version,
         fit=_fit_out(fit),
         rows=[_row_out(row) for row in fit.rows],

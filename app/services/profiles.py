@@ -121,15 +121,24 @@ def refit(session: Session, vehicle: Vehicle) -> ProfileOut:
     return profile
 
 
-def read_latest_profile(session: Session, tenant_id: int, vehicle_id: str) -> ProfileOut:
-    """The vehicle's newest profile."""
+def latest_stored_profile(
+    session: Session, tenant_id: int, vehicle_id: str
+) -> tuple[int, ProfileOut]:
+    """The vehicle's primary key and its newest profile as stored (404s where either is
+    missing)."""
     vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
     if vehicle is None:
         raise NotFoundError(f"vehicle {vehicle_id!r} not found")
     row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
     if row is None:
         raise NotFoundError(f"vehicle {vehicle_id!r} has no profile yet")
-    return _as_read(session, tenant_id, [ProfileOut.model_validate(row.body)])[0]
+    return vehicle.id, ProfileOut.model_validate(row.body)
+
+
+def read_latest_profile(session: Session, tenant_id: int, vehicle_id: str) -> ProfileOut:
+    """The vehicle's newest profile, as read."""
+    _, profile = latest_stored_profile(session, tenant_id, vehicle_id)
+    return _as_read(session, tenant_id, [profile])[0]
 
 
 def list_profiles(
