@@ -12,12 +12,11 @@ vehicle's rate). Each figure is the median of repeated runs, with the 95th perce
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from collections.abc import Callable
 
 import numpy as np
 
+from benchmarks.timing import timings
 from models import (
     PerStateEstimate,
     PerStateStrength,
@@ -38,21 +37,6 @@ STRENGTH = PerStateStrength(
     gamma=StrengthFit(120.0, 0.0, 0, 0, capped=False),
     theta=StrengthFit(40.0, 0.0, 0, 0, capped=False),
 )
-
-
-def timings(run: Callable[[], object], *, budget_s: float, least: int = 20) -> tuple[float, float]:
-    """(median, 95th percentile) in seconds of run() repeated within the budget."""
-    run()
-    spent = 0.0
-    samples: list[float] = []
-    while spent < budget_s or len(samples) < least:
-        start = time.perf_counter()
-        run()
-        elapsed = time.perf_counter() - start
-        samples.append(elapsed)
-        spent += elapsed
-    samples.sort()
-    return statistics.median(samples), samples[int(0.95 * (len(samples) - 1))]
 
 
 def fleet_counts(vehicles: int, seed: int) -> list[TransitionCounts]:
@@ -107,18 +91,18 @@ def main() -> None:
         shrunk = shrink_per_state(counts, centre_gamma=0.5, centre_theta=0.24, strength=STRENGTH)
         return per_state_exit(SPACE, shrunk.alpha, shrunk.beta, p1, p2, p3)
 
-    rows: list[tuple[str, Callable[[], object], int]] = [
-        ("compare_families", lambda: compare_families(counts), 20),
-        ("fit_per_state", lambda: fit_per_state(counts), 20),
-        ("shrink_per_state", shrink, 20),
-        ("per_state_exit", solve, 20),
-        ("all four, one vehicle", all_four, 20),
+    rows: list[tuple[str, Callable[[int], object], int]] = [
+        ("compare_families", lambda _: compare_families(counts), 20),
+        ("fit_per_state", lambda _: fit_per_state(counts), 20),
+        ("shrink_per_state", lambda _: shrink(), 20),
+        ("per_state_exit", lambda _: solve(), 20),
+        ("all four, one vehicle", lambda _: all_four(), 20),
     ]
     fleet = fleet_counts(args.vehicles, 7)
     rows.append(
         (
             f"fit_per_state_strength, {args.vehicles} vehicles",
-            lambda: fit_per_state_strength(fleet),
+            lambda _: fit_per_state_strength(fleet),
             5,
         )
     )

@@ -12,13 +12,12 @@ array. Each figure is the median of repeated runs, with the 95th percentile.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from benchmarks.timing import timings
 from models import (
     RiskChain,
     StateSpace,
@@ -32,22 +31,6 @@ from models import (
 
 SPACE = StateSpace.from_config()
 CHAIN = RiskChain.from_parameters(SPACE, alpha=0.1, beta=0.3, p3=0.05, p0=0.6)
-
-
-def timings(run: Callable[[int], object], *, budget_s: float) -> tuple[float, float]:
-    """(median, 95th percentile) in seconds of run(i) for i = 1, 2, ... within the budget."""
-    run(0)
-    spent, index = 0.0, 1
-    samples: list[float] = []
-    while spent < budget_s or len(samples) < 20:
-        start = time.perf_counter()
-        run(index)
-        elapsed = time.perf_counter() - start
-        samples.append(elapsed)
-        spent += elapsed
-        index += 1
-    samples.sort()
-    return statistics.median(samples), samples[int(0.95 * (len(samples) - 1))]
 
 
 def main() -> None:

@@ -13,10 +13,9 @@ the thin case alone. Each figure is the median of repeated runs, with the 95th p
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from collections.abc import Callable
 
+from benchmarks.timing import timings
 from models import BetaPrior, LogisticP0, PricingPosterior, StateSpace, VehiclePosterior
 
 SPACE = StateSpace.from_config()
@@ -39,22 +38,6 @@ def thin_vehicle(run: int) -> VehiclePosterior:
         p0=BetaPrior(340.0, 40.0 + shift),
         credibility={},
     )
-
-
-def timings(run: Callable[[int], object], *, budget_s: float) -> tuple[float, float]:
-    """(median, 95th percentile) in seconds of run(i) for i = 1, 2, ... within the budget."""
-    run(0)
-    spent, index = 0.0, 1
-    samples: list[float] = []
-    while spent < budget_s or len(samples) < 20:
-        start = time.perf_counter()
-        run(index)
-        elapsed = time.perf_counter() - start
-        samples.append(elapsed)
-        spent += elapsed
-        index += 1
-    samples.sort()
-    return statistics.median(samples), samples[int(0.95 * (len(samples) - 1))]
 
 
 def main() -> None:
