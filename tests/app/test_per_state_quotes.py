@@ -217,3 +217,43 @@ def test_a_calibration_goes_stale_when_the_family_changes(
         for row in rows
     ]
     assert refitted["proportional"]["kappa"] == pytest.approx(16 / (5000 * sum(h0)), rel=1e-9)
+
+
+def test_a_new_vehicle_is_priced_at_the_priors_means_in_every_row(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    made = client.post(
+        "/v1/priors",
+        json={**MANUAL, "per_state": STRENGTH, "activate": True},
+        headers=tenant.headers,
+    )
+    assert made.status_code == 201, made.text
+    per_state(client, tenant)
+    answer = quote(client, tenant, vehicle_id="never-seen", new_vehicle=True)
+    assert answer.status_code == 201, answer.text
+    body = answer.json()
+    g = MANUAL["gamma"]["a"] / (MANUAL["gamma"]["a"] + MANUAL["gamma"]["b"])
+    t = MANUAL["theta"]["a"] / (MANUAL["theta"]["a"] + MANUAL["theta"]["b"])
+    p0 = MANUAL["p0"]["a"] / (MANUAL["p0"]["a"] + MANUAL["p0"]["b"])
+    p3 = MANUAL["p3"]["a"] / (MANUAL["p3"]["a"] + MANUAL["p3"]["b"])
+    assert body["profile_version"] is None
+    assert body["row_parameters"]["alpha"] == pytest.approx([g * t] * D, rel=1e-12)
+    h0 = dense_h0([g * t] * D, [g * (1 - t)] * D, p0, p3)
+    assert body["traffic_results"][0]["h0"] == pytest.approx(h0, rel=1e-9)
+
+
+def test_on_the_mle_a_vehicle_the_data_do_not_pin_is_still_a_422(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    matrix = np.zeros((D + 3, D + 3), dtype=np.int64)
+    matrix[0, 0], matrix[0, 1], matrix[1, 2], matrix[0, D + 2] = 20, 1, 1, 1
+    posted = client.post(
+        "/v1/vehicles/rows/state-counts",
+        json={"config": {}, "transition_counts": matrix.tolist()},
+        headers=tenant.headers,
+    )
+    assert posted.status_code == 201, posted.text
+    per_state(client, tenant)
+    answer = quote(client, tenant)
+    assert answer.status_code == 422
+    assert "/overrides/alpha" in [e["pointer"] for e in answer.json()["errors"]]
