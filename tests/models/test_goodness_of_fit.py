@@ -354,6 +354,24 @@ def test_chi_square_p_values_are_uniform() -> None:
     assert ks.pvalue > 1e-3
 
 
+def test_chi_square_p_values_are_uniform_on_simulated_trips() -> None:
+    # Whole trips of the chain (not rows drawn given their totals): the row totals are random
+    # and the trips' dependence is the chain's own. D = 4 so that every row is visited enough
+    # for the chi-square path in all 500 fleets.
+    space = space_with(D=4, c=2)
+    chain = RiskChain.from_parameters(space, alpha=0.25, beta=0.3, p0=0.5, p3=0.05)
+    results = [
+        goodness_of_fit(simulate_trips(chain, 60, seed=seed).counts(), seed=seed)
+        for seed in range(500)
+    ]
+    assert {result.p_value_method for result in results} == {"chi_square"}
+    ks = stats.kstest([result.p_value for result in results], "uniform")
+    print(
+        f"\nKS of 500 chi-square p-values of simulated trips against U(0, 1): p = {ks.pvalue:.3f}"
+    )
+    assert ks.pvalue > 1e-3  # as above
+
+
 #: Sparse rows: errors expected 1.5 times in row 1, < 1 beyond: the bootstrap path.
 SPARSE_TOTALS = np.array([15, 25, 10, 6, 4, 2, 1, 1])
 
