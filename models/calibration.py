@@ -291,8 +291,10 @@ def poisson_deviance(claim_count: ArrayLike, expected_claims: ArrayLike) -> floa
 def _deviance(counts: NDArray[np.int64], expected: NDArray[np.float64]) -> float:
     n = counts.astype(np.float64)
     with np.errstate(divide="ignore"):
-        terms = special.xlogy(n, n) - special.xlogy(n, expected)
-    return float(2.0 * np.sum(terms - (n - expected)))
+        terms = special.xlogy(n, n) - special.xlogy(n, expected) - (n - expected)
+    # Each unit deviance N log(N / m) - (N - m) is >= 0; where the fit is exact (m = N) its
+    # rounding may fall a few ulps below 0, which would make a sum of them negative.
+    return float(2.0 * np.sum(np.maximum(terms, 0.0)))
 
 
 def _log_likelihood(counts: NDArray[np.int64], expected: NDArray[np.float64]) -> float:
