@@ -133,16 +133,16 @@ async def create_quote(request: Request) -> Response:
     if dry_run:
         body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
         with unit_of_work(request, key) as (session, tenant):
-            preview = quotes.price_quote(session, tenant, body).preview
+            preview = quotes.price_quote(session, tenant, body)
         return json_response(preview)
     idempotency = Idempotency.of(_idempotency_key(request), request, raw)
     body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
     tenant = tenant_of(request, key)  # a key the cache knows costs no session
 
     def unit(session: Session) -> Response | Refused:
-        def produce() -> tuple[int, QuoteOut, dict[str, str]]:
+        def produce() -> tuple[int, bytes, dict[str, str]]:
             quote = quotes.create_quote(session, tenant, body)
-            return 201, quote, {"Location": f"/v1/quotes/{quote.quote_id}"}
+            return 201, quote.body, {"Location": f"/v1/quotes/{quote.quote_id}"}
 
         queued = repositories.queued_quotes(session)
         try:

@@ -10,6 +10,7 @@ writers lock the vehicle row (SELECT ... FOR UPDATE) instead.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
@@ -67,9 +68,35 @@ def make_engine(url: str, *, sqlite_busy_timeout_s: float = 30.0) -> Engine:
     return engine
 
 
-def _strict_json(value: Any) -> str:
+@dataclass(frozen=True, slots=True)
+class SerializedJSON:
+    """A JSON column's value its writer has serialised already (and checked with
+    `strict_json`): stored as it is, not serialised again. The issued quotes' bodies are (their
+    response's bytes: `services.quote_bodies`)."""
+
+    text: str
+
+
+def strict_json(value: Any) -> str:
     """JSON columns refuse NaN and infinity on every backend (SQLite would store them)."""
     return json.dumps(value, allow_nan=False, separators=(",", ":"))
+
+
+def _strict_json(value: Any) -> str:
+    """The JSON columns' serialiser: `strict_json`, but for a value serialised already."""
+    return value.text if isinstance(value, SerializedJSON) else strict_json(value)
+
+
+_DATABASE = "riskpricing.database"
+
+
+def database_of(session: Session) -> str:
+    """The database the session is bound to, as the process's caches of parsed rows name it
+    (its URL, password hidden). Rendering a URL costs 3 us, so a session does it once."""
+    name: str | None = session.info.get(_DATABASE)
+    if name is None:
+        name = session.info[_DATABASE] = str(session.get_bind().engine.url)
+    return name
 
 
 def make_write_engine(engine: Engine) -> Engine:

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
 from app.db.base import utc_now
+from app.db.engine import database_of
 from app.db.tables import Calibration, Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.calibrations import (
@@ -124,7 +125,7 @@ def calibration_by_pk(
             raise LookupError(f"no calibration with primary key {calibration_pk}")
         return CalibrationOut.model_validate({**row.body, "active": True, "stale": False})
 
-    found = _CALIBRATIONS.get((str(session.get_bind().engine.url), calibration_pk), read)
+    found = _CALIBRATIONS.get((database_of(session), calibration_pk), read)
     stale = _stale(
         found, _Basis(active_prior.prior_id if active_prior is not None else None, model_family)
     )

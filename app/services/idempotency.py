@@ -58,11 +58,13 @@ class Idempotency:
         self,
         session: Session,
         tenant: TenantRef,
-        produce: Callable[[], tuple[int, BaseModel, dict[str, str]]],
+        produce: Callable[[], tuple[int, BaseModel | bytes, dict[str, str]]],
     ) -> Response:
         """The stored response of an earlier identical request, or a new one, stored.
 
         Same key and same request: the stored response. Same key, another request: 422.
+        `produce` gives the status, the body (a model, or its JSON written already) and the
+        headers.
         """
         if self.key is not None:
             record = records.get_record(session, tenant.id, self.key)
@@ -78,8 +80,12 @@ class Idempotency:
                     media_type="application/json",
                     headers={**record.headers, "Idempotent-Replayed": "true"},
                 )
-        status, model, headers = produce()
-        response = json_response(model, status, headers)
+        status, content, headers = produce()
+        response = (
+            json_response(content, status, headers)
+            if isinstance(content, BaseModel)
+            else Response(content, status, headers, media_type="application/json")
+        )
         if self.key is not None:
             stored = IdempotencyRecord(
                 tenant_id=tenant.id,

@@ -16,6 +16,7 @@ from app.config import Settings
 from app.db import priors as queries
 from app.db import versioned
 from app.db.base import utc_now
+from app.db.engine import database_of
 from app.db.tables import Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.common import Page, ResolvedStateSpace
@@ -179,7 +180,7 @@ def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
             raise LookupError(f"no prior with primary key {prior_pk}")
         return _out(row)
 
-    return _PRIORS.get((str(session.get_bind().engine.url), prior_pk), read)
+    return _PRIORS.get((database_of(session), prior_pk), read)
 
 
 def serves(prior: PriorOut, profile: ProfileOut) -> bool:

@@ -378,13 +378,12 @@ def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
 _QUOTES: Memo[tuple[Any, ...], QuotePreview] = Memo(maxsize=16_384)
 
 
-def compute_quote(
+def quote_key(
     profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
-) -> QuotePreview:
-    """The quote's figures from a profile (None: a new vehicle, priced at the prior), the
-    request and what the tenant has active (pure: nothing stored; memoised)."""
+) -> tuple[Any, ...]:
+    """Everything a quote's figures depend on (what `compute_quote` memoises them by)."""
     calibration = context.calibration
-    key = (
+    return (
         context.tenant_id,
         None if context.prior is None else context.prior.prior_id,
         None if calibration is None else (calibration.calibration_id, calibration.stale),
@@ -392,6 +391,14 @@ def compute_quote(
         context.model_family,
         request.model_dump_json(),
     )
+
+
+def compute_quote(
+    profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
+) -> QuotePreview:
+    """The quote's figures from a profile (None: a new vehicle, priced at the prior), the
+    request and what the tenant has active (pure: nothing stored; memoised)."""
+    key = quote_key(profile, request, context)
     found = _QUOTES.get(key, lambda: _compute_quote(profile, request, context))
     return found.model_copy(update={"created_at": utc_now()})
 

@@ -9,19 +9,23 @@ from __future__ import annotations
 import secrets
 import threading
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
+from app.db.base import utc_now
+from app.db.engine import SerializedJSON, database_of
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.common import ModelFamily, Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import calibrations, priors
+from app.services.memo import Memo
 from app.services.pagination import decode_cursor
-from app.services.quote_pricing import PricingContext, compute_quote
+from app.services.quote_bodies import QuoteBody
+from app.services.quote_pricing import PricingContext, compute_quote, quote_key
 from app.services.tenants import TenantRef
 
 #: What a quote id is: "q_" and 32 lowercase hex digits, as `create_quote` issues them. A path
@@ -40,7 +44,7 @@ _PROFILES_LOCK = threading.Lock()
 
 def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | None:
     """The stored profile, read and parsed once per process (a missing one is not cached)."""
-    key = (str(session.get_bind().engine.url), vehicle_pk, version)
+    key = (database_of(session), vehicle_pk, version)
     try:
         with _PROFILES_LOCK:
             return _PROFILES[key]
@@ -87,9 +91,21 @@ def pricing_context(session: Session, tenant: TenantRef) -> PricingContext:
     return PricingContext(tenant.id, prior, calibration, family)
 
 
-def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> Priced:
-    """Price the vehicle's latest profile (or, for `new_vehicle`, an unknown vehicle at the
-    prior), storing nothing."""
+@dataclass(frozen=True, slots=True)
+class PricingInputs:
+    """What a quote is priced from besides its request."""
+
+    vehicle_pk: int | None
+    """The vehicle's row (None: a `new_vehicle`, priced at the prior)."""
+    profile: ProfileOut | None
+    """Its latest profile (None for a new vehicle)."""
+    context: PricingContext
+
+
+def pricing_inputs(session: Session, tenant: TenantRef, request: QuoteRequest) -> PricingInputs:
+    """The vehicle the request prices, its latest profile and the tenant's pricing context (a
+    404 for an unknown vehicle or one without a profile, a 422 for a new vehicle without a
+    prior)."""
     found = session.info.get(_VEHICLES, {}).get((tenant.id, request.vehicle_id))
     if found is None:  # not read ahead (or unknown: then this says so)
         found = repositories.get_vehicle_version(
@@ -108,38 +124,57 @@ def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> P
                 "none",
                 [FieldIssue("new_vehicle", "the tenant has no active prior")],
             )
-        return Priced(None, compute_quote(None, request, context))
+        return PricingInputs(None, None, context)
     vehicle_pk, version = found
     profile = _profile(session, vehicle_pk, version)
     if profile is None:
         raise NotFoundError(f"vehicle {request.vehicle_id!r} has no profile yet")
-    return Priced(vehicle_pk, compute_quote(profile, request, context))
+    return PricingInputs(vehicle_pk, profile, context)
+
+
+def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuotePreview:
+    """Price the vehicle's latest profile (or, for `new_vehicle`, an unknown vehicle at the
+    prior), storing nothing."""
+    inputs = pricing_inputs(session, tenant, request)
+    return compute_quote(inputs.profile, request, inputs.context)
 
 
 @dataclass(frozen=True, slots=True)
-class Priced:
-    """A priced quote and the vehicle row it is for (None: a new vehicle)."""
+class IssuedQuote:
+    """A quote issued (its row queued): its id and its JSON, a `QuoteOut`."""
 
-    vehicle_pk: int | None
-    preview: QuotePreview
+    quote_id: str
+    body: bytes
 
 
-def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuoteOut:
+#: Issued quotes' bodies by what their figures depend on (`quote_pricing.quote_key`): a warm
+#: quote is then its figures' dump, once made, with its id and time added (`quote_bodies`). At
+#: most 16,384 are held, as many as the figures' own memo.
+_BODIES: Memo[tuple[Any, ...], QuoteBody] = Memo(maxsize=16_384)
+
+
+def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> IssuedQuote:
     """Price the quote and queue its INSERT; the transaction sends it with
     `repositories.insert_queued_quotes` before committing."""
-    priced = price_quote(session, tenant, request)
-    quote = QuoteOut(quote_id="q_" + secrets.token_hex(16), **dict(priced.preview))
+    inputs = pricing_inputs(session, tenant, request)
+    profile, context = inputs.profile, inputs.context
+    template = _BODIES.get(
+        quote_key(profile, request, context),
+        lambda: QuoteBody.of(compute_quote(profile, request, context)),
+    )
+    quote_id, created_at = "q_" + secrets.token_hex(16), utc_now()
+    body = template.issue(quote_id, created_at)
     repositories.queue_quote(
         session,
-        quote_id=quote.quote_id,
+        quote_id=quote_id,
         tenant_id=tenant.id,
-        vehicle_pk=priced.vehicle_pk,
-        profile_version=quote.profile_version,
-        model_version=quote.model_version,
-        created_at=quote.created_at,
-        body=quote.model_dump(mode="json"),
+        vehicle_pk=inputs.vehicle_pk,
+        profile_version=template.profile_version,
+        model_version=template.model_version,
+        created_at=created_at,
+        body=SerializedJSON(body.decode()),
     )
-    return quote
+    return IssuedQuote(quote_id, body)
 
 
 def read_quote(session: Session, tenant: TenantRef, quote_id: str) -> QuoteOut:
