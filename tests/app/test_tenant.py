@@ -114,3 +114,35 @@ def test_the_migration_gives_existing_tenants_the_paper_family(new_database_url:
         command.upgrade(config, "head")
     finally:
         engine.dispose()
+
+
+def test_downgrading_the_family_keeps_every_tenants_data(new_database_url: str) -> None:
+    config = alembic_config(new_database_url)
+    command.upgrade(config, "head")
+    settings = Settings(database_url=new_database_url, bootstrap_api_key="k" * 40)
+    with TestClient(create_app(settings)) as service:
+        posted = service.post(
+            "/v1/vehicles/kept/state-counts",
+            json=COUNTS,
+            headers={"Authorization": f"Bearer {'k' * 40}"},
+        )
+        assert posted.status_code == 201, posted.text
+    tables = ("tenants", "api_keys", "vehicles", "count_uploads", "risk_profiles")
+    engine = make_engine(new_database_url)
+    try:
+
+        def rows() -> dict[str, int]:
+            with engine.connect() as connection:
+                return {
+                    table: int(connection.scalar(text(f"SELECT count(*) FROM {table}")) or 0)
+                    for table in tables
+                }
+
+        before = rows()
+        assert all(before.values()), before
+        command.downgrade(config, "0004")
+        assert rows() == before
+        command.upgrade(config, "head")
+        assert rows() == before
+    finally:
+        engine.dispose()
