@@ -211,6 +211,50 @@ def _require_centre(name: str, value: float) -> float:
     return value
 
 
+@dataclass(frozen=True, slots=True)
+class RowShrinkage:
+    """A vehicle's per_state rows as a function of its shared (gamma, theta): the map of
+    `shrink_per_state`, for many shared points at once, so that a posterior over the shared
+    parameters carries the rows with it (`models.posterior.PricingPosterior`'s `rows`).
+
+    With strengths, row i at the shared (g, t) is the conjugate update
+
+        gamma_i = (s_g g + k_i) / (s_g + n_i),   theta_i = (s_t t + A_i) / (s_t + A_i + B_i);
+
+    without, the row's MLE where its data identify it and (g, t) where they do not. Row c's
+    theta is t (only gamma_c enters the chain)."""
+
+    rows: RowCounts
+    strength: PerStateStrength | None
+
+    @classmethod
+    def of(cls, counts: TransitionCounts, strength: PerStateStrength | None) -> RowShrinkage:
+        """The map of a vehicle's counts."""
+        return cls(row_counts(counts), strength)
+
+    def rows_at(
+        self, gamma: ArrayLike, theta: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(gamma_i, theta_i) of rows 1..D at shared points that broadcast together (shape
+        S): arrays of shape S + (D,), rows last."""
+        g = np.asarray(gamma, dtype=np.float64)[..., None]
+        t = np.asarray(theta, dtype=np.float64)[..., None]
+        rows = self.rows
+        k, n = rows.deviations, rows.totals
+        errors, deviations = rows.errors, rows.errors + rows.delays
+        if self.strength is None:
+            row_gamma = np.where(n > 0, _ratio(k, n), g)
+            row_theta = np.where(deviations > 0, _ratio(errors, deviations), t)
+        else:
+            s_g, s_t = self.strength.gamma.concentration, self.strength.theta.concentration
+            row_gamma = (s_g * g + k) / (s_g + n)
+            row_theta = (s_t * t + errors) / (s_t + deviations)
+        row_gamma, row_theta = np.broadcast_arrays(row_gamma, row_theta)
+        row_theta = row_theta.copy()
+        row_theta[..., rows.conflict_state - 1] = t[..., 0]
+        return row_gamma.astype(np.float64), row_theta.astype(np.float64)
+
+
 def shrink_per_state(
     counts: TransitionCounts,
     *,
@@ -219,26 +263,39 @@ def shrink_per_state(
     strength: PerStateStrength | None,
 ) -> PerStateEstimate:
     """Posterior means of each row's gamma_i, theta_i under Beta priors centred on the
-    vehicle's shared (g, t) with the strengths' concentrations (the conjugate update):
-
-        gamma_i = (s_g g + k_i) / (s_g + n_i),   theta_i = (s_t t + A_i) / (s_t + A_i + B_i).
-
-    A row without data gets the centre; row c's theta is the centre t. Without strengths,
-    the MLE where the row identifies it and the centre where it does not."""
+    vehicle's shared (g, t) with the strengths' concentrations (the conjugate update of
+    `RowShrinkage`): a row without data gets the centre; row c's theta is the centre t.
+    Without strengths, the MLE where the row identifies it and the centre where it does
+    not."""
     g = _require_centre("centre_gamma", centre_gamma)
     t = _require_centre("centre_theta", centre_theta)
-    rows = row_counts(counts)
-    k, n = rows.deviations, rows.totals
-    errors, deviations = rows.errors, rows.errors + rows.delays
-    if strength is None:
-        gamma = np.where(n > 0, _ratio(k, n), g)
-        theta = np.where(deviations > 0, _ratio(errors, deviations), t)
-    else:
-        s_g, s_t = strength.gamma.concentration, strength.theta.concentration
-        gamma = (s_g * g + k) / (s_g + n)
-        theta = (s_t * t + errors) / (s_t + deviations)
-    theta[rows.conflict_state - 1] = t
-    return _estimate(rows, gamma.astype(np.float64), theta.astype(np.float64))
+    shrinkage = RowShrinkage.of(counts, strength)
+    gamma, theta = shrinkage.rows_at(g, t)
+    return _estimate(shrinkage.rows, gamma, theta)
+
+
+def per_state_log_ratios(
+    space: StateSpace, alpha_rows: ArrayLike, beta_rows: ArrayLike
+) -> NDArray[np.float64]:
+    """log(down_i / up_i) over rows 1..D of per_state chains, rows on the last axis (shape
+    S + (D,)): `models.chain.chain_log_ratios` with each row's own alpha_i, beta_i, for
+    `models.exit.log_ruin_sum` over many chains; the parameters are not checked here."""
+    alpha, beta = np.broadcast_arrays(
+        np.asarray(alpha_rows, dtype=np.float64), np.asarray(beta_rows, dtype=np.float64)
+    )
+    gamma = alpha + beta
+    keep = np.maximum(0.0, 1.0 - gamma)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_alpha, log_keep = np.log(alpha), np.log(keep)
+        tension = np.where(keep == 0.0, np.inf, log_alpha - log_keep)
+        relaxation = np.where(alpha == 0.0, np.inf, log_keep - log_alpha)
+    conflict = np.where(gamma == 0.0, np.inf, 0.0)
+    c = space.conflict_state
+    ratios = np.empty_like(alpha)
+    ratios[..., : c - 1] = tension[..., : c - 1]
+    ratios[..., c - 1] = conflict[..., c - 1]
+    ratios[..., c:] = relaxation[..., c:]
+    return ratios
 
 
 def _rows_of(name: str, values: ArrayLike, D: int) -> NDArray[np.float64]:

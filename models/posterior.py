@@ -90,6 +90,7 @@ from models.credibility import (
 )
 from models.errors import InvalidParameterError
 from models.exit import log_ruin_sum
+from models.families import RowShrinkage, per_state_log_ratios
 from models.fitting import P0Model
 from models.premium import SHARE_TOLERANCE
 from models.states import StateSpace
@@ -273,6 +274,9 @@ class PricingPosterior:
     alpha: float | None = None
     beta: float | None = None
     alpha_scale: float = 1.0
+    rows: RowShrinkage | None = None
+    """The per_state family's rows as a function of the shared (gamma, theta) (None: the
+    paper family, every row at the shared alpha, beta)."""
     _shares: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _densities: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
@@ -329,6 +333,24 @@ class PricingPosterior:
             raise InvalidParameterError(
                 "alpha_scale", self.alpha_scale, "scales the posterior's alpha: not with alpha"
             )
+        if self.rows is not None:
+            if self.alpha is not None or self.beta is not None:
+                raise InvalidParameterError(
+                    "alpha" if self.alpha is not None else "beta",
+                    self.alpha if self.alpha is not None else self.beta,
+                    "the per_state rows have one alpha and beta each: no shared override",
+                )
+            rows = self.rows.rows
+            if (rows.n_rows, rows.conflict_state) != (
+                self.space.n_intervals,
+                self.space.conflict_state,
+            ):
+                raise InvalidParameterError(
+                    "rows",
+                    (rows.n_rows, rows.conflict_state),
+                    f"are not of this state space's D = {self.space.n_intervals} and "
+                    f"c = {self.space.conflict_state}",
+                )
         shares.flags.writeable = False
         densities.flags.writeable = False
         object.__setattr__(self, "_shares", shares)
@@ -405,7 +427,11 @@ class PricingPosterior:
     def _alpha_beta(
         self, gamma: NDArray[np.float64], theta: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """alpha and beta at points (or draws) of (gamma, theta), overrides applied."""
+        """alpha and beta at points (or draws) of (gamma, theta), overrides applied; with
+        per_state rows, each row's (rows on a last axis)."""
+        if self.rows is not None:
+            row_gamma, row_theta = self.rows.rows_at(gamma, theta)
+            return self.alpha_scale * row_gamma * row_theta, row_gamma * (1.0 - row_theta)
         alpha = (
             self.alpha_scale * gamma * theta
             if self.alpha is None
@@ -619,7 +645,10 @@ def _log_s(
     space: StateSpace, alpha: NDArray[np.float64], beta: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """log S(alpha, beta) of rows 1..D (`models.exit.log_ruin_sum`); the chain's log-odds of
-    a safe end add row 0's log(p3 / p2)."""
+    a safe end add row 0's log(p3 / p2). alpha and beta are one per point (the paper family)
+    or one per point and row (per_state, rows last)."""
+    if alpha.ndim == 2:
+        return log_ruin_sum(per_state_log_ratios(space, alpha, beta))
     return log_ruin_sum(chain_log_ratios(space, alpha, beta))
 
 
