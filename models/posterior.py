@@ -419,7 +419,7 @@ class PricingPosterior:
             if kept < n_draws:
                 alpha, beta = alpha[feasible], beta[feasible]
                 p3, row0 = p3[feasible], row0[feasible]
-        log_odds = (_log_s(self.space, alpha, beta) + special.logit(p3))[:, None] + row0
+        log_odds = (self._log_s(alpha, beta) + special.logit(p3))[:, None] + row0
         per_trip = _accidents_per_trip(log_odds, self._shares)
         q05, q50, q95 = _quantiles(per_trip, BAND_LEVELS)
         return PosteriorBand(q05=q05, q50=q50, q95=q95, n_draws=n_draws, n_rejected=n_draws - kept)
@@ -439,6 +439,12 @@ class PricingPosterior:
         )
         beta = gamma * (1.0 - theta) if self.beta is None else np.full_like(gamma, self.beta)
         return alpha, beta
+
+    def _log_s(self, alpha: NDArray[np.float64], beta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """log S of rows 1..D at points of `_alpha_beta` (with per_state rows: each row's)."""
+        if self.rows is not None:
+            return log_ruin_sum(per_state_log_ratios(self.space, alpha, beta))
+        return _log_s(self.space, alpha, beta)
 
     def _infeasible(self) -> InvalidParameterError:
         name = "alpha" if self.alpha is not None else "beta"
@@ -581,7 +587,7 @@ class PricingPosterior:
         # h on the grid (item, p0 node, gamma-theta node x p3 node), items first so that the
         # sums over them are whole-array steps; einsum, not BLAS, which on arrays this size
         # wakes OpenBLAS's threads for more than the sum costs (about 1.5 ms on two cores).
-        inner = (_log_s(self.space, alpha, beta)[:, None] + u3[None, :]).ravel()
+        inner = (self._log_s(alpha, beta)[:, None] + u3[None, :]).ravel()
         h = special.expit(-(row0[:, :, None] + inner[None, None, :]))
         w = np.multiply.outer(w0, np.multiply.outer(weights, w3).ravel())
         items = np.einsum("jpk,pk->j", h, w)
@@ -645,10 +651,7 @@ def _log_s(
     space: StateSpace, alpha: NDArray[np.float64], beta: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """log S(alpha, beta) of rows 1..D (`models.exit.log_ruin_sum`); the chain's log-odds of
-    a safe end add row 0's log(p3 / p2). alpha and beta are one per point (the paper family)
-    or one per point and row (per_state, rows last)."""
-    if alpha.ndim == 2:
-        return log_ruin_sum(per_state_log_ratios(space, alpha, beta))
+    a safe end add row 0's log(p3 / p2)."""
     return log_ruin_sum(chain_log_ratios(space, alpha, beta))
 
 
