@@ -1,21 +1,22 @@
-"""The per_state family's point of a quote (SPEC 11): each conflict row's alpha_i, beta_i and
+"""The per_state family's rows in a quote (SPEC 11): each conflict row's alpha_i, beta_i and
 the chain they make, per traffic item.
 
-The rows are shrunk toward the vehicle's shared estimate, the centre: on the `mle` basis the
-paper fit's MLE (gamma, theta), p0 and p3; on `posterior_mean` the posterior means of gamma,
-theta, p3 and p0 under the active prior. The strengths are the prior's (`PriorOut.per_state`);
-without them (no prior, or one that has none) each row is priced at its own MLE, and a row
-its data do not identify at the centre. The quote is priced at that point (a plug-in: the
-per_state family has no posterior integral, hence no band and no parameter uncertainty in the
-loadings), and says which rows it used (`QuotePreview.row_parameters`).
+On `posterior_mean` the frequency is E[h0] over the vehicle's shared posterior (gamma, theta,
+p3, p0 under the active prior), each row its conjugate update about the shared point with the
+prior's strengths (`posteriors.posterior_figures` with the family; without strengths, each row
+at its own MLE and a row its data do not identify at the shared point): the same integral,
+band and mixed-Poisson loadings as the paper family's. The rows' own spread about their
+conditional means is left out (a row with little data sits near the shared point, which is
+integrated; one with much data has little spread). On `mle` no prior is used: each row at its
+own MLE, a row without the data for it at the paper MLE's, and h0 at that point.
 
-An override of alpha or beta sets that parameter in every row; another conflict state is not
-an override this family takes (its rows were fitted under the profile's).
+Here: the point either basis states (`row_parameters`: the rows at the posterior means, or
+at the MLE) and its h0 and trip length. The family takes no override: its rows each have their
+own alpha and beta, and were fitted under the profile's conflict state.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -24,8 +25,8 @@ from app.errors import FieldIssue, InvalidInputError
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteRequest
-from app.services.codec import fields_under, p0_model_from, profile_counts, space_of
-from app.services.posteriors import vehicle_posterior
+from app.services.codec import fields_under, p0_model_from, profile_counts
+from app.services.posteriors import posterior_figures, vehicle_posterior
 from app.services.priors import per_state_strength_of, serves
 from models import (
     StateSpace,
@@ -38,7 +39,7 @@ from models import (
 
 @dataclass(frozen=True, slots=True)
 class PerStatePoint:
-    """The rows and row 0 a per_state quote is priced at."""
+    """The rows and row 0 of a per_state quote's point."""
 
     alpha: tuple[float, ...]
     """alpha_i, rows 1..D."""
@@ -51,15 +52,22 @@ class PerStatePoint:
     """Whether the rows were shrunk (the prior had strengths) or are their own MLEs."""
 
 
-def refuse_conflict_override(request: QuoteRequest) -> None:
-    """The per_state rows are fitted under the profile's conflict state: another is a 422."""
+def refuse_overrides(request: QuoteRequest) -> None:
+    """The per_state family takes no override: a 422 naming the one given."""
     overrides = request.overrides
-    if overrides and (overrides.conflict_state or overrides.conflict_threshold_s):
-        field = "conflict_state" if overrides.conflict_state else "conflict_threshold_s"
+    if overrides is None:
+        return
+    given = [
+        name
+        for name in ("alpha", "beta", "conflict_state", "conflict_threshold_s")
+        if getattr(overrides, name) is not None
+    ]
+    if given:
+        field = f"overrides.{given[0]}"
         raise InvalidInputError(
-            f"overrides.{field}: the per_state family's rows were fitted under the profile's "
-            "conflict state; another is not an override it takes",
-            [FieldIssue(f"overrides.{field}", "not available for the per_state family")],
+            f"{field}: the per_state family takes no override: its rows each have their own "
+            "alpha and beta, fitted under the profile's conflict state",
+            [FieldIssue(field, "not available for the per_state family")],
         )
 
 
@@ -69,13 +77,10 @@ def per_state_point(
     space: StateSpace,
     densities: Sequence[float | None],
     *,
-    alpha: float | None = None,
-    beta: float | None = None,
     alpha_scale: float = 1.0,
 ) -> PerStatePoint:
-    """The point of the basis: the posterior's means where `prior` is given, else the
-    profile's MLE. `alpha` or `beta` set
-    that parameter in every row; `alpha_scale` scales every row's alpha."""
+    """The rows at the posterior's means where `prior` is given, else at the profile's MLE
+    (which the caller has checked is identified); every row's alpha times `alpha_scale`."""
     if prior is not None:
         posterior = vehicle_posterior(profile, prior)
         centre_gamma, centre_theta = posterior.gamma.mean, posterior.theta.mean
@@ -88,16 +93,13 @@ def per_state_point(
         )
         strength = per_state_strength_of(prior)
     else:
-        # `quote_pricing` has checked that the MLE is identified, or overridden.
         assert profile is not None
+        assert profile.alpha is not None
+        assert profile.beta is not None
         assert profile.p3 is not None
         assert profile.p0_model is not None
-        shared_alpha = profile.alpha if alpha is None else alpha
-        shared_beta = profile.beta if beta is None else beta
-        assert shared_alpha is not None
-        assert shared_beta is not None
-        centre_gamma = shared_alpha + shared_beta
-        centre_theta = shared_alpha / centre_gamma if centre_gamma > 0 else 0.0
+        centre_gamma = profile.alpha + profile.beta
+        centre_theta = profile.alpha / centre_gamma if centre_gamma > 0 else 0.0
         p3 = profile.p3
         model = p0_model_from(profile.p0_model)
         p0s = []
@@ -110,11 +112,9 @@ def per_state_point(
     rows = shrink_per_state(
         counts, centre_gamma=centre_gamma, centre_theta=centre_theta, strength=strength
     )
-    alphas = rows.alpha * alpha_scale if alpha is None else [alpha] * space.n_intervals
-    betas = rows.beta if beta is None else [beta] * space.n_intervals
     return PerStatePoint(
-        alpha=tuple(float(value) for value in alphas),
-        beta=tuple(float(value) for value in betas),
+        alpha=tuple(float(value) for value in rows.alpha * alpha_scale),
+        beta=tuple(float(value) for value in rows.beta),
         p3=p3,
         p0=p0,
         shrunk=strength is not None,
@@ -134,12 +134,16 @@ def per_state_figures(
 
 def reference_frequency(profile: ProfileOut, prior: PriorOut | None) -> tuple[float | None, float]:
     """The per_state h0 quotes use at the profile's reference density and the expected trip
-    length there (s), as `posteriors.reference_frequency` gives the paper family's: on the
-    posterior where the prior serves the vehicle, else on the MLE (None where the data do not
-    determine it)."""
-    space = space_of(profile.config)
+    length there (s), as `posteriors.reference_frequency` gives the paper family's: E[h0] on
+    the posterior where the prior serves the vehicle, else h0 at the MLE (None where the data
+    do not determine it)."""
+    space = profile_counts(profile).space
     serving = prior if prior is not None and serves(prior, profile) else None
     if serving is None and profile.unidentifiable_parameters:
-        return None, math.inf
+        return None, float("inf")
     point = per_state_point(profile, serving, space, [None])
-    return per_state_figures(space, point.alpha, point.beta, point.p0[0], point.p3)
+    h0, trip_s = per_state_figures(space, point.alpha, point.beta, point.p0[0], point.p3)
+    if serving is None:
+        return h0, trip_s
+    figures = posterior_figures(profile, serving, space, [None], [1.0], family="per_state")
+    return float(figures.frequency.mean), trip_s

@@ -22,15 +22,17 @@ from app.schemas.profiles import ProfileOut
 from app.services.chain_figures import exit_figures
 from app.services.codec import p0_model_from, profile_counts, space_of
 from app.services.memo import Memo
-from app.services.priors import fleet_prior_of, serves
+from app.services.priors import fleet_prior_of, per_state_strength_of, serves
 from models import (
     PARTS,
     BetaPrior,
+    Family,
     LogisticP0,
     PartCounts,
     PosteriorBand,
     PosteriorFrequency,
     PricingPosterior,
+    RowShrinkage,
     StateSpace,
     TransitionCounts,
     VehiclePosterior,
@@ -86,13 +88,17 @@ def posterior_figures(
     beta: float | None = None,
     alpha_scale: float = 1.0,
     seed: Sequence[int] | None = None,
+    family: Family = "paper",
 ) -> Figures:
     """E[h_j], Var and (with a seed) the band of the vehicle's posterior over the traffic
     profile, with alpha or beta fixed where given, or alpha scaled (memoised). A density of
-    None is the profile's reference density."""
+    None is the profile's reference density. For the per_state family each row is its
+    conjugate update about the shared point (`models.RowShrinkage`, with the prior's
+    strengths), integrated with it."""
     vehicle = None if profile is None else (profile.vehicle_id, profile.version)
     key = (
         prior.prior_id,
+        family,
         vehicle,
         space,
         tuple(densities),
@@ -114,6 +120,7 @@ def posterior_figures(
             beta=beta,
             alpha_scale=alpha_scale,
             seed=seed,
+            family=family,
         ),
     )
 
@@ -129,8 +136,13 @@ def _figures(
     beta: float | None,
     alpha_scale: float,
     seed: Sequence[int] | None,
+    family: Family,
 ) -> Figures:
     posterior = vehicle_posterior(profile, prior)
+    rows = None
+    if family == "per_state":
+        counts = TransitionCounts.zeros(space) if profile is None else profile_counts(profile)
+        rows = RowShrinkage.of(counts, per_state_strength_of(prior))
     logistic = logistic_p0(profile)
     model = (
         p0_model_from(profile.p0_model)
@@ -154,6 +166,7 @@ def _figures(
         alpha=alpha,
         beta=beta,
         alpha_scale=alpha_scale,
+        rows=rows,
     )
     frequency = pricing.frequency()
     band = pricing.band(list(seed)) if seed is not None else None

@@ -51,7 +51,7 @@ from app.services.per_state_pricing import (
     PerStatePoint,
     per_state_figures,
     per_state_point,
-    refuse_conflict_override,
+    refuse_overrides,
 )
 from app.services.posteriors import posterior_figures, profile_credibility
 from app.services.priors import serves
@@ -320,17 +320,9 @@ def _frequency(
     densities: list[float | None] = [item.density for item in items] or [None]
     # As before posteriors existed: a model error is the overrides' only where there are some.
     overrides_field = "overrides" if request.overrides else ""
-    if context.model_family == "per_state":
-        return _per_state_frequency(
-            profile,
-            context.prior if basis == "posterior_mean" else None,
-            space,
-            densities,
-            alpha=alpha,
-            beta=beta,
-            alpha_scale=alpha_scale,
-            overrides_field=overrides_field,
-        )
+    per_state = context.model_family == "per_state"
+    if per_state and basis == "mle":
+        return _per_state_mle_frequency(profile, space, densities, alpha_scale=alpha_scale)
     if basis == "mle":
         assert profile is not None
         if alpha_scale != 1.0:
@@ -353,10 +345,21 @@ def _frequency(
             beta=beta,
             alpha_scale=alpha_scale,
             seed=_seed(context, request.vehicle_id, profile) if band else None,
+            family=context.model_family,
         )
-        trip_s = tuple(
-            exit_figures(space, figures.alpha, figures.beta, p0, figures.p3)[1] for p0 in figures.p0
-        )
+        rows = None
+        if per_state:
+            rows = per_state_point(
+                profile, context.prior, space, densities, alpha_scale=alpha_scale
+            )
+            trip_s = tuple(
+                per_state_figures(space, rows.alpha, rows.beta, p0, rows.p3)[1] for p0 in rows.p0
+            )
+        else:
+            trip_s = tuple(
+                exit_figures(space, figures.alpha, figures.beta, p0, figures.p3)[1]
+                for p0 in figures.p0
+            )
     frequency, drawn = figures.frequency, figures.band
     h = tuple(float(value) for value in frequency.item_means)
     # The elastic model prices sum_j s_j E[h_j]^b (SPEC 10); its spread and band are carried
@@ -381,30 +384,22 @@ def _frequency(
         draws=drawn.n_draws if drawn is not None else 0,
         rejected_draws=drawn.n_rejected if drawn is not None else 0,
         numerical_error=frequency.relative_error,
+        rows=rows,
     )
 
 
-def _per_state_frequency(
+def _per_state_mle_frequency(
     profile: ProfileOut | None,
-    prior: PriorOut | None,
     space: StateSpace,
     densities: list[float | None],
     *,
-    alpha: float | None,
-    beta: float | None,
     alpha_scale: float,
-    overrides_field: str,
 ) -> _Frequency:
-    """h0 of the per_state chain at the basis's point, per traffic item (a plug-in: no band,
-    no parameter variance; `per_state_pricing`)."""
-    with fields_under(overrides_field):
-        rows = per_state_point(
-            profile, prior, space, densities, alpha=alpha, beta=beta, alpha_scale=alpha_scale
-        )
+    """h0 of the per_state chain at the rows' MLE, per traffic item (`per_state_pricing`)."""
+    rows = per_state_point(profile, None, space, densities, alpha_scale=alpha_scale)
     hs, trips = [], []
     for p0 in rows.p0:
-        with fields_under(overrides_field):
-            h0, trip_s = per_state_figures(space, rows.alpha, rows.beta, p0, rows.p3)
+        h0, trip_s = per_state_figures(space, rows.alpha, rows.beta, p0, rows.p3)
         hs.append(h0)
         trips.append(trip_s)
     nan = math.nan
@@ -469,7 +464,7 @@ def _compute_quote(
         _missing_parameters(profile, request)
     per_state = context.model_family == "per_state"
     if per_state:
-        refuse_conflict_override(request)
+        refuse_overrides(request)
     config = profile.config if profile is not None else context.prior.config  # type: ignore[union-attr]
     space = space_for(config, request)
     terms = _terms(request, context.calibration)
@@ -567,8 +562,8 @@ def _compute_quote(
         calibration_stale=context.calibration is not None and context.calibration.stale,
         model_family=context.model_family,
         credibility=(
-            _credibility(profile, prior, frequency)
-            if basis == "posterior_mean" and not per_state
+            _credibility(profile, prior, frequency, context.model_family, space)
+            if basis == "posterior_mean"
             else None
         ),
         band=band,
@@ -650,20 +645,35 @@ def _prior_alpha_median(prior: PriorOut) -> float:
 
 
 def _credibility(
-    profile: ProfileOut | None, prior: PriorOut | None, frequency: _Frequency
+    profile: ProfileOut | None,
+    prior: PriorOut | None,
+    frequency: _Frequency,
+    family: ModelFamily,
+    space: StateSpace,
 ) -> QuoteCredibility:
     """Each part's Z, and h0 at the MLE, under the prior and under the posterior at the
-    reference density (the profile's block); the error is the larger of the block's and of
-    the quote's own frequency."""
+    reference density (the profile's block; for the per_state family its own h0 at the MLE
+    and under the posterior, the prior's being the same in both families: without data every
+    row is the shared point); the error is the largest of the figures'."""
     assert prior is not None
     block = profile_credibility(profile, prior)
+    h0_mle, h0_posterior = block.h0_mle, block.h0_posterior_mean
+    error = max(block.h0_numerical_error, frequency.numerical_error)
+    if family == "per_state":
+        figures = posterior_figures(profile, prior, space, [None], [1.0], family="per_state")
+        h0_posterior = figures.frequency.mean
+        error = max(error, figures.frequency.relative_error)
+        h0_mle = None
+        if profile is not None and not profile.unidentifiable_parameters:
+            point = per_state_point(profile, None, space, [None])
+            h0_mle = per_state_figures(space, point.alpha, point.beta, point.p0[0], point.p3)[0]
     return QuoteCredibility(
         z_gamma=block.gamma.z,
         z_theta=block.theta.z,
         z_p3=block.p3.z,
         z_p0=block.p0.z,
-        h0_mle=block.h0_mle,
+        h0_mle=h0_mle,
         h0_prior=block.h0_prior,
-        h0_posterior_mean=block.h0_posterior_mean,
-        h0_numerical_error=max(block.h0_numerical_error, frequency.numerical_error),
+        h0_posterior_mean=h0_posterior,
+        h0_numerical_error=error,
     )

@@ -3,13 +3,26 @@ without a prior, shrunk with the prior's strengths, against a dense solve writte
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from models import RiskChain, StateSpace, TransitionCounts, simulate_trips
+from models import (
+    PARTS,
+    BetaPrior,
+    FleetPrior,
+    PerStateStrength,
+    PricingPosterior,
+    RiskChain,
+    RowShrinkage,
+    StateSpace,
+    StrengthFit,
+    TransitionCounts,
+    simulate_trips,
+)
 from tests.app.conftest import TenantKey
 from tests.app.test_priors import MANUAL
 from tests.app.test_quotes import QUOTE
@@ -151,18 +164,37 @@ def test_with_the_priors_strengths_each_row_is_its_conjugate_update(
         alpha.append(gamma * theta)
     assert body["row_parameters"]["shrunk"] is True
     assert body["row_parameters"]["alpha"] == pytest.approx(alpha, rel=1e-12)
+    # The frequency is E[h0] over the shared posterior with the rows carried along, as
+    # models.PricingPosterior integrates it (checked against a million draws there).
+    posterior = FleetPrior(
+        **{part: BetaPrior(MANUAL[part]["a"], MANUAL[part]["b"]) for part in PARTS}
+    ).posterior(counts)
+    strength = PerStateStrength(
+        gamma=StrengthFit(STRENGTH["gamma"], math.nan, 0, 0, False),
+        theta=StrengthFit(STRENGTH["theta"], math.nan, 0, 0, False),
+    )
+    expected = PricingPosterior(
+        SPACE, posterior, [1.0], rows=RowShrinkage.of(counts, strength)
+    ).frequency()
+    assert body["traffic_results"][0]["h0"] == pytest.approx(expected.mean, rel=1e-12)
+    assert body["expected_claims_per_year"] == pytest.approx(1000 * expected.mean, rel=1e-12)
+    assert body["band"]["draws"] == 4000
+    assert body["credibility"]["h0_posterior_mean"] == pytest.approx(expected.mean, rel=1e-12)
+    assert body["explanation"]["gross_premium_alpha_halved"] is not None
 
 
-def test_a_conflict_override_is_refused_for_the_per_state_family(
-    client: TestClient, tenant: TenantKey, counts: TransitionCounts
+@pytest.mark.parametrize(
+    "overrides",
+    [{"conflict_state": 3}, {"conflict_threshold_s": 1.4}, {"alpha": 0.05}, {"beta": 0.7}],
+)
+def test_the_per_state_family_takes_no_override(
+    client: TestClient, tenant: TenantKey, counts: TransitionCounts, overrides: dict[str, float]
 ) -> None:
     per_state(client, tenant)
-    answer = quote(client, tenant, overrides={"conflict_state": 3})
+    answer = quote(client, tenant, overrides=overrides)
     assert answer.status_code == 422
-    assert "/overrides/conflict_state" in [e["pointer"] for e in answer.json()["errors"]]
-    overridden = quote(client, tenant, overrides={"alpha": 0.05})
-    assert overridden.status_code == 201, overridden.text
-    assert overridden.json()["row_parameters"]["alpha"] == [0.05] * D
+    (name,) = overrides
+    assert [e["pointer"] for e in answer.json()["errors"]] == [f"/overrides/{name}"]
 
 
 def test_a_calibration_goes_stale_when_the_family_changes(
@@ -219,27 +251,39 @@ def test_a_calibration_goes_stale_when_the_family_changes(
     assert refitted["proportional"]["kappa"] == pytest.approx(16 / (5000 * sum(h0)), rel=1e-9)
 
 
-def test_a_new_vehicle_is_priced_at_the_priors_means_in_every_row(
+def test_a_new_vehicle_is_priced_as_the_paper_family_prices_it(
     client: TestClient, tenant: TenantKey
 ) -> None:
+    # Without data every row is the shared point, so the two families are one chain: the
+    # same E[h0], band and money (the case that shows the per_state quote integrates).
     made = client.post(
         "/v1/priors",
         json={**MANUAL, "per_state": STRENGTH, "activate": True},
         headers=tenant.headers,
     )
     assert made.status_code == 201, made.text
+    paper = quote(client, tenant, vehicle_id="never-seen", new_vehicle=True).json()
     per_state(client, tenant)
     answer = quote(client, tenant, vehicle_id="never-seen", new_vehicle=True)
     assert answer.status_code == 201, answer.text
     body = answer.json()
     g = MANUAL["gamma"]["a"] / (MANUAL["gamma"]["a"] + MANUAL["gamma"]["b"])
     t = MANUAL["theta"]["a"] / (MANUAL["theta"]["a"] + MANUAL["theta"]["b"])
-    p0 = MANUAL["p0"]["a"] / (MANUAL["p0"]["a"] + MANUAL["p0"]["b"])
-    p3 = MANUAL["p3"]["a"] / (MANUAL["p3"]["a"] + MANUAL["p3"]["b"])
     assert body["profile_version"] is None
     assert body["row_parameters"]["alpha"] == pytest.approx([g * t] * D, rel=1e-12)
-    h0 = dense_h0([g * t] * D, [g * (1 - t)] * D, p0, p3)
-    assert body["traffic_results"][0]["h0"] == pytest.approx(h0, rel=1e-9)
+    assert body["traffic_results"][0]["h0"] == pytest.approx(
+        paper["traffic_results"][0]["h0"], rel=1e-12
+    )
+    for field in ("pure_premium", "gross_premium"):
+        assert body[field] == paper[field]
+    assert body["band"]["pure_premium"] == paper["band"]["pure_premium"]
+    for level in ("q05", "q50", "q95"):  # the rows' log-ratios are summed by another route
+        assert body["band"]["expected_claims_per_year"][level] == pytest.approx(
+            paper["band"]["expected_claims_per_year"][level], rel=1e-12
+        )
+    assert body["credibility"]["h0_posterior_mean"] == pytest.approx(
+        paper["credibility"]["h0_posterior_mean"], rel=1e-12
+    )
 
 
 def test_on_the_mle_a_vehicle_the_data_do_not_pin_is_still_a_422(
