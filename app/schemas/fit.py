@@ -79,6 +79,10 @@ class DriftOut(BaseModel):
     p_value: float | None = Field(description="chi-square(df) p-value; null when df = 0.")
     older_trips: int = Field(description="Trips in the older half.")
     newer_trips: int = Field(description="Trips in the newer half.")
+    count_uploads_left_out: int = Field(
+        description="Aggregated count uploads of the vehicle (state-counts), which have no trip "
+        "order and are not in either half; the profile's own test includes them."
+    )
 
 
 _ROW_EXAMPLE: dict[str, JsonValue] = {
@@ -128,6 +132,7 @@ class FitReport(BaseModel):
                         "p_value": 0.716,
                         "older_trips": 21,
                         "newer_trips": 21,
+                        "count_uploads_left_out": 0,
                     },
                     "drift_unavailable": None,
                 }

@@ -73,7 +73,8 @@ class PriorRequest(Strict):
         20,
         ge=2,
         le=1_000_000,
-        description="Fleet only: the fewest vehicles with data a part needs (SPEC 9: 20).",
+        description="Fleet only: the fewest vehicles with data a part needs (SPEC 9: 20); "
+        "the per_state strengths need as many (vehicle, row) units, or are left out.",
     )
     activate: bool = Field(False, description="Make it the tenant's active prior at once.")
 

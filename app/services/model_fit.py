@@ -26,6 +26,7 @@ from app.schemas.fit import (
 )
 from app.schemas.profiles import ProfileOut
 from app.services.codec import count_matrices, finite_or_none, profile_counts
+from app.services.memo import Memo
 from models import (
     AlphaBetaFit,
     FamilyComparison,
@@ -106,12 +107,21 @@ def fit_blocks(
     return _fit_out(fit), _families_out(compare_families(counts))
 
 
+#: The blocks of profiles stored without them, by (vehicle, version, fitting time): a profile
+#: never changes, so an entry is never stale.
+_LEGACY_BLOCKS: Memo[tuple[str, int, str], tuple[GoodnessOfFitOut, FamiliesOut]] = Memo(
+    maxsize=4096
+)
+
+
 def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
     """The profile with its blocks: as stored, or, for a profile fitted before they were
-    stored (model version 1.1 and older), computed from its counts as they would have been."""
+    stored (model version 1.1 and older), computed from its counts as they would have been
+    (once per process and profile)."""
     if profile.fit is not None and profile.families is not None:
         return profile
-    fit, families = fit_blocks(profile_counts(profile))
+    key = (profile.vehicle_id, profile.version, profile.fitted_at.isoformat())
+    fit, families = _LEGACY_BLOCKS.get(key, lambda: fit_blocks(profile_counts(profile)))
     return profile.model_copy(update={"fit": fit, "families": families})
 
 
@@ -136,6 +146,7 @@ def _drift(session: Session, vehicle_pk: int, n_states: int) -> tuple[DriftOut |
             p_value=None if math.isnan(test.p_value) else test.p_value,
             older_trips=halves.n_older_trips,
             newer_trips=halves.n_newer_trips,
+            count_uploads_left_out=uploads,
         ),
         None,
     )

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select, update
 
@@ -70,8 +71,7 @@ def test_a_profile_carries_the_g_test_and_both_families(
 def test_a_thin_vehicle_gets_a_seeded_bootstrap_p_value_that_repeats(
     client: TestClient, tenant: TenantKey
 ) -> None:
-    matrix = np.zeros((11, 11), dtype=np.int64)
-    matrix[0, 0], matrix[0, 1], matrix[1, 2], matrix[2, 1], matrix[1, 0] = 20, 3, 2, 2, 3
+    matrix = thin_matrix()
     first = post_counts(client, tenant, "thin-a", matrix)["fit"]
     second = post_counts(client, tenant, "thin-b", matrix)["fit"]
     assert first["p_value_method"] == "bootstrap"
@@ -115,7 +115,17 @@ def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
     assert np.isclose(drift["g_statistic"], expected.g_statistic, rtol=1e-12)
     assert drift["df"] == expected.df
     assert drift["p_value"] < 0.01
+    assert drift["count_uploads_left_out"] == 0
     assert body["drift_unavailable"] is None
+    # Aggregated counts have no trip order: left out of the halves, and counted.
+    client.post(
+        "/v1/vehicles/drifter/state-counts",
+        json={"config": {}, "transition_counts": matrices[0]},
+        headers=tenant.headers,
+    )
+    again = client.get("/v1/vehicles/drifter/fit", headers=tenant.headers).json()
+    assert again["drift"]["count_uploads_left_out"] == 1
+    assert again["drift"]["g_statistic"] == pytest.approx(drift["g_statistic"], rel=1e-12)
 
 
 def test_the_fit_route_of_an_unknown_vehicle_is_a_404(
@@ -126,11 +136,20 @@ def test_the_fit_route_of_an_unknown_vehicle_is_a_404(
     assert answer.headers["content-type"].startswith("application/problem+json")
 
 
+def thin_matrix() -> np.ndarray[Any, np.dtype[np.int64]]:
+    """Five moves out of states 1..D: the bootstrap's p-value."""
+    matrix = np.zeros((11, 11), dtype=np.int64)
+    matrix[0, 0], matrix[0, 1], matrix[1, 2], matrix[2, 1], matrix[1, 0] = 20, 3, 2, 2, 3
+    return matrix
+
+
+@pytest.mark.parametrize("thin", [False, True], ids=["chi-square", "bootstrap"])
 def test_a_profile_stored_before_the_blocks_existed_reads_with_them(
-    client: TestClient, tenant: TenantKey, database_url: str
+    client: TestClient, tenant: TenantKey, database_url: str, thin: bool
 ) -> None:
-    counts = thick_counts(seed=5)
-    stored = post_counts(client, tenant, "legacy", counts.matrix)
+    matrix = thin_matrix() if thin else thick_counts(seed=5).matrix
+    stored = post_counts(client, tenant, "legacy", matrix)
+    assert stored["fit"]["p_value_method"] == ("bootstrap" if thin else "chi_square")
     engine = make_engine(database_url)
     try:
         with engine.begin() as connection:
