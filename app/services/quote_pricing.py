@@ -112,7 +112,7 @@ class _Frequency:
     """The per_state family's rows (None: the paper family, whose point is `point`)."""
 
 
-def _missing_parameters(profile: ProfileOut, request: QuoteRequest) -> None:
+def _missing_parameters(profile: ProfileOut, request: QuoteRequest, *, overridable: bool) -> None:
     """On the MLE, what the data do not determine is a 422 unless an override supplies it
     (the fit's list, `RiskFit.unidentifiable_parameters`, is stored with the profile)."""
     overrides = request.overrides
@@ -126,10 +126,16 @@ def _missing_parameters(profile: ProfileOut, request: QuoteRequest) -> None:
         raise NotPriceableError(
             f"profile {profile.version} of {profile.vehicle_id!r} does not determine "
             f"{', '.join(missing)}: post more data, activate a fleet prior"
-            + (" or give overrides.alpha and overrides.beta" if "alpha" in missing else ""),
+            + (
+                " or give overrides.alpha and overrides.beta"
+                if "alpha" in missing and overridable
+                else ""
+            ),
             [
                 FieldIssue(
-                    f"overrides.{name}" if name in ("alpha", "beta") else "vehicle_id",
+                    f"overrides.{name}"
+                    if name in ("alpha", "beta") and overridable
+                    else "vehicle_id",
                     f"{name} is not identifiable from the vehicle's data",
                 )
                 for name in missing
@@ -458,13 +464,13 @@ def compute_quote(
 def _compute_quote(
     profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
 ) -> QuotePreview:
-    basis = _basis(profile, request, context.prior)
-    if basis == "mle":
-        assert profile is not None
-        _missing_parameters(profile, request)
     per_state = context.model_family == "per_state"
     if per_state:
         refuse_overrides(request)
+    basis = _basis(profile, request, context.prior)
+    if basis == "mle":
+        assert profile is not None
+        _missing_parameters(profile, request, overridable=not per_state)
     config = profile.config if profile is not None else context.prior.config  # type: ignore[union-attr]
     space = space_for(config, request)
     terms = _terms(request, context.calibration)

@@ -300,4 +300,6 @@ def test_on_the_mle_a_vehicle_the_data_do_not_pin_is_still_a_422(
     per_state(client, tenant)
     answer = quote(client, tenant)
     assert answer.status_code == 422
-    assert "/overrides/alpha" in [e["pointer"] for e in answer.json()["errors"]]
+    # The family takes no override, so the problem names the vehicle, not overrides.alpha.
+    assert {e["pointer"] for e in answer.json()["errors"]} == {"/vehicle_id"}
+    assert "overrides" not in answer.json()["detail"]
