@@ -42,8 +42,9 @@ def get_tenant(session: Session, tenant_id: int) -> Tenant:
 
 
 def model_family(connection: Connection, tenant_id: int) -> str:
-    """The tenant's model family, as this transaction sees it (Core: the quote path reads it
-    with its vehicles; a request's `TenantRef` may be older than a `PATCH /v1/tenant`)."""
+    """The tenant's model family, as this transaction sees it: it is read per transaction,
+    never from a request's `TenantRef`, which may be older than a `PATCH /v1/tenant` (the
+    quote path reads it with the active prior and calibration, `versioned.active_for`)."""
     return str(connection.scalar(select(Tenant.model_family).where(Tenant.id == tenant_id)))
 
 
