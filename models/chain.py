@@ -28,7 +28,9 @@ from models.states import StateSpace
 ROW_SUM_TOLERANCE = 1e-12
 
 
-def _require_probability(name: str, value: float) -> float:
+def require_probability(name: str, value: float) -> float:
+    """`value` as a float, or an InvalidParameterError naming `name` unless it is a finite
+    probability in [0, 1]."""
     value = float(value)
     if not (math.isfinite(value) and 0.0 <= value <= 1.0):
         raise InvalidParameterError(name, value, "must be a probability in [0, 1]")
@@ -55,16 +57,16 @@ class RiskChain:
     stay: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        alpha = _require_probability("alpha", self.alpha)
-        beta = _require_probability("beta", self.beta)
+        alpha = require_probability("alpha", self.alpha)
+        beta = require_probability("beta", self.beta)
         gamma = alpha + beta
         if gamma > 1.0 + ROW_SUM_TOLERANCE:
             raise InvalidParameterError(
                 "beta", beta, f"alpha + beta = {gamma!r} exceeds 1 (alpha = {alpha!r})"
             )
-        p1 = _require_probability("p1", self.p1)
-        p2 = _require_probability("p2", self.p2)
-        p3 = _require_probability("p3", self.p3)
+        p1 = require_probability("p1", self.p1)
+        p2 = require_probability("p2", self.p2)
+        p3 = require_probability("p3", self.p3)
         if abs(p1 + p2 + p3 - 1.0) > ROW_SUM_TOLERANCE:
             raise InvalidParameterError(
                 "p3", p3, f"row 0 sums to p1 + p2 + p3 = {p1 + p2 + p3!r}, not 1"
@@ -89,11 +91,11 @@ class RiskChain:
         p2: float | None = None,
     ) -> RiskChain:
         """Chain from alpha, beta, p3 and either p0 (free-driving probability) or p1 and p2."""
-        p3 = _require_probability("p3", p3)
+        p3 = require_probability("p3", p3)
         if p0 is not None:
             if p1 is not None or p2 is not None:
                 raise InvalidParameterError("p0", p0, "give either p0 or p1 and p2, not both")
-            p1, p2 = row0_probabilities(_require_probability("p0", p0), p3)
+            p1, p2 = row0_probabilities(require_probability("p0", p0), p3)
         elif p1 is None or p2 is None:
             raise InvalidParameterError("p0", None, "give p0, or both p1 and p2")
         return cls(space=space, alpha=alpha, beta=beta, p1=p1, p2=p2, p3=p3)

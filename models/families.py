@@ -80,7 +80,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, special, stats
 
-from models.chain import ROW_SUM_TOLERANCE, chain_bands
+from models.chain import ROW_SUM_TOLERANCE, chain_bands, require_probability
 from models.counts import TransitionCounts
 from models.credibility import MAX_CONCENTRATION, MIN_UNITS
 from models.errors import ConfigMismatchError, InvalidParameterError
@@ -204,13 +204,6 @@ class PerStateStrength:
     """s_t of theta_i ~ Beta(s_t t, s_t (1 - t)) (rows other than c)."""
 
 
-def _require_centre(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise InvalidParameterError(name, value, "must be a probability in [0, 1]")
-    return value
-
-
 @dataclass(frozen=True, slots=True)
 class RowShrinkage:
     """A vehicle's per_state rows as a function of its shared (gamma, theta): the map of
@@ -267,8 +260,8 @@ def shrink_per_state(
     `RowShrinkage`): a row without data gets the centre; row c's theta is the centre t.
     Without strengths, the MLE where the row identifies it and the centre where it does
     not."""
-    g = _require_centre("centre_gamma", centre_gamma)
-    t = _require_centre("centre_theta", centre_theta)
+    g = require_probability("centre_gamma", centre_gamma)
+    t = require_probability("centre_theta", centre_theta)
     shrinkage = RowShrinkage.of(counts, strength)
     gamma, theta = shrinkage.rows_at(g, t)
     return _estimate(shrinkage.rows, gamma, theta)
