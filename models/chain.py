@@ -178,13 +178,7 @@ def chain_log_ratios(space: StateSpace, alpha: ArrayLike, beta: ArrayLike) -> ND
     alpha_arr, beta_arr = np.broadcast_arrays(
         np.asarray(alpha, dtype=np.float64), np.asarray(beta, dtype=np.float64)
     )
-    gamma = alpha_arr + beta_arr
-    keep = np.maximum(0.0, 1.0 - gamma)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_alpha, log_keep = np.log(alpha_arr), np.log(keep)
-        tension = np.where(keep == 0.0, np.inf, log_alpha - log_keep)
-        relaxation = np.where(alpha_arr == 0.0, np.inf, log_keep - log_alpha)
-    conflict = np.where(gamma == 0.0, np.inf, 0.0)
+    tension, conflict, relaxation = row_log_ratios(alpha_arr, beta_arr)
     D, c = space.n_intervals, space.conflict_state
     # Built state-first and returned as a view with the state last: the layout in which
     # log_ruin_sum's steps are contiguous vector operations.
@@ -193,6 +187,23 @@ def chain_log_ratios(space: StateSpace, alpha: ArrayLike, beta: ArrayLike) -> ND
     ratios[c - 1] = conflict
     ratios[c:] = relaxation
     return np.moveaxis(ratios, 0, -1)
+
+
+def row_log_ratios(
+    alpha: NDArray[np.float64], beta: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """log(down / up) of a tension, the conflict and a relaxation row of eq. 11 at alpha and
+    beta of one shape: log(alpha / (1 - gamma)), 0 and log((1 - gamma) / alpha), +inf where
+    up = 0 and -inf where down = 0 only. The one rule `chain_log_ratios` (a value per point)
+    and `families.per_state_log_ratios` (a value per point and row) place in their rows."""
+    gamma = alpha + beta
+    keep = np.maximum(0.0, 1.0 - gamma)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_alpha, log_keep = np.log(alpha), np.log(keep)
+        tension = np.where(keep == 0.0, np.inf, log_alpha - log_keep)
+        relaxation = np.where(alpha == 0.0, np.inf, log_keep - log_alpha)
+    conflict = np.where(gamma == 0.0, np.inf, 0.0)
+    return tension, conflict, relaxation
 
 
 def validate_transition_matrix(matrix: NDArray[np.float64]) -> None:

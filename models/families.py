@@ -80,7 +80,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, special, stats
 
-from models.chain import ROW_SUM_TOLERANCE, chain_bands, require_probability
+from models.chain import ROW_SUM_TOLERANCE, chain_bands, require_probability, row_log_ratios
 from models.counts import TransitionCounts
 from models.credibility import MAX_CONCENTRATION, MIN_UNITS
 from models.errors import ConfigMismatchError, InvalidParameterError
@@ -276,13 +276,7 @@ def per_state_log_ratios(
     alpha, beta = np.broadcast_arrays(
         np.asarray(alpha_rows, dtype=np.float64), np.asarray(beta_rows, dtype=np.float64)
     )
-    gamma = alpha + beta
-    keep = np.maximum(0.0, 1.0 - gamma)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_alpha, log_keep = np.log(alpha), np.log(keep)
-        tension = np.where(keep == 0.0, np.inf, log_alpha - log_keep)
-        relaxation = np.where(alpha == 0.0, np.inf, log_keep - log_alpha)
-    conflict = np.where(gamma == 0.0, np.inf, 0.0)
+    tension, conflict, relaxation = row_log_ratios(alpha, beta)
     c = space.conflict_state
     ratios = np.empty_like(alpha)
     ratios[..., : c - 1] = tension[..., : c - 1]
