@@ -26,7 +26,7 @@ from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteRequest
 from app.services.codec import fields_under, p0_model_from, profile_counts
-from app.services.posteriors import posterior_figures, vehicle_posterior
+from app.services.posteriors import point_p0, posterior_figures, vehicle_posterior
 from app.services.priors import per_state_strength_of, serves
 from models import (
     StateSpace,
@@ -85,12 +85,7 @@ def per_state_point(
         posterior = vehicle_posterior(profile, prior)
         centre_gamma, centre_theta = posterior.gamma.mean, posterior.theta.mean
         p3 = posterior.p3.mean
-        model = p0_model_from(profile.p0_model) if profile and profile.p0_model else None
-        slope = model is not None and model.slope_identifiable
-        p0 = tuple(
-            model.p0(density) if model is not None and slope else posterior.p0.mean
-            for density in densities
-        )
+        p0 = point_p0(profile, posterior, densities)
         strength = per_state_strength_of(prior)
     else:
         assert profile is not None

@@ -58,6 +58,20 @@ def logistic_p0(profile: ProfileOut | None) -> LogisticP0 | None:
     return LogisticP0.of(p0_model_from(profile.p0_model))
 
 
+def point_p0(
+    profile: ProfileOut | None, posterior: VehiclePosterior, densities: Sequence[float | None]
+) -> tuple[float, ...]:
+    """p0 per traffic item at the posterior's point: the profile's logistic MLE at each
+    density (None: its reference density) where p0 has a density model, else p0's posterior
+    mean (`logistic_p0` says which)."""
+    if logistic_p0(profile) is None:
+        return (posterior.p0.mean,) * len(densities)
+    assert profile is not None
+    assert profile.p0_model is not None
+    model = p0_model_from(profile.p0_model)
+    return tuple(model.p0(density) for density in densities)
+
+
 @dataclass(frozen=True, slots=True)
 class Figures:
     """A posterior's frequency over a traffic profile, its band, and its point estimate."""
@@ -170,11 +184,7 @@ def _figures(
     )
     frequency = pricing.frequency()
     band = pricing.band(list(seed)) if seed is not None else None
-    p0 = (
-        tuple(model.p0(density) for density in at)
-        if model is not None and at is not None
-        else (posterior.p0.mean,) * len(shares)
-    )
+    p0 = point_p0(profile, posterior, densities)
     gamma, theta = posterior.gamma.mean, posterior.theta.mean
     return Figures(
         frequency=frequency,
