@@ -131,11 +131,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.migrate_on_start:
             upgrade_to_head(settings.database_url)
-        # Load the compiled kernels now, so that the first trip or batch does not wait for them.
+        # Load the compiled kernels and statsmodels now, so that the first trip, batch or
+        # calibration does not wait for them.
         await asyncio.to_thread(warm_up)
         # What start-up made (modules, compiled kernels) lives as long as the process: keep it
         # out of the collector's full passes, which scanned it all and set the quotes' p99
-        # (measured: 110 ms before, 39 ms after).
+        # (measured: 110 ms before, 39 ms after; see `models.warmup` for statsmodels).
         gc.freeze()
         engine = make_engine(
             settings.database_url, sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s

@@ -8,7 +8,6 @@ when it is read, so its parsed form is cached by primary key and `stale` set on 
 
 from __future__ import annotations
 
-import secrets
 from dataclasses import dataclass
 from typing import cast
 
@@ -40,12 +39,13 @@ from app.services.codec import fields_under, finite_or_none
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.posteriors import reference_frequency
+from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
 from models import Calibration as ModelCalibration
 from models import InvalidParameterError, calibrate, split_claim_rows, trips_from_hours
 
 #: What a calibration id is: "cal_" and 32 lowercase hex digits.
-CALIBRATION_ID_PATTERN = r"^cal_[0-9a-f]{32}$"
+CALIBRATION_ID_PATTERN = id_pattern("cal_")
 
 
 @dataclass(frozen=True, slots=True)
@@ -264,7 +264,7 @@ def _calibration_out(
     proportional, elastic, baseline = fitted.proportional, fitted.elastic, fitted.baseline
     severity = fitted.severity
     return CalibrationOut(
-        calibration_id="cal_" + secrets.token_hex(16),
+        calibration_id=new_id("cal_"),
         version=version,
         active=request.activate,
         stale=False,

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import uuid
 from dataclasses import dataclass, field
 from datetime import timedelta
 from types import TracebackType
@@ -37,6 +36,7 @@ from app.db.base import utc_now
 from app.db.tables import BatchJob
 from app.errors import ConflictError, FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.batches import BatchJobOut
+from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
 from app.services.uploads import StoredUpload
 
@@ -95,7 +95,7 @@ class JobRun:
 
 #: What a job id is: "b_" and 32 lowercase hex digits, as `create_job` issues them. A path
 #: segment of another shape is a 422 naming it (an unknown one of this shape is a 404).
-JOB_ID_PATTERN = r"^b_[0-9a-f]{32}$"
+JOB_ID_PATTERN = id_pattern("b_")
 
 
 def create_job(
@@ -123,7 +123,7 @@ def create_job(
                 )
             return job_out(existing), False
     job = BatchJob(
-        job_id="b_" + uuid.uuid4().hex,
+        job_id=new_id("b_"),
         tenant_id=tenant.id,
         idempotency_key=idempotency_key,
         status="queued",

@@ -9,7 +9,6 @@ such writes of one tenant never interleave (its numbering and its one active pri
 from __future__ import annotations
 
 import math
-import secrets
 
 from sqlalchemy.orm import Session
 
@@ -34,6 +33,7 @@ from app.schemas.profiles import ProfileOut
 from app.services.codec import counts_from_json, resolved, space_to_json
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
+from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef, default_space
 from models import (
     PARTS,
@@ -48,7 +48,7 @@ from models import (
 from models import PerStateStrength as ModelPerStateStrength
 
 #: What a prior id is: "pr_" and 32 lowercase hex digits.
-PRIOR_ID_PATTERN = r"^pr_[0-9a-f]{32}$"
+PRIOR_ID_PATTERN = id_pattern("pr_")
 
 
 def _out(row: Prior) -> PriorOut:
@@ -99,7 +99,7 @@ def create_prior(
     if request.activate:
         versioned.deactivate(session, Prior, tenant.id)
     prior = PriorOut(
-        prior_id="pr_" + secrets.token_hex(16),
+        prior_id=new_id("pr_"),
         version=version,
         active=request.activate,
         source=request.source,

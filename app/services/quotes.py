@@ -6,7 +6,6 @@ recomputing it from those gives the same figures (`quote_pricing` computes them)
 
 from __future__ import annotations
 
-import secrets
 import threading
 from dataclasses import dataclass
 from typing import Any, cast
@@ -26,11 +25,12 @@ from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.quote_bodies import QuoteBody
 from app.services.quote_pricing import PricingContext, compute_quote, quote_key
+from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
 
 #: What a quote id is: "q_" and 32 lowercase hex digits, as `create_quote` issues them. A path
 #: segment of another shape is a 422 naming it (an unknown one of this shape is a 404).
-QUOTE_ID_PATTERN = r"^q_[0-9a-f]{32}$"
+QUOTE_ID_PATTERN = id_pattern("q_")
 
 
 #: Parsed profiles by (database, vehicle, version): a profile never changes once written, so
@@ -162,7 +162,7 @@ def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> 
         quote_key(profile, request, context),
         lambda: QuoteBody.of(compute_quote(profile, request, context)),
     )
-    quote_id, created_at = "q_" + secrets.token_hex(16), utc_now()
+    quote_id, created_at = new_id("q_"), utc_now()
     body = template.issue(quote_id, created_at)
     repositories.queue_quote(
         session,
