@@ -8,7 +8,8 @@ Needs wrk (Debian: `apt-get install wrk`). Reports, in one run:
   in the same process (both with wrk, one thread, the same connection count): for one
   vehicle, and spread round-robin over a fleet of `--fleet` vehicles;
 * the same two quote runs again with an active fleet prior and calibration (SPEC 9, 10), warm
-  (each vehicle's posterior integrated once, then cached), and the cold rate: quotes of
+  (each vehicle's posterior integrated once, then cached), against the no-op measured again
+  just before them, and the cold rate: quotes of
   `--cold` vehicles never quoted before, each once (its posterior integrated and its band drawn
   on the request);
 * frames per second of POST /v1/vehicles/{id}/trips with 100,000-frame columnar trips (sent
@@ -286,6 +287,11 @@ def main() -> None:
             priced = http.post("/v1/quotes", json=QUOTE).json()
             if priced["basis"] != "posterior_mean" or priced["calibration_id"] is None:
                 raise RuntimeError(f"the quote did not use the prior and calibration: {priced}")
+        # The no-op again, just before: the machine's speed drifts over a run of minutes, and
+        # these ratios are against what the same process does at the same time.
+        noop_again = wrk(
+            base + "/noop", duration=args.duration, connections=args.connections, script=None
+        )
         warm_quotes = wrk(
             base + "/v1/quotes", duration=args.duration, connections=args.connections, script=script
         )
@@ -328,17 +334,21 @@ def main() -> None:
         f"and a calibration ({calibration_s:.2f} s over 1,000 vehicles), warm:"
     )
     print(
+        f"no-op endpoint:   {noop_again[0]:9.0f} req/s   p50 {noop_again[1]:>8}  "
+        f"p99 {noop_again[2]:>8}   (again, just before)"
+    )
+    print(
         f"POST /v1/quotes:  {warm_quotes[0]:9.0f} req/s   p50 {warm_quotes[1]:>8}  "
-        f"p99 {warm_quotes[2]:>8}   ({100 * warm_quotes[0] / noop[0]:.0f}% of the no-op rate; "
+        f"p99 {warm_quotes[2]:>8}   ({100 * warm_quotes[0] / noop_again[0]:.0f}% of the no-op rate; "
         "target >= 40%)"
     )
     print(
         f"  over {args.fleet} vehicles: {warm_fleet[0]:5.0f} req/s   p50 {warm_fleet[1]:>8}  "
-        f"p99 {warm_fleet[2]:>8}   ({100 * warm_fleet[0] / noop[0]:.0f}% of the no-op rate)"
+        f"p99 {warm_fleet[2]:>8}   ({100 * warm_fleet[0] / noop_again[0]:.0f}% of the no-op rate)"
     )
     print(
         f"  cold, {cold_requests} vehicles each quoted once: {cold[0]:5.0f} req/s   "
-        f"p50 {cold[1]:>8}  p99 {cold[2]:>8}   ({100 * cold[0] / noop[0]:.0f}% of the no-op rate)"
+        f"p50 {cold[1]:>8}  p99 {cold[2]:>8}   ({100 * cold[0] / noop_again[0]:.0f}% of the no-op rate)"
     )
     post_rate, decode_rate = frames / post_s, frames / decode_s
     print(
