@@ -123,6 +123,33 @@ class BodySizeLimit:
 _WORKER_GRACE_S = 10.0
 
 
+#: Tracked allocations (net of deallocations) between young collections: CPython's default is
+#: 700.
+YOUNG_COLLECTION_THRESHOLD = 10_000
+
+
+def tune_collector() -> None:
+    """Make the garbage collector's full passes short and rare.
+
+    What start-up made (modules, compiled kernels) lives as long as the process, so it is
+    frozen out of the full passes, which scanned it all and set the quotes' p99 (110 ms before,
+    39 ms after; see `models.warmup` for statsmodels).
+
+    What the caches hold (posteriors, profiles) is scanned by each full pass: 44,000 objects
+    for 1,000 vehicles' posteriors, 27 ms a pass. A full pass comes once enough objects have
+    outlived two young collections, and most that do are only those of the requests in flight
+    when a young collection runs. Measured in process, 4,400 warm quotes with a prior and a
+    calibration beside 4,400 no-op requests a run, in two blocks of four runs per setting,
+    alternating: at CPython's 700, 370 young collections and 2 to 5 full passes a run (33 to
+    148 ms, 2% to 6% of the time); at 10,000, after the first run, none at all (the requests'
+    allocations are freed as they finish and never reach it); 2,530 to 3,010 quotes/s against
+    1,780 to 2,920. What cycles leave behind waits for at most 10,000 allocations.
+    """
+    gc.freeze()
+    _, middle, old = gc.get_threshold()
+    gc.set_threshold(YOUNG_COLLECTION_THRESHOLD, middle, old)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service. Start-up migrates the database and creates the first tenant if needed."""
     settings = settings or get_settings()
@@ -134,10 +161,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Load the compiled kernels and statsmodels now, so that the first trip, batch or
         # calibration does not wait for them.
         await asyncio.to_thread(warm_up)
-        # What start-up made (modules, compiled kernels) lives as long as the process: keep it
-        # out of the collector's full passes, which scanned it all and set the quotes' p99
-        # (measured: 110 ms before, 39 ms after; see `models.warmup` for statsmodels).
-        gc.freeze()
+        tune_collector()
         engine = make_engine(
             settings.database_url, sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s
         )

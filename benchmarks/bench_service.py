@@ -339,8 +339,8 @@ def main() -> None:
     )
     print(
         f"POST /v1/quotes:  {warm_quotes[0]:9.0f} req/s   p50 {warm_quotes[1]:>8}  "
-        f"p99 {warm_quotes[2]:>8}   ({100 * warm_quotes[0] / noop_again[0]:.0f}% of the no-op rate; "
-        "target >= 40%)"
+        f"p99 {warm_quotes[2]:>8}   ({100 * warm_quotes[0] / noop_again[0]:.0f}% of the no-op "
+        "rate; target >= 40%)"
     )
     print(
         f"  over {args.fleet} vehicles: {warm_fleet[0]:5.0f} req/s   p50 {warm_fleet[1]:>8}  "
@@ -348,7 +348,8 @@ def main() -> None:
     )
     print(
         f"  cold, {cold_requests} vehicles each quoted once: {cold[0]:5.0f} req/s   "
-        f"p50 {cold[1]:>8}  p99 {cold[2]:>8}   ({100 * cold[0] / noop_again[0]:.0f}% of the no-op rate)"
+        f"p50 {cold[1]:>8}  p99 {cold[2]:>8}   "
+        f"({100 * cold[0] / noop_again[0]:.0f}% of the no-op rate)"
     )
     post_rate, decode_rate = frames / post_s, frames / decode_s
     print(
