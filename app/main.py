@@ -21,6 +21,7 @@ from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
+from app.db.wal_checkpoints import WalCheckpointer
 from app.errors import install_handlers
 from app.schemas.calibrations import CalibrationRequest
 from app.schemas.priors import PriorRequest
@@ -163,8 +164,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await asyncio.to_thread(warm_up)
         tune_collector()
         engine = make_engine(
-            settings.database_url, sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s
+            settings.database_url,
+            sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s,
+            background_checkpoints=True,
         )
+        checkpoints = app.state.wal_checkpoints = WalCheckpointer.for_engine(engine)
+        if checkpoints is not None:
+            checkpoints.start()
         app.state.engine = engine
         app.state.sessions = make_session_factory(engine)
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
@@ -210,6 +216,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             stopping.set()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(asyncio.shield(worker), _WORKER_GRACE_S)
+        if checkpoints is not None:
+            await asyncio.to_thread(checkpoints.stop)
         engine.dispose()
 
     app = FastAPI(

@@ -31,8 +31,12 @@ def normalise_url(url: str) -> str:
 SQLITE_BEGIN = "riskpricing_sqlite_begin"
 
 
-def make_engine(url: str, *, sqlite_busy_timeout_s: float = 30.0) -> Engine:
-    """An engine for `url` with the per-backend settings described above."""
+def make_engine(
+    url: str, *, sqlite_busy_timeout_s: float = 30.0, background_checkpoints: bool = False
+) -> Engine:
+    """An engine for `url` with the per-backend settings described above. With
+    `background_checkpoints` a SQLite file's connections never checkpoint its log themselves:
+    the caller runs `wal_checkpoints.WalCheckpointer` beside them."""
     url = normalise_url(url)
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite":
@@ -56,6 +60,8 @@ def make_engine(url: str, *, sqlite_busy_timeout_s: float = 30.0) -> Engine:
         if not in_memory:
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")
+            if background_checkpoints:
+                cursor.execute("PRAGMA wal_autocheckpoint=0")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute(f"PRAGMA busy_timeout={int(sqlite_busy_timeout_s * 1000)}")
         cursor.close()

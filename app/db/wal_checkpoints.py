@@ -1,0 +1,78 @@
+"""Checkpoints of a SQLite database's write-ahead log, on a thread of the service's own.
+
+With WAL journaling a commit appends its pages to the log, and a checkpoint copies them back
+into the database file and syncs it. By default SQLite runs one inside the commit that takes
+the log past 1,000 pages, on the committing thread: in the service that is the event loop,
+which stopped for 17 to 20 ms each time (the p99 of the quotes' group commits, and about 6% of
+the time under load). The service's engine turns that off on its connections
+(`make_engine(..., background_checkpoints=True)`) and runs PASSIVE checkpoints here instead,
+four times a second. A PASSIVE checkpoint never waits for a reader or a writer (it copies what
+no reader still needs), and the sqlite3 module lets go of the GIL while it copies and syncs.
+
+Each process of the service runs one; two at once are harmless (one of them is told the
+database is busy and tries again at its next turn).
+"""
+
+from __future__ import annotations
+
+import logging
+import sqlite3
+import threading
+
+from sqlalchemy import Engine
+
+log = logging.getLogger(__name__)
+
+#: Seconds between checkpoints: at the quote path's write rate (about 4,500 pages a second),
+#: about as many pages as SQLite's own default of 1,000 lets the log hold.
+INTERVAL_S = 0.25
+
+
+class WalCheckpointer:
+    """A thread that checkpoints one SQLite database's log every `interval_s` seconds."""
+
+    def __init__(self, path: str, *, interval_s: float = INTERVAL_S) -> None:
+        self.path = path
+        self.interval_s = interval_s
+        #: The last checkpoint's (busy, log frames, frames checkpointed), as SQLite reports it.
+        self.last: tuple[int, int, int] | None = None
+        self.checkpoints = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="wal-checkpoints", daemon=True)
+
+    @classmethod
+    def for_engine(cls, engine: Engine) -> WalCheckpointer | None:
+        """The checkpointer of the engine's database, or None if it has no log to checkpoint
+        (PostgreSQL, or SQLite in memory)."""
+        url = engine.url
+        if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
+            return None
+        return cls(url.database)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread, after one last checkpoint."""
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        connection = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+        try:
+            while not self._stop.wait(self.interval_s):
+                self._checkpoint(connection)
+            self._checkpoint(connection)
+        finally:
+            connection.close()
+
+    def _checkpoint(self, connection: sqlite3.Connection) -> None:
+        try:
+            row = connection.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        except sqlite3.Error:
+            # The database busy (another process's checkpoint) or briefly unreadable: the
+            # next turn tries again, and the log only grows meanwhile.
+            log.debug("WAL checkpoint of %s did not run", self.path, exc_info=True)
+            return
+        self.last = (int(row[0]), int(row[1]), int(row[2]))
+        self.checkpoints += 1
