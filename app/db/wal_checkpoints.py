@@ -23,8 +23,8 @@ from sqlalchemy import Engine
 
 log = logging.getLogger(__name__)
 
-#: Seconds between checkpoints: at the quote path's write rate (about 4,500 pages a second),
-#: about as many pages as SQLite's own default of 1,000 lets the log hold.
+#: Seconds between checkpoints: about as often as SQLite's own ran under the quote benchmark
+#: (every 1,000 pages, about 7 times in 1.5 s), so the log holds no more than it did.
 INTERVAL_S = 0.25
 
 
