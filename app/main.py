@@ -144,7 +144,9 @@ def tune_collector() -> None:
     alternating: at CPython's 700, 370 young collections and 2 to 5 full passes a run (33 to
     148 ms, 2% to 6% of the time); at 10,000, after the first run, none at all (the requests'
     allocations are freed as they finish and never reach it); 2,530 to 3,010 quotes/s against
-    1,780 to 2,920. What cycles leave behind waits for at most 10,000 allocations.
+    1,780 to 2,920. The price is that garbage in reference cycles is found later: what dies
+    young after at most 10,000 allocations, what was promoted first only at the older
+    generations' passes, which under load now seldom run.
     """
     gc.freeze()
     _, middle, old = gc.get_threshold()
@@ -168,9 +170,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s,
             background_checkpoints=True,
         )
-        checkpoints = app.state.wal_checkpoints = WalCheckpointer.for_engine(engine)
-        if checkpoints is not None:
-            checkpoints.start()
         app.state.engine = engine
         app.state.sessions = make_session_factory(engine)
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
@@ -187,6 +186,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             key = bootstrap_first_tenant(
                 session, configured.get_secret_value() if configured else None
             )
+        # Started once nothing more of the start-up can fail, so that none leaves it running.
+        checkpoints = app.state.wal_checkpoints = WalCheckpointer.for_engine(engine)
+        if checkpoints is not None:
+            checkpoints.start()
         stop, stopping = asyncio.Event(), threading.Event()
         worker = (
             asyncio.create_task(

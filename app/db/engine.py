@@ -27,6 +27,10 @@ def normalise_url(url: str) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
+#: Log pages past which a connection with background checkpoints checkpoints in its commit
+#: after all (SQLite's default is 1,000): only if the checkpointing thread has stopped.
+SAFETY_NET_CHECKPOINT_PAGES = 10_000
+
 #: Execution option naming how a SQLite transaction begins (DEFERRED or IMMEDIATE).
 SQLITE_BEGIN = "riskpricing_sqlite_begin"
 
@@ -35,8 +39,9 @@ def make_engine(
     url: str, *, sqlite_busy_timeout_s: float = 30.0, background_checkpoints: bool = False
 ) -> Engine:
     """An engine for `url` with the per-backend settings described above. With
-    `background_checkpoints` a SQLite file's connections never checkpoint its log themselves:
-    the caller runs `wal_checkpoints.WalCheckpointer` beside them."""
+    `background_checkpoints` a SQLite file's connections checkpoint its log themselves only
+    past `SAFETY_NET_CHECKPOINT_PAGES`: the caller runs `wal_checkpoints.WalCheckpointer`
+    beside them."""
     url = normalise_url(url)
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite":
@@ -61,7 +66,7 @@ def make_engine(
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")
             if background_checkpoints:
-                cursor.execute("PRAGMA wal_autocheckpoint=0")
+                cursor.execute(f"PRAGMA wal_autocheckpoint={SAFETY_NET_CHECKPOINT_PAGES}")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute(f"PRAGMA busy_timeout={int(sqlite_busy_timeout_s * 1000)}")
         cursor.close()

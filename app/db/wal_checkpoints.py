@@ -3,14 +3,16 @@
 With WAL journaling a commit appends its pages to the log, and a checkpoint copies them back
 into the database file and syncs it. By default SQLite runs one inside the commit that takes
 the log past 1,000 pages, on the committing thread: in the service that is the event loop,
-which stopped for 17 to 20 ms each time (the p99 of the quotes' group commits, and about 6% of
-the time under load). The service's engine turns that off on its connections
-(`make_engine(..., background_checkpoints=True)`) and runs PASSIVE checkpoints here instead,
-four times a second. A PASSIVE checkpoint never waits for a reader or a writer (it copies what
-no reader still needs), and the sqlite3 module lets go of the GIL while it copies and syncs.
+which stopped for 17 to 20 ms each time in process (20 to 45 ms in an earlier measurement):
+the p99 of the quotes' group commits, and about 6% of the time under load. The service's
+engine raises that limit to 10,000 pages on its connections, where it is only a safety net
+(`make_engine(..., background_checkpoints=True)`), and runs PASSIVE checkpoints here instead,
+four times a second. A PASSIVE checkpoint never waits for a reader or a writer (it copies
+what no reader still needs), and the sqlite3 module lets go of the GIL while it copies and
+syncs.
 
-Each process of the service runs one; two at once are harmless (one of them is told the
-database is busy and tries again at its next turn).
+Each process of the service runs one; two at once are harmless: SQLite answers the second
+"busy" (a row of 1, -1, -1), and it tries again at its next turn.
 """
 
 from __future__ import annotations
@@ -24,8 +26,11 @@ from sqlalchemy import Engine
 log = logging.getLogger(__name__)
 
 #: Seconds between checkpoints: about as often as SQLite's own ran under the quote benchmark
-#: (every 1,000 pages, about 7 times in 1.5 s), so the log holds no more than it did.
+#: (every 1,000 pages, about 7 times in 1.5 s). The log holds what is written meanwhile.
 INTERVAL_S = 0.25
+
+#: Failed checkpoints in a row after which each further one is logged as a warning.
+WARN_AFTER_FAILURES = 20
 
 
 class WalCheckpointer:
@@ -36,7 +41,9 @@ class WalCheckpointer:
         self.interval_s = interval_s
         #: The last checkpoint's (busy, log frames, frames checkpointed), as SQLite reports it.
         self.last: tuple[int, int, int] | None = None
+        #: Checkpoints that ran (SQLite did not answer busy).
         self.checkpoints = 0
+        self._failures = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="wal-checkpoints", daemon=True)
 
@@ -58,21 +65,30 @@ class WalCheckpointer:
         self._thread.join()
 
     def _run(self) -> None:
-        connection = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
-        try:
-            while not self._stop.wait(self.interval_s):
+        connection: sqlite3.Connection | None = None
+        while True:
+            stopping = self._stop.wait(self.interval_s)
+            try:
+                if connection is None:
+                    connection = sqlite3.connect(
+                        self.path, isolation_level=None, check_same_thread=False
+                    )
                 self._checkpoint(connection)
-            self._checkpoint(connection)
-        finally:
+            except Exception:
+                # Anything at all (the file briefly unreadable, say): the next turn tries
+                # again, the log only grows meanwhile, and SQLite's own checkpoint at 10,000
+                # pages still bounds it.
+                self._failures += 1
+                level = logging.WARNING if self._failures >= WARN_AFTER_FAILURES else logging.DEBUG
+                log.log(level, "WAL checkpoint of %s failed", self.path, exc_info=True)
+            if stopping:
+                break
+        if connection is not None:
             connection.close()
 
     def _checkpoint(self, connection: sqlite3.Connection) -> None:
-        try:
-            row = connection.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
-        except sqlite3.Error:
-            # The database busy (another process's checkpoint) or briefly unreadable: the
-            # next turn tries again, and the log only grows meanwhile.
-            log.debug("WAL checkpoint of %s did not run", self.path, exc_info=True)
-            return
+        row = connection.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
         self.last = (int(row[0]), int(row[1]), int(row[2]))
-        self.checkpoints += 1
+        if self.last[0] == 0:
+            self.checkpoints += 1
+        self._failures = 0

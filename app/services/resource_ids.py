@@ -3,9 +3,9 @@
 The digits are ordered by time, as a UUIDv7's are: 12 of them are the Unix time in milliseconds
 and 20 are random (80 bits, so an id is as hard to guess as it needs to be). Rows are then
 added at the right-hand end of their id's unique index instead of at random places in it. With
-random ids, every quote of a group commit wrote a leaf page of its own, and on a quotes table
-of 100,000 rows the warm quote rate fell by a fifth (measured in process: 48% of the no-op rate
-at first, 39% after 70,000 quotes; with ordered ids 46% to 48% throughout).
+random ids, every quote of a group commit wrote a leaf page of its own, and the warm quote
+rate fell by a fifth as the quotes table grew (measured in process: 48% of the no-op rate at
+first, 39% after 70,000 quotes; with ordered ids 46% to 48% throughout).
 """
 
 from __future__ import annotations

@@ -91,10 +91,12 @@ def postgres_url(tmp_path: Path) -> Iterator[str]:
 
 
 @pytest.fixture(scope="session")
-def settings(database_url: str) -> Settings:
-    # Batch workers run only where a test asks for one (tests/app/test_batches.py).
+def settings(database_url: str, tmp_path_factory: pytest.TempPathFactory) -> Settings:
+    # Batch workers run only where a test asks for one (tests/app/test_batches.py). Uploads
+    # go to a directory of this run's own, not the checkout's (two workers run the suite).
     return Settings(
         run_batch_worker=False,
+        batch_dir=str(tmp_path_factory.mktemp("batches")),
         database_url=database_url,
         bootstrap_api_key="bootstrap-test-key-0123456789abcdef",
         max_body_bytes=8 * 1024 * 1024,

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
+import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, text
 
-from app.db.engine import make_engine
+from app.db.engine import SAFETY_NET_CHECKPOINT_PAGES, make_engine
 from app.db.wal_checkpoints import WalCheckpointer
 from tests.app.conftest import TenantKey
 from tests.app.trips import simulated_trips
@@ -37,12 +39,16 @@ def test_connections_of_a_background_checkpointed_engine_never_checkpoint(tmp_pa
     plain = make_engine(f"sqlite:///{tmp_path / 'plain.db'}")
     try:
         with background.connect() as connection:
-            assert connection.exec_driver_sql("PRAGMA wal_autocheckpoint").scalar() == 0
+            assert (
+                connection.exec_driver_sql("PRAGMA wal_autocheckpoint").scalar()
+                == SAFETY_NET_CHECKPOINT_PAGES
+            )
         with plain.connect() as connection:
             assert connection.exec_driver_sql("PRAGMA wal_autocheckpoint").scalar() == 1000
         for engine in (background, plain):
             _write_pages(engine, 6000)  # about 3,000 pages: three times the default's limit
-        assert _log_file_frames(tmp_path / "background.db") > 2500  # never checkpointed
+        # Under the safety net's 10,000 pages: never checkpointed.
+        assert _log_file_frames(tmp_path / "background.db") > 2500
         assert _log_file_frames(tmp_path / "plain.db") < 1500  # restarted after each
     finally:
         background.dispose()
@@ -100,6 +106,20 @@ def test_a_running_service_on_sqlite_checkpoints_in_the_background(
     deadline = time.monotonic() + 10
     while checkpointer.checkpoints < seen + 2 and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert checkpointer.checkpoints >= seen + 2
-    assert checkpointer.last is not None
-    assert checkpointer.last[0] == 0  # not busy: nothing else checkpoints this database
+    assert checkpointer.checkpoints >= seen + 2  # ran, not answered busy
+
+
+def test_a_checkpointer_that_cannot_open_its_database_keeps_trying_and_stops(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    checkpointer = WalCheckpointer(str(tmp_path / "missing" / "x.db"), interval_s=0.01)
+    checkpointer.start()
+    with caplog.at_level(logging.WARNING, logger="app.db.wal_checkpoints"):
+        deadline = time.monotonic() + 10
+        while not caplog.records and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert checkpointer._thread.is_alive()
+        checkpointer.stop()
+    assert not checkpointer._thread.is_alive()
+    assert checkpointer.checkpoints == 0
+    assert "WAL checkpoint" in caplog.records[0].getMessage()
