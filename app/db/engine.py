@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
@@ -35,6 +35,13 @@ SAFETY_NET_CHECKPOINT_PAGES = 10_000
 SQLITE_BEGIN = "riskpricing_sqlite_begin"
 
 
+def sqlite_file(url: URL) -> str | None:
+    """The file of a SQLite URL, or None for another backend or SQLite in memory."""
+    if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
+        return None
+    return url.database
+
+
 def make_engine(
     url: str, *, sqlite_busy_timeout_s: float = 30.0, background_checkpoints: bool = False
 ) -> Engine:
@@ -48,7 +55,7 @@ def make_engine(
         return create_engine(
             url, pool_pre_ping=True, pool_size=10, max_overflow=20, json_serializer=_strict_json
         )
-    in_memory = parsed.database in (None, "", ":memory:")
+    in_memory = sqlite_file(parsed) is None
     kwargs: dict[str, Any] = {
         "connect_args": {"check_same_thread": False, "timeout": sqlite_busy_timeout_s},
         "json_serializer": _strict_json,

@@ -23,6 +23,8 @@ import threading
 
 from sqlalchemy import Engine
 
+from app.db.engine import sqlite_file
+
 log = logging.getLogger(__name__)
 
 #: Seconds between checkpoints: about as often as SQLite's own ran under the quote benchmark
@@ -51,10 +53,8 @@ class WalCheckpointer:
     def for_engine(cls, engine: Engine) -> WalCheckpointer | None:
         """The checkpointer of the engine's database, or None if it has no log to checkpoint
         (PostgreSQL, or SQLite in memory)."""
-        url = engine.url
-        if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
-            return None
-        return cls(url.database)
+        path = sqlite_file(engine.url)
+        return None if path is None else cls(path)
 
     def start(self) -> None:
         self._thread.start()

@@ -34,7 +34,9 @@ def _log_file_frames(path: Path) -> int:
     return max(0, (size - 32) // (4096 + 24))
 
 
-def test_connections_of_a_background_checkpointed_engine_never_checkpoint(tmp_path: Path) -> None:
+def test_a_background_checkpointed_engine_checkpoints_only_past_its_safety_net(
+    tmp_path: Path,
+) -> None:
     background = make_engine(f"sqlite:///{tmp_path / 'background.db'}", background_checkpoints=True)
     plain = make_engine(f"sqlite:///{tmp_path / 'plain.db'}")
     try:
