@@ -69,8 +69,23 @@ class UnauthenticatedError(ServiceError):
     """No or an unknown API key (401)."""
 
 
-class PayloadTooLargeError(ServiceError):
-    """The body exceeds the configured limit (413)."""
+class LimitExceededError(ServiceError):
+    """A size the request chose is over one of the service's stated limits: 422 for a size
+    inside a body (frames, rows, D, vehicles), 413 for the body itself
+    (`PayloadTooLargeError`). The problem names the `field` and the `limit`, so that a client
+    can tell which setting refused it (docs/service.md lists them all)."""
+
+    def __init__(self, field: str, limit: int | float, detail: str) -> None:
+        super().__init__(detail, [FieldIssue(field, f"must be at most {limit}")])
+        self.field = field
+        self.limit = limit
+
+
+class PayloadTooLargeError(LimitExceededError):
+    """The body exceeds its configured limit in bytes (413)."""
+
+    def __init__(self, detail: str, *, limit: int, field: str = "body") -> None:
+        super().__init__(field, limit, detail)
 
 
 class InsufficientStorageError(ServiceError):
@@ -91,7 +106,8 @@ _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
     NotFoundError: (404, "not-found", "Not found"),
     ConflictError: (409, "conflict", "Conflict with stored data"),
     UnauthenticatedError: (401, "unauthenticated", "Missing or unknown API key"),
-    PayloadTooLargeError: (413, "payload-too-large", "Request body too large"),
+    PayloadTooLargeError: (413, "limit-exceeded", "Request body too large"),
+    LimitExceededError: (422, "limit-exceeded", "A size is over the service's limit"),
     NotPriceableError: (422, "not-priceable", "The profile cannot be priced as asked"),
     UnsupportedMediaTypeError: (415, "unsupported-media-type", "Unsupported media type"),
     InsufficientStorageError: (507, "insufficient-storage", "No room to store the request"),
@@ -120,8 +136,9 @@ def problem_response(
     detail: str,
     issues: list[FieldIssue] | None = None,
     headers: dict[str, str] | None = None,
+    extensions: dict[str, Any] | None = None,
 ) -> Response:
-    """A problem+json response."""
+    """A problem+json response; `extensions` are RFC 9457 extension members."""
     import orjson
 
     body = {
@@ -131,6 +148,7 @@ def problem_response(
         "detail": detail,
         "instance": request.url.path,
         "errors": [issue.as_json() for issue in issues or []],
+        **(extensions or {}),
     }
     return Response(
         orjson.dumps(body), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers
@@ -171,8 +189,13 @@ async def _handle(request: Request, exc: Exception) -> Response:
     for kind, (status, slug, title) in _PROBLEMS.items():
         if isinstance(exc, kind):
             headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+            extensions = (
+                {"field": exc.field, "limit": exc.limit}
+                if isinstance(exc, LimitExceededError)
+                else None
+            )
             return problem_response(
-                request, status, slug, title, _detail_of(exc), _issues_of(exc), headers
+                request, status, slug, title, _detail_of(exc), _issues_of(exc), headers, extensions
             )
     raise exc  # pragma: no cover - only mapped kinds are registered
 

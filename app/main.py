@@ -102,10 +102,10 @@ class BodySizeLimit:
 
     async def _refuse(self, send: Send) -> None:
         body = (
-            b'{"type":"https://riskpricing.dev/problems/payload-too-large",'
+            b'{"type":"https://riskpricing.dev/problems/limit-exceeded",'
             b'"title":"Request body too large","status":413,'
             b'"detail":"the body exceeds ' + str(self.max_bytes).encode() + b' bytes",'
-            b'"instance":"","errors":[]}'
+            b'"instance":"","errors":[],"field":"body","limit":' + self._limit_digits + b"}"
         )
         await send(
             {

@@ -198,7 +198,7 @@ def _limited(receive: Receive, max_bytes: int) -> Receive:
         if message["type"] == "http.request":
             seen += len(message.get("body", b""))
             if seen > max_bytes:
-                raise PayloadTooLargeError(f"the upload exceeds {max_bytes} bytes")
+                raise PayloadTooLargeError(f"the upload exceeds {max_bytes} bytes", limit=max_bytes)
         return message
 
     return limited

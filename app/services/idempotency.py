@@ -1,12 +1,13 @@
 """Idempotency-Key: a retried POST gets the response the first one got, and counts nothing twice.
 
-A request with a key is identified by a SHA-256 of its method, path and body. Inside the
-request's unit of work, `Idempotency.respond` returns the stored response of an earlier request
-with the same key and the same hash (marked `Idempotent-Replayed: true`), refuses the key with
-another request (422), or produces the response and stores it with the unit's other writes:
-both commit or neither does. Two requests racing with one key: the second insert fails on the
-unique (tenant, key) and is a 409 ("being processed; retry it"), whose retry is a replay.
-Keys are scoped to the tenant.
+A request with a key is identified by a SHA-256 of its method, path, query (its pairs sorted,
+so that their order does not matter but every one does: `?activate=true` is another request)
+and body. Inside the request's unit of work, `Idempotency.respond` returns the stored response
+of an earlier request with the same key and the same hash (marked `Idempotent-Replayed:
+true`), refuses the key with another request (422), or produces the response and stores it
+with the unit's other writes: both commit or neither does. Two requests racing with one key:
+the second insert fails on the unique (tenant, key) and is a 409 ("being processed; retry
+it"), whose retry is a replay. Keys are scoped to the tenant.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from urllib.parse import quote
 
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
@@ -46,11 +48,18 @@ class Idempotency:
 
     @classmethod
     def of(cls, key: str | None, request: Request, body: bytes) -> Idempotency:
-        """The request's: its method, path and body hashed, if it has a key (else nothing is
-        hashed, and its URL not even built: that costs a quote 10 us)."""
+        """The request's: its method, path, sorted query pairs and body hashed, if it has a key
+        (else nothing is hashed, and its URL not even built: that costs a quote 10 us)."""
         if key is None:
             return cls(None, "")
-        digest = hashlib.sha256(request.method.encode() + b" " + request.url.path.encode() + b"\n")
+        query = "&".join(
+            f"{quote(name, safe='')}={quote(value, safe='')}"
+            for name, value in sorted(request.query_params.multi_items())
+        )
+        # Without a query the identity is the one stored before queries counted, so that a
+        # record written then still replays.
+        target = f"{request.url.path}?{query}" if query else request.url.path
+        digest = hashlib.sha256(f"{request.method} {target}\n".encode())
         digest.update(body)
         return cls(key, digest.hexdigest())
 

@@ -171,7 +171,8 @@ async def _store(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUplo
                 size += len(chunk)
                 if size > settings.max_batch_bytes:
                     raise PayloadTooLargeError(
-                        f"the upload exceeds {settings.max_batch_bytes} bytes"
+                        f"the upload exceeds {settings.max_batch_bytes} bytes",
+                        limit=settings.max_batch_bytes,
                     )
                 block += chunk
                 if len(block) >= _WRITE_BLOCK:

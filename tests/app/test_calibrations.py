@@ -282,3 +282,37 @@ def test_an_exposure_in_hours_becomes_trips_by_the_expected_trip_length(
     assert answer.json()["proportional"]["kappa"] == pytest.approx(
         reference.proportional.kappa, rel=1e-12
     )
+
+
+def test_an_idempotency_key_covers_the_query_in_any_order(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    """The query is part of the request's identity: a key reused with `?currency=USD&
+    activate=true` is another request (a 422), not a replay of the EUR, inactive one; the same
+    pairs in another order are the same request."""
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(fleet[0]))
+    writer.writeheader()
+    for row in fleet:
+        writer.writerow({**row, "claim_amounts": json.dumps(row["claim_amounts"])})
+    body = text.getvalue().encode()
+    headers = {**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": "claims-2025"}
+    first = client.post("/v1/calibrations?currency=EUR", content=body, headers=headers)
+    assert first.status_code == 201, first.text
+    other = client.post(
+        "/v1/calibrations?currency=USD&activate=true", content=body, headers=headers
+    )
+    assert other.status_code == 422, other.text
+    assert other.json()["errors"][0]["field"] == "Idempotency-Key"
+    listed = client.get("/v1/calibrations", headers=tenant.headers).json()["items"]
+    assert [(item["currency"], item["active"]) for item in listed] == [("EUR", False)]
+
+    headers["Idempotency-Key"] = "claims-2025-usd"
+    made = client.post("/v1/calibrations?currency=USD&activate=true", content=body, headers=headers)
+    assert made.status_code == 201, made.text
+    replayed = client.post(
+        "/v1/calibrations?activate=true&currency=USD", content=body, headers=headers
+    )
+    assert replayed.status_code == 201, replayed.text
+    assert replayed.headers["Idempotent-Replayed"] == "true"
+    assert replayed.json()["calibration_id"] == made.json()["calibration_id"]

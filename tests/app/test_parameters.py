@@ -343,3 +343,6 @@ def test_a_content_length_over_the_limit_is_a_413_however_long(
     headers[b"content-length"] = content_length
     response = client.post("/v1/model/solve", content=b"{}", headers=headers)
     assert response.status_code == 413, response.text
+    problem = response.json()
+    assert problem["type"].endswith("/limit-exceeded")
+    assert (problem["field"], problem["limit"]) == ("body", settings.max_body_bytes)
