@@ -38,6 +38,19 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1024, description="Largest request body accepted, in bytes."
     )
+    max_body_bytes_in_flight: int = Field(
+        256 * 1024 * 1024,
+        ge=1024,
+        description="Bytes of request bodies a process holds at once, all requests together "
+        "(batch uploads, streamed to disk, aside); a body that would go over is a 503 with "
+        "Retry-After.",
+    )
+    body_read_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="A request body must arrive in full within this many seconds of the "
+        "route's first read (a 408); a batch upload, each of its chunks.",
+    )
     max_frames_per_trip: int = Field(2_000_000, ge=1, description="Largest trip, in frames.")
     max_intervals: int = Field(
         200, ge=1, description="Largest D accepted (profiles carry (D+3)^2 counts)."

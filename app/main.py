@@ -14,9 +14,9 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api import batches, calibrations, health, model, priors, quotes, tenant, vehicles
+from app.body_limits import BodyLimits
 from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
@@ -47,77 +47,6 @@ trip-end probability p3, solves the accident probability per trip h(0) and the e
 to an accident g(0), and prices quotes from them. Every `/v1` call needs an API key
 (`Authorization: Bearer <key>`); errors are RFC 9457 problem documents.
 """
-
-
-class BodySizeLimit:
-    """Refuse bodies over `max_bytes`: by Content-Length up front, or while streaming."""
-
-    def __init__(self, app: ASGIApp, max_bytes: int, exempt_path: str) -> None:
-        self.app = app
-        self.max_bytes = max_bytes
-        self._limit_digits = str(max_bytes).encode()
-        self.exempt_path = exempt_path  # an upload endpoint with a limit of its own
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] == self.exempt_path:
-            await self.app(scope, receive, send)
-            return
-        for name, value in scope.get("headers", []):
-            if name == b"content-length" and self._over_limit(value):
-                await self._refuse(send)
-                return
-        seen = 0
-        refused = False
-
-        async def limited() -> Message:
-            # Past the limit: answer 413 here, then tell the app the client went away.
-            nonlocal seen, refused
-            if refused:
-                return {"type": "http.disconnect"}
-            message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > self.max_bytes:
-                    refused = True
-                    await self._refuse(send)
-                    return {"type": "http.disconnect"}
-            return message
-
-        async def guarded_send(message: Message) -> None:
-            if not refused:  # after a 413 the app has nothing more to say
-                await send(message)
-
-        await self.app(scope, limited, guarded_send)
-
-    def _over_limit(self, content_length: bytes) -> bool:
-        """Whether a Content-Length announces more than the limit. One that is not a decimal
-        number (which the HTTP server refuses before the app sees it) announces nothing: the
-        limit then holds while streaming. Digits are compared by their count first, so that
-        an absurdly long one costs no int() (which refuses more than 4,300 digits)."""
-        if not content_length.isdigit():  # bytes.isdigit: ASCII digits only
-            return False
-        digits = content_length.lstrip(b"0")
-        limit = self._limit_digits
-        return len(digits) > len(limit) or (len(digits) == len(limit) and digits > limit)
-
-    async def _refuse(self, send: Send) -> None:
-        body = (
-            b'{"type":"https://riskpricing.dev/problems/limit-exceeded",'
-            b'"title":"Request body too large","status":413,'
-            b'"detail":"the body exceeds ' + str(self.max_bytes).encode() + b' bytes",'
-            b'"instance":"","errors":[],"field":"body","limit":' + self._limit_digits + b"}"
-        )
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", b"application/problem+json"),
-                    (b"content-length", str(len(body)).encode()),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
 
 
 #: How long a stopping service waits for its batch worker to give its job back.
@@ -247,7 +176,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         health.router,
     ):
         app.include_router(router)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes, exempt_path="/v1/batches")
+    app.add_middleware(
+        BodyLimits,
+        max_bytes=settings.max_body_bytes,
+        in_flight_bytes=settings.max_body_bytes_in_flight,
+        read_timeout_s=settings.body_read_timeout_s,
+        streamed_path="/v1/batches",
+    )
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:

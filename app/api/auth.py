@@ -1,10 +1,10 @@
 """Authentication: the bearer key of a request, and its tenant (one function for every route).
 
-The key is read from `Authorization: Bearer <key>` before anything else of the request: a
-request without one is a 401 whatever its body. Its tenant comes from `tenant_of`, which the
-unit of work and the quote path both call: a key the process's cache has accepted costs no
-query (`services.tenants.KeyCache`), another is looked up in the request's session, or in a
-read session of its own for a route whose unit of work runs elsewhere (a group commit).
+The key is read from `Authorization: Bearer <key>` and its tenant found before anything of the
+request's body is read: a request without a known key is a 401 whatever body it announces.
+`authenticated` is the dependency every route takes (the quote route, which reads its request
+by hand, calls `tenant_of` itself): a key the process's cache has accepted costs no query
+(`services.tenants.KeyCache`), another is looked up in a read session of its own.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy.orm import Session
 
 from app.errors import UnauthenticatedError
 from app.services.tenants import MISSING_KEY, KeyCache, TenantRef, authenticate, key_sha256
@@ -30,21 +29,22 @@ def bearer_key(request: Request) -> str:
     return credentials.strip()
 
 
-async def api_key(
-    request: Request, _: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
-) -> str:
-    """`bearer_key` as a dependency (which documents the security scheme)."""
-    return bearer_key(request)
-
-
-def tenant_of(request: Request, key: str, session: Session | None = None) -> TenantRef:
+def tenant_of(request: Request, key: str) -> TenantRef:
     """The key's tenant (a 401 if the key is unknown or revoked): from the cache, else looked
-    up in `session`, or in a read session of its own when none is given."""
+    up in a read session of its own (never a writing one: on SQLite that would take the write
+    lock for a key lookup)."""
     state = request.app.state
     cache: KeyCache = state.key_cache
-    if session is not None:
-        return authenticate(session, key, cache)
     if (tenant := cache.get(key_sha256(key))) is not None:
         return tenant
     with state.sessions() as own:
         return authenticate(own, key, cache)
+
+
+async def authenticated(
+    request: Request, _: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+) -> TenantRef:
+    """The request's tenant, before anything of its body is read: a request without a key,
+    or with one that is unknown or revoked, is a 401 whatever body it announces, and none of
+    that body is received."""
+    return tenant_of(request, bearer_key(request))

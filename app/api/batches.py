@@ -11,8 +11,7 @@ from starlette.datastructures import UploadFile
 from starlette.responses import Response
 from starlette.types import Message, Receive
 
-from app.api.auth import tenant_of
-from app.api.deps import ApiKeyDep, SettingsDep
+from app.api.deps import SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.config import Settings
@@ -27,6 +26,7 @@ from app.responses import json_response
 from app.schemas.batches import FORMATS, SUFFIXES, BatchJobOut
 from app.services import job_queue, uploads
 from app.services.idempotency import IDEMPOTENCY_KEY_MAX_LENGTH, IDEMPOTENCY_KEY_PATTERN
+from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 
@@ -69,7 +69,7 @@ UPLOAD_BODY = {
 )
 async def create_batch(
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
     settings: SettingsDep,
     content_type: Annotated[
         str, Header(description="text/csv, application/x-ndjson or application/vnd.apache.parquet.")
@@ -89,9 +89,8 @@ async def create_batch(
 ) -> Response:
     """Store a trip log durably and queue it for ingestion; poll the job for progress."""
     media = content_type.split(";")[0].strip().lower()
-    tenant_of(request, key)  # authenticate before anything is written to disk
     if media == "multipart/form-data":
-        return await _create_from_form(request, key, settings, idempotency_key, strict)
+        return await _create_from_form(request, tenant, settings, idempotency_key, strict)
     if media not in FORMATS:
         raise UnsupportedMediaTypeError(
             f"Content-Type {media!r}: send one of {', '.join(FORMATS)}",
@@ -104,12 +103,14 @@ async def create_batch(
             [FieldIssue("Content-Encoding", "only gzip")],
         )
     upload = await uploads.store_upload(request.stream(), settings)
-    return _queue(request, key, upload, FORMATS[media], encoding == "gzip", strict, idempotency_key)
+    return _queue(
+        request, tenant, upload, FORMATS[media], encoding == "gzip", strict, idempotency_key
+    )
 
 
 def _queue(
     request: Request,
-    key: str,
+    tenant: TenantRef,
     upload: uploads.StoredUpload,
     file_format: str,
     compressed: bool,
@@ -119,7 +120,7 @@ def _queue(
     """Queue the stored upload's job; the upload is let go of (to `uploads.sweep`, should the
     job not have been committed) in any case."""
     try:
-        with unit_of_work(request, key, write=True) as (session, tenant):
+        with unit_of_work(request, write=True) as session:
             job, created = job_queue.create_job(
                 session,
                 tenant,
@@ -138,7 +139,7 @@ def _queue(
 
 async def _create_from_form(
     request: Request,
-    key: str,
+    tenant: TenantRef,
     settings: Settings,
     idempotency_key: str | None,
     strict: bool,
@@ -185,7 +186,7 @@ async def _create_from_form(
         upload = await uploads.store_upload(chunks(), settings)
     finally:
         await form.close()  # and its spooled parts
-    return _queue(request, key, upload, file_format, compressed, strict, idempotency_key)
+    return _queue(request, tenant, upload, file_format, compressed, strict, idempotency_key)
 
 
 def _limited(receive: Receive, max_bytes: int) -> Receive:
@@ -208,8 +209,8 @@ def _limited(receive: Receive, max_bytes: int) -> Receive:
 async def read_batch(
     job_id: Annotated[str, Path(pattern=job_queue.JOB_ID_PATTERN, description="The job's id.")],
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
 ) -> BatchJobOut:
     """A batch job: status, progress and error report."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return job_queue.read_job(session, tenant, job_id)

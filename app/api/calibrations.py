@@ -10,7 +10,7 @@ from pydantic import BaseModel
 from starlette.responses import Response
 
 from app.api.bodies import json_body, json_request_body, media_type
-from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep
+from app.api.deps import BodyDep, IdempotencyDep, PageDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.calibrations import CalibrationOut, CalibrationRequest
@@ -60,7 +60,7 @@ def _is_csv(request: Request) -> bool:
 async def create_calibration(
     body: BodyDep,
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
     idempotency: IdempotencyDep,
     currency: Annotated[
         CurrencyCode | None, Query(description=f"CSV only: the currency. Columns: {CSV_COLUMNS}.")
@@ -72,27 +72,28 @@ async def create_calibration(
     activate: Annotated[bool, Query(description="CSV only: activate it at once.")] = False,
 ) -> Response:
     """Fit the tenant's frequency and severity to claims experience, as its next version."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
-        if _is_csv(request):
-            if currency is None:
-                raise RequestValidationError(
-                    [
-                        {
-                            "type": "missing",
-                            "loc": ("query", "currency"),
-                            "msg": "a CSV upload gives its currency as ?currency=",
-                            "input": None,
-                        }
-                    ]
-                )
-            parsed = CalibrationRequest(
-                currency=currency,
-                rows=read_claim_rows(body),
-                model="elastic" if model == "elastic" else "proportional",
-                activate=activate,
+    if _is_csv(request):
+        if currency is None:
+            raise RequestValidationError(
+                [
+                    {
+                        "type": "missing",
+                        "loc": ("query", "currency"),
+                        "msg": "a CSV upload gives its currency as ?currency=",
+                        "input": None,
+                    }
+                ]
             )
-        else:
-            parsed = json_body(CalibrationRequest, body, request.headers.get("content-type"))
+        parsed = CalibrationRequest(
+            currency=currency,
+            rows=read_claim_rows(body),
+            model="elastic" if model == "elastic" else "proportional",
+            activate=activate,
+        )
+    else:
+        parsed = json_body(CalibrationRequest, body, request.headers.get("content-type"))
+
+    with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:
             made = calibrations.create_calibration(session, tenant, parsed)
@@ -105,10 +106,10 @@ async def create_calibration(
     "", operation_id="list_calibrations", response_model=Page[CalibrationOut], responses=PROBLEMS
 )
 async def list_calibrations(
-    request: Request, key: ApiKeyDep, page: PageDep
+    request: Request, tenant: TenantDep, page: PageDep
 ) -> Page[CalibrationOut]:
     """The tenant's calibrations, newest first."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return calibrations.list_calibrations(session, tenant, limit=page.limit, cursor=page.cursor)
 
 
@@ -119,10 +120,10 @@ async def list_calibrations(
     responses=PROBLEMS,
 )
 async def read_calibration(
-    calibration_id: CalibrationId, request: Request, key: ApiKeyDep
+    calibration_id: CalibrationId, request: Request, tenant: TenantDep
 ) -> CalibrationOut:
     """A stored calibration (stale when the prior has changed since)."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return calibrations.read_calibration(session, tenant, calibration_id)
 
 
@@ -133,8 +134,8 @@ async def read_calibration(
     responses=PROBLEMS,
 )
 async def activate_calibration(
-    calibration_id: CalibrationId, request: Request, key: ApiKeyDep
+    calibration_id: CalibrationId, request: Request, tenant: TenantDep
 ) -> CalibrationOut:
     """Make the calibration the one quotes use (the one active before is no longer)."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
+    with unit_of_work(request, write=True) as session:
         return calibrations.activate_calibration(session, tenant, calibration_id)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Query, Request
 
-from app.api.auth import api_key
+from app.api.auth import authenticated
 from app.config import Settings
 from app.services.idempotency import (
     IDEMPOTENCY_KEY_DESCRIPTION,
@@ -16,6 +16,7 @@ from app.services.idempotency import (
     Idempotency,
 )
 from app.services.pagination import CURSOR_PATTERN
+from app.services.tenants import TenantRef
 
 
 async def app_settings(request: Request) -> Settings:
@@ -26,12 +27,14 @@ async def app_settings(request: Request) -> Settings:
 
 SettingsDep = Annotated[Settings, Depends(app_settings)]
 
-ApiKeyDep = Annotated[str, Depends(api_key)]
-"""The request's bearer key (a 401 before anything else without one)."""
+TenantDep = Annotated[TenantRef, Depends(authenticated)]
+"""The tenant of the request's API key: a 401 before anything of the body is read without a
+known one."""
 
 
-async def raw_body(request: Request) -> bytes:
-    """The request body as sent (read once)."""
+async def raw_body(request: Request, _: TenantDep) -> bytes:
+    """The request body as sent (read once, after the key: depending on `TenantDep` makes
+    that so whatever order a route declares its parameters in)."""
     return await request.body()
 
 
@@ -40,6 +43,7 @@ BodyDep = Annotated[bytes, Depends(raw_body)]
 
 async def idempotency(
     request: Request,
+    _: TenantDep,
     idempotency_key: Annotated[
         str | None,
         Header(

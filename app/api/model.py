@@ -6,9 +6,8 @@ from fastapi import APIRouter, Request
 from starlette.responses import Response
 
 from app.api.bodies import json_body
-from app.api.deps import ApiKeyDep, BodyDep, SettingsDep
+from app.api.deps import BodyDep, SettingsDep
 from app.api.problems import PROBLEMS
-from app.api.unit_of_work import unit_of_work
 from app.responses import json_response
 from app.schemas.solve import SolveRequest, SolveResponse
 from app.services.solve import solve
@@ -33,10 +32,7 @@ SOLVE_BODY = {
     responses=PROBLEMS,
     openapi_extra=SOLVE_BODY,
 )
-async def solve_model(
-    body: BodyDep, request: Request, key: ApiKeyDep, settings: SettingsDep
-) -> Response:
+async def solve_model(body: BodyDep, request: Request, settings: SettingsDep) -> Response:
     """Solve the chain of eq. 11 for given parameters: h, g, trip length and risk entropy."""
-    with unit_of_work(request, key):
-        parsed = json_body(SolveRequest, body, request.headers.get("content-type"))
-        return json_response(solve(parsed, max_intervals=settings.max_intervals))
+    parsed = json_body(SolveRequest, body, request.headers.get("content-type"))
+    return json_response(solve(parsed, max_intervals=settings.max_intervals))

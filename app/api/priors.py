@@ -9,7 +9,7 @@ from pydantic import BaseModel
 from starlette.responses import Response
 
 from app.api.bodies import json_body, json_request_body
-from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep
+from app.api.deps import BodyDep, IdempotencyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.common import Page
@@ -34,13 +34,13 @@ CREATE_PRIOR_BODY = json_request_body("PriorRequest")
 async def create_prior(
     body: BodyDep,
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
     settings: SettingsDep,
     idempotency: IdempotencyDep,
 ) -> Response:
     """Fit the tenant's prior from its vehicles, or set one by hand, as its next version."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
-        parsed = json_body(PriorRequest, body, request.headers.get("content-type"))
+    parsed = json_body(PriorRequest, body, request.headers.get("content-type"))
+    with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:
             prior = priors.create_prior(session, tenant, parsed, settings)
@@ -50,18 +50,18 @@ async def create_prior(
 
 
 @router.get("", operation_id="list_priors", response_model=Page[PriorOut], responses=PROBLEMS)
-async def list_priors(request: Request, key: ApiKeyDep, page: PageDep) -> Page[PriorOut]:
+async def list_priors(request: Request, tenant: TenantDep, page: PageDep) -> Page[PriorOut]:
     """The tenant's priors, newest first."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return priors.list_priors(session, tenant, limit=page.limit, cursor=page.cursor)
 
 
 @router.get(
     "/active", operation_id="read_active_prior", response_model=PriorOut, responses=PROBLEMS
 )
-async def read_active_prior(request: Request, key: ApiKeyDep) -> PriorOut:
+async def read_active_prior(request: Request, tenant: TenantDep) -> PriorOut:
     """The prior quotes use now (404 when they use the MLE)."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return priors.read_active_prior(session, tenant)
 
 
@@ -71,17 +71,17 @@ async def read_active_prior(request: Request, key: ApiKeyDep) -> PriorOut:
     status_code=204,
     responses=PROBLEMS,
 )
-async def deactivate_prior(request: Request, key: ApiKeyDep) -> Response:
+async def deactivate_prior(request: Request, tenant: TenantDep) -> Response:
     """No prior is active any more: quotes go back to the MLE."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
+    with unit_of_work(request, write=True) as session:
         priors.deactivate_prior(session, tenant)
     return Response(status_code=204)
 
 
 @router.get("/{prior_id}", operation_id="read_prior", response_model=PriorOut, responses=PROBLEMS)
-async def read_prior(prior_id: PriorId, request: Request, key: ApiKeyDep) -> PriorOut:
+async def read_prior(prior_id: PriorId, request: Request, tenant: TenantDep) -> PriorOut:
     """A stored prior."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return priors.read_prior(session, tenant, prior_id)
 
 
@@ -91,7 +91,7 @@ async def read_prior(prior_id: PriorId, request: Request, key: ApiKeyDep) -> Pri
     response_model=PriorOut,
     responses=PROBLEMS,
 )
-async def activate_prior(prior_id: PriorId, request: Request, key: ApiKeyDep) -> PriorOut:
+async def activate_prior(prior_id: PriorId, request: Request, tenant: TenantDep) -> PriorOut:
     """Make the prior the one quotes use (the one active before is no longer)."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
+    with unit_of_work(request, write=True) as session:
         return priors.activate_prior(session, tenant, prior_id)

@@ -18,7 +18,7 @@ from starlette.responses import Response
 
 from app.api.auth import bearer_key, tenant_of
 from app.api.bodies import json_body
-from app.api.deps import ApiKeyDep
+from app.api.deps import TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.db import repositories
@@ -127,17 +127,17 @@ def _idempotency_key(request: Request) -> str | None:
 )
 async def create_quote(request: Request) -> Response:
     """Price a vehicle from its latest profile and store the quote (or, as a dry run, not)."""
-    key = bearer_key(request)  # before the body: a request without a key is a 401
+    # Before the body: without a known key the request is a 401 and none of its body is read.
+    tenant = tenant_of(request, bearer_key(request))  # a key the cache knows costs no query
     dry_run = _dry_run(request)
     raw = await request.body()
     if dry_run:
         body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
-        with unit_of_work(request, key) as (session, tenant):
+        with unit_of_work(request) as session:
             preview = quotes.price_quote(session, tenant, body)
         return json_response(preview)
     idempotency = Idempotency.of(_idempotency_key(request), request, raw)
     body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
-    tenant = tenant_of(request, key)  # a key the cache knows costs no session
 
     def unit(session: Session) -> Response | Refused:
         def produce() -> tuple[int, bytes, dict[str, str]]:
@@ -167,8 +167,8 @@ async def create_quote(request: Request) -> Response:
 async def read_quote(
     quote_id: Annotated[str, Path(pattern=quotes.QUOTE_ID_PATTERN, description="The quote's id.")],
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
 ) -> QuoteOut:
     """A stored quote, as issued."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return quotes.read_quote(session, tenant, quote_id)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from app.api.bodies import json_body, json_request_body
-from app.api.deps import ApiKeyDep, BodyDep, SettingsDep
+from app.api.deps import BodyDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.tenants import TenantOut, TenantPatch
@@ -15,9 +15,9 @@ router = APIRouter(prefix="/v1/tenant", tags=["tenant"])
 
 
 @router.get("", operation_id="read_tenant", response_model=TenantOut, responses=PROBLEMS)
-async def read_tenant(request: Request, key: ApiKeyDep, settings: SettingsDep) -> TenantOut:
+async def read_tenant(request: Request, tenant: TenantDep, settings: SettingsDep) -> TenantOut:
     """The tenant whose key made the request: its name, model family and state space."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return tenants.read_tenant(session, tenant, settings)
 
 
@@ -29,10 +29,10 @@ async def read_tenant(request: Request, key: ApiKeyDep, settings: SettingsDep) -
     openapi_extra=json_request_body("TenantPatch"),
 )
 async def update_tenant(
-    body: BodyDep, request: Request, key: ApiKeyDep, settings: SettingsDep
+    body: BodyDep, request: Request, tenant: TenantDep, settings: SettingsDep
 ) -> TenantOut:
     """Choose the model family the tenant's quotes use from now on. Setting the family it has
     already changes nothing, so a retry is safe."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
-        patch = json_body(TenantPatch, body, request.headers.get("content-type"))
+    patch = json_body(TenantPatch, body, request.headers.get("content-type"))
+    with unit_of_work(request, write=True) as session:
         return tenants.set_model_family(session, tenant, patch, settings)

@@ -1,4 +1,4 @@
-"""The per-request unit of work: one session, authenticated, committed on success."""
+"""The per-request unit of work: one session, committed on success."""
 
 from __future__ import annotations
 
@@ -8,15 +8,14 @@ from contextlib import contextmanager
 from fastapi import Request
 from sqlalchemy.orm import Session
 
-from app.api.auth import tenant_of
-from app.services.tenants import TenantRef
-
 
 @contextmanager
-def unit_of_work(
-    request: Request, key: str, *, write: bool = False
-) -> Iterator[tuple[Session, TenantRef]]:
-    """One unit of work per request: authenticate, then commit on success, roll back on error.
+def unit_of_work(request: Request, *, write: bool = False) -> Iterator[Session]:
+    """One unit of work per request: commit on success, roll back on error.
+
+    The request was authenticated before (`deps.TenantDep`, in a read session of its own), and
+    its body is decoded before a writing unit opens: on SQLite a writing unit holds the
+    database's one write lock, for every worker, from its first statement to its commit.
 
     Handlers are coroutines that run it inline and return inside it, so the commit happens
     before the response is sent: a client never sees a success whose data was not stored.
@@ -32,8 +31,7 @@ def unit_of_work(
     state = request.app.state
     session: Session = (state.write_sessions if write else state.sessions)()
     try:
-        tenant = tenant_of(request, key, session)
-        yield session, tenant
+        yield session
         session.commit()
     except BaseException:
         session.rollback()

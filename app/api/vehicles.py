@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 from starlette.responses import Response
 
 from app.api.bodies import json_body, json_request_body, require_json
-from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep, SettingsDep
+from app.api.deps import BodyDep, IdempotencyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.common import (
@@ -56,15 +56,16 @@ still found."""
 
 def _post(
     request: Request,
-    key: str,
+    tenant: TenantRef,
     idempotency: Idempotency,
-    use_case: Callable[[Session, TenantRef], ingest.Posted],
+    use_case: Callable[[Session], ingest.Posted],
 ) -> Response:
-    """Run a data-posting use case in a unit of work: 201 when it added data, 200 on a replay."""
-    with unit_of_work(request, key, write=True) as (session, tenant):
+    """Run a data-posting use case, its body decoded already, in a unit of work: 201 when it
+    added data, 200 on a replay."""
+    with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:
-            posted = use_case(session, tenant)
+            posted = use_case(session)
             return (201 if posted.created else 200), posted.body, {}
 
         return idempotency.respond(session, tenant, produce)
@@ -86,18 +87,19 @@ async def post_trip(
     vehicle_id: VehicleId,
     body: BodyDep,
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
     settings: SettingsDep,
     idempotency: IdempotencyDep,
 ) -> Response:
     """Count one trip's telemetry, add it to the vehicle's counts and refit its profile."""
-
-    def use_case(session: Session, tenant: TenantRef) -> ingest.Posted:
-        require_json(request.headers.get("content-type"))
-        trip = ingest.decode_trip(body)
-        return ingest.post_trip(session, tenant, vehicle_id, trip, settings)
-
-    return _post(request, key, idempotency, use_case)
+    require_json(request.headers.get("content-type"))
+    trip = ingest.decode_trip(body)
+    return _post(
+        request,
+        tenant,
+        idempotency,
+        lambda session: ingest.post_trip(session, tenant, vehicle_id, trip, settings),
+    )
 
 
 @router.post(
@@ -115,22 +117,17 @@ async def post_state_counts(
     vehicle_id: VehicleId,
     body: BodyDep,
     request: Request,
-    key: ApiKeyDep,
+    tenant: TenantDep,
     settings: SettingsDep,
     idempotency: IdempotencyDep,
 ) -> Response:
     """Add aggregated transition counts to the vehicle and refit its profile."""
+    counts = json_body(StateCountsRequest, body, request.headers.get("content-type"))
     return _post(
         request,
-        key,
+        tenant,
         idempotency,
-        lambda session, tenant: ingest.post_state_counts(
-            session,
-            tenant,
-            vehicle_id,
-            json_body(StateCountsRequest, body, request.headers.get("content-type")),
-            settings,
-        ),
+        lambda session: ingest.post_state_counts(session, tenant, vehicle_id, counts, settings),
     )
 
 
@@ -140,9 +137,11 @@ async def post_state_counts(
     response_model=ProfileOut,
     responses=PROBLEMS,
 )
-async def read_profile(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep) -> ProfileOut:
+async def read_profile(
+    vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep
+) -> ProfileOut:
     """The vehicle's latest risk profile."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return profiles.read_latest_profile(session, tenant.id, vehicle_id)
 
 
@@ -153,10 +152,10 @@ async def read_profile(vehicle_id: StoredVehicleId, request: Request, key: ApiKe
     responses=PROBLEMS,
 )
 async def list_profiles(
-    vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep, page: PageDep
+    vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep, page: PageDep
 ) -> Page[ProfileOut]:
     """The vehicle's profile history, newest first."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return profiles.list_profiles(
             session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
         )
@@ -168,11 +167,11 @@ async def list_profiles(
     response_model=FitReport,
     responses=PROBLEMS,
 )
-async def read_fit(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep) -> FitReport:
+async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep) -> FitReport:
     """How well the chain describes the vehicle (SPEC 11): the latest profile's G-test with
     every row, both model families' fits, and behaviour drift between the older and newer
     halves of its trips (computed now, from the trips as recorded)."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         vehicle_pk, profile = profiles.latest_stored_profile(session, tenant.id, vehicle_id)
         return model_fit.fit_report(session, vehicle_pk, profile)
 
@@ -184,8 +183,8 @@ async def read_fit(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep
     responses=PROBLEMS,
 )
 async def list_vehicle_quotes(
-    vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep, page: PageDep
+    vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep, page: PageDep
 ) -> Page[QuoteOut]:
     """The vehicle's quotes, newest first."""
-    with unit_of_work(request, key) as (session, tenant):
+    with unit_of_work(request) as session:
         return quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)
