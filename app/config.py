@@ -51,6 +51,19 @@ class Settings(BaseSettings):
         description="A request body must arrive in full within this many seconds of the "
         "route's first read (a 408); a batch upload, each of its chunks.",
     )
+    cpu_processes: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="Processes each service worker counts large request bodies in, so that "
+        "its event loop stays free; spawned at the first such body.",
+    )
+    inline_body_bytes: int = Field(
+        1024 * 1024,
+        ge=0,
+        description="Trip bodies up to this size are counted on the event loop (a few "
+        "milliseconds); larger ones in the worker's CPU processes.",
+    )
     max_frames_per_trip: int = Field(2_000_000, ge=1, description="Largest trip, in frames.")
     max_intervals: int = Field(
         200, ge=1, description="Largest D accepted (profiles carry (D+3)^2 counts)."
@@ -89,6 +102,11 @@ class Settings(BaseSettings):
             "it, a full scratch disk) is failed instead of being tried again. A crash of the "
             "service, a database outage or a shutdown does not count."
         ),
+    )
+    expose_loop_lag: bool = Field(
+        False,
+        description="Tests only: serve the worker's worst event-loop lateness at "
+        "GET /_test/loop-lag.",
     )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."

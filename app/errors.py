@@ -17,6 +17,7 @@ from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 
 from models import ConfigMismatchError, InvalidParameterError, InvalidTelemetryError
+from models.errors import rebuilt_error
 
 log = logging.getLogger("riskpricing")
 
@@ -45,12 +46,16 @@ class FieldIssue:
 
 
 class ServiceError(Exception):
-    """Base of the service's errors."""
+    """Base of the service's errors; each pickles with all its fields (`cpu_pool` sends them
+    from another process)."""
 
     def __init__(self, detail: str, issues: list[FieldIssue] | None = None) -> None:
         super().__init__(detail)
         self.detail = detail
         self.issues = issues or []
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return rebuilt_error, (type(self), self.args, self.__dict__)
 
 
 class InvalidInputError(ServiceError):

@@ -23,6 +23,7 @@ from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.db.wal_checkpoints import WalCheckpointer
 from app.errors import install_handlers
+from app.loop_lag import LoopLagMonitor
 from app.schemas.calibrations import CalibrationRequest
 from app.schemas.priors import PriorRequest
 from app.schemas.quotes import QuoteRequest
@@ -30,6 +31,7 @@ from app.schemas.solve import SolveRequest
 from app.schemas.tenants import TenantPatch
 from app.schemas.trips import StateCountsRequest, TripRequest
 from app.services import quotes as quote_service
+from app.services.cpu_pool import CpuPool
 from app.services.group_commit import GroupCommit
 from app.services.tenants import KeyCache, bootstrap_first_tenant
 from app.worker import run_batch_worker
@@ -104,6 +106,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
         app.state.key_cache = KeyCache(settings.auth_cache_ttl_s)
         app.state.batch_queued = asyncio.Event()
+        app.state.loop_lag = LoopLagMonitor()
+        app.state.loop_lag.start()
+        app.state.cpu_pool = CpuPool(
+            processes=settings.cpu_processes, inline_bytes=settings.inline_body_bytes
+        )
         app.state.quote_commits = GroupCommit(
             app.state.write_sessions,
             prepare=quote_service.read_vehicles,
@@ -148,6 +155,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             stopping.set()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(asyncio.shield(worker), _WORKER_GRACE_S)
+        app.state.cpu_pool.close()
+        await app.state.loop_lag.stop()
         if checkpoints is not None:
             await asyncio.to_thread(checkpoints.stop)
         engine.dispose()
@@ -176,6 +185,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         health.router,
     ):
         app.include_router(router)
+    if settings.expose_loop_lag:
+        app.include_router(health.loop_lag_router)
     app.add_middleware(
         BodyLimits,
         max_bytes=settings.max_body_bytes,

@@ -6,9 +6,24 @@ offending field (and, for telemetry, the frame index) so that a caller can fix i
 
 from __future__ import annotations
 
+from typing import Any
+
+
+def rebuilt_error(kind: type[Exception], args: tuple[Any, ...], state: dict[str, Any]) -> Exception:
+    """An error made again from its class, its args and its attributes, without calling its
+    constructor: how an error whose constructor takes other arguments than its `args` is
+    unpickled whole (one raised in another process, say)."""
+    error = kind.__new__(kind)
+    Exception.__init__(error, *args)
+    error.__dict__.update(state)
+    return error
+
 
 class ModelError(ValueError):
-    """Base class of every error raised by `models`."""
+    """Base class of every error raised by `models`; each pickles with all its fields."""
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return rebuilt_error, (type(self), self.args, self.__dict__)
 
 
 class InvalidParameterError(ModelError):

@@ -41,18 +41,20 @@ async def raw_body(request: Request, _: TenantDep) -> bytes:
 BodyDep = Annotated[bytes, Depends(raw_body)]
 
 
+IdempotencyKeyDep = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
+        pattern=IDEMPOTENCY_KEY_PATTERN,
+        description=IDEMPOTENCY_KEY_DESCRIPTION,
+    ),
+]
+"""The Idempotency-Key header alone (for a route that hashes its body as it streams)."""
+
+
 async def idempotency(
-    request: Request,
-    _: TenantDep,
-    idempotency_key: Annotated[
-        str | None,
-        Header(
-            alias="Idempotency-Key",
-            max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
-            pattern=IDEMPOTENCY_KEY_PATTERN,
-            description=IDEMPOTENCY_KEY_DESCRIPTION,
-        ),
-    ] = None,
+    request: Request, _: TenantDep, idempotency_key: IdempotencyKeyDep = None
 ) -> Idempotency:
     body = b"" if idempotency_key is None else await request.body()
     return Idempotency.of(idempotency_key, request, body)

@@ -40,3 +40,19 @@ async def readyz(request: Request) -> Health | Response:
             request, 503, "not-ready", "Not ready", f"database unreachable: {type(exc).__name__}"
         )
     return Health(status="ready")
+
+
+class LoopLag(BaseModel):
+    """The worker's worst event-loop lateness since the last read (`app.loop_lag`)."""
+
+    worst_lag_ms: float
+
+
+#: Mounted only where `RISKPRICING_EXPOSE_LOOP_LAG` is set (tests); not in the OpenAPI document.
+loop_lag_router = APIRouter()
+
+
+@loop_lag_router.get("/_test/loop-lag", include_in_schema=False)
+async def read_loop_lag(request: Request) -> LoopLag:
+    """The worst lateness since the last read, and start again."""
+    return LoopLag(worst_lag_ms=request.app.state.loop_lag.take_worst() * 1000.0)

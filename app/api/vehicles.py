@@ -11,7 +11,14 @@ from sqlalchemy.orm import Session
 from starlette.responses import Response
 
 from app.api.bodies import json_body, json_request_body, require_json
-from app.api.deps import BodyDep, IdempotencyDep, PageDep, SettingsDep, TenantDep
+from app.api.deps import (
+    BodyDep,
+    IdempotencyDep,
+    IdempotencyKeyDep,
+    PageDep,
+    SettingsDep,
+    TenantDep,
+)
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.common import (
@@ -26,7 +33,8 @@ from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
 from app.services import ingest, model_fit, profiles, quotes
-from app.services.idempotency import Idempotency
+from app.services.cpu_pool import CpuPool
+from app.services.idempotency import Idempotency, request_digest
 from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
@@ -85,15 +93,24 @@ STATE_COUNTS_BODY = json_request_body("StateCountsRequest")
 )
 async def post_trip(
     vehicle_id: VehicleId,
-    body: BodyDep,
     request: Request,
     tenant: TenantDep,
     settings: SettingsDep,
-    idempotency: IdempotencyDep,
+    idempotency_key: IdempotencyKeyDep = None,
 ) -> Response:
     """Count one trip's telemetry, add it to the vehicle's counts and refit its profile."""
     require_json(request.headers.get("content-type"))
-    trip = ingest.decode_trip(body)
+    with unit_of_work(request) as session:
+        space = ingest.trip_space(session, tenant, vehicle_id, settings)
+    # A large trip is read to a file as it streams and counted in another process, so that
+    # neither its bytes nor its parse hold the event loop (services.cpu_pool).
+    pool: CpuPool = request.app.state.cpu_pool
+    digest = None if idempotency_key is None else request_digest(request)
+    async with pool.spooled(request.stream(), digest=digest) as body:
+        trip = await pool.run(
+            ingest.count_trip_body, body, space, max_frames=settings.max_frames_per_trip
+        )
+    idempotency = Idempotency(idempotency_key, "" if digest is None else digest.hexdigest())
     return _post(
         request,
         tenant,

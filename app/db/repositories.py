@@ -114,6 +114,16 @@ def get_vehicle_versions(
     }
 
 
+def vehicle_state_space(session: Session, tenant_id: int, vehicle_id: str) -> dict[str, Any] | None:
+    """The stored state space of a vehicle (fixed when it was created), or None if it is new."""
+    space: dict[str, Any] | None = session.scalar(
+        select(Vehicle.state_space).where(
+            Vehicle.tenant_id == tenant_id, Vehicle.vehicle_id == vehicle_id
+        )
+    )
+    return space
+
+
 def lock_or_create_vehicle(
     session: Session,
     tenant_id: int,

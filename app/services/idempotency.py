@@ -39,6 +39,19 @@ IDEMPOTENCY_KEY_DESCRIPTION = (
 )
 
 
+def request_digest(request: Request) -> hashlib._Hash:
+    """A SHA-256 of the request's method, path and sorted query pairs, for its body to be added
+    to (at once, or chunk by chunk as it streams)."""
+    query = "&".join(
+        f"{quote(name, safe='')}={quote(value, safe='')}"
+        for name, value in sorted(request.query_params.multi_items())
+    )
+    # Without a query the identity is the one stored before queries counted, so that a record
+    # written then still replays.
+    target = f"{request.url.path}?{query}" if query else request.url.path
+    return hashlib.sha256(f"{request.method} {target}\n".encode())
+
+
 @dataclass(frozen=True)
 class Idempotency:
     """The Idempotency-Key of a POST (None: the request has none) and a hash of the request."""
@@ -52,14 +65,7 @@ class Idempotency:
         (else nothing is hashed, and its URL not even built: that costs a quote 10 us)."""
         if key is None:
             return cls(None, "")
-        query = "&".join(
-            f"{quote(name, safe='')}={quote(value, safe='')}"
-            for name, value in sorted(request.query_params.multi_items())
-        )
-        # Without a query the identity is the one stored before queries counted, so that a
-        # record written then still replays.
-        target = f"{request.url.path}?{query}" if query else request.url.path
-        digest = hashlib.sha256(f"{request.method} {target}\n".encode())
+        digest = request_digest(request)
         digest.update(body)
         return cls(key, digest.hexdigest())
 

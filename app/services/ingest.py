@@ -22,7 +22,13 @@ from app.config import Settings
 from app.db import repositories
 from app.db.base import utc_now
 from app.db.tables import CountUpload, Trip, Vehicle
-from app.errors import ConflictError, FieldIssue, InvalidInputError, unreadable_body
+from app.errors import (
+    ConflictError,
+    FieldIssue,
+    InvalidInputError,
+    LimitExceededError,
+    unreadable_body,
+)
 from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
     ColumnarFrames,
@@ -83,12 +89,13 @@ class DecodedTrip:
     columns: dict[str, NDArray[np.float64]]
 
 
-def decode_trip(body: bytes) -> DecodedTrip:
+def decode_trip(body: bytes, *, max_frames: int) -> DecodedTrip:
     """Parse and validate a trip body (the TripRequest schema) with orjson and numpy.
 
     Columnar frames skip per-element pydantic validation, which took longer than the rest of
     the request: each column is type-checked in one pass and converted to float64 in another.
-    Row frames are validated row by row.
+    Row frames are validated row by row. The number of frames is checked against `max_frames`
+    first, before any frame is validated.
     """
     try:
         document = orjson.loads(body)
@@ -101,6 +108,7 @@ def decode_trip(body: bytes) -> DecodedTrip:
     if "frames" not in document:
         raise InvalidInputError("frames: required", [FieldIssue("frames", "required")])
     frames = document.pop("frames")
+    _require_frames_within(frames, max_frames)
     try:
         fields = TripFields.model_validate(document)
     except ValidationError as exc:
@@ -113,6 +121,23 @@ def decode_trip(body: bytes) -> DecodedTrip:
         "frames: must be an object of columns or a list of rows",
         [FieldIssue("frames", "must be an object of columns or a list of rows")],
     )
+
+
+def _require_frames_within(frames: object, max_frames: int) -> None:
+    """A trip of more than `max_frames` frames (by its rows, or its longest column) is refused
+    before any of them is validated."""
+    if isinstance(frames, list):
+        n_frames = len(frames)
+    elif isinstance(frames, dict):
+        n_frames = max((len(v) for v in frames.values() if isinstance(v, list)), default=0)
+    else:
+        return
+    if n_frames > max_frames:
+        raise LimitExceededError(
+            "frames",
+            max_frames,
+            f"frames: the trip has {n_frames} frames; the service takes at most {max_frames}",
+        )
 
 
 def _decode_columns(frames: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
@@ -202,21 +227,36 @@ def _trip_density(request: TripFields, columns: dict[str, NDArray[np.float64]]) 
     return density
 
 
-def post_trip(
-    session: Session,
-    tenant: TenantRef,
-    vehicle_id: str,
-    trip_request: DecodedTrip,
-    settings: Settings,
-) -> Posted:
-    """Count one trip, add it to the vehicle's counts and refit its profile."""
-    request, prefix = trip_request.fields, "frames"
-    columns = dict(trip_request.columns)
-    n_frames = columns["t_s"].size
-    if n_frames == 0 or n_frames > settings.max_frames_per_trip:
+@dataclass(frozen=True)
+class CountedTrip:
+    """A trip body decoded and counted under a state space, before anything is stored."""
+
+    fields: TripFields
+    content_sha256: str
+    #: The trip's own density (None: per-frame densities, or none given).
+    density_veh_per_km: float | None
+    trip: TripSummary
+
+
+def trip_space(
+    session: Session, tenant: TenantRef, vehicle_id: str, settings: Settings
+) -> StateSpace:
+    """The state space a trip of the vehicle is counted under: the vehicle's, or for a new
+    vehicle the tenant's default."""
+    stored = repositories.vehicle_state_space(session, tenant.id, vehicle_id)
+    return space_from_json(stored) if stored is not None else default_space(tenant, settings)
+
+
+def count_trip_body(body: bytes, space: StateSpace, *, max_frames: int) -> CountedTrip:
+    """Decode a trip body and count it under `space`. It touches no database, so that a large
+    trip can be counted in another process (`services.cpu_pool`)."""
+    decoded = decode_trip(body, max_frames=max_frames)
+    request, prefix = decoded.fields, "frames"
+    columns = dict(decoded.columns)
+    if columns["t_s"].size == 0:
         raise InvalidInputError(
-            f"{prefix}.t_s: a trip needs 1 to {settings.max_frames_per_trip} frames",
-            [FieldIssue(f"{prefix}.t_s", f"needs 1 to {settings.max_frames_per_trip} frames")],
+            f"{prefix}.t_s: a trip needs at least one frame",
+            [FieldIssue(f"{prefix}.t_s", f"needs 1 to {max_frames} frames")],
         )
     content = _content_sha256(request, columns)
     per_frame = columns.pop(_PER_FRAME_DENSITY, None)
@@ -228,13 +268,27 @@ def post_trip(
         )
     with fields_under(prefix):
         telemetry = Telemetry.from_columns(**columns)
-    space = default_space(tenant, settings)
-    vehicle = lock_vehicle(session, tenant.id, vehicle_id, space)
-    existing = repositories.get_trip(session, vehicle.id, request.trip_id)
+        trip = count_trip(
+            telemetry, space, density_veh_per_km=per_frame if per_frame is not None else density
+        )
+    return CountedTrip(request, content, density, trip)
+
+
+def post_trip(
+    session: Session,
+    tenant: TenantRef,
+    vehicle_id: str,
+    counted: CountedTrip,
+    settings: Settings,
+) -> Posted:
+    """Add a counted trip to the vehicle's counts and refit its profile."""
+    trip_id = counted.fields.trip_id
+    vehicle = lock_vehicle(session, tenant.id, vehicle_id, default_space(tenant, settings))
+    existing = repositories.get_trip(session, vehicle.id, trip_id)
     if existing is not None:
-        if existing.content_sha256 != content:
+        if existing.content_sha256 != counted.content_sha256:
             raise ConflictError(
-                f"trip {request.trip_id!r} of vehicle {vehicle_id!r} was recorded with other "
+                f"trip {trip_id!r} of vehicle {vehicle_id!r} was recorded with other "
                 "frames; post it under a new trip_id",
                 [FieldIssue("trip_id", "already recorded with different content")],
             )
@@ -243,21 +297,23 @@ def post_trip(
             TripResponse(trip=summary, duplicate=True, profile=_latest(session, vehicle)),
             created=False,
         )
-    space = space_from_json(vehicle.state_space)
-    with fields_under(prefix):
-        trip = count_trip(
-            telemetry, space, density_veh_per_km=per_frame if per_frame is not None else density
+    if space_from_json(vehicle.state_space) != counted.trip.counts.space:
+        # Created under its own config by a state-counts post since the trip was counted.
+        raise ConflictError(
+            f"vehicle {vehicle_id!r} was given another state space while the trip was "
+            "counted; post it again",
+            [FieldIssue("frames", "counted under another state space than the vehicle's")],
         )
-    summary = trip_summary_out(request.trip_id, trip, density)
+    summary = trip_summary_out(trip_id, counted.trip, counted.density_veh_per_km)
     session.add(
         Trip(
             vehicle_pk=vehicle.id,
-            trip_id=request.trip_id,
-            content_sha256=content,
+            trip_id=trip_id,
+            content_sha256=counted.content_sha256,
             summary=summary.model_dump(mode="json"),
         )
     )
-    profile = add_counts(session, vehicle, trip.counts)
+    profile = add_counts(session, vehicle, counted.trip.counts)
     return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
 
 
