@@ -1,4 +1,5 @@
-"""`riskpricing`: serve, migrate, create a tenant, export the OpenAPI spec."""
+"""`riskpricing`: serve, migrate, create a tenant, export the OpenAPI spec, upload a trip log,
+simulate a fleet."""
 
 from __future__ import annotations
 
@@ -20,6 +21,17 @@ def _seconds(text: str) -> float:
     if not seconds >= 0:  # also NaN
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds >= 0")
     return seconds
+
+
+def _positive(text: str) -> int:
+    """A whole number, 1 or more (an argparse type)."""
+    try:
+        number = int(text)
+    except ValueError:
+        number = 0
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+    return number
 
 
 def openapi_document() -> str:
@@ -78,7 +90,23 @@ def main(argv: list[str] | None = None) -> int:
         help="how long to wait for the job once uploaded (default: a day); 0 waits as long "
         "as it takes",
     )
+    simulate = commands.add_parser(
+        "simulate-fleet",
+        help="write a simulated fleet's trip log and claims, to try the service on",
+        description="Simulate a fleet with models.simulate and write its trip log (for "
+        "`riskpricing upload`), a year of claims consistent with it (for POST "
+        "/v1/calibrations) and each vehicle's true parameters. The same seed gives the same "
+        "files.",
+    )
+    simulate.add_argument("--out", type=Path, default=Path("fleet"), help="default: ./fleet")
+    simulate.add_argument("--vehicles", type=_positive, default=60, help="default: 60")
+    simulate.add_argument("--trips", type=_positive, default=40, help="per vehicle; default: 40")
+    simulate.add_argument("--seed", type=int, default=2025, help="default: 2025")
+    simulate.add_argument("--format", choices=("csv.gz", "parquet"), default="csv.gz")
     args = parser.parse_args(argv)
+
+    if args.command == "simulate-fleet":
+        return _simulate_fleet(args.out, args.vehicles, args.trips, args.seed, args.format)
 
     if args.command == "upload":
         from app.upload_client import DEFAULT_TIMEOUT_S, upload_file
@@ -111,6 +139,28 @@ def main(argv: list[str] | None = None) -> int:
     import uvicorn
 
     uvicorn.run("app.main:app", host=args.host, port=args.port, workers=args.workers)
+    return 0
+
+
+def _simulate_fleet(out: Path, n_vehicles: int, n_trips: int, seed: int, file_format: str) -> int:
+    from app.simulated_fleet import simulate_fleet
+
+    if not 0 <= seed < 2**63:
+        print(f"riskpricing: invalid --seed {seed}: it must lie in 0..2**63-1", file=sys.stderr)
+        return 2
+    fleet = simulate_fleet(
+        out,
+        n_vehicles=n_vehicles,
+        trips_per_vehicle=n_trips,
+        seed=seed,
+        trip_log_format="parquet" if file_format == "parquet" else "csv.gz",
+    )
+    print(
+        f"wrote {fleet.trip_log}: {fleet.n_vehicles} vehicles, {fleet.n_trips:,} trips, "
+        f"{fleet.n_frames:,} rows"
+    )
+    print(f"wrote {fleet.claims}: {fleet.n_vehicles} vehicle-years, {fleet.n_claims:,} claims")
+    print(f"wrote {fleet.vehicles}: each vehicle's true alpha, beta, p0, p3 and h0")
     return 0
 
 
