@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from models import RiskChain, StateSpace, exit_analysis, simulate_trips
+from models import RiskChain, StateSpace, TransitionCounts, exit_analysis, simulate_trips
 
 CLAIMS_PER_CRASH = 0.4
 """kappa: claims per surrogate accident of the chain."""
@@ -61,6 +61,8 @@ class SimulatedFleet:
     n_frames: int
     """Rows of the trip log."""
     n_claims: int
+    counts: dict[str, TransitionCounts]
+    """Each vehicle's simulated transitions, what the service should count from the log."""
 
 
 def simulate_fleet(
@@ -90,12 +92,14 @@ def simulate_fleet(
     claim_rows: list[list[str]] = []
     vehicle_rows: list[list[str]] = []
     n_claims = 0
+    counts: dict[str, TransitionCounts] = {}
     for number in range(FIRST_VEHICLE_NUMBER, FIRST_VEHICLE_NUMBER + n_vehicles):
         vehicle_id = f"VIN-{number}"
         gamma, theta = rng.beta(6.0, 14.0), rng.beta(4.0, 6.0)
         alpha, beta = float(gamma * theta), float(gamma * (1.0 - theta))
         chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=P0, p3=P3)
         trips = simulate_trips(chain, trips_per_vehicle, seed=int(rng.integers(2**32)))
+        counts[vehicle_id] = trips.counts()
         densities = rng.integers(10, 41, size=trips_per_vehicle)
         for index in range(trips_per_vehicle):
             states = trips.trip(index)
@@ -150,6 +154,7 @@ def simulate_fleet(
         n_trips=n_vehicles * trips_per_vehicle,
         n_frames=n_frames,
         n_claims=n_claims,
+        counts=counts,
     )
 
 
