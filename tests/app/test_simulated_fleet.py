@@ -18,7 +18,7 @@ import pytest
 
 from app.cli import main
 from app.services.claims_csv import read_claim_rows
-from app.simulated_fleet import simulate_fleet
+from app.simulated_fleet import TripLogFormat, simulate_fleet
 from models import RiskChain, StateSpace, Telemetry, count_trip, exit_analysis
 
 SPACE = StateSpace.from_config()
@@ -56,7 +56,7 @@ def test_the_command_refuses_counts_below_one_and_negative_seeds(
 
 @pytest.mark.parametrize("file_format", ["csv.gz", "parquet"])
 def test_the_trip_log_counts_back_to_the_simulated_transitions(
-    tmp_path: Path, file_format: str
+    tmp_path: Path, file_format: TripLogFormat
 ) -> None:
     fleet = simulate_fleet(
         tmp_path, n_vehicles=3, trips_per_vehicle=5, seed=3, trip_log_format=file_format
