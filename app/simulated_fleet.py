@@ -29,7 +29,7 @@ import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -82,35 +82,31 @@ def simulate_fleet(
     space = StateSpace.from_config()
     ttc_of_state = _ttc_of_state(space)
     rng = np.random.default_rng(seed)
-    columns: dict[str, list[np.ndarray]] = {
-        "vehicle_id": [],
-        "trip_id": [],
-        "t_s": [],
-        "ttc_s": [],
-        "density_veh_per_km": [],
-    }
+    trip_of_frame: list[np.ndarray] = []  # the fleet's trip number of each frame
+    frame_in_trip: list[np.ndarray] = []
+    state_of_frame: list[np.ndarray] = []
+    trip_densities: list[np.ndarray] = []
     claim_rows: list[list[str]] = []
     vehicle_rows: list[list[str]] = []
     n_claims = 0
     counts: dict[str, TransitionCounts] = {}
-    for number in range(FIRST_VEHICLE_NUMBER, FIRST_VEHICLE_NUMBER + n_vehicles):
-        vehicle_id = f"VIN-{number}"
+    vehicle_ids = [f"VIN-{FIRST_VEHICLE_NUMBER + index}" for index in range(n_vehicles)]
+    for index, vehicle_id in enumerate(vehicle_ids):
         gamma, theta = rng.beta(6.0, 14.0), rng.beta(4.0, 6.0)
         alpha, beta = float(gamma * theta), float(gamma * (1.0 - theta))
         chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=P0, p3=P3)
         trips = simulate_trips(chain, trips_per_vehicle, seed=int(rng.integers(2**32)))
         counts[vehicle_id] = trips.counts()
-        densities = rng.integers(10, 41, size=trips_per_vehicle)
-        for index in range(trips_per_vehicle):
-            states = trips.trip(index)
-            if states[-1] == space.terminal_state:
-                states = states[:-1]  # T is where the trip ends, not a frame
-            n = states.size
-            columns["vehicle_id"].append(np.full(n, vehicle_id, dtype=object))
-            columns["trip_id"].append(np.full(n, f"{vehicle_id}-trip-{index:03d}", dtype=object))
-            columns["t_s"].append(np.round(np.arange(n) * space.frame_period_s, 4))
-            columns["ttc_s"].append(ttc_of_state[states])
-            columns["density_veh_per_km"].append(np.full(n, float(densities[index])))
+        trip_densities.append(rng.integers(10, 41, size=trips_per_vehicle))
+        lengths = np.diff(trips.offsets)
+        frame = trips.states != space.terminal_state  # T is where a trip ends, not a frame
+        trip_of_frame.append(
+            (np.repeat(np.arange(trips.n_trips), lengths) + index * trips.n_trips)[frame]
+        )
+        frame_in_trip.append(
+            (np.arange(trips.states.size) - np.repeat(trips.offsets[:-1], lengths))[frame]
+        )
+        state_of_frame.append(trips.states[frame])
         h0 = exit_analysis(chain).h0
         exposure_trips = int(rng.integers(1000, 2000))
         claim_count = int(rng.poisson(CLAIMS_PER_CRASH * exposure_trips * h0))
@@ -130,6 +126,17 @@ def simulate_fleet(
         vehicle_rows.append([vehicle_id, *(f"{value:.6g}" for value in (alpha, beta, P0, P3, h0))])
     out_dir.mkdir(parents=True, exist_ok=True)
     trip_log = out_dir / f"trips.{trip_log_format}"
+    trip_ids = [
+        f"{vehicle}-trip-{trip:03d}" for vehicle in vehicle_ids for trip in range(trips_per_vehicle)
+    ]
+    trip_numbers = np.concatenate(trip_of_frame)
+    columns = {
+        "vehicle_id": (trip_numbers // trips_per_vehicle, vehicle_ids),
+        "trip_id": (trip_numbers, trip_ids),
+        "t_s": np.round(np.concatenate(frame_in_trip) * space.frame_period_s, 4),
+        "ttc_s": ttc_of_state[np.concatenate(state_of_frame)],
+        "density_veh_per_km": np.concatenate(trip_densities)[trip_numbers].astype(np.float64),
+    }
     n_frames = _write_trip_log(trip_log, trip_log_format, columns)
     claims = out_dir / f"claims-{CLAIMS_YEAR}.csv"
     _write_csv(
@@ -167,21 +174,24 @@ def _ttc_of_state(space: StateSpace) -> np.ndarray:
 
 
 def _write_trip_log(
-    path: Path, trip_log_format: TripLogFormat, columns: dict[str, list[np.ndarray]]
+    path: Path,
+    trip_log_format: TripLogFormat,
+    columns: dict[str, Any],
 ) -> int:
+    """Write the log; a key column is given as (index of each row, the distinct values)."""
     import pyarrow as pa
     import pyarrow.csv as pa_csv
     import pyarrow.parquet as pq
 
-    table = pa.table(
-        {
-            "vehicle_id": pa.array(np.concatenate(columns["vehicle_id"]), pa.string()),
-            "trip_id": pa.array(np.concatenate(columns["trip_id"]), pa.string()),
-            "t_s": pa.array(np.concatenate(columns["t_s"])),
-            "ttc_s": pa.array(np.concatenate(columns["ttc_s"]), from_pandas=True),  # NaN: null
-            "density_veh_per_km": pa.array(np.concatenate(columns["density_veh_per_km"])),
-        }
-    )
+    arrays = {}
+    for name, column in columns.items():
+        if isinstance(column, tuple):
+            indices, values = column
+            dictionary = pa.DictionaryArray.from_arrays(pa.array(indices, pa.int32()), values)
+            arrays[name] = dictionary.dictionary_decode()
+        else:
+            arrays[name] = pa.array(column, from_pandas=True)  # NaN is null (no leader)
+    table = pa.table(arrays)
     if trip_log_format == "parquet":
         pq.write_table(table, path)
     else:
@@ -189,8 +199,8 @@ def _write_trip_log(
         text.write((",".join(table.column_names) + "\n").encode())
         options = pa_csv.WriteOptions(include_header=False, quoting_style="none")
         pa_csv.write_csv(table, text, options)
-        # mtime=0: the same seed gives the same bytes
-        path.write_bytes(gzip.compress(text.getvalue(), compresslevel=6, mtime=0))
+        # mtime=0: the same seed gives the same bytes; level 1: a fifth of the time of level 6
+        path.write_bytes(gzip.compress(text.getvalue(), compresslevel=1, mtime=0))
     return int(table.num_rows)
 
 
