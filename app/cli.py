@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     tenant.add_argument(
         "--model-family",
         default="paper",
-        help="the model family its quotes use, paper or per_state (SPEC 11; default: paper)",
+        help="the model family its quotes use, paper or per_state (default: paper)",
     )
     export = commands.add_parser("export-openapi", help="write the OpenAPI document")
     export.add_argument("path", nargs="?", type=Path, default=OPENAPI_PATH)

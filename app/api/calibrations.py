@@ -1,4 +1,5 @@
-"""Calibrations to claims: fit one from JSON or CSV claim rows, list, read, activate (SPEC 10)."""
+"""Calibrations to claims: fit one from JSON or CSV claim rows, list, read, activate
+(docs/model.md, section 11; docs/service.md, Priors, calibrations and the quote's basis)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Fleet priors: fit or set one, list and read them, activate one or none (SPEC 9, 12)."""
+"""Fleet priors: fit or set one, list and read them, activate one or none
+(docs/model.md, section 10; docs/service.md, Priors, calibrations and the quote's basis)."""
 
 from __future__ import annotations
 

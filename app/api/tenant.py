@@ -1,4 +1,5 @@
-"""The calling tenant: read it, and choose its model family (SPEC 11, 12)."""
+"""The calling tenant: read it, and choose its model family (docs/service.md,
+Goodness of fit, drift and the model family)."""
 
 from __future__ import annotations
 

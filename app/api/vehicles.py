@@ -169,7 +169,7 @@ async def list_profiles(
     responses=PROBLEMS,
 )
 async def read_fit(vehicle_id: StoredVehicleId, request: Request, key: ApiKeyDep) -> FitReport:
-    """How well the chain describes the vehicle (SPEC 11): the latest profile's G-test with
+    """How well the chain describes the vehicle: the latest profile's G-test with
     every row, both model families' fits, and behaviour drift between the older and newer
     halves of its trips (computed now, from the trips as recorded)."""
     with unit_of_work(request, key) as (session, tenant):

@@ -35,7 +35,8 @@ class Tenant(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     state_space: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
-    #: The model family its vehicles are priced with (SPEC 11): "paper" or "per_state".
+    #: The model family its vehicles are priced with (docs/model.md, section 14): "paper" or
+    #: "per_state".
     model_family: Mapped[str] = mapped_column(String(16), default="paper", server_default="paper")
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
@@ -112,8 +113,8 @@ class RiskProfile(Base):
 
 
 class Prior(Base):
-    """A tenant's fleet prior (SPEC 9): fitted from its vehicles or set by hand, numbered per
-    tenant, never changed but for `active`; at most one per tenant is active."""
+    """A tenant's fleet prior (docs/model.md, section 10): fitted from its vehicles or set by hand,
+    numbered per tenant, never changed but for `active`; at most one per tenant is active."""
 
     __tablename__ = "priors"
     __table_args__ = (
@@ -137,8 +138,8 @@ class Prior(Base):
 
 
 class Calibration(Base):
-    """A tenant's calibration to claims experience (SPEC 10), numbered per tenant, never
-    changed but for `active`; at most one per tenant is active."""
+    """A tenant's calibration to claims experience (docs/model.md, section 11), numbered per tenant,
+    never changed but for `active`; at most one per tenant is active."""
 
     __tablename__ = "calibrations"
     __table_args__ = (

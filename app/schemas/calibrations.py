@@ -1,4 +1,4 @@
-"""Calibrations to claims experience (SPEC 10 and 12)."""
+"""Calibrations to claims experience (docs/model.md, section 11)."""
 
 from __future__ import annotations
 

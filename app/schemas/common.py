@@ -60,8 +60,8 @@ Density = Annotated[float, Field(ge=0.0, le=MAX_DENSITY_VEH_PER_KM, allow_inf_na
 
 
 ModelFamily = Family
-"""A model family (SPEC 11, `models.families`): `paper`, alpha and beta shared by all
-conflict rows, or `per_state`, alpha_i and beta_i per row shrunk toward the shared estimate."""
+"""A model family (`models.families`, docs/model.md, section 14): `paper`, alpha and beta shared by
+all conflict rows, or `per_state`, alpha_i and beta_i per row shrunk toward the shared estimate."""
 MODEL_FAMILIES: tuple[ModelFamily, ...] = get_args(Family)
 
 
@@ -72,7 +72,7 @@ class Strict(BaseModel):
 
 
 class StateSpaceConfig(Strict):
-    """The TTA state space (SPEC 2); every field has the paper's default."""
+    """The TTA state space (eq. 6-7 of the paper); every field has the paper's default."""
 
     frame_period_s: float = Field(
         DEFAULT_FRAME_PERIOD_S,

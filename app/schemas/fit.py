@@ -1,5 +1,5 @@
-"""How well the chain describes a vehicle (SPEC 11, 12): the goodness of fit of the paper's
-chain, the comparison of the model families, and behaviour drift."""
+"""How well the chain describes a vehicle (docs/model.md, section 13): the goodness of fit of the
+paper's chain, the comparison of the model families, and behaviour drift."""
 
 from __future__ import annotations
 

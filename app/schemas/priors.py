@@ -1,4 +1,5 @@
-"""Fleet priors (SPEC 9 and 12): fitted from a tenant's vehicles or set by hand, versioned."""
+"""Fleet priors (docs/model.md, section 10): fitted from a tenant's vehicles or set by hand,
+versioned."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ class PriorParts(Strict):
 
 class PerStateStrength(Strict):
     """How strongly the per_state family shrinks each conflict row toward the vehicle's
-    shared estimate (SPEC 11): row i's gamma_i ~ Beta(s_g g, s_g (1 - g)) and theta_i ~
+    shared estimate: row i's gamma_i ~ Beta(s_g g, s_g (1 - g)) and theta_i ~
     Beta(s_t t, s_t (1 - t)) about the shared (g, t). A concentration is the number of the
     row's own transitions the shared estimate is worth."""
 
@@ -73,7 +74,7 @@ class PriorRequest(Strict):
         20,
         ge=2,
         le=1_000_000,
-        description="Fleet only: the fewest vehicles with data a part needs (SPEC 9: 20); "
+        description="Fleet only: the fewest vehicles with data a part needs (default 20); "
         "the per_state strengths need as many (vehicle, row) units, or are left out.",
     )
     activate: bool = Field(False, description="Make it the tenant's active prior at once.")

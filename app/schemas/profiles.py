@@ -1,4 +1,4 @@
-"""A vehicle's fitted risk profile (SPEC 8)."""
+"""A vehicle's fitted risk profile (docs/service.md, Data and versions)."""
 
 from __future__ import annotations
 
@@ -82,8 +82,8 @@ class ProfileOut(BaseModel):
     )
     fit: GoodnessOfFitOut | None = Field(
         None,
-        description="The G-test of the paper's chain against the saturated chain on rows 1..D "
-        "(SPEC 11): fitted with the profile, and for profiles fitted before it existed computed "
+        description="The G-test of the paper's chain against the saturated chain on rows 1..D: "
+        "fitted with the profile, and for profiles fitted before it existed computed "
         "from their counts when read. `GET /v1/vehicles/{vehicle_id}/fit` lists every row.",
     )
     families: FamiliesOut | None = Field(

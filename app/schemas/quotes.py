@@ -143,9 +143,9 @@ class Pricing(Strict):
     basis: Literal["posterior_mean", "mle"] | None = Field(
         None,
         description="The frequency basis: posterior_mean, E[h0] under the vehicle's posterior "
-        "(SPEC 9; needs an active prior made under the vehicle's state space), or mle, h0 at "
-        "the vehicle's own estimate. Default: posterior_mean where the active prior serves "
-        "the vehicle, else mle. A quote echoes the basis it used.",
+        "(the Bayes premium; needs an active prior made under the vehicle's state space), or "
+        "mle, h0 at the vehicle's own estimate. Default: posterior_mean where the active prior "
+        "serves the vehicle, else mle. A quote echoes the basis it used.",
     )
 
 
@@ -239,7 +239,7 @@ class MoneyQuantiles(BaseModel):
 
 
 class QuoteBand(BaseModel):
-    """Where the parameters' posterior puts the quote's frequency (SPEC 9): quantiles of
+    """Where the parameters' posterior puts the quote's frequency: quantiles of
     seeded draws of the parameters, reproducible from the quote's versions."""
 
     expected_claims_per_year: Quantiles = Field(description="Of lambda, claims per year.")
@@ -251,7 +251,7 @@ class QuoteBand(BaseModel):
 
 
 class QuoteCredibility(BaseModel):
-    """How much of the quote is the vehicle's own data (SPEC 9 and 12)."""
+    """How much of the quote is the vehicle's own data (Buhlmann credibility factors)."""
 
     z_gamma: float = Field(description="Credibility factor of gamma = alpha + beta.")
     z_theta: float = Field(description="Credibility factor of theta = alpha / gamma.")

@@ -1,4 +1,4 @@
-"""The calling tenant as it sees itself, and the one setting it may change (SPEC 11, 12)."""
+"""The calling tenant as it sees itself, and the one setting it may change: its model family."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Calibrations to claims experience (SPEC 10): fit one from claim rows, keep every version,
-activate at most one; quotes take kappa, b and severity from the active one.
+"""Calibrations to claims experience (docs/model.md, section 11): fit one from claim rows, keep
+every version, activate at most one; quotes take kappa, b and severity from the active one.
 
 A calibration never changes once made, but for its `active` flag; whether it is stale (fitted
 under another prior than the active one, or another model family than the tenant's) is decided
@@ -57,8 +57,9 @@ class _Basis:
 
 
 def _stale(calibration: CalibrationOut, now: _Basis) -> bool:
-    """Fitted under another basis than quotes use now (SPEC 10): another prior, or a prior
-    where there is none now, or none where there is one; or another model family."""
+    """Fitted under another basis than quotes use now (docs/service.md, Priors, calibrations
+    and the quote's basis): another prior, or a prior where there is none now, or none where
+    there is one; or another model family."""
     return calibration.prior_id != now.prior_id or calibration.model_family != now.model_family
 
 
@@ -143,10 +144,11 @@ def _rows_by_vehicle(rows: list[ClaimRow]) -> dict[str, list[int]]:
 def create_calibration(
     session: Session, tenant: TenantRef, request: CalibrationRequest
 ) -> CalibrationOut:
-    """Fit SPEC 10's models to claim rows on the basis quotes use now (the active prior's
-    posterior mean, else the MLE) at each vehicle's reference density, store the result as
-    the tenant's next version, and activate it if asked. Unknown vehicles and vehicles without
-    h0 are reported, not guessed; nothing is stored when the data cannot be fitted."""
+    """Fit the calibration's models (docs/model.md, section 11) to claim rows on the basis quotes
+    use now (the active prior's posterior mean, else the MLE) at each vehicle's reference density,
+    store the result as the tenant's next version, and activate it if asked. Unknown vehicles and
+    vehicles without h0 are reported, not guessed; nothing is stored when the data cannot be
+    fitted."""
     versioned.lock_tenant(session, tenant.id)
     prior_row = versioned.get_active(session, Prior, tenant.id)
     prior = priors.prior_by_pk(session, prior_row.id) if prior_row is not None else None

@@ -1,4 +1,5 @@
-"""Claims experience as CSV (SPEC 12): one row per vehicle and period, with a header.
+"""Claims experience as CSV (docs/service.md, Priors, calibrations and the quote's basis): one row
+per vehicle and period, with a header.
 
 Columns: `vehicle_id`, `period_start`, `period_end` (ISO dates), `exposure_trips` or
 `exposure_hours` (one of them per row; both columns may be present, the other left empty),

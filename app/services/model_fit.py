@@ -1,5 +1,5 @@
-"""How well the chain describes a vehicle (SPEC 11): the goodness-of-fit and family blocks a
-profile carries, and the fit route's full report with behaviour drift.
+"""How well the chain describes a vehicle (docs/model.md, sections 13 and 14): the goodness-of-fit
+and family blocks a profile carries, and the fit route's full report with behaviour drift.
 
 The blocks are pure functions of a profile's counts, computed when the profile is fitted and
 stored with it; the bootstrap behind a small-sample p-value is seeded from the counts

@@ -1,5 +1,5 @@
-"""The per_state family's rows in a quote (SPEC 11): each conflict row's alpha_i, beta_i and
-the chain they make, per traffic item.
+"""The per_state family's rows in a quote (docs/model.md, section 14): each conflict row's alpha_i,
+beta_i and the chain they make, per traffic item.
 
 On `posterior_mean` the frequency is E[h0] over the vehicle's shared posterior (gamma, theta,
 p3, p0 under the active prior), each row its conjugate update about the shared point with the

@@ -1,5 +1,6 @@
 """A vehicle's posterior under the tenant's prior, as quotes, profiles and calibrations see it
-(SPEC 9): each part's credibility, and the frequency of a traffic profile with its band.
+(docs/model.md, section 10): each part's credibility, and the frequency of a traffic profile with
+its band.
 
 One rule for all three: E[h_j] and Var(sum_j s_j h_j) by `models.PricingPosterior`'s tensor
 quadrature over gamma, theta, p3 and p0 (p0 from the profile's logistic at each density where

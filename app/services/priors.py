@@ -1,5 +1,6 @@
-"""Fleet priors (SPEC 9): fit one from the tenant's vehicles or set one by hand, keep every
-version, and activate at most one (a vehicle's posterior under one: `services.posteriors`).
+"""Fleet priors (docs/model.md, section 10): fit one from the tenant's vehicles or set one by hand,
+keep every version, and activate at most one (a vehicle's posterior under one:
+`services.posteriors`).
 
 A prior never changes once made, but for its `active` flag, so its parsed form is cached by
 primary key. Making, activating and deactivating a prior lock the tenant's row first: two
@@ -221,5 +222,6 @@ def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
 
 
 def serves(prior: PriorOut, profile: ProfileOut) -> bool:
-    """A prior serves only the vehicles under the state space it was made under (SPEC 9)."""
+    """A prior serves only the vehicles under the state space it was made under (docs/service.md,
+    Priors, calibrations and the quote's basis)."""
     return prior.config == profile.config

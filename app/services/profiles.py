@@ -49,7 +49,7 @@ def _p0_out(model: P0Model) -> P0ModelOut:
 
 
 def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -> ProfileOut:
-    """Fit `counts` and describe the result (SPEC 8 profile fields)."""
+    """Fit `counts` and describe the result (the profile fields of `app.schemas.profiles`)."""
     fit = fit_risk_model(counts)
     space = counts.space
     h0 = g0_s = trip_s = entropy_s = shannon = None
@@ -157,8 +157,8 @@ def list_profiles(
 
 def _as_read(session: Session, tenant_id: int, profiles: list[ProfileOut]) -> list[ProfileOut]:
     """The profiles as read: each with its fit blocks (`model_fit.with_fit_blocks`) and,
-    under the tenant's active prior (SPEC 9), its credibility block where the prior serves its
-    state space."""
+    under the tenant's active prior (docs/model.md, section 10), its credibility block where the
+    prior serves its state space."""
     profiles = [with_fit_blocks(profile) for profile in profiles]
     row = versioned.get_active(session, Prior, tenant_id)
     if row is None:

@@ -1,5 +1,5 @@
 """A quote's figures from a profile, the tenant's active prior and calibration, and the request
-(pure: nothing is read or stored here). SPEC 7, 9 and 10.
+(pure: nothing is read or stored here). docs/model.md, sections 8, 10 and 11.
 
 The frequency basis is the vehicle's MLE (`mle`) or E[h0] under its posterior given the active
 prior (`posterior_mean`). On the posterior the quote also gets its band (seeded draws: the same
@@ -209,7 +209,8 @@ def _basis(profile: ProfileOut | None, request: QuoteRequest, prior: PriorOut | 
 
 
 def _seed(context: PricingContext, vehicle_id: str, profile: ProfileOut | None) -> tuple[int, ...]:
-    """The band's seed material (SPEC 9): tenant, vehicle, profile version, prior version."""
+    """The band's seed material (docs/model.md, section 10, The band): tenant, vehicle, profile
+    version, prior version."""
     assert context.prior is not None
     digest = hashlib.sha256(vehicle_id.encode("utf-8")).digest()
     vehicle_words = tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
@@ -220,7 +221,8 @@ def _seed(context: PricingContext, vehicle_id: str, profile: ProfileOut | None) 
 @dataclass(frozen=True, slots=True)
 class _Terms:
     """kappa, the exponent b of h0 and the severity a quote uses: the request's own, else the
-    active calibration's (SPEC 10), else kappa 1 and b 1 (severity has no default)."""
+    active calibration's (docs/model.md, section 11), else kappa 1 and b 1 (severity has no
+    default)."""
 
     claims_per_crash: float
     b: float
@@ -368,9 +370,10 @@ def _frequency(
             )
     frequency, drawn = figures.frequency, figures.band
     h = tuple(float(value) for value in frequency.item_means)
-    # The elastic model prices sum_j s_j E[h_j]^b (SPEC 10); its spread and band are carried
-    # through to first order: Var(X_b) ~ b^2 (X_b / X)^2 Var(X), quantiles q -> X_b (q / X)^b,
-    # both exact for one traffic item (a monotone transform of it) and for b = 1.
+    # The elastic model prices sum_j s_j E[h_j]^b (docs/model.md, section 11); its spread and
+    # band are carried through to first order: Var(X_b) ~ b^2 (X_b / X)^2 Var(X), quantiles
+    # q -> X_b (q / X)^b, both exact for one traffic item (a monotone transform of it) and for
+    # b = 1.
     mean = frequency.mean
     mean_b = math.fsum(share * value**b for share, value in zip(shares, h, strict=True))
     ratio = mean_b / mean if mean > 0 else 0.0

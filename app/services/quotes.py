@@ -1,4 +1,5 @@
-"""Quotes: a premium from a vehicle's latest profile, stored as issued (SPEC 7, 9, 10).
+"""Quotes: a premium from a vehicle's latest profile, stored as issued (docs/model.md,
+sections 8, 10 and 11).
 
 A quote keeps its inputs, the profile, prior and calibration it used and the model version;
 recomputing it from those gives the same figures (`quote_pricing` computes them).

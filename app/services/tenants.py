@@ -94,7 +94,8 @@ def read_tenant(session: Session, tenant: TenantRef, settings: Settings) -> Tena
 def set_model_family(
     session: Session, tenant: TenantRef, patch: TenantPatch, settings: Settings
 ) -> TenantOut:
-    """Price the tenant's vehicles with another model family from now on (SPEC 11). Profiles
+    """Price the tenant's vehicles with another model family from now on (docs/model.md,
+    section 14). Profiles
     carry both families' figures, so nothing is refitted; quotes record the family they used,
     and a calibration fitted under the other family reads as stale."""
     versioned.lock_tenant(session, tenant.id)
