@@ -1,5 +1,5 @@
 """The risk model: the TTA Markov chain of Yu, "Risk Measurement, Risk Entropy, and Autonomous
-Driving Risk Modeling", with every open point decided as in SPEC.md.
+Driving Risk Modeling", with every open point decided as docs/model.md records.
 
 Pure numpy/scipy (numba for two inner loops, statsmodels for calibration's Poisson GLM); no
 web or database code. One concept per
@@ -7,8 +7,8 @@ module, re-exported here:
 
 * `states`        the TTA state space (eq. 6-7)
 * `telemetry`     frames and their time-to-collision (eq. 1)
-* `counts`        transition counts, the sufficient statistic (SPEC 5)
-* `trip_counter`  counting trips whose frames come in chunks, interleaved (SPEC 5)
+* `counts`        transition counts, the sufficient statistic (docs/model.md, section 3)
+* `trip_counter`  counting trips whose frames come in chunks, interleaved
 * `trip_records`  the records of suspended trips (`TripCounter.suspend` and `resume`)
 * `counting`      counting whole trips
 * `chain`         the transition matrix (eq. 10-11)
@@ -16,13 +16,13 @@ module, re-exported here:
 * `sensitivity`   elasticities of h(0) in alpha, beta, p0, p3
 * `fitting`       MLE of alpha, beta, p0(k), p3
 * `families`      the `paper` and `per_state` families of rows 1..D: per-row fit, shrinkage,
-                  its empirical-Bayes strength, LR test and BIC (SPEC 11)
+                  its empirical-Bayes strength, LR test and BIC
 * `goodness_of_fit` the G-test of the paper's chain against the saturated rows, and the
-                  drift test between a vehicle's older and newer trips (SPEC 11)
-* `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior (SPEC 9)
-* `calibration`   kappa (and b) from claims, validation, cross-validation, severity (SPEC 10)
+                  drift test between a vehicle's older and newer trips
+* `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior
+* `calibration`   kappa (and b) from claims, validation, cross-validation, severity
 * `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
-                  its accidents per trip over a traffic profile, overrides applied (SPEC 9)
+                  its accidents per trip over a traffic profile, overrides applied
 * `entropy`       risk entropy (eq. 5)
 * `premium`       frequency, compound Poisson moments, premium principles
 * `simulate`      Monte Carlo trips of the chain
@@ -106,7 +106,6 @@ from models.errors import (
     InvalidParameterError,
     InvalidTelemetryError,
     ModelError,
-    StateSpaceTooLargeError,
 )
 from models.exit import (
     ExitAnalysis,
@@ -283,7 +282,6 @@ __all__ = [
     "SeverityFit",
     "SimulatedTrips",
     "StateSpace",
-    "StateSpaceTooLargeError",
     "StateZeroObservations",
     "StrengthFit",
     "TTCSource",

@@ -1,4 +1,5 @@
-"""Calibration of the chain's accident probability to claims experience (SPEC section 10).
+"""Calibration of the chain's accident probability to claims experience
+(docs/model.md, section 11).
 
 The chain's accident is a surrogate (TTA past the deadline), not a claim. Claim rows i (one per
 vehicle and period) with exposure E_i in trips, claim count N_i and the per-trip accident
@@ -86,7 +87,7 @@ are all equal have s = 0: the MLE is the boundary k = infinity (cv = 0), refused
 reported as a severity without spread.
 
 Frequency (`calibrated_claim_frequency`). A quote's expected claims are
-kappa x trips x sum_j share_j h_j^b, with b = 1 under the proportional model (SPEC 7's
+kappa x trips x sum_j share_j h_j^b, with b = 1 under the proportional model (section 8's
 frequency with claims_per_crash = kappa) and the fitted b under the elastic one.
 """
 
@@ -109,17 +110,17 @@ from models.errors import InvalidParameterError
 from models.premium import ClaimFrequency, TrafficExposure, claim_frequency
 
 CalibrationModel = Literal["proportional", "elastic"]
-"""Which fit quotes use (SPEC 10): E[N] = kappa mu, or kappa E h0^b."""
+"""Which fit quotes use (docs/model.md, section 11): E[N] = kappa mu, or kappa E h0^b."""
 
 ExclusionReason = Literal["no_exposure", "h0_zero"]
 """Why a claim row is left out of a calibration: no trips (and no claims), or h0 = 0 (no error
 ever observed and no prior: the chain expects no accident, so the row says nothing of kappa)."""
 
-#: Folds of the cross-validation (SPEC 10).
+#: Folds of the cross-validation (docs/model.md, section 11).
 DEFAULT_FOLDS = 5
 #: The seed of the fold assignment when the caller gives none; a calibration records its seed.
 DEFAULT_FOLD_SEED = 0
-#: Validation groups, and the groups below `FEW_VEHICLES` vehicles (SPEC 10).
+#: Validation groups, and the groups below `FEW_VEHICLES` vehicles (docs/model.md, section 11).
 VALIDATION_GROUPS = 10
 FEW_VEHICLES_GROUPS = 5
 FEW_VEHICLES = 50
@@ -156,8 +157,8 @@ class RowSplit:
 
 
 def split_claim_rows(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike) -> RowSplit:
-    """Which rows a calibration can fit (SPEC 10): rows with h0 = 0 are left out (`h0_zero`),
-    and so are rows without trips and without claims (`no_exposure`), which carry no
+    """Which rows a calibration can fit (docs/model.md, section 11): rows with h0 = 0 are left out
+    (`h0_zero`), and so are rows without trips and without claims (`no_exposure`), which carry no
     information. Everything else is checked as the fits check it; trips 0 with claims > 0 is an
     InvalidParameterError naming the row."""
     exposure, counts, h = _columns(exposure_trips, claim_count, h0, excludable=True)
@@ -589,7 +590,8 @@ def _profile_elasticity(
 
 @dataclass(frozen=True, slots=True)
 class CrossValidation:
-    """Out-of-sample Poisson deviance of each model, folds by vehicle (SPEC 10)."""
+    """Out-of-sample Poisson deviance of each model, folds by vehicle (docs/model.md,
+    section 11)."""
 
     folds: int
     """K: each model is fitted K times, each time without one fold."""
@@ -708,7 +710,7 @@ class ValidationGroup:
 
 @dataclass(frozen=True, slots=True)
 class Validation:
-    """How well a model's predictions order and size the claims (SPEC 10)."""
+    """How well a model's predictions order and size the claims (docs/model.md, section 11)."""
 
     groups: tuple[ValidationGroup, ...]
     """From the lowest predicted claims per trip to the highest."""
@@ -955,11 +957,11 @@ def calibrated_claim_frequency(
     trips_per_year: float | None = None,
     driving_hours_per_year: float | None = None,
 ) -> ClaimFrequency:
-    """The expected claims of a quote under a calibration (SPEC 10):
+    """The expected claims of a quote under a calibration (docs/model.md, section 11):
 
         lambda = kappa x trips x sum_j s_j h_j^b,
 
-    b = 1 under the proportional model (then exactly SPEC 7's `claim_frequency` with
+    b = 1 under the proportional model (then exactly `models.premium.claim_frequency` with
     claims_per_crash = kappa), the elastic fit's b under the elastic one, with h_j the same
     point estimate the calibration regressed on. Inputs are checked as `claim_frequency` checks
     them. With b != 1 the result's `accidents_per_trip` is sum_j s_j h_j^b, the elastic
@@ -992,8 +994,9 @@ def calibrated_claim_frequency(
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
-    """All of SPEC 10 for one set of claim rows: the three fits, their cross-validated
-    deviance, the validation of the model quotes use, and the severity."""
+    """The whole calibration (docs/model.md, section 11) for one set of claim rows: the three
+    fits, their cross-validated deviance, the validation of the model quotes use, and the
+    severity."""
 
     model: CalibrationModel
     """The fit quotes use."""
@@ -1053,9 +1056,9 @@ def calibrate(
     folds: int = DEFAULT_FOLDS,
     seed: int = DEFAULT_FOLD_SEED,
 ) -> Calibration:
-    """Calibrate to claim rows (one per vehicle and period; SPEC 10): the proportional,
-    elastic and baseline fits, their `folds`-fold cross-validated deviance (folds by vehicle,
-    seeded), the validation under `model`'s predictions, and the Gamma severity of
+    """Calibrate to claim rows (one per vehicle and period; docs/model.md, section 11): the
+    proportional, elastic and baseline fits, their `folds`-fold cross-validated deviance (folds by
+    vehicle, seeded), the validation under `model`'s predictions, and the Gamma severity of
     `claim_amounts` (a flat array of the claims' amounts; it need not match the counts).
 
     Rows with h0 = 0 or no trips must be left out first (`split_claim_rows`); any left in are

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from models.errors import InvalidParameterError
 from models.states import StateSpace
 
-#: Rows of a transition matrix must sum to 1 within this (SPEC section 3).
+#: Rows of a transition matrix must sum to 1 within this (docs/model.md, section 4).
 ROW_SUM_TOLERANCE = 1e-12
 
 

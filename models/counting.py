@@ -1,4 +1,5 @@
-"""Counting whole trips: `count_trip` and `count_trips` (SPEC sections 1 and 5).
+"""Counting whole trips: `count_trip` and `count_trips` (docs/model.md, sections 1
+and 3).
 
 For trips whose frames are all at hand. Both are one pass of `TripCounter` over trips that lie
 back to back, so they follow its rules (`models.trip_counter`): what they give for a trip is
@@ -23,7 +24,7 @@ def count_trip(
     *,
     density_veh_per_km: float | ArrayLike | None = None,
 ) -> TripSummary:
-    """Count one trip's transitions in a single compiled pass (SPEC sections 1 and 5).
+    """Count one trip's transitions in a single compiled pass (docs/model.md, sections 1 and 3).
 
     `density_veh_per_km` is the trip's traffic density, or one value per frame (NaN where
     unknown), or None. Raises `InvalidTelemetryError` naming the field and frame of the first

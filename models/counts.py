@@ -1,4 +1,4 @@
-"""Transition counts: the sufficient statistic of a vehicle (SPEC section 5).
+"""Transition counts: the sufficient statistic of a vehicle (docs/model.md, section 3).
 
 `TransitionCounts` holds C, the (D+3) x (D+3) matrix of counted transitions over the states
 0..D+2 (crash D+1, terminal T = D+2 last), with the trips and frames it came from. It holds only

@@ -1,7 +1,9 @@
-"""Credibility: Beta priors, conjugate posteriors and the empirical-Bayes fleet prior (SPEC 9).
+"""Credibility: Beta priors, conjugate posteriors and the empirical-Bayes fleet prior
+(docs/model.md, section 10).
 
-With gamma = alpha + beta and theta = alpha / gamma, SPEC 5's counts give a likelihood of rows
-1..D that factorises into binomial kernels,
+With gamma = alpha + beta and theta = alpha / gamma, the counts of `models.fitting` (A errors, B
+delays, M moves out of c, N intended moves) give a likelihood of rows 1..D that factorises into
+binomial kernels,
 
     gamma^(A+B+M) (1 - gamma)^N  x  theta^A (1 - theta)^B,
 
@@ -49,9 +51,10 @@ from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
 from models.fitting import classify_transitions
 
-#: The largest prior concentration a + b an empirical-Bayes fit returns (SPEC 9).
+#: The largest prior concentration a + b an empirical-Bayes fit returns (docs/model.md, section 10).
 MAX_CONCENTRATION = 1e6
-#: The fewest units with data an empirical-Bayes fit of a part accepts (SPEC 9's default).
+#: The fewest units with data an empirical-Bayes fit of a part accepts (docs/model.md,
+#: section 10).
 MIN_UNITS = 20
 #: The prior mean is kept inside logit^-1(+-_LOGIT_BOUND): a part never seen in the fleet has
 #: its MLE at mean 0, which is a boundary, not a Beta.
@@ -426,13 +429,14 @@ def logit_beta_quadrature(
 _TAIL_LOG = 40.0
 
 
-#: The parts of a profile that have a Beta prior (SPEC 9), in the order they are reported.
+#: The parts of a profile that have a Beta prior (docs/model.md, section 10), in the order
+#: they are reported.
 PARTS = ("gamma", "theta", "p3", "p0")
 
 
 @dataclass(frozen=True, slots=True)
 class PartCounts:
-    """A vehicle's data as (successes, trials) of each part's binomial kernel (SPEC 9):
+    """A vehicle's data as (successes, trials) of each part's binomial kernel:
     gamma (A+B+M of A+B+M+N), theta (A of A+B), p3 (trip ends of all moves out of state 0)
     and p0 (stays in state 0 of its frames that do not end the trip)."""
 
@@ -466,7 +470,7 @@ class PartCounts:
 
 @dataclass(frozen=True, slots=True)
 class FleetPrior:
-    """A Beta prior for each part (SPEC 9): fitted to a fleet, or set by hand."""
+    """A Beta prior for each part: fitted to a fleet, or set by hand."""
 
     gamma: BetaPrior
     theta: BetaPrior
@@ -509,7 +513,7 @@ class FleetPriorFit:
 def fit_fleet_prior(
     fleet: Sequence[TransitionCounts], *, min_units: int = MIN_UNITS
 ) -> FleetPriorFit:
-    """The empirical-Bayes prior of a fleet (SPEC 9): each part fitted by `fit_beta_binomial`
+    """The empirical-Bayes prior of a fleet: each part fitted by `fit_beta_binomial`
     to the vehicles with data for it. A part with fewer than `min_units` such vehicles is an
     InvalidParameterError naming it."""
     data = [PartCounts.of(counts) for counts in fleet]

@@ -1,4 +1,4 @@
-"""Exit distribution and exit time of the risk chain (eq. 12-15, SPEC section 4).
+"""Exit distribution and exit time of the risk chain (eq. 12-15; docs/model.md, section 5).
 
 * h(x) = P_x(T_accident < T_terminal), with h(D+1) = 1 and h(T) = 0 (eq. 12-13).
 * The expected trip length t(x) = E_x[min(T_accident, T_terminal)] in frames.
@@ -47,7 +47,8 @@ class ExitAnalysis:
     expected_trip_frames: NDArray[np.float64]
     """t(x) = E_x[min(T_accident, T_terminal)]; 0 at the crash and terminal states."""
     expected_exit_time_frames: NDArray[np.float64]
-    """g(x) = E_x[T_accident] over a sequence of trips (SPEC 4); +inf where unreachable."""
+    """g(x) = E_x[T_accident] over a sequence of trips (docs/model.md, section 5); +inf where
+    unreachable."""
     expected_accident_trip_frames: NDArray[np.float64]
     """E_x[T_accident | T_accident < T_terminal]; NaN where h(x) = 0."""
     expected_visits: NDArray[np.float64]
@@ -136,7 +137,8 @@ def birth_death_exit_analysis(
         terminal_reachable,
     )
     h0, safe0, trip0 = float(h[0]), float(safe[0]), float(trip[0])
-    # Renewal over trips (SPEC 4): g(0) = (t(0) + 1 - h(0)) / h(0), never via the singular system.
+    # Renewal over trips (docs/model.md, section 5): g(0) = (t(0) + 1 - h(0)) / h(0), never via
+    # the singular system.
     g0 = (trip0 + safe0) / h0 if h0 > 0.0 and math.isfinite(trip0) else math.inf
     with np.errstate(invalid="ignore"):
         g = np.where(safe > 0.0, trip + safe * (1.0 + g0), trip)

@@ -1,7 +1,7 @@
-"""Model families of rows 1..D (SPEC 11): `paper` and `per_state`.
+"""Model families of rows 1..D (docs/model.md, section 14): `paper` and `per_state`.
 
 Family `paper` (eq. 10-11) has one alpha, beta for all rows 1..D. Family `per_state` gives each
-row its own, by SPEC 5's classification of the row's transitions (`models.fitting.classify_rows`;
+row its own, by the fit's classification of the row's transitions (`models.fitting.classify_rows`;
 jumps of more than one state count by direction):
 
     tension row i < c      to i+1 1 - gamma_i (intended), stay beta_i, to i-1 alpha_i (error)
@@ -13,8 +13,8 @@ with gamma_i = alpha_i + beta_i: row c gives gamma_c only, so 2D - 1 parameters.
 keep the chain tridiagonal on 0..D, so `models.exit.birth_death_exit_analysis` solves either
 exactly (`per_state_exit`), and the paper chain is the per_state chain with all rows equal.
 
-Likelihood. In (gamma_i, theta_i = alpha_i / gamma_i), as SPEC 9 works, row i's likelihood
-factorises into two binomial kernels,
+Likelihood. In (gamma_i, theta_i = alpha_i / gamma_i), as `models.credibility` works, row i's
+likelihood factorises into two binomial kernels,
 
     row i != c:  gamma_i^(A_i+B_i) (1 - gamma_i)^(N_i)  x  theta_i^(A_i) (1 - theta_i)^(B_i),
     row c:       gamma_c^(M) (1 - gamma_c)^(N_c)  x  2^-M,
@@ -42,7 +42,8 @@ limit of the posterior mean as the centre moves to the end). Without strengths (
 available) a row gets its MLE where it identifies it and the centre where it does not.
 
 The strengths (`fit_per_state_strength`) are fitted across a tenant's fleet by empirical Bayes
-(SPEC 9): for each part, one concentration s maximises the beta-binomial marginal likelihood
+(as the fleet prior is, docs/model.md, section 10): for each part, one concentration s
+maximises the beta-binomial marginal likelihood
 
     log L(s) = sum_units  ln B(k_u + s m_u, n_u - k_u + s (1 - m_u)) - ln B(s m_u, s (1 - m_u))
 
@@ -88,7 +89,7 @@ from models.exit import ExitAnalysis, birth_death_exit_analysis
 from models.fitting import RowCounts, classify_rows
 from models.states import StateSpace
 
-#: The model families a tenant may choose (SPEC 11).
+#: The model families a tenant may choose.
 Family = Literal["paper", "per_state"]
 #: The smallest concentration a strength fit considers (as `models.credibility`'s).
 MIN_CONCENTRATION = 1e-6
@@ -96,7 +97,7 @@ _LOG_2 = math.log(2.0)
 
 
 def row_counts(counts: TransitionCounts) -> RowCounts:
-    """Each row's A_i, B_i, M, N_i of a vehicle's counts (SPEC 5's classification)."""
+    """Each row's A_i, B_i, M, N_i of a vehicle's counts (`classify_rows`'s classification)."""
     return classify_rows(counts.matrix, counts.space.conflict_state)
 
 
@@ -196,7 +197,7 @@ class StrengthFit:
 
 @dataclass(frozen=True, slots=True)
 class PerStateStrength:
-    """How strongly each row is shrunk toward the vehicle's shared estimate (SPEC 11)."""
+    """How strongly each row is shrunk toward the vehicle's shared estimate."""
 
     gamma: StrengthFit
     """s_g of gamma_i ~ Beta(s_g g, s_g (1 - g)) (every row, c included)."""
@@ -364,7 +365,7 @@ class FamilyFit:
 
 @dataclass(frozen=True, slots=True)
 class FamilyComparison:
-    """Both families' fits to one vehicle and the tests between them (SPEC 11)."""
+    """Both families' fits to one vehicle and the tests between them."""
 
     paper: FamilyFit
     """alpha, beta shared by all rows."""

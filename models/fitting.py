@@ -1,4 +1,4 @@
-"""Maximum-likelihood fit of the chain to transition counts (SPEC section 5).
+"""Maximum-likelihood fit of the chain to transition counts (docs/model.md, section 6).
 
 alpha and beta. Each transition i -> j out of rows 1..D is classified by direction: in tension
 rows (i < c) j > i is the intended move (probability 1 - gamma), j = i a delay (beta) and
@@ -22,9 +22,9 @@ alpha and beta are not identifiable when A + B = 0.
 p0(k). Each observation of state 0 that does not end the trip is y = 1 when the next state is 0;
 logit p0 = a + b k in the traffic density k (veh/km), fitted by Newton's method on the grouped
 binomial likelihood, with the covariance of (a, b) from the observed information (a quote
-draws p0(k) from its normal approximation, SPEC 9); intercept only when no density is known,
-when there is one density only, or when the data separate (the slope's MLE is infinite then).
-p3 = terminal transitions / all transitions out of state 0.
+draws p0(k) from its normal approximation, docs/model.md, section 10); intercept only when no
+density is known, when there is one density only, or when the data separate (the slope's MLE is
+infinite then). p3 = terminal transitions / all transitions out of state 0.
 """
 
 from __future__ import annotations
@@ -96,9 +96,9 @@ class DirectionCounts:
 
 @dataclass(frozen=True, slots=True)
 class RowCounts:
-    """Transitions out of each row 1..D by their role in the likelihood: SPEC 5's
-    classification kept per row (index 0 is row 1). `DirectionCounts` is their sum; the
-    `per_state` family (`models.families`) fits each row from its own."""
+    """Transitions out of each row 1..D by their role in the likelihood: the classification of
+    `classify_rows` kept per row (index 0 is row 1). `DirectionCounts` is their sum; the `per_state`
+    family (`models.families`) fits each row from its own."""
 
     conflict_state: int
     """c: the row whose moves are `conflict_moves` and whose stays are `intended`."""
@@ -147,7 +147,7 @@ class RowCounts:
 
 def classify_rows(matrix: NDArray[np.int64], conflict_state: int) -> RowCounts:
     """Sort the transitions out of each row 1..D of a (D+3) x (D+3) count matrix by
-    direction (SPEC 5): the one place the classification is written."""
+    direction (docs/model.md, section 6): the one place the classification is written."""
     counts = np.asarray(matrix, dtype=np.int64)
     D = counts.shape[0] - 3
     c = conflict_state
@@ -337,7 +337,7 @@ class P0Model:
     intercept_slope_cov: float = math.nan
     """Cov(intercept, slope) of the MLE (the inverse observed information, as the standard
     errors): with them, the normal approximation of (intercept, slope) that a quote draws
-    p0(k) from (SPEC 9). NaN for an intercept-only fit."""
+    p0(k) from (docs/model.md, section 10). NaN for an intercept-only fit."""
 
     def p0(self, density_veh_per_km: float | None = None) -> float:
         """p0 at a density (veh/km); without one, at the data's reference density.

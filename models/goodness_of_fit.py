@@ -1,4 +1,5 @@
-"""Goodness of fit of the paper's chain and drift of a vehicle's behaviour (SPEC section 11).
+"""Goodness of fit of the paper's chain and drift of a vehicle's behaviour
+(docs/model.md, section 13).
 
 Cells. Each transition out of a row i in 1..D goes down (j < i), stays (j = i) or goes up
 (j > i; from D the crash D+1 is "up"): a jump of more than one state is merged into its
@@ -181,7 +182,7 @@ class RowFit:
 
 @dataclass(frozen=True, slots=True)
 class GoodnessOfFit:
-    """The G-test of the paper's chain against the saturated chain on rows 1..D (SPEC 11)."""
+    """The G-test of the paper's chain against the saturated chain on rows 1..D."""
 
     g_statistic: float
     """G = 2 sum O ln(O / E) over the cells of rows 1..D; 0 without data."""
@@ -378,7 +379,7 @@ def bootstrap_g_statistics(
 
 @dataclass(frozen=True, slots=True)
 class Homogeneity:
-    """The saturated-rows homogeneity (drift) test between two count matrices (SPEC 11)."""
+    """The saturated-rows homogeneity (drift) test between two count matrices."""
 
     g_statistic: float
     """G = 2 sum O ln(O / E) over the 2 x 3 tables of the rows with data in both halves."""

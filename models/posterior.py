@@ -1,5 +1,5 @@
-"""What a quote needs from a vehicle's posterior (SPEC 9): the moments and the band of its
-accidents per trip over a traffic profile.
+"""What a quote needs from a vehicle's posterior (docs/model.md, section 10): the moments and
+the band of its accidents per trip over a traffic profile.
 
 A traffic profile is items j with shares s_j (summing to 1), each with its p0_j = p0(k_j). Per
 trip a vehicle has
@@ -8,7 +8,7 @@ trip a vehicle has
 
 with gamma, theta and p3 from their posterior Betas, and p0 from its posterior Beta when p0
 has no density model (the same p0 in every item), or else from the logistic's MLE and its
-covariance, (a, b) ~ N, p0_j = expit(a + b k_j), not shrunk (SPEC 9). E[X] is the frequency
+covariance, (a, b) ~ N, p0_j = expit(a + b k_j), not shrunk. E[X] is the frequency
 basis of a quote (lambda = kappa trips X); Var(lambda) = (kappa trips)^2 Var(X) enters the
 mixed Poisson Var(S) = E[lambda] mu^2 (1 + cv^2) + Var(lambda) mu^2
 (`models.premium.compound_poisson_moments`).
@@ -29,7 +29,7 @@ Gauss in the log-odds of p3 and of a Beta p0 (`logit_beta_jacobi`), because h0 g
 algebraically, while in logit p3 h0 is a sigmoid; Gauss-Hermite in the two standard normals
 of the logistic's (a, b). Default nodes 12 x 12 x 8 x 6 (x 4 x 4 for the logistic). The
 relative error is estimated by the change from the rule with half the nodes in every
-dimension (from the same Jacobi matrices); above `target_relative_error` (1%, SPEC 9) the
+dimension (from the same Jacobi matrices); above `target_relative_error` (1%) the
 nodes are doubled, at most `max_refinements` times. Against a rule with four times the nodes
 the stated error is above the actual one on every posterior the tests try (the actual errors
 of E[X] are 4e-14 to 3e-6, the stated ones 4e-13 to 6e-4).
@@ -40,7 +40,7 @@ so the plug-in is low by about 1 / a: a thin vehicle in a fleet whose trip lengt
 of a few (p3 ~ Beta(5, 330): 20% low); a logistic p0 with a thin vehicle's standard errors is
 low by more than 1% at its MLE too. tests/models/test_posterior.py measures both.
 
-Overrides (SPEC 9). alpha given: alpha is fixed and beta keeps its posterior marginal, beta =
+Overrides. alpha given: alpha is fixed and beta keeps its posterior marginal, beta =
 gamma (1 - theta) under the joint posterior; beta given: alpha = gamma theta; both: a point.
 p3 and p0 keep their posteriors. Points with alpha + beta > 1 are infeasible, and the moments
 are conditional on the feasible region, whose posterior mass is `feasible_share`. The rule
@@ -56,7 +56,7 @@ The band: seeded draws (numpy's PCG64 from a SeedSequence of the caller's intege
 a fixed order (gamma, theta, p3, then p0's Beta or the logistic's two standard normals, the
 same with or without overrides), X for every draw at once, and its 5%, 50% and 95% quantiles
 (numpy's default linear definition) over the accepted draws. The same seed material gives
-bit-identical quantiles on the same numpy; a stored quote keeps its figures anyway (SPEC 9).
+bit-identical quantiles on the same numpy; a stored quote keeps its figures anyway.
 
 Cost (benchmarks/bench_posterior.py, D = 8, two items, on the project's two-vCPU VM): about
 1.1 ms for the moments (both rules) and 1.6 ms for a 4000-draw band, more than half of which
@@ -95,7 +95,7 @@ from models.fitting import P0Model
 from models.premium import SHARE_TOLERANCE
 from models.states import StateSpace
 
-#: The relative numerical error of E[X] a quote accepts (SPEC 9).
+#: The relative numerical error of E[X] a quote accepts (docs/model.md, section 10).
 TARGET_RELATIVE_ERROR = 0.01
 #: Draws of the band by default.
 BAND_DRAWS = 4000
@@ -108,7 +108,7 @@ _NEGLIGIBLE_CUT = 1e-15
 @dataclass(frozen=True, slots=True)
 class LogisticP0:
     """logit p0(k) = a + b k with (a, b) normal about the logistic's MLE, with its covariance
-    (SPEC 9: p0 with densities is not shrunk; state-0 frames are plentiful)."""
+    (p0 with densities is not shrunk; state-0 frames are plentiful)."""
 
     intercept: float
     slope_per_veh_per_km: float
@@ -194,7 +194,7 @@ class QuadratureNodes:
 
     def doubled(self) -> QuadratureNodes:
         """Twice the nodes in each dimension, the logistic's at most 8 (its (a, b) is
-        narrow: state-0 frames are plentiful, SPEC 9), so that a refinement's tensor stays
+        narrow: state-0 frames are plentiful), so that a refinement's tensor stays
         within a few million points."""
         return QuadratureNodes(
             gamma_theta=min(256, 2 * self.gamma_theta),

@@ -1,4 +1,4 @@
-"""From the chain to a premium (SPEC section 7).
+"""From the chain to a premium (docs/model.md, section 8).
 
 Frequency. Over a traffic profile of items j with shares s_j (fractions of trips, summing to
 1), each with its accident probability per trip h_j(0) and expected trip length L_j,
@@ -10,8 +10,8 @@ trips through the share-weighted expected trip length: trips = hours * 3600 / su
 
 Aggregate loss. Compound Poisson with claim severity of mean mu and coefficient of variation cv:
 E[S] = lambda mu and Var[S] = lambda mu^2 (1 + cv^2). When lambda itself is uncertain (the
-posterior of a vehicle's parameters, SPEC 9), S is a mixed compound Poisson and the law of total
-variance adds the spread of lambda:
+posterior of a vehicle's parameters, docs/model.md, section 10), S is a mixed compound Poisson and
+the law of total variance adds the spread of lambda:
 
     Var[S] = E[lambda] mu^2 (1 + cv^2) + Var[lambda] mu^2.
 

@@ -1,4 +1,4 @@
-"""Elasticities of the accident probability h(0) in the chain's parameters (SPEC 3-4).
+"""Elasticities of the accident probability h(0) in the chain's parameters (eq. 10-15).
 
 For theta in (alpha, beta, p0, p3) the elasticity is d log h(0) / d log theta: the relative
 change of the accident probability per trip for a relative change of theta, at a point of the

@@ -1,4 +1,4 @@
-"""Car-following telemetry and its time-to-collision (eq. 1, SPEC section 1).
+"""Car-following telemetry and its time-to-collision (eq. 1; docs/model.md, section 1).
 
 A trip's frames are columns of equal length (SI units). The TTC comes from one of three sources,
 chosen by which column is present:

@@ -1,4 +1,5 @@
-"""Counting trips whose frames arrive in chunks, rows of different trips interleaved (SPEC 5).
+"""Counting trips whose frames arrive in chunks, rows of different trips interleaved
+(docs/model.md, section 3).
 
 The rules, per trip: frames come at the configured period with increasing timestamps; a step
 longer than `SEGMENT_GAP_PERIODS` frame periods splits the trip into segments, and the gap

@@ -1,1 +1,2 @@
-"""Pydantic request and response bodies: the HTTP contract (SPEC section 8)."""
+"""Pydantic request and response bodies: the HTTP contract (docs/service.md; every field is in
+the OpenAPI document)."""

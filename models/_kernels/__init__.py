@@ -1,8 +1,9 @@
 """Compiled inner loops, a module each; the public modules call them and never expose them.
 
 * `counting_pass`    `count_rows` and `close_trips`: telemetry rows to transition counts
-                     (SPEC 1, 5), with the frame-error codes and what each reports
-* `exit_solver`      `solve_exits`: the O(D) exit quantities of the birth-death chain (SPEC 4)
+                     (docs/model.md, sections 1 and 3), with the frame-error codes and what
+                     each reports
+* `exit_solver`      `solve_exits`: the O(D) exit quantities of the birth-death chain (eq. 12-15)
 * `path_simulation`  `simulate_paths`: Monte Carlo trips of the chain
 
 Each kernel is a plain, typed Python function compiled with numba and called through a typed

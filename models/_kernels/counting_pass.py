@@ -1,12 +1,13 @@
-"""The counting pass: telemetry rows of many trips to their transition counts (SPEC 1, 5).
+"""The counting pass: telemetry rows of many trips to their transition counts
+(docs/model.md, sections 1 and 3).
 
 `count_rows` runs over rows of any number of trips in any interleaving, carrying each trip's
 state from row to row and from call to call; `close_trips` ends trips (the terminal transition
 of a last segment in state 0, or its truncation). Both work on the per-trip arrays whose
 columns are the `CARRY_*` and `SUMMARY_*` constants below, which is why they share a module.
 
-A frame that breaks a rule of SPEC section 1 stops the pass with a code in `error[0]` and the
-row in `error[1]`. Each code is defined with the field and reason it reports, and
+A frame that breaks a rule of docs/model.md, section 1 stops the pass with a code in `error[0]` and
+the row in `error[1]`. Each code is defined with the field and reason it reports, and
 `telemetry_error` turns the pair into the `InvalidTelemetryError` that names them.
 """
 
@@ -37,7 +38,8 @@ def _code(number: int, field: str, reason: str) -> int:
     return number
 
 
-# Frame-error codes of count_rows: the first rule of SPEC section 1 a frame breaks.
+# Frame-error codes of count_rows: the first rule of docs/model.md, section 1 a frame
+# breaks.
 OK = 0
 T_NOT_FINITE = _code(1, "t_s", "must be a finite number")
 T_NOT_INCREASING = _code(2, "t_s", "timestamps must increase strictly")
@@ -95,7 +97,8 @@ def _frame_error_py(
     gap_in: NDArray[np.float64],
     ttc_in: NDArray[np.float64],
 ) -> int:
-    """Why frame k is invalid: the code of the first rule of SPEC section 1 it breaks.
+    """Why frame k is invalid: the code of the first rule of docs/model.md, section 1
+    it breaks.
 
     Only called once the counting pass has found the frame invalid, so it may be slow.
     """
@@ -193,7 +196,8 @@ def _count_rows_py(
     state0_stays: NDArray[np.bool_],
     error: NDArray[np.int64],
 ) -> int:
-    """One pass over rows of any number of trips, in any interleaving (SPEC sections 1, 5).
+    """One pass over rows of any number of trips, in any interleaving (docs/model.md,
+    sections 1 and 3).
 
     Row k belongs to trip `trip_of_row[k]`, an index into the per-trip outputs: `counts`
     (trips x (D+3) x (D+3)), `state_frames` (frames per state 0..D+1), `summary` (segments,
@@ -294,7 +298,7 @@ def _count_rows_py(
         this_frame = last_frame
         last_frame = k
         n_frames[trip] += 1
-        # TTC of the frame (SPEC section 1): +inf when not approaching, NaN when invalid.
+        # TTC of the frame (eq. 1): +inf when not approaching, NaN when invalid.
         # Written out here rather than called: a helper costs a factor of four.
         if source == SOURCE_TTC:
             ttc = ttc_in[k]

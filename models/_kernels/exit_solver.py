@@ -1,4 +1,5 @@
-"""The exit solver: h, 1 - h, the trip length and the visits of a birth-death chain (SPEC 4).
+"""The exit solver: h, 1 - h, the trip length and the visits of a birth-death chain
+(docs/model.md, section 5).
 
 A subtraction-free O(n) elimination in the spirit of GTH: every pivot is a sum of products of
 non-negative numbers (never 1 - P_ii), so each output keeps a relative error of a few n machine
@@ -27,7 +28,7 @@ def _solve_exits_py(
     accident_reachable: NDArray[np.bool_],
     terminal_reachable: NDArray[np.bool_],
 ) -> None:
-    """Exit quantities of a birth-death chain on 0..n-1 with exits at both ends (SPEC 4).
+    """Exit quantities of a birth-death chain on 0..n-1 with exits at both ends (eq. 12-15).
 
     From state i the chain moves to i+1 with probability up[i] and to i-1 with down[i] (the
     rest is staying); up[n-1] enters the accident state, down[0] the terminal state. Outputs,
