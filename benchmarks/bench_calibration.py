@@ -1,4 +1,5 @@
-"""Time of a calibration to claims (SPEC 10) over a synthetic fleet, and of each of its parts.
+"""Time of a calibration to claims (docs/model.md, section 11) over a synthetic fleet, and of each
+of its parts.
 
     python -m benchmarks.bench_calibration [--rows 100000] [--vehicles 10000] [--repeat 3]
 

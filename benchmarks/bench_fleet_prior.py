@@ -1,4 +1,4 @@
-"""Time of the empirical-Bayes fleet prior (SPEC 9) over a synthetic fleet.
+"""Time of the empirical-Bayes fleet prior (docs/model.md, section 10) over a synthetic fleet.
 
     python -m benchmarks.bench_fleet_prior [--vehicles 10000] [--repeat 3]
 

@@ -1,4 +1,5 @@
-"""Time of the goodness-of-fit figures a profile refit and the fit route compute (SPEC 11).
+"""Time of the goodness-of-fit figures a profile refit and the fit route compute (docs/model.md,
+section 13).
 
     python -m benchmarks.bench_goodness_of_fit [--budget 1.0] [--trips 10000]
 

@@ -1,5 +1,5 @@
-"""What the goodness of fit costs the service (SPEC 11): the fit blocks beside posting a
-100,000-frame trip, and the fit route with drift for a vehicle of 10,000 trips.
+"""What the goodness of fit costs the service (docs/model.md, section 13): the fit blocks beside
+posting a 100,000-frame trip, and the fit route with drift for a vehicle of 10,000 trips.
 
     python -m benchmarks.bench_model_fit [--repeats 7] [--trips 10000] [--database-url URL]
 

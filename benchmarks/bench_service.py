@@ -7,7 +7,8 @@ Needs wrk (Debian: `apt-get install wrk`). Reports, in one run:
 * quotes per second and p50/p99 latency of POST /v1/quotes, beside a no-op FastAPI endpoint
   in the same process (both with wrk, one thread, the same connection count): for one
   vehicle, and spread round-robin over a fleet of `--fleet` vehicles;
-* the same two quote runs again with an active fleet prior and calibration (SPEC 9, 10), warm
+* the same two quote runs again with an active fleet prior and calibration (docs/model.md,
+  sections 10 and 11), warm
   (each vehicle's posterior integrated once, then cached), against the no-op measured again
   just before them, and the cold rate: quotes of
   `--cold` vehicles never quoted before, each once (its posterior integrated and its band drawn

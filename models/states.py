@@ -106,7 +106,7 @@ class StateSpace:
         conflict_state: int | None = None,
         conflict_threshold_s: float | None = None,
     ) -> StateSpace:
-        """State space from SPEC section 2 settings, with the paper's defaults.
+        """State space from its settings (docs/model.md, section 2), with the paper's defaults.
 
         D is `n_intervals`, or (detect - deadline) / `sigma_s`, which must be a whole number
         within 1e-9; with neither, sigma = 0.2 s. The conflict state c is `conflict_state`, or

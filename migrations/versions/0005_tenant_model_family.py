@@ -1,5 +1,5 @@
-"""A tenant's model family (SPEC 11): `paper` (the default, and every tenant's so far) or
-`per_state`.
+"""A tenant's model family (docs/model.md, section 14): `paper` (the default, and every tenant's so
+far) or `per_state`.
 
 Profiles gain their goodness of fit and family comparison, quotes and calibrations the family
 they used; those live in the rows' JSON bodies, so only the tenant's column is new.

@@ -1,5 +1,5 @@
-"""Profiles' goodness of fit and family blocks, and the fit route with drift (SPEC 11, 12),
-against the models computed directly on the same counts."""
+"""Profiles' goodness of fit and family blocks, and the fit route with drift (docs/model.md, section
+13), against the models computed directly on the same counts."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Quotes of a tenant that prices with the per_state family (SPEC 11): the rows' own MLEs
-without a prior, shrunk with the prior's strengths, against a dense solve written here."""
+"""Quotes of a tenant that prices with the per_state family (docs/model.md, section 14): the rows'
+own MLEs without a prior, shrunk with the prior's strengths, against a dense solve written here."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Quotes on the posterior (SPEC 9): E[h0] under the vehicle's posterior, the mixed Poisson's
-loadings, the seeded band, new vehicles, vehicles the data do not pin, overrides."""
+"""Quotes on the posterior (docs/model.md, section 10): E[h0] under the vehicle's posterior, the
+mixed Poisson's loadings, the seeded band, new vehicles, vehicles the data do not pin, overrides."""
 
 from __future__ import annotations
 
@@ -194,7 +194,8 @@ def test_the_what_ifs_on_alpha(
     median = product_median(PRIOR.gamma, PRIOR.theta)
     at_median = quote(client, tenant, exposure=exposure, overrides={"alpha": median})
     assert explanation["gross_premium_alpha_at_prior_median"] == at_median["gross_premium"]
-    # Alpha halved wherever the posterior puts it (its spread kept), priced as SPEC 7 and 9 say.
+    # Alpha halved wherever the posterior puts it (its spread kept), priced as docs/model.md,
+    # sections 8 and 10 say.
     halved = PricingPosterior(
         space=SPACE, posterior=PRIOR.posterior(counts), shares=[1.0], alpha_scale=0.5
     ).frequency()

@@ -1,5 +1,5 @@
-"""The tenant route and its model family (SPEC 11, 12): read, changed, recorded by quotes,
-chosen at creation; the migration that adds it upgrades an existing database."""
+"""The tenant route and its model family (docs/model.md, section 14): read, changed, recorded by
+quotes, chosen at creation; the migration that adds it upgrades an existing database."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Calibration to claims (SPEC 10) against independent references.
+"""Calibration to claims (docs/model.md, section 11) against independent references.
 
 References: statsmodels' GLM with b fixed by the offset, a Newton fit of the elastic model
 written here, the Poisson tails behind Garwood's interval, simulated fleets with a known kappa

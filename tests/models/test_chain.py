@@ -1,4 +1,4 @@
-"""The transition matrix of eq. 10-11 and its validation (SPEC section 3)."""
+"""The transition matrix of eq. 10-11 and its validation (docs/model.md, section 4)."""
 
 from __future__ import annotations
 

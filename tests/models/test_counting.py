@@ -1,4 +1,5 @@
-"""Tests of models/counting.py: the compiled counting pass and the counts it yields (SPEC 1, 5)."""
+"""Tests of models/counting.py: the compiled counting pass and the counts it yields (docs/model.md,
+sections 1 and 3)."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def _ttc_trip(ttc: Sequence[float], periods: Sequence[float] | None = None) -> T
 
 
 # ---------------------------------------------------------------------------------------------
-# Reference counter, written from the text of SPEC 5
+# Reference counter, written from the rules of docs/model.md, section 3
 # ---------------------------------------------------------------------------------------------
 
 
@@ -61,7 +62,7 @@ class _Reference:
 def _reference_count(
     states: Sequence[int], t_s: Sequence[float], ttc_s: Sequence[float], space: StateSpace
 ) -> _Reference:
-    """Count one trip as SPEC 5 says, in plain Python.
+    """Count one trip as docs/model.md, section 3 says, in plain Python.
 
     1. Split the frames into segments wherever a step exceeds 1.5 delta.
     2. Cut the chain into runs: a run starts at a segment's first frame, or (after a crash) at
@@ -397,7 +398,8 @@ def test_per_frame_density_goes_to_state_zero_observations(trip: _TtcTrip) -> No
     "ttc_s", [[3.0, 3.0, 2.3, 3.0], [1.9, 1.9], [3.0], [0.5, 3.0, 3.0]], ids=str
 )
 def test_scalar_density_equals_the_same_density_per_frame(ttc_s: list[float]) -> None:
-    # The sufficient statistic must not depend on how the same density was passed (SPEC 5).
+    # The sufficient statistic must not depend on how the same density was passed (docs/model.md,
+    # section 3).
     space = _binary_space()
     telemetry = _ttc_trip(ttc_s)
     per_trip = count_trip(telemetry, space, density_veh_per_km=20.0).counts
@@ -514,7 +516,7 @@ def test_kernel_ttc_matches_given_ttc(ttc: list[float]) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Validation (SPEC 1): every bad value names its field and frame
+# Validation (docs/model.md, section 1): every bad value names its field and frame
 # ---------------------------------------------------------------------------------------------
 
 
@@ -590,7 +592,7 @@ def test_valid_columns_are_accepted(source: str) -> None:
 
 
 def test_edge_values_that_are_valid() -> None:
-    # Zero speeds and length, no leader with a stray length: all valid (SPEC 1).
+    # Zero speeds and length, no leader with a stray length: all valid (docs/model.md, section 1).
     telemetry = Telemetry.from_columns(
         [0.0, 0.1, 0.2],
         x_follow_m=[0.0, 0.0, 0.0],

@@ -1,4 +1,5 @@
-"""Tests of models/counts.py: counts add, and hold only what counting can produce (SPEC 5)."""
+"""Tests of models/counts.py: counts add, and hold only what counting can produce (docs/model.md,
+section 3)."""
 
 from __future__ import annotations
 

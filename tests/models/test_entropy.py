@@ -1,4 +1,4 @@
-"""Risk entropy H(TTA) = E[TTA] and the Shannon entropy of the occupancy (SPEC section 6).
+"""Risk entropy H(TTA) = E[TTA] and the Shannon entropy of the occupancy (docs/model.md, section 7).
 
 References: a dense float64 computation of the occupancy (row 0 of the fundamental matrix from
 numpy.linalg.solve, plus h(0) for the crash) with the state values written out here, a hand
@@ -29,7 +29,8 @@ from models.errors import InvalidParameterError
 
 
 def state_values_s(space: StateSpace) -> NDArray[np.float64]:
-    """SPEC 6: -detect for state 0, interval midpoints for 1..D, -deadline / 2 for D+1."""
+    """docs/model.md, section 7: -detect for state 0, interval midpoints for 1..D, -deadline / 2 for
+    D+1."""
     detect, deadline, D = space.detect_s, space.deadline_s, space.n_intervals
     sigma = (detect - deadline) / D
     midpoints = [-detect + (i - 0.5) * sigma for i in range(1, D + 1)]

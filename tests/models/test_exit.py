@@ -1,4 +1,4 @@
-"""Exit distribution and exit time against independent references (SPEC section 4).
+"""Exit distribution and exit time against independent references (docs/model.md, section 5).
 
 References: a 60+-digit mpmath dense solve of the same chain (including the near-singular
 renewal system of eq. 14 with T -> 0, which float64 cannot solve), a hand-computed D = 2 case,
@@ -262,7 +262,7 @@ def test_properties_of_h_and_g(
         # The two exits are exhaustive; 1e-13 covers the O(D eps) error of two sums.
         np.testing.assert_allclose(h + analysis.safe_probability, 1.0, rtol=1e-13)
     if analysis.h0 > 0.0 and math.isfinite(analysis.expected_trip_frames[0]):
-        # Wald's identity over trips, SPEC 4: g(0) = L/h(0) + 1/h(0) - 1.
+        # Wald's identity over trips, docs/model.md, section 5: g(0) = L/h(0) + 1/h(0) - 1.
         L, h0 = analysis.expected_trip_frames[0], analysis.h0
         assert analysis.g0_frames == pytest.approx(L / h0 + 1 / h0 - 1, rel=1e-8)
         # The occupancy from 0 sums to the expected trip length (row 0 of N times 1).

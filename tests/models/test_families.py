@@ -1,4 +1,4 @@
-"""The paper and per_state families (SPEC 11) against independent references.
+"""The paper and per_state families (docs/model.md, section 14) against independent references.
 
 References: the row likelihoods written out here cell by cell and maximised with
 scipy.optimize; a dense solve of the per_state chain's exit equations; simulations of chains
@@ -49,8 +49,8 @@ def space_with(*, D: int, c: int) -> StateSpace:
 
 
 def role(i: int, j: int, c: int) -> str:
-    """The role of i -> j (i in 1..D) by SPEC 5, written here from the table: A error,
-    B delay, M move out of c, N intended."""
+    """The role of i -> j (i in 1..D) by docs/model.md, section 6, written here from the table: A
+    error, B delay, M move out of c, N intended."""
     if i == c:
         return "N" if j == c else "M"
     if j == i:
@@ -431,7 +431,7 @@ def test_shrinkage_follows_the_data_volume(n_trips: int) -> None:
 
 # --- which family the data support ----------------------------------------------------------
 
-#: Rows that differ (D = 8, c = 2): the shape SPEC 11 worries about, with beta rising.
+#: Rows that differ (D = 8, c = 2): the shape the per_state family is for, with beta rising.
 PER_ROW_ALPHA = np.array([0.06, 0.10, 0.14, 0.18, 0.12, 0.16, 0.14, 0.18])
 PER_ROW_BETA = np.array([0.30, 0.36, 0.40, 0.34, 0.50, 0.42, 0.46, 0.40])
 PAPER_ALPHA, PAPER_BETA = 0.14, 0.40

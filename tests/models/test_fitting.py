@@ -1,4 +1,4 @@
-"""Maximum-likelihood fit of alpha, beta, p0(k) and p3 (SPEC section 5).
+"""Maximum-likelihood fit of alpha, beta, p0(k) and p3 (docs/model.md, section 6).
 
 References: count matrices classified by hand, the likelihood L = alpha^A beta^B (gamma/2)^M
 (1 - gamma)^N written out here and maximised with scipy.optimize, its Hessian by finite

@@ -1,4 +1,4 @@
-"""Goodness of fit of the paper's chain and the drift test (SPEC section 11).
+"""Goodness of fit of the paper's chain and the drift test (docs/model.md, section 13).
 
 References: hand-merged cells of hand-built matrices with the MLE, G, X^2, df and p-value
 written out here in plain Python (scipy.stats.chi2.sf, scipy.stats.power_divergence per row), a

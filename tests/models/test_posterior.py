@@ -257,12 +257,12 @@ def test_the_rule_is_refined_until_its_error_meets_the_target() -> None:
 
 
 def test_p0_and_p3_at_their_means_are_off_by_more_than_one_percent_for_a_thin_vehicle() -> None:
-    """The decision of SPEC 9 (integrate p0 and p3, or take their means): for small h0,
-    h0 ~ (1 - p3) / p3, and E[(1 - p3) / p3] = b / (a - 1) against b / a at the mean, so the
-    plug-in is low by about 1 / a: 20% for THIN's p3 ~ Beta(5, 330), 0.3% for THICK's
-    Beta(300, 30000) (checked to 10% of themselves: h0 of 3e-3 bends the limit). A thin
-    vehicle's logistic p0 at its MLE (the same rule, the covariance set to 0) is low by
-    more than 1% too. So both are integrated."""
+    """The decision of docs/model.md, section 10 (integrate p0 and p3, or take their means): for
+    small h0, h0 ~ (1 - p3) / p3, and E[(1 - p3) / p3] = b / (a - 1) against b / a at the mean, so
+    the plug-in is low by about 1 / a: 20% for THIN's p3 ~ Beta(5, 330), 0.3% for THICK's Beta(300,
+    30000) (checked to 10% of themselves: h0 of 3e-3 bends the limit). A thin vehicle's logistic p0
+    at its MLE (the same rule, the covariance set to 0) is low by more than 1% too. So both are
+    integrated."""
 
     def at_means(posterior: VehiclePosterior) -> float:
         return posterior_mean_h0(

@@ -1,4 +1,4 @@
-"""From the chain to a premium (SPEC section 7).
+"""From the chain to a premium (docs/model.md, section 8).
 
 References: figures by hand (chosen to be exact in binary where the test needs equality), a
 Monte Carlo compound Poisson sum with gamma severities, and the exact binary value of a float
@@ -170,7 +170,8 @@ def test_compound_poisson_moments_match_monte_carlo() -> None:
 
 
 def test_mixed_poisson_moments_by_hand() -> None:
-    """SPEC 9: Var(S) = E[lambda] mu^2 (1 + cv^2) + Var(lambda) mu^2; the mean unchanged."""
+    """docs/model.md, section 10: Var(S) = E[lambda] mu^2 (1 + cv^2) + Var(lambda) mu^2; the mean
+    unchanged."""
     got = compound_poisson_moments(0.5, severity_mean=200.0, severity_cv=0.5, claims_variance=0.04)
     assert got.mean == 100.0
     assert got.variance == 25_000.0 + 0.04 * 200.0**2  # exact in binary: 26,600

@@ -1,9 +1,9 @@
 """Elasticities of h(0) against independent references (`models.sensitivity`).
 
 References: central differences of `exit_analysis`'s h(0); a dense float64 solve of the
-derivative system (I - Q) dh = dQ h + dr, with dQ and dr from SPEC 3's table by complex-step
-differentiation; the gambler's-ruin form of h(0) in mpmath, differentiated by mpmath at 50+
-digits; two D = 2 chains by hand; and properties (signs, bounds, the level sets of h(0)).
+derivative system (I - Q) dh = dQ h + dr, with dQ and dr from the chain's rows (eq. 10-11) by
+complex-step differentiation; the gambler's-ruin form of h(0) in mpmath, differentiated by mpmath at
+50+ digits; two D = 2 chains by hand; and properties (signs, bounds, the level sets of h(0)).
 """
 
 from __future__ import annotations
@@ -138,7 +138,8 @@ def test_the_paper_experiment_has_an_alpha_elasticity_of_either_sign() -> None:
 def spec_transient_block(
     D: int, c: int, alpha: Any, beta: Any, p0: Any, p3: Any
 ) -> tuple[NDArray[Any], NDArray[Any]]:
-    """Q on states 0..D and r (one step to the crash) from SPEC 3's table, for any number type.
+    """Q on states 0..D and r (one step to the crash) from the chain's rows (eq. 10-11), for any
+    number type.
 
     Written from the table, not from `models.chain`; 1 - gamma is not clipped at 0, so that
     complex-step differentiation sees the polynomial entries.
@@ -194,7 +195,8 @@ def test_a_dense_solve_of_the_derivative_system(seed: int) -> None:
 
 def mp_h0(D: int, c: int, alpha: Any, beta: Any, p0: Any, p3: Any) -> Any:
     """The gambler's-ruin form of `models.exit.exit_probabilities_from_zero` in mpmath,
-    h(0) = 1 / (1 + sum_j prod_{i <= j} d_i / u_i), with the bands of SPEC 3's table."""
+    h(0) = 1 / (1 + sum_j prod_{i <= j} d_i / u_i), with the bands of the chain's rows (eq.
+    10-11)."""
     gamma = alpha + beta
     keep = 1 - gamma
     up = [(1 - p3) * (1 - p0)]
@@ -249,7 +251,8 @@ def random_paper_point(rng: np.random.Generator) -> tuple[StateSpace, dict[str, 
 @pytest.mark.parametrize("seed", range(40))
 def test_mpmath_derivative_of_the_gamblers_ruin_form(seed: int) -> None:
     space, point = random_paper_point(np.random.default_rng(200 + seed))
-    # 1e-10, the SPEC 4 contract: ours has a few D eps of the scale, mpmath 30+ digits.
+    # 1e-10, docs/model.md's accuracy for h (section 5): ours has a few D eps of the scale, mpmath
+    # 30+ digits.
     assert_within(
         h0_elasticities(space, **point),
         mp_elasticities(space, point),

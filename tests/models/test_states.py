@@ -1,4 +1,4 @@
-"""Tests of models/states.py: the TTA state space of eq. 6-7 (SPEC section 2)."""
+"""Tests of models/states.py: the TTA state space of eq. 6-7 (docs/model.md, section 2)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from models.errors import InvalidParameterError
 from models.states import StateSpace
 
 # ---------------------------------------------------------------------------------------------
-# Reference: the classification of SPEC 2 in exact rational arithmetic.
+# Reference: the classification of docs/model.md, section 2 in exact rational arithmetic.
 #
 # A setting or a TTC stands for the decimal a person wrote, i.e. the shortest repr of the float
 # (TTC = 1.4 means 1.4 s, not the binary number just below it). With the settings as exact
@@ -37,7 +37,8 @@ def _exact_ttc_edges(detect_s: float, deadline_s: float, n_intervals: int) -> li
 
 
 def _reference_state(ttc_s: float, detect_s: float, deadline_s: float, n_intervals: int) -> int:
-    """State of TTA = -TTC by the literal inequalities of SPEC 2, in exact arithmetic."""
+    """State of TTA = -TTC by the literal inequalities of docs/model.md, section 2, in exact
+    arithmetic."""
     if ttc_s == math.inf:
         return 0  # TTA = -inf <= -detect
     tta = -_meant(ttc_s)
@@ -61,7 +62,7 @@ def _default() -> StateSpace:
 
 
 # ---------------------------------------------------------------------------------------------
-# Defaults (SPEC 2: the paper's experiment)
+# Defaults (docs/model.md, section 2: the paper's experiment)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -76,7 +77,8 @@ def test_default_config_is_the_papers_experiment() -> None:
 
 
 def test_default_sigma_is_exactly_the_decimal_setting() -> None:
-    # SPEC 2: sigma = 0.2 s by default; (2.4 - 0.8) / 8 is 0.2 in decimal, as the edges are.
+    # docs/model.md, section 2: sigma = 0.2 s by default; (2.4 - 0.8) / 8 is 0.2 in decimal, as the
+    # edges are.
     assert _default().sigma_s == 0.2
     assert StateSpace.from_config(sigma_s=0.2).sigma_s == 0.2
 
@@ -173,7 +175,8 @@ def test_n_intervals_and_sigma_disagreeing_are_rejected(n_intervals: int, sigma_
 
 @pytest.mark.parametrize("n_intervals", [0, -1, -8])
 def test_n_intervals_below_one_is_rejected(n_intervals: int) -> None:
-    # SPEC 2 requires 1 <= c <= D, so D >= 1; the error must be the domain error, naming D.
+    # docs/model.md, section 2 requires 1 <= c <= D, so D >= 1; the error must be the domain error,
+    # naming D.
     with pytest.raises(InvalidParameterError) as info:
         StateSpace.from_config(n_intervals=n_intervals)
     assert info.value.field == "n_intervals"
@@ -376,7 +379,8 @@ def test_tta_intervals_hold_their_states() -> None:
 
 
 def test_tta_values_default() -> None:
-    # State 0 counts as -detect, 1..D at interval midpoints, crash at -deadline / 2 (SPEC 6).
+    # State 0 counts as -detect, 1..D at interval midpoints, crash at -deadline / 2 (docs/model.md,
+    # section 7).
     expected = [-2.4, -2.3, -2.1, -1.9, -1.7, -1.5, -1.3, -1.1, -0.9, -0.4]
     # A midpoint is a float sum and halving of two edges: within a few ulps of the decimal.
     np.testing.assert_allclose(_default().tta_values_s, expected, rtol=1e-15, atol=0.0)
@@ -390,7 +394,7 @@ def test_tta_values_lie_in_their_intervals() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Property: state_of_ttc is the exact classification of SPEC 2
+# Property: state_of_ttc is the exact classification of docs/model.md, section 2
 # ---------------------------------------------------------------------------------------------
 
 

@@ -1,4 +1,5 @@
-"""Tests of models/telemetry.py: frames and their time-to-collision (eq. 1, SPEC section 1)."""
+"""Tests of models/telemetry.py: frames and their time-to-collision (eq. 1, docs/model.md, section
+1)."""
 
 from __future__ import annotations
 
