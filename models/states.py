@@ -106,7 +106,7 @@ class StateSpace:
         conflict_state: int | None = None,
         conflict_threshold_s: float | None = None,
     ) -> StateSpace:
-        """State space from SPEC section 2 settings, with the paper's defaults.
+        """State space from its settings (docs/model.md, section 2), with the paper's defaults.
 
         D is `n_intervals`, or (detect - deadline) / `sigma_s`, which must be a whole number
         within 1e-9; with neither, sigma = 0.2 s. The conflict state c is `conflict_state`, or
@@ -199,7 +199,7 @@ class StateSpace:
 
     @property
     def tta_values_s(self) -> NDArray[np.float64]:
-        """The TTA value that represents each state 0..D+1 in E[TTA] (SPEC section 6).
+        """The TTA value that represents each state 0..D+1 in E[TTA] (docs/model.md, section 7).
 
         Interval midpoints for 1..D, -detect for state 0 (whose interval is unbounded) and
         -deadline / 2 for the crash state.
