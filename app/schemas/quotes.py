@@ -174,8 +174,10 @@ class QuoteRequest(Strict):
     )
     severity: Severity | None = Field(
         None,
-        description="Claim severity. May be omitted when the tenant has an active calibration "
-        "with claim amounts: its Gamma fit is used. A quote echoes the severity it used.",
+        description="Claim severity, in the quote's currency. May be omitted when the tenant "
+        "has an active calibration with claim amounts in that currency: its Gamma fit is used "
+        "(a quote in another currency than the calibration's must give its own). A quote "
+        "echoes the severity it used.",
     )
     pricing: Pricing = Field(default_factory=Pricing)
     overrides: Overrides | None = Field(None, description="What-if parameters.")

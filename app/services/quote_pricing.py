@@ -220,7 +220,9 @@ def _seed(context: PricingContext, vehicle_id: str, profile: ProfileOut | None) 
 @dataclass(frozen=True, slots=True)
 class _Terms:
     """kappa, the exponent b of h0 and the severity a quote uses: the request's own, else the
-    active calibration's (SPEC 10), else kappa 1 and b 1 (severity has no default)."""
+    active calibration's (SPEC 10), else kappa 1 and b 1 (severity has no default). kappa and
+    b are ratios and exponents, the same in every currency; the calibration's severity is
+    used only for a quote in the calibration's currency (docs/model.md, "Calibration")."""
 
     claims_per_crash: float
     b: float
@@ -238,6 +240,17 @@ def _terms(request: QuoteRequest, calibration: CalibrationOut | None) -> _Terms:
             kappa = calibration.proportional.kappa
     severity = request.severity
     if severity is None:
+        if calibration is not None and calibration.currency != request.currency:
+            # kappa is claims per chain accident, a ratio of counts, so it holds in any
+            # currency; the severity is money in the calibration's currency only.
+            reason = (
+                f"the active calibration's severity is in {calibration.currency}: give the "
+                f"severity in {request.currency}, or quote in {calibration.currency}"
+            )
+            raise InvalidInputError(
+                f"currency: {request.currency} without a severity: {reason}",
+                [FieldIssue("currency", reason)],
+            )
         if calibration is None or calibration.severity is None:
             reason = (
                 "the tenant has no active calibration"

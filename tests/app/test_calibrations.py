@@ -316,3 +316,42 @@ def test_an_idempotency_key_covers_the_query_in_any_order(
     assert replayed.status_code == 201, replayed.text
     assert replayed.headers["Idempotent-Replayed"] == "true"
     assert replayed.json()["calibration_id"] == made.json()["calibration_id"]
+
+
+def test_a_calibrations_severity_prices_only_quotes_in_its_currency(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    """The severity is money in the calibration's currency; kappa is a ratio of counts. A
+    quote in another currency gives its own severity or is a 422 naming `currency` (it had
+    priced one vehicle EUR 64.12, JPY 64 and KWD 64.120)."""
+    made = client.post(
+        "/v1/calibrations",
+        json={"currency": "EUR", "rows": fleet, "activate": True},
+        headers=tenant.headers,
+    ).json()
+    request = {key: value for key, value in QUOTE.items() if key != "severity"}
+    for currency in ("JPY", "KWD"):
+        refused = client.post(
+            "/v1/quotes",
+            json={**request, "vehicle_id": "v-1", "currency": currency},
+            headers=tenant.headers,
+        )
+        assert refused.status_code == 422, refused.text
+        problem = refused.json()
+        assert [issue["field"] for issue in problem["errors"]] == ["currency"]
+        assert "EUR" in problem["detail"]
+        assert currency in problem["detail"]
+    euro = client.post("/v1/quotes", json={**request, "vehicle_id": "v-1"}, headers=tenant.headers)
+    assert euro.status_code == 201, euro.text
+    # With its own severity a yen quote is priced, on the calibration's kappa all the same.
+    yen = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "v-1", "currency": "JPY", "severity": {"mean": 700_000}},
+        headers=tenant.headers,
+    )
+    assert yen.status_code == 201, yen.text
+    assert yen.json()["pricing"]["claims_per_crash"] == made["proportional"]["kappa"]
+    assert yen.json()["severity"]["mean"] == 700_000
+    assert yen.json()["expected_claims_per_year"] == pytest.approx(
+        euro.json()["expected_claims_per_year"], rel=1e-12
+    )
