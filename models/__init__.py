@@ -175,6 +175,7 @@ from models.posterior import (
 )
 from models.premium import (
     SECONDS_PER_HOUR,
+    SHARE_TOLERANCE,
     ClaimFrequency,
     LossMoments,
     PremiumBreakdown,
@@ -230,6 +231,7 @@ __all__ = [
     "ROW_SUM_TOLERANCE",
     "SECONDS_PER_HOUR",
     "SEGMENT_GAP_PERIODS",
+    "SHARE_TOLERANCE",
     "TARGET_RELATIVE_ERROR",
     "AlphaBetaFit",
     "BaselineFit",

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from app.schemas.common import ResolvedStateSpace
 from app.schemas.fit import FamiliesOut, GoodnessOfFitOut
@@ -69,8 +70,21 @@ class ProfileOut(BaseModel):
         description="Share of transitions out of states 1..D jumping more than one state."
     )
     p0_model: P0ModelOut | None = Field(description="Null without transitions out of state 0.")
+    p0: float | None = Field(
+        None,
+        description="Free-driving probability at the reference density (the same number as "
+        "p0_model.p0_at_reference; null without transitions out of state 0).",
+    )
     p3: float | None = Field(description="P(trip ends) per frame in free driving.")
     h0: float | None = Field(description="P(accident) per trip at the reference density.")
+    priceable_on_mle: bool = Field(
+        True,
+        description="Whether a quote on the mle basis can price this vehicle without "
+        "overrides: false when the data do not determine a parameter (see "
+        "unidentifiable_parameters) or when h0 = 0 (the data show no error leading toward a "
+        "crash, so the MLE expects no accident and the premium would be 0). Such a quote is a "
+        "422 naming vehicle_id; an active prior prices the vehicle on posterior_mean.",
+    )
     accident_reachable: bool | None = Field(description="Whether h0 > 0 is possible at all.")
     g0_s: float | None = Field(description="Expected time to the first accident, seconds.")
     expected_trip_s: float | None = Field(description="Expected trip length, seconds.")
@@ -97,3 +111,26 @@ class ProfileOut(BaseModel):
         "prior, computed when read (null without one, or when the prior was made under another "
         "state space). Never stored: the profile itself does not change.",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _derived(cls, data: Any) -> Any:
+        """`p0` and `priceable_on_mle` follow from the other fields, so they are filled here
+        whenever they are missing: a profile stored before they existed (stored profiles never
+        change) reads back with them, and a new one is stored with them."""
+        if not isinstance(data, dict) or ("p0" in data and "priceable_on_mle" in data):
+            return data
+        filled = dict(data)
+        model = filled.get("p0_model")
+        if "p0" not in filled:
+            filled["p0"] = (
+                model.get("p0_at_reference")
+                if isinstance(model, dict)
+                else getattr(model, "p0_at_reference", None)
+            )
+        if "priceable_on_mle" not in filled:
+            h0 = filled.get("h0")
+            filled["priceable_on_mle"] = (
+                not filled.get("unidentifiable_parameters") and h0 is not None and h0 > 0
+            )
+        return filled

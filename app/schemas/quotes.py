@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from datetime import datetime
 from types import MappingProxyType
 from typing import Annotated, Literal
 
 import iso4217
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from app.schemas.common import Density, ModelFamily, Probability, StoredIdentifier, Strict
-from models import MAX_DENSITY_VEH_PER_KM
+from models import MAX_DENSITY_VEH_PER_KM, SHARE_TOLERANCE
 
 #: The currencies a quote can be priced in, by ISO 4217 code, with the number of decimal digits
 #: of their minor unit (JPY 0, EUR 2, KWD 3, CLF 4), as the ISO 4217 table shipped by the
@@ -126,10 +127,19 @@ class Pricing(Strict):
 
     principle: Literal["expected_value", "standard_deviation", "variance"] = Field(
         "expected_value",
-        description="expected_value: (1+theta) E[S]; standard_deviation: E[S] + theta sd(S); "
-        "variance: E[S] + theta Var(S).",
+        description="The risk premium from the annual loss S: expected_value: (1 + loading) "
+        "E[S]; standard_deviation: E[S] + loading sd(S); variance: E[S] + loading Var(S).",
     )
-    loading: float = Field(0.0, ge=0, allow_inf_nan=False, description="theta.")
+    loading: float = Field(
+        0.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="The principle's risk loading (not theta = alpha / gamma of the prior): "
+        "for expected_value a fraction of E[S] (0.1 adds 10%); for standard_deviation the "
+        "number of standard deviations of S added; for variance the price of a unit of "
+        "Var(S), per currency unit (Var(S) is in currency units squared, so 1e-4 in EUR "
+        "adds 0.0001 x Var(S) euros).",
+    )
     expense_ratio: float = Field(
         0.0, ge=0, lt=1, allow_inf_nan=False, description="Gross = risk premium / (1 - ratio)."
     )
@@ -187,6 +197,17 @@ class QuoteRequest(Strict):
         "nothing (without it an unknown vehicle is a 404). For a known vehicle it changes "
         "nothing.",
     )
+
+    @field_validator("traffic")
+    @classmethod
+    def _shares_sum_to_one(cls, traffic: list[TrafficItem] | None) -> list[TrafficItem] | None:
+        """The traffic's shares are fractions of trips: they sum to 1 (within the models'
+        SHARE_TOLERANCE), refused here under `traffic` whatever the basis prices them with."""
+        if traffic is not None:
+            total = math.fsum(item.share for item in traffic)
+            if abs(total - 1.0) > SHARE_TOLERANCE:
+                raise ValueError(f"the traffic items' shares sum to {total!r}, not 1")
+        return traffic
 
     model_config = ConfigDict(
         extra="forbid",
@@ -345,10 +366,10 @@ class QuotePreview(BaseModel):
         description="The model family the quote was priced with (the tenant's when issued).",
     )
     credibility: QuoteCredibility | None = Field(
-        None, description="Null on the mle basis and for the per_state family."
+        None, description="On the posterior_mean basis, in either model family; null on mle."
     )
     band: QuoteBand | None = Field(
-        None, description="Null on the mle basis and for the per_state family."
+        None, description="On the posterior_mean basis, in either model family; null on mle."
     )
     row_parameters: RowParameters | None = Field(
         None, description="The per_state family's rows (null for the paper family)."

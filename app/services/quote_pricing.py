@@ -143,6 +143,24 @@ def _missing_parameters(profile: ProfileOut, request: QuoteRequest, *, overridab
         )
 
 
+def _refuse_no_accident(
+    profile: ProfileOut, request: QuoteRequest, frequency: _Frequency, shares: list[float]
+) -> None:
+    """On the MLE, a vehicle whose chain reaches no accident (h0 = 0 in every traffic item
+    driven: its data never moved toward the crash state) would be priced at 0, and no premium
+    is 0: a 422 naming the vehicle. An active prior prices it (E[h0] > 0 on the posterior)."""
+    if any(share > 0 and h > 0 for share, h in zip(shares, frequency.h, strict=True)):
+        return
+    given = " with the overrides given" if request.overrides is not None else ""
+    raise NotPriceableError(
+        f"profile {profile.version} of {profile.vehicle_id!r} has h0 = 0 on the mle "
+        f"basis{given}: its data show no error leading toward a crash, so its MLE expects no "
+        "accident and the premium would be 0; activate a fleet or manual prior to price it "
+        "on posterior_mean, or post more data",
+        [FieldIssue("vehicle_id", "h0 is 0 on the mle basis: the data show no error")],
+    )
+
+
 def _mle_frequency(
     profile: ProfileOut,
     space: StateSpace,
@@ -493,6 +511,9 @@ def _compute_quote(
     frequency = _frequency(
         profile, request, context, basis, space, alpha=alpha, beta=beta, b=terms.b, band=True
     )
+    if basis == "mle":
+        assert profile is not None
+        _refuse_no_accident(profile, request, frequency, shares)
     priced = _priced(frequency, shares, request, terms)
     digits = MINOR_UNIT_DIGITS[request.currency]
 

@@ -14,6 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import TypeAdapter, ValidationError
 
+from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import MINOR_UNIT_DIGITS, CurrencyCode
 from models import (
     RiskChain,
@@ -24,6 +25,7 @@ from models import (
     price,
 )
 from tests.app.conftest import TenantKey
+from tests.app.test_priors import MANUAL
 from tests.app.trips import SPACE, simulated_trips
 
 QUOTE: dict[str, Any] = {
@@ -411,3 +413,75 @@ def test_a_lowercase_bearer_scheme_is_accepted(
         headers={"Authorization": f"bearer {tenant.key}"},
     )
     assert response.status_code == 201, response.text
+
+
+NO_ERROR_TRIP = {"trip_id": "calm", "frames": {"t_s": [0, 0.1, 0.2], "ttc_s": [None, 2.3, None]}}
+
+
+def test_a_vehicle_whose_mle_reaches_no_accident_is_not_priced_at_zero(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    """h0 = 0 on the MLE (the data show no error) was issued at a gross premium of 0.00: it is
+    a 422 naming the vehicle, the profile says so, and an active prior prices it."""
+    posted = client.post("/v1/vehicles/calm/trips", json=NO_ERROR_TRIP, headers=tenant.headers)
+    assert posted.status_code == 201, posted.text
+    profile = client.get("/v1/vehicles/calm/profile", headers=tenant.headers).json()
+    assert profile["h0"] == 0.0
+    assert profile["priceable_on_mle"] is False
+    request = {**QUOTE, "vehicle_id": "calm", "pricing": {"basis": "mle"}}
+    for body in (request, {**QUOTE, "vehicle_id": "calm"}):  # asked for, and by default
+        refused = client.post("/v1/quotes", json=body, headers=tenant.headers)
+        assert refused.status_code == 422, refused.text
+        problem = refused.json()
+        assert problem["type"].endswith("/not-priceable")
+        assert [issue["field"] for issue in problem["errors"]] == ["vehicle_id"]
+        assert "no error" in problem["detail"]
+        assert "prior" in problem["detail"]
+    assert client.get("/v1/vehicles/calm/quotes", headers=tenant.headers).json()["items"] == []
+    prior = client.post("/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers)
+    assert prior.status_code == 201, prior.text
+    priced = client.post("/v1/quotes", json={**QUOTE, "vehicle_id": "calm"}, headers=tenant.headers)
+    assert priced.status_code == 201, priced.text
+    assert priced.json()["basis"] == "posterior_mean"
+    assert Decimal(priced.json()["gross_premium"]) > 0
+
+
+def test_a_profile_says_p0_at_the_reference_density_and_whether_the_mle_prices_it(
+    client: TestClient, tenant: TenantKey, vehicle: dict[str, Any]
+) -> None:
+    """The top-level `p0` was null while `p0_model.p0_at_reference` held it; older stored
+    profiles (without `p0` and `priceable_on_mle`) read back with both filled."""
+    assert vehicle["p0"] == vehicle["p0_model"]["p0_at_reference"]
+    assert vehicle["p0"] is not None
+    assert vehicle["priceable_on_mle"] is True
+    older = {key: value for key, value in vehicle.items() if key not in ("p0", "priceable_on_mle")}
+    read = ProfileOut.model_validate(older)
+    assert read.p0 == vehicle["p0"]
+    assert read.priceable_on_mle is True
+    unidentified = ProfileOut.model_validate(
+        {**older, "p0_model": None, "unidentifiable_parameters": ["alpha", "beta"], "h0": None}
+    )
+    assert unidentified.p0 is None
+    assert unidentified.priceable_on_mle is False
+
+
+@pytest.mark.parametrize("basis", ["mle", "posterior_mean"])
+def test_traffic_shares_that_do_not_sum_to_one_are_an_error_at_traffic(
+    client: TestClient, tenant: TenantKey, vehicle: dict[str, Any], basis: str
+) -> None:
+    """On the posterior the error pointed at `/shares`, a field no request has."""
+    activated = client.post("/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers)
+    assert activated.status_code == 201, activated.text
+    traffic = [
+        {"share": 0.5, "density_veh_per_km": 10.0},
+        {"share": 0.4, "density_veh_per_km": 30.0},
+    ]
+    answer = client.post(
+        "/v1/quotes",
+        json={**QUOTE, "vehicle_id": "car-q", "traffic": traffic, "pricing": {"basis": basis}},
+        headers=tenant.headers,
+    )
+    assert answer.status_code == 422, answer.text
+    issues = answer.json()["errors"]
+    assert [(issue["field"], issue["pointer"]) for issue in issues] == [("traffic", "/traffic")]
+    assert "sum to" in issues[0]["detail"]
