@@ -32,6 +32,7 @@ from app.schemas.trips import StateCountsRequest, TripRequest
 from app.services import quotes as quote_service
 from app.services.group_commit import GroupCommit
 from app.services.tenants import KeyCache, bootstrap_first_tenant
+from app.version import SERVICE_VERSION
 from app.worker import run_batch_worker
 from models import MODEL_VERSION, warm_up
 
@@ -46,6 +47,9 @@ probability alpha, the delay probability beta, the free-driving probability p0(k
 trip-end probability p3, solves the accident probability per trip h(0) and the expected time
 to an accident g(0), and prices quotes from them. Every `/v1` call needs an API key
 (`Authorization: Bearer <key>`); errors are RFC 9457 problem documents.
+
+`info.version` is the service's release; `info.x-model-version` is the version of the
+mathematics, which every profile and quote records as `model_version`.
 """
 
 
@@ -225,7 +229,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(
         title="riskpricing",
-        version=MODEL_VERSION,
+        version=SERVICE_VERSION,
         summary="Risk priced from how a vehicle drives: the TTA Markov chain.",
         description=DESCRIPTION,
         lifespan=lifespan,
@@ -258,6 +262,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 description=app.description,
                 routes=app.routes,
             )
+            schema["info"]["x-model-version"] = MODEL_VERSION
             # JSON bodies are parsed by hand (for speed, and after the key); document them as
             # components.
             components = schema.setdefault("components", {}).setdefault("schemas", {})

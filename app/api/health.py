@@ -8,6 +8,8 @@ from sqlalchemy import text
 from starlette.responses import Response
 
 from app.errors import problem_response
+from app.version import SERVICE_VERSION
+from models import MODEL_VERSION
 
 router = APIRouter(tags=["health"])
 
@@ -16,12 +18,20 @@ class Health(BaseModel):
     """Health of the process."""
 
     status: str = Field(description="ok (alive) or ready (database reachable).")
+    version: str = Field(description="The service's release (the installed package's).")
+    model_version: str = Field(
+        description="The version of the mathematics, as profiles and quotes record it."
+    )
+
+
+#: What /healthz answers, made once.
+_OK = Health(status="ok", version=SERVICE_VERSION, model_version=MODEL_VERSION)
 
 
 @router.get("/healthz", operation_id="healthz", response_model=Health)
 async def healthz() -> Health:
     """The process is up."""
-    return Health(status="ok")
+    return _OK
 
 
 @router.get(
@@ -39,4 +49,4 @@ async def readyz(request: Request) -> Health | Response:
         return problem_response(
             request, 503, "not-ready", "Not ready", f"database unreachable: {type(exc).__name__}"
         )
-    return Health(status="ready")
+    return _OK.model_copy(update={"status": "ready"})

@@ -150,3 +150,16 @@ def test_a_generated_client_posts_a_trip_and_creates_a_quote(
         sys.path.remove(str(tmp_path))
         for name in [m for m in sys.modules if m.startswith("riskpricing_client")]:
             del sys.modules[name]
+
+
+def test_the_pricing_and_quote_fields_are_described_as_they_are() -> None:
+    """`Pricing.loading` read only "theta." (not the theta = alpha / gamma of the prior), and
+    `band` and `credibility` said null for the per_state family, whose quotes carry them."""
+    schemas = committed()["components"]["schemas"]
+    loading = schemas["Pricing"]["properties"]["loading"]["description"]
+    for principle in ("expected_value", "standard_deviation", "variance"):
+        assert principle in loading
+    assert "alpha / gamma" in loading
+    for name in ("band", "credibility"):
+        described = schemas["QuoteOut"]["properties"][name]["description"]
+        assert "either model family" in described, name
