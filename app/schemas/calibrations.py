@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import date, datetime
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -13,6 +13,10 @@ from app.schemas.quotes import CurrencyCode
 
 #: The most claim rows one calibration takes.
 MAX_CLAIM_ROWS = 1_000_000
+
+#: The most unknown vehicle ids a calibration lists (the first in sorted order); all are
+#: counted in `unknown_vehicles_count`. A million rows of unknown ids had made 56 MB answers.
+MAX_UNKNOWN_VEHICLES_LISTED = 100
 
 
 class ClaimRow(Strict):
@@ -239,6 +243,7 @@ class CalibrationOut(BaseModel):
                         "n_claims": 91,
                     },
                     "unknown_vehicles": [],
+                    "unknown_vehicles_count": 0,
                     "excluded_vehicles": [],
                 }
             ]
@@ -265,7 +270,30 @@ class CalibrationOut(BaseModel):
     baseline: BaselineOut
     validation: ValidationOut
     severity: SeverityOut | None = Field(description="Null without claim amounts.")
-    unknown_vehicles: list[str] = Field(description="Rows' vehicles the tenant does not have.")
+    unknown_vehicles: list[str] = Field(
+        description="Rows' vehicles the tenant does not have: the first "
+        f"{MAX_UNKNOWN_VEHICLES_LISTED:,} in sorted order (unknown_vehicles_count counts all)."
+    )
+    unknown_vehicles_count: int = Field(
+        description="How many of the rows' vehicles the tenant does not have."
+    )
     excluded_vehicles: list[ExcludedVehicle] = Field(
         description="Known vehicles left out of the fit (h0 = 0, or no profile)."
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _listed_and_counted(cls, data: Any) -> Any:
+        """At most MAX_UNKNOWN_VEHICLES_LISTED unknown ids, and their count: a calibration
+        stored before the count existed (stored ones never change) listed every id, so its
+        count is its list's length and its answer lists the first of them."""
+        if not isinstance(data, dict) or "unknown_vehicles" not in data:
+            return data
+        unknown = data["unknown_vehicles"]
+        if "unknown_vehicles_count" in data and len(unknown) <= MAX_UNKNOWN_VEHICLES_LISTED:
+            return data
+        return {
+            **data,
+            "unknown_vehicles": unknown[:MAX_UNKNOWN_VEHICLES_LISTED],
+            "unknown_vehicles_count": data.get("unknown_vehicles_count", len(unknown)),
+        }

@@ -20,6 +20,7 @@ from app.db.engine import database_of
 from app.db.tables import Calibration, Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.calibrations import (
+    MAX_UNKNOWN_VEHICLES_LISTED,
     BaselineOut,
     CalibrationOut,
     CalibrationRequest,
@@ -324,6 +325,7 @@ def _calibration_out(
                 n_claims=severity.n_amounts,
             )
         ),
-        unknown_vehicles=unknown,
+        unknown_vehicles=unknown[:MAX_UNKNOWN_VEHICLES_LISTED],
+        unknown_vehicles_count=len(unknown),
         excluded_vehicles=excluded,
     )

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from app.schemas.calibrations import MAX_UNKNOWN_VEHICLES_LISTED, CalibrationOut
 from models import calibrate
 from tests.app.conftest import TenantKey
 from tests.app.test_priors import MANUAL, fleet_counts, post_fleet
@@ -355,3 +356,36 @@ def test_a_calibrations_severity_prices_only_quotes_in_its_currency(
     assert yen.json()["expected_claims_per_year"] == pytest.approx(
         euro.json()["expected_claims_per_year"], rel=1e-12
     )
+
+
+def test_unknown_vehicles_are_counted_and_at_most_a_hundred_listed(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    """Every unknown id was stored, cached and returned (56 MB answers): now the first
+    MAX_UNKNOWN_VEHICLES_LISTED in sorted order are listed and all are counted."""
+    unknown = [f"nobody-{index:04d}" for index in range(MAX_UNKNOWN_VEHICLES_LISTED + 50)]
+    rows = [*fleet, *({**fleet[0], "vehicle_id": vehicle_id} for vehicle_id in unknown[::-1])]
+    answer = client.post(
+        "/v1/calibrations", json={"currency": "EUR", "rows": rows}, headers=tenant.headers
+    )
+    assert answer.status_code == 201, answer.text
+    made = answer.json()
+    assert made["unknown_vehicles"] == unknown[:MAX_UNKNOWN_VEHICLES_LISTED]
+    assert made["unknown_vehicles_count"] == len(unknown)
+    read = client.get(f"/v1/calibrations/{made['calibration_id']}", headers=tenant.headers)
+    assert read.json() == made
+    listed = client.get("/v1/calibrations", headers=tenant.headers).json()["items"]
+    assert listed == [made]
+
+
+def test_a_calibration_stored_before_the_count_reads_back_with_it() -> None:
+    """Stored calibrations never change: one stored with its whole list (and no count) reads
+    back with the count of its list and the first MAX_UNKNOWN_VEHICLES_LISTED of it."""
+    example = CalibrationOut.model_json_schema()["examples"][0]
+    older = {key: value for key, value in example.items() if key != "unknown_vehicles_count"}
+    few = CalibrationOut.model_validate({**older, "unknown_vehicles": ["a", "b", "c"]})
+    assert (few.unknown_vehicles, few.unknown_vehicles_count) == (["a", "b", "c"], 3)
+    every = [f"v-{index:04d}" for index in range(250)]
+    many = CalibrationOut.model_validate({**older, "unknown_vehicles": every})
+    assert many.unknown_vehicles == every[:MAX_UNKNOWN_VEHICLES_LISTED]
+    assert many.unknown_vehicles_count == 250
