@@ -258,7 +258,11 @@ def _terms(request: QuoteRequest, calibration: CalibrationOut | None) -> _Terms:
             kappa = calibration.proportional.kappa
     severity = request.severity
     if severity is None:
-        if calibration is not None and calibration.currency != request.currency:
+        if (
+            calibration is not None
+            and calibration.severity is not None
+            and calibration.currency != request.currency
+        ):
             # kappa is claims per chain accident, a ratio of counts, so it holds in any
             # currency; the severity is money in the calibration's currency only.
             reason = (
