@@ -238,9 +238,9 @@ def _seed(context: PricingContext, vehicle_id: str, profile: ProfileOut | None) 
 @dataclass(frozen=True, slots=True)
 class _Terms:
     """kappa, the exponent b of h0 and the severity a quote uses: the request's own, else the
-    active calibration's (SPEC 10), else kappa 1 and b 1 (severity has no default). kappa and
-    b are ratios and exponents, the same in every currency; the calibration's severity is
-    used only for a quote in the calibration's currency (docs/model.md, "Calibration")."""
+    active calibration's (docs/model.md, section 11), else kappa 1 and b 1 (severity has no
+    default). kappa and b are a ratio and an exponent, the same in every currency; the
+    calibration's severity is used only for a quote in its currency (section 11, "Currency")."""
 
     claims_per_crash: float
     b: float
