@@ -110,7 +110,17 @@ def main(argv: list[str] | None = None) -> int:
         return _create_tenant(args.name, args.state_space, args.model_family)
     import uvicorn
 
-    uvicorn.run("app.main:app", host=args.host, port=args.port, workers=args.workers)
+    from app.http_protocol import UpgradeIgnoringProtocol
+
+    uvicorn.run(
+        "app.main:app",
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        # httptools, serving an HTTP/2 upgrade offer as plain HTTP/1.1 (docs/service.md,
+        # "HTTP clients"); each worker gets the same class.
+        http=UpgradeIgnoringProtocol,
+    )
     return 0
 
 
