@@ -106,6 +106,81 @@ def claim_rows(http: httpx.Client, vehicle_ids: list[str], *, seed: int) -> list
     return rows
 
 
+# The HTTP implementation `riskpricing serve` runs (app/cli.py).
+PROTOCOL = "app.http_protocol:UpgradeIgnoringProtocol"
+
+
+def start_service(workdir: Path, *, http: str = PROTOCOL) -> tuple[subprocess.Popen[bytes], str]:
+    """One uvicorn worker serving benchmarks.service_app on workdir's SQLite database (made at
+    the first start) with `http` (uvicorn's name or an import string) as its HTTP/1.1
+    implementation: the process and its URL, once it answers."""
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {
+        **os.environ,
+        "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / 'bench.db'}",
+        "RISKPRICING_BOOTSTRAP_API_KEY": KEY,
+    }
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "benchmarks.service_app:app",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+            "--http",
+            http,
+            "--log-level",
+            "warning",
+            "--no-access-log",
+        ],
+        env=env,
+    )
+    for _ in range(600):
+        try:
+            if httpx.get(base + "/healthz").status_code == 200:
+                return server, base
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    server.terminate()
+    raise RuntimeError("the service did not start")
+
+
+def activate_prior_and_calibration(
+    http: httpx.Client, vehicle_ids: list[str]
+) -> tuple[float, float]:
+    """Give each vehicle thin counts, then fit and activate a fleet prior and an EUR
+    calibration (over the first 1,000 vehicles' claims): the seconds each took."""
+    for vehicle_id, matrix in zip(vehicle_ids, thin_fleet(len(vehicle_ids), seed=3), strict=True):
+        http.post(
+            f"/v1/vehicles/{vehicle_id}/state-counts",
+            json={"config": {}, "transition_counts": matrix, "n_trips": 3},
+        ).raise_for_status()
+    start = time.perf_counter()
+    http.post("/v1/priors", json={"source": "fleet", "activate": True}).raise_for_status()
+    prior_s = time.perf_counter() - start
+    rows = claim_rows(http, vehicle_ids[:1000], seed=4)
+    start = time.perf_counter()
+    http.post(
+        "/v1/calibrations", json={"currency": "EUR", "rows": rows, "activate": True}
+    ).raise_for_status()
+    return prior_s, time.perf_counter() - start
+
+
+def quote_script(path: Path) -> Path:
+    """A wrk script posting QUOTE."""
+    path.write_text(
+        'wrk.method = "POST"\n'
+        f"wrk.body = {json.dumps(json.dumps(QUOTE))}\n"
+        'wrk.headers["Content-Type"] = "application/json"\n'
+        f'wrk.headers["Authorization"] = "Bearer {KEY}"\n'
+    )
+    return path
+
+
 def sequence_script(path: Path, template: str, count: int) -> None:
     """A wrk script posting `template` with vehicle ids 0, 1, 2, ... (never one twice while
     fewer than `count` are sent)."""
@@ -182,37 +257,9 @@ def main() -> None:
         sys.exit("wrk is needed: apt-get install wrk")
 
     workdir = Path(tempfile.mkdtemp(prefix="riskpricing-bench-"))
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
-    env = {
-        **os.environ,
-        "RISKPRICING_DATABASE_URL": f"sqlite:///{workdir / 'bench.db'}",
-        "RISKPRICING_BOOTSTRAP_API_KEY": KEY,
-    }
-    server = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "benchmarks.service_app:app",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-            "--log-level",
-            "warning",
-            "--no-access-log",
-        ],
-        env=env,
-    )
+    server, base = start_service(workdir)
     headers = {"Authorization": f"Bearer {KEY}"}
     try:
-        for _ in range(300):
-            try:
-                if httpx.get(base + "/healthz").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
         bodies = trip_bodies(args.trips, args.frames)
         with httpx.Client(
             base_url=base, headers={**headers, "Content-Type": "application/json"}, timeout=120
@@ -233,13 +280,7 @@ def main() -> None:
         frames = sum(decode_only(body) for body in bodies)
         decode_s = time.perf_counter() - start
 
-        script = workdir / "quote.lua"
-        script.write_text(
-            'wrk.method = "POST"\n'
-            f"wrk.body = {json.dumps(json.dumps(QUOTE))}\n"
-            'wrk.headers["Content-Type"] = "application/json"\n'
-            f'wrk.headers["Authorization"] = "Bearer {KEY}"\n'
-        )
+        script = quote_script(workdir / "quote.lua")
         fleet_script = workdir / "fleet.lua"
         template = json.dumps({**QUOTE, "vehicle_id": "fleet-%d"})
         fleet_script.write_text(
@@ -270,20 +311,7 @@ def main() -> None:
         # The same runs with an active fleet prior and calibration.
         with httpx.Client(base_url=base, headers=headers, timeout=600) as http:
             cold_ids = [f"cold-{index}" for index in range(args.cold)]
-            for vehicle_id, matrix in zip(cold_ids, thin_fleet(args.cold, seed=3), strict=True):
-                http.post(
-                    f"/v1/vehicles/{vehicle_id}/state-counts",
-                    json={"config": {}, "transition_counts": matrix, "n_trips": 3},
-                ).raise_for_status()
-            start = time.perf_counter()
-            http.post("/v1/priors", json={"source": "fleet", "activate": True}).raise_for_status()
-            prior_s = time.perf_counter() - start
-            rows = claim_rows(http, cold_ids[:1000], seed=4)
-            start = time.perf_counter()
-            http.post(
-                "/v1/calibrations", json={"currency": "EUR", "rows": rows, "activate": True}
-            ).raise_for_status()
-            calibration_s = time.perf_counter() - start
+            prior_s, calibration_s = activate_prior_and_calibration(http, cold_ids)
             priced = http.post("/v1/quotes", json=QUOTE).json()
             if priced["basis"] != "posterior_mean" or priced["calibration_id"] is None:
                 raise RuntimeError(f"the quote did not use the prior and calibration: {priced}")
