@@ -7,13 +7,16 @@ Two uvicorn workers on one SQLite database: one on httptools as `riskpricing ser
 made once; then each round runs, on each worker in turn (the order alternating between rounds),
 wrk on the no-op endpoint and on the warm quote (benchmarks/bench_service.py's pieces). Reports
 the median and the range over the rounds of each rate, of each quote rate against the no-op of
-its own HTTP implementation, and of h11's quote rate against httptools' in the same round.
+its own HTTP implementation, and of h11's quote rate against httptools' in the same round; and
+the same for the server's CPU time per request (user plus system, from /proc), which the other
+programs of a shared machine disturb far less than the rates.
 Needs wrk (Debian: `apt-get install wrk`).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import subprocess
@@ -32,9 +35,28 @@ from benchmarks.bench_service import (
     start_service,
     trip_bodies,
     wrk,
+    wrk_counted,
 )
 
 IMPLEMENTATIONS = {"httptools": PROTOCOL, "h11": "h11"}
+
+
+def cpu_s(pid: int) -> float:
+    """User plus system CPU seconds of a process so far (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measured(
+    server: subprocess.Popen[bytes], url: str, script: Path, *, duration: int, connections: int
+) -> tuple[float, float, str, str]:
+    """wrk on url: requests per second, the server's CPU microseconds per request (which other
+    programs on the machine disturb far less than the rate), p50 and p99."""
+    before = cpu_s(server.pid)
+    (rate, p50, p99), sent = wrk_counted(
+        url, duration=duration, connections=connections, script=script
+    )
+    return rate, 1e6 * (cpu_s(server.pid) - before) / sent, p50, p99
 
 
 def spread(values: list[float]) -> str:
@@ -64,6 +86,8 @@ def main() -> None:
                 client.post("/v1/vehicles/bench-car/trips", content=body).raise_for_status()
             activate_prior_and_calibration(client, [f"fleet-{i}" for i in range(args.fleet)])
         script = quote_script(workdir / "quote.lua")
+        noop_script = workdir / "noop.lua"
+        noop_script.write_text('wrk.method = "GET"\n')
         for name, (_, base) in servers.items():
             quoted = httpx.post(base + "/v1/quotes", json=QUOTE, headers=headers).json()
             if quoted["basis"] != "posterior_mean" or quoted["calibration_id"] is None:
@@ -72,31 +96,39 @@ def main() -> None:
             wrk(base + "/v1/quotes", duration=2, connections=args.connections, script=script)
 
         rates: dict[str, dict[str, list[float]]] = {
-            name: {"noop": [], "quote": []} for name in IMPLEMENTATIONS
+            name: {"noop": [], "quote": [], "noop_cpu": [], "quote_cpu": []}
+            for name in IMPLEMENTATIONS
         }
         for round_index in range(args.rounds):
             order = list(IMPLEMENTATIONS)
             if round_index % 2:
                 order.reverse()
             for name in order:
-                base = servers[name][1]
-                noop = wrk(
-                    base + "/noop",
-                    duration=args.duration,
-                    connections=args.connections,
-                    script=None,
-                )
-                quote = wrk(
-                    base + "/v1/quotes",
-                    duration=args.duration,
-                    connections=args.connections,
-                    script=script,
-                )
-                rates[name]["noop"].append(noop[0])
-                rates[name]["quote"].append(quote[0])
+                server, base = servers[name]
+                runs = {
+                    "noop": measured(
+                        server,
+                        base + "/noop",
+                        noop_script,
+                        duration=args.duration,
+                        connections=args.connections,
+                    ),
+                    "quote": measured(
+                        server,
+                        base + "/v1/quotes",
+                        script,
+                        duration=args.duration,
+                        connections=args.connections,
+                    ),
+                }
+                for kind, (rate, cpu_us, _, _) in runs.items():
+                    rates[name][kind].append(rate)
+                    rates[name][kind + "_cpu"].append(cpu_us)
+                quote = runs["quote"]
                 print(
-                    f"round {round_index + 1:2d} {name:9s}  no-op {noop[0]:7.0f} req/s   "
-                    f"quote {quote[0]:7.0f} req/s (p50 {quote[1]}, p99 {quote[2]})",
+                    f"round {round_index + 1:2d} {name:9s}  no-op {runs['noop'][0]:7.0f} req/s "
+                    f"{runs['noop'][1]:6.0f} us CPU   quote {quote[0]:7.0f} req/s "
+                    f"{quote[1]:6.0f} us CPU (p50 {quote[2]}, p99 {quote[3]})",
                     flush=True,
                 )
     finally:
@@ -110,16 +142,18 @@ def main() -> None:
         f"{args.rounds} rounds alternating, warm quotes with a fleet prior and a calibration"
     )
     for name in IMPLEMENTATIONS:
-        noop_rates, quote_rates = rates[name]["noop"], rates[name]["quote"]
-        print(f"{name:9s} no-op req/s   {spread(noop_rates)}")
-        print(f"{name:9s} quote req/s   {spread(quote_rates)}")
-        ratios = [100 * q / n for q, n in zip(quote_rates, noop_rates, strict=True)]
-        print(f"{name:9s} quote/no-op % {spread(ratios)}")
-    paired = [
-        100 * (1 - h11 / tools)
-        for h11, tools in zip(rates["h11"]["quote"], rates["httptools"]["quote"], strict=True)
-    ]
-    print(f"h11's cost to the quote rate, % of httptools' in the same round: {spread(paired)}")
+        figures = rates[name]
+        print(f"{name:9s} no-op req/s          {spread(figures['noop'])}")
+        print(f"{name:9s} quote req/s          {spread(figures['quote'])}")
+        ratios = [100 * q / n for q, n in zip(figures["quote"], figures["noop"], strict=True)]
+        print(f"{name:9s} quote/no-op rate %   {spread(ratios)}")
+        print(f"{name:9s} no-op CPU us/request {spread(figures['noop_cpu'])}")
+        print(f"{name:9s} quote CPU us/request {spread(figures['quote_cpu'])}")
+    h11, tools = rates["h11"], rates["httptools"]
+    paired = [100 * (1 - a / b) for a, b in zip(h11["quote"], tools["quote"], strict=True)]
+    print(f"h11's cost, % of httptools' quote rate in the same round:       {spread(paired)}")
+    paired = [100 * (a / b - 1) for a, b in zip(h11["quote_cpu"], tools["quote_cpu"], strict=True)]
+    print(f"h11's cost, % more CPU per quote than httptools in the same round: {spread(paired)}")
 
 
 if __name__ == "__main__":
