@@ -117,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         host=args.host,
         port=args.port,
         workers=args.workers,
-        # httptools, serving an HTTP/2 upgrade offer as plain HTTP/1.1 (docs/service.md,
-        # "HTTP clients"); each worker gets the same class.
+        # httptools, serving a request that offers an HTTP/2 upgrade as plain HTTP/1.1
+        # (docs/service.md, "HTTP clients and the documentation pages"); every worker gets it.
         http=UpgradeIgnoringProtocol,
     )
     return 0

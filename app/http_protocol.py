@@ -17,7 +17,7 @@ is refused as before), and so is CONNECT, which llhttp treats as an upgrade what
 
 A request without an offer costs one check of a flag the parser has already set: the service
 keeps httptools' speed (h11 answers these requests too, but costs the quote path more; see
-docs/service.md, "HTTP clients").
+docs/service.md, "HTTP clients and the documentation pages").
 """
 
 from __future__ import annotations
