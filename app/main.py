@@ -17,6 +17,7 @@ from fastapi.openapi.utils import get_openapi
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api import batches, calibrations, health, model, priors, quotes, tenant, vehicles
+from app.api.docs import install_docs
 from app.config import Settings, get_settings
 from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
@@ -232,6 +233,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Paths are exact: `/v1/quotes/` (an empty id) is a 404, not a redirect to another
         # resource answering 405.
         redirect_slashes=False,
+        # /docs and /redoc load their assets from the service, not from a CDN (app/api/docs.py).
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     install_handlers(app)
@@ -247,6 +251,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         health.router,
     ):
         app.include_router(router)
+    install_docs(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes, exempt_path="/v1/batches")
 
     def openapi() -> dict[str, Any]:
