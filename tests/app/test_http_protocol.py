@@ -1,10 +1,11 @@
 """Requests offering a cleartext HTTP/2 upgrade are served as plain HTTP/1.1.
 
 Java's HttpClient and Spring's RestClient send the three headers below on every request. The
-service runs as deployed (`riskpricing serve`, the Dockerfile's command, here with two workers so
-that the protocol reaches every worker process), and the requests go over a raw socket, so that
-the bytes on the wire are exactly these: a trip and a quote, each with a Content-Length and
-chunked, the chunked bodies sent after the head as a client writing them later would.
+service runs as deployed (`riskpricing serve`, the Dockerfile's command, here with two workers:
+the requests are served by worker processes that got the protocol through uvicorn's
+multiprocess start), and the requests go over a raw socket, so that the bytes on the wire are
+exactly these: a trip and a quote, each with a Content-Length and chunked (the chunked bodies
+sent after the head, as a client writing them later would), then pipelined.
 """
 
 from __future__ import annotations
