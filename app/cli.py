@@ -155,7 +155,17 @@ def main(argv: list[str] | None = None) -> int:
         return _create_tenant(args.name, args.state_space, args.model_family)
     import uvicorn
 
-    uvicorn.run("app.main:app", host=args.host, port=args.port, workers=args.workers)
+    from app.http_protocol import UpgradeIgnoringProtocol
+
+    uvicorn.run(
+        "app.main:app",
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        # httptools, serving a request that offers an HTTP/2 upgrade as plain HTTP/1.1
+        # (docs/service.md, "HTTP clients and the documentation pages"); every worker gets it.
+        http=UpgradeIgnoringProtocol,
+    )
     return 0
 
 

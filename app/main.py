@@ -16,6 +16,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from app.api import batches, calibrations, health, model, priors, quotes, tenant, vehicles
+from app.api.docs import install_docs
 from app.body_limits import BodyLimits
 from app.config import Settings, get_settings
 from app.db import repositories
@@ -174,6 +175,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Paths are exact: `/v1/quotes/` (an empty id) is a 404, not a redirect to another
         # resource answering 405.
         redirect_slashes=False,
+        # /docs and /redoc load their assets from the service, not from a CDN (app/api/docs.py).
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     install_handlers(app)
@@ -189,6 +193,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         health.router,
     ):
         app.include_router(router)
+    install_docs(app)
     if settings.expose_loop_lag:
         app.include_router(health.loop_lag_router)
     app.add_middleware(
