@@ -108,6 +108,12 @@ class Settings(BaseSettings):
         description="Tests only: serve the worker's worst event-loop lateness at "
         "GET /_test/loop-lag.",
     )
+    shutdown_grace_s: float = Field(
+        20.0,
+        gt=0,
+        description="After SIGTERM or SIGINT, how long the process lets requests in flight "
+        "finish before it ends regardless (exit status 70).",
+    )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."
     )

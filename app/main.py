@@ -24,6 +24,7 @@ from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.db.wal_checkpoints import WalCheckpointer
 from app.errors import install_handlers
+from app.exit_deadline import ExitDeadline
 from app.loop_lag import LoopLagMonitor
 from app.schemas.calibrations import CalibrationRequest
 from app.schemas.priors import PriorRequest
@@ -146,6 +147,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if settings.run_batch_worker
             else None
         )
+        exit_deadline = ExitDeadline(settings.shutdown_grace_s)
+        exit_deadline.install()
         if key is not None:
             print(
                 f"riskpricing: created tenant 'default'; its API key (shown only now):\n  {key}",
@@ -165,6 +168,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if checkpoints is not None:
             await asyncio.to_thread(checkpoints.stop)
         engine.dispose()
+        exit_deadline.uninstall()
 
     app = FastAPI(
         title="riskpricing",
