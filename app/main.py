@@ -134,7 +134,7 @@ def tune_collector() -> None:
 
     What start-up made (modules, compiled kernels) lives as long as the process, so it is
     frozen out of the full passes, which scanned it all and set the quotes' p99 (110 ms before,
-    39 ms after; see `models.warmup` for statsmodels).
+    39 ms after). What a path imports later is frozen after it too (`app.lazy_imports`).
 
     What the caches hold (posteriors, profiles) is scanned by each full pass: 44,000 objects
     for 1,000 vehicles' posteriors, 27 ms a pass. A full pass comes once enough objects have
@@ -161,8 +161,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.migrate_on_start:
             upgrade_to_head(settings.database_url)
-        # Load the compiled kernels and statsmodels now, so that the first trip, batch or
-        # calibration does not wait for them.
+        # Load the compiled kernels now, so that the first trip, batch or quote does not wait
+        # for them (what only batches or calibrations need waits for their first: app.lazy_imports).
         await asyncio.to_thread(warm_up)
         tune_collector()
         engine = make_engine(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Request
@@ -13,6 +14,7 @@ from app.api.bodies import json_body, json_request_body, media_type
 from app.api.deps import ApiKeyDep, BodyDep, IdempotencyDep, PageDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
+from app.lazy_imports import import_then_freeze
 from app.schemas.calibrations import CalibrationOut, CalibrationRequest
 from app.schemas.common import Page
 from app.schemas.quotes import CurrencyCode
@@ -72,6 +74,9 @@ async def create_calibration(
     activate: Annotated[bool, Query(description="CSV only: activate it at once.")] = False,
 ) -> Response:
     """Fit the tenant's frequency and severity to claims experience, as its next version."""
+    # A process's first calibration imports statsmodels here: in a thread, so that neither the
+    # loop nor a transaction (SQLite's write lock) waits for it.
+    await asyncio.to_thread(import_then_freeze, calibrations.GLM_MODULE)
     with unit_of_work(request, key, write=True) as (session, tenant):
         if _is_csv(request):
             if currency is None:

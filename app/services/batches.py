@@ -36,12 +36,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db import batch_jobs, repositories
+from app.lazy_imports import import_then_freeze
 from app.services import job_queue
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
-from app.services.batch_counting import count_file, trips_in_memory
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
 from app.services.tenants import TenantRef, default_space
-from app.services.trip_logs import BadFileError
 from app.services.trip_store import TripStore
 from app.services.uploads import delete_scratch, scratch_path
 
@@ -156,6 +155,12 @@ def _process(
     check: Callable[[], None],
 ) -> Path:
     """Count the job's file, apply it and record the outcome; the upload's path."""
+    # pyarrow, which reads the file, and pandas, which pyarrow imports at its first conversion:
+    # imported by a process's first job (app.lazy_imports)
+    import_then_freeze("app.services.batch_counting", "pandas")
+    from app.services.batch_counting import count_file, trips_in_memory
+    from app.services.trip_logs import BadFileError
+
     with sessions.begin() as session:
         job = job_queue.owned(session, claim)
         tenant = TenantRef.of(repositories.get_tenant(session, job.tenant_id))

@@ -47,6 +47,10 @@ from models import InvalidParameterError, calibrate, split_claim_rows, trips_fro
 #: What a calibration id is: "cal_" and 32 lowercase hex digits.
 CALIBRATION_ID_PATTERN = id_pattern("cal_")
 
+#: What `models.calibrate` imports beyond what the service starts with: statsmodels' GLM (and
+#: pandas), imported before a process's first calibration (`app.lazy_imports`).
+GLM_MODULE = "statsmodels.genmod.generalized_linear_model"
+
 
 @dataclass(frozen=True, slots=True)
 class _Basis:
