@@ -36,7 +36,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db import batch_jobs, repositories
-from app.lazy_imports import import_then_freeze
+from app.lazy_imports import freeze_new_modules, import_then_freeze
 from app.services import job_queue
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
@@ -156,8 +156,8 @@ def _process(
 ) -> Path:
     """Count the job's file, apply it and record the outcome; the upload's path."""
     # pyarrow, which reads the file, and pandas, which pyarrow imports at its first conversion:
-    # imported by a process's first job (app.lazy_imports)
-    import_then_freeze("app.services.batch_counting", "pandas")
+    # imported by a process's first job, and frozen (app.lazy_imports)
+    import_then_freeze("app.services.batch_counting", "pyarrow.pandas_compat")
     from app.services.batch_counting import count_file, trips_in_memory
     from app.services.trip_logs import BadFileError
 
@@ -210,4 +210,5 @@ def _process(
     finally:
         store.close()
     job_queue.finish(sessions, claim, run, failed=failed)
+    freeze_new_modules()
     return path

@@ -19,6 +19,7 @@ from app.db.base import utc_now
 from app.db.engine import database_of
 from app.db.tables import Calibration, Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.lazy_imports import freeze_new_modules
 from app.schemas.calibrations import (
     BaselineOut,
     CalibrationOut,
@@ -217,6 +218,7 @@ def create_calibration(
             f"rows: the claims cannot be calibrated on: {exc.field}: {exc.reason}",
             [FieldIssue("rows", f"{exc.field}: {exc.reason}")],
         ) from exc
+    freeze_new_modules()  # what statsmodels imports at its first fit (app.lazy_imports)
     if request.model == "elastic" and fitted.elastic.b < 0:
         raise InvalidInputError(
             f"model: the elastic fit gives b = {fitted.elastic.b:.4g} < 0, which would price "

@@ -14,7 +14,8 @@ def test_a_started_service_has_frozen_what_start_up_made_and_collects_young_obje
     client: TestClient,
 ) -> None:
     """The caches' objects are then scanned only by rare full passes, and start-up's never
-    (that statsmodels is among what start-up made: tests/models/test_warmup.py)."""
+    (what a batch job or a calibration imports later is frozen after it:
+    tests/app/test_lazy_imports.py)."""
     assert gc.get_freeze_count() > 0
     assert not any(found is vars(app.main) for found in gc.get_objects())  # frozen
     assert gc.get_threshold()[0] == YOUNG_COLLECTION_THRESHOLD > 700

@@ -71,29 +71,21 @@ def test_real_calls_after_warm_up_need_no_other_compiled_variant() -> None:
     assert used == warm
 
 
-GLM_CHECK = textwrap.dedent(
+IMPORTS_CHECK = textwrap.dedent(
     """
     import json, sys
-    import numpy as np
     from models import warm_up
-    from models.calibration import fit_elastic
 
     warm_up()
-    before = set(sys.modules)
-    rng = np.random.default_rng(2)
-    h0 = rng.uniform(0.001, 0.01, 200)
-    exposure = rng.uniform(100.0, 1000.0, 200)
-    fit_elastic(exposure, rng.poisson(exposure * h0), h0)
-    print(json.dumps(sorted(set(sys.modules) - before)))
+    print(json.dumps([name for name in ("pandas", "statsmodels") if name in sys.modules]))
     """
 )
 
 
-def test_a_calibration_after_warm_up_imports_nothing_new() -> None:
-    """The service freezes what start-up made out of the collector's full passes
-    (`app.main`): statsmodels and pandas imported by the first calibration were outside that,
-    and each full pass followed their 265,000 references."""
+def test_warm_up_imports_nothing_that_only_calibrations_need() -> None:
+    """statsmodels and pandas are imported by a service's first calibration, and frozen then
+    (tests/app/test_lazy_imports.py: a later calibration imports nothing)."""
     result = subprocess.run(
-        [sys.executable, "-c", GLM_CHECK], capture_output=True, text=True, cwd=ROOT, check=True
+        [sys.executable, "-c", IMPORTS_CHECK], capture_output=True, text=True, cwd=ROOT, check=True
     )
     assert json.loads(result.stdout.strip().splitlines()[-1]) == []
