@@ -2,8 +2,9 @@
 Driving Risk Modeling", with every open point decided as in SPEC.md.
 
 Pure numpy/scipy (numba for two inner loops, statsmodels for calibration's Poisson GLM); no
-web or database code. One concept per
-module, re-exported here:
+web or database code. Not scipy.stats, whose import costs a service 20 MB: its chi-square and
+normal functions are scipy.special's (`chdtrc`, `gammaincinv`, `ndtri`), which it calls. One
+concept per module, re-exported here:
 
 * `states`        the TTA state space (eq. 6-7)
 * `telemetry`     frames and their time-to-collision (eq. 1)

@@ -103,7 +103,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from models.errors import InvalidParameterError
 from models.premium import ClaimFrequency, TrafficExposure, claim_frequency
@@ -125,7 +125,7 @@ FEW_VEHICLES_GROUPS = 5
 FEW_VEHICLES = 50
 
 #: The two-sided 95% point of the standard normal.
-_Z95 = float(stats.norm.ppf(0.975))
+_Z95 = float(special.ndtri(0.975))  # norm.ppf(0.975)
 #: From here up, log k - digamma(k) and trigamma(k) - 1/k come from their asymptotic series
 #: (truncated, accurate to 3e-15 relative or better); below it the direct difference loses at
 #: most a few units in 1e-14 to cancellation.
@@ -153,6 +153,12 @@ class RowSplit:
     excluded_claims: int
     """Claims in the excluded rows (they sit in rows whose h0 is 0): claims the calibration
     cannot see, which an actuary wants to know about."""
+
+
+def _chi2_ppf(p: float, df: int) -> float:
+    """The chi-square distribution's p-quantile with df degrees of freedom (scipy.stats'
+    `chi2.ppf`, the same function)."""
+    return float(2.0 * special.gammaincinv(df / 2, p))
 
 
 def split_claim_rows(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike) -> RowSplit:
@@ -395,8 +401,8 @@ def _fit_proportional(
     total_mu = float(np.sum(mu))
     n_claims = int(counts.sum())
     kappa = n_claims / total_mu
-    low = 0.5 * float(stats.chi2.ppf(0.025, 2 * n_claims)) / total_mu if n_claims else 0.0
-    high = 0.5 * float(stats.chi2.ppf(0.975, 2 * n_claims + 2)) / total_mu
+    low = 0.5 * float(_chi2_ppf(0.025, 2 * n_claims)) / total_mu if n_claims else 0.0
+    high = 0.5 * float(_chi2_ppf(0.975, 2 * n_claims + 2)) / total_mu
     expected = kappa * mu
     deviance = _deviance(counts, expected)
     log_l = _log_likelihood(counts, expected)
@@ -462,7 +468,7 @@ def fit_elastic(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike
         b_ci95_low=b - _Z95 * b_se,
         b_ci95_high=b + _Z95 * b_se,
         lr_statistic=lr,
-        p_value_b_equals_1=float(stats.chi2.sf(lr, df=1)),
+        p_value_b_equals_1=float(special.chdtrc(1, lr)),
         deviance=deviance,
         log_likelihood=log_l,
         aic=_aic(log_l, 2),

@@ -78,7 +78,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from models.chain import ROW_SUM_TOLERANCE, chain_bands, require_probability, row_log_ratios
 from models.counts import TransitionCounts
@@ -422,7 +422,7 @@ def compare_families(counts: TransitionCounts) -> FamilyComparison:
     )
     statistic = max(0.0, 2.0 * (per_state_log_l - paper_log_l))
     df = per_state_k - paper_k
-    p_value = float(stats.chi2.sf(statistic, df)) if df > 0 else 1.0
+    p_value = float(special.chdtrc(df, statistic)) if df > 0 else 1.0
     return FamilyComparison(
         paper=paper,
         per_state=per_state,

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from models.chain import RiskChain
 from models.counts import StateZeroObservations, TransitionCounts
@@ -42,7 +42,7 @@ from models.errors import InvalidParameterError
 from models.states import StateSpace
 
 #: The chi-square(1) 95% point: the profile-likelihood interval's cut-off.
-CHI2_95 = float(stats.chi2.ppf(0.95, df=1))
+CHI2_95 = float(2.0 * special.gammaincinv(0.5, 0.95))  # chi2.ppf(0.95, df=1)
 #: Deviances are capped so that root finding never sees an infinite endpoint.
 _DEVIANCE_CAP = 1e12
 

@@ -64,7 +64,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
+from scipy import special
 
 from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
@@ -337,7 +337,7 @@ def _p_value(
         )
         return math.nan, "none", 0, reason
     if small_share <= MAX_SMALL_SHARE:
-        return float(stats.chi2.sf(g_statistic, df)), "chi_square", 0, None
+        return float(special.chdtrc(df, g_statistic)), "chi_square", 0, None
     replicates = bootstrap_g_statistics(
         totals, probabilities, roles, n_bootstrap=n_bootstrap, seed=seed
     )
@@ -425,7 +425,7 @@ def homogeneity_test(older: ArrayLike, newer: ArrayLike) -> Homogeneity:
     pearson = float(pearson_cells[both].sum())
     df = int(((pooled[both] > 0).sum(axis=1) - 1).sum())
     g_statistic = float(row_g.sum())
-    p_value = float(stats.chi2.sf(g_statistic, df)) if df > 0 else math.nan
+    p_value = float(special.chdtrc(df, g_statistic)) if df > 0 else math.nan
     rows = np.arange(1, first.shape[0] + 1)
     return Homogeneity(
         g_statistic=g_statistic,

@@ -18,8 +18,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: Libraries that neither start-up nor the quote and trip paths may import.
-LAZY = ["dask", "pandas", "pyarrow", "statsmodels"]
+#: Libraries that neither start-up nor the quote and trip paths may import (scipy.stats: the
+#: model calls scipy.special's functions instead, `models`).
+LAZY = ["dask", "pandas", "pyarrow", "scipy.stats", "statsmodels"]
 
 SERVICE_RUN = textwrap.dedent(
     """
