@@ -1,9 +1,10 @@
 """Libraries that one path alone needs, imported when that path first runs in a process.
 
 pyarrow and pandas (batch jobs: pyarrow imports pandas at its first conversion) and statsmodels
-(calibrations, with pandas) are about 90 MB of a worker's memory, which the quote and trip
-paths never use. Start-up does not import them; a process's first batch job or calibration
-does, through `import_then_freeze` (the figures: docs/service.md, "Memory").
+(calibrations, with pandas, which imports pyarrow) are about 120 MB of a worker's memory, which
+the quote and trip paths never use. Start-up does not import them; a process's first batch
+job or calibration does, through `import_then_freeze` (the figures: docs/service.md,
+"Memory").
 
 Start-up freezes what it made out of the garbage collector's full passes
 (`app.main.tune_collector`), and so does each such import: statsmodels and pandas are 265,000

@@ -516,8 +516,8 @@ def _elastic_glm(
     mean sends the first step out to an overflowing exp. So it starts at the MLE of b found by
     `_profile_elasticity` (a bracketed root of a monotone score) and only confirms and polishes
     it, in two or three iterations, and gives the covariance there. statsmodels is imported
-    here: it costs about a second and 50 MB at import and only calibrations need it (a service
-    imports it ahead of its first calibration)."""
+    here: it costs a second or more and 100 MB (with pandas) at import, and only calibrations
+    need it (a service imports it ahead of its first calibration)."""
     from statsmodels.genmod.families import Poisson
     from statsmodels.genmod.generalized_linear_model import GLM
     from statsmodels.tools.sm_exceptions import PerfectSeparationWarning
