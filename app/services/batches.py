@@ -209,6 +209,6 @@ def _process(
         check()
     finally:
         store.close()
+    freeze_new_modules()  # what pyarrow imported on its first use, before the outcome is seen
     job_queue.finish(sessions, claim, run, failed=failed)
-    freeze_new_modules()
     return path
