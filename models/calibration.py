@@ -104,7 +104,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from models.errors import InvalidParameterError
 from models.premium import ClaimFrequency, TrafficExposure, claim_frequency
@@ -126,7 +126,7 @@ FEW_VEHICLES_GROUPS = 5
 FEW_VEHICLES = 50
 
 #: The two-sided 95% point of the standard normal.
-_Z95 = float(stats.norm.ppf(0.975))
+_Z95 = float(special.ndtri(0.975))  # norm.ppf(0.975)
 #: From here up, log k - digamma(k) and trigamma(k) - 1/k come from their asymptotic series
 #: (truncated, accurate to 3e-15 relative or better); below it the direct difference loses at
 #: most a few units in 1e-14 to cancellation.
@@ -154,6 +154,12 @@ class RowSplit:
     excluded_claims: int
     """Claims in the excluded rows (they sit in rows whose h0 is 0): claims the calibration
     cannot see, which an actuary wants to know about."""
+
+
+def _chi2_ppf(p: float, df: int) -> float:
+    """The chi-square distribution's p-quantile with df degrees of freedom (scipy.stats'
+    `chi2.ppf`, the same function)."""
+    return float(2.0 * special.gammaincinv(df / 2, p))
 
 
 def split_claim_rows(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike) -> RowSplit:
@@ -396,8 +402,8 @@ def _fit_proportional(
     total_mu = float(np.sum(mu))
     n_claims = int(counts.sum())
     kappa = n_claims / total_mu
-    low = 0.5 * float(stats.chi2.ppf(0.025, 2 * n_claims)) / total_mu if n_claims else 0.0
-    high = 0.5 * float(stats.chi2.ppf(0.975, 2 * n_claims + 2)) / total_mu
+    low = 0.5 * float(_chi2_ppf(0.025, 2 * n_claims)) / total_mu if n_claims else 0.0
+    high = 0.5 * float(_chi2_ppf(0.975, 2 * n_claims + 2)) / total_mu
     expected = kappa * mu
     deviance = _deviance(counts, expected)
     log_l = _log_likelihood(counts, expected)
@@ -463,7 +469,7 @@ def fit_elastic(exposure_trips: ArrayLike, claim_count: ArrayLike, h0: ArrayLike
         b_ci95_low=b - _Z95 * b_se,
         b_ci95_high=b + _Z95 * b_se,
         lr_statistic=lr,
-        p_value_b_equals_1=float(stats.chi2.sf(lr, df=1)),
+        p_value_b_equals_1=float(special.chdtrc(1, lr)),
         deviance=deviance,
         log_likelihood=log_l,
         aic=_aic(log_l, 2),
@@ -511,8 +517,8 @@ def _elastic_glm(
     mean sends the first step out to an overflowing exp. So it starts at the MLE of b found by
     `_profile_elasticity` (a bracketed root of a monotone score) and only confirms and polishes
     it, in two or three iterations, and gives the covariance there. statsmodels is imported
-    here: it costs about a second at import and only calibrations need it (a service fits a
-    tiny calibration as it starts, `models.warmup`, and so imports it then)."""
+    here: it costs a second or more and 100 MB (with pandas) at import, and only calibrations
+    need it (a service imports it ahead of its first calibration)."""
     from statsmodels.genmod.families import Poisson
     from statsmodels.genmod.generalized_linear_model import GLM
     from statsmodels.tools.sm_exceptions import PerfectSeparationWarning

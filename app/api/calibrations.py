@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Request
@@ -14,6 +15,7 @@ from app.api.bodies import json_body, json_request_body, media_type
 from app.api.deps import BodyDep, IdempotencyDep, PageDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
+from app.lazy_imports import import_then_freeze
 from app.schemas.calibrations import CalibrationOut, CalibrationRequest
 from app.schemas.common import Page
 from app.schemas.quotes import CurrencyCode
@@ -93,7 +95,9 @@ async def create_calibration(
         )
     else:
         parsed = json_body(CalibrationRequest, body, request.headers.get("content-type"))
-
+    # A process's first calibration imports statsmodels here: in a thread, so that neither the
+    # loop nor a transaction (SQLite's write lock) waits for it.
+    await asyncio.to_thread(import_then_freeze, calibrations.GLM_MODULE)
     with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:

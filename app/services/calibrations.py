@@ -19,6 +19,7 @@ from app.db.base import utc_now
 from app.db.engine import database_of
 from app.db.tables import Calibration, Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.lazy_imports import freeze_new_modules
 from app.schemas.calibrations import (
     MAX_UNKNOWN_VEHICLES_LISTED,
     BaselineOut,
@@ -47,6 +48,10 @@ from models import InvalidParameterError, calibrate, split_claim_rows, trips_fro
 
 #: What a calibration id is: "cal_" and 32 lowercase hex digits.
 CALIBRATION_ID_PATTERN = id_pattern("cal_")
+
+#: What `models.calibrate` imports beyond what the service starts with: statsmodels' GLM (and
+#: pandas), imported before a process's first calibration (`app.lazy_imports`).
+GLM_MODULE = "statsmodels.genmod.generalized_linear_model"
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +221,7 @@ def create_calibration(
             f"rows: the claims cannot be calibrated on: {exc.field}: {exc.reason}",
             [FieldIssue("rows", f"{exc.field}: {exc.reason}")],
         ) from exc
+    freeze_new_modules()  # what statsmodels imports at its first fit (app.lazy_imports)
     if request.model == "elastic" and fitted.elastic.b < 0:
         raise InvalidInputError(
             f"model: the elastic fit gives b = {fitted.elastic.b:.4g} < 0, which would price "
