@@ -114,6 +114,12 @@ class Settings(BaseSettings):
         description="After SIGTERM or SIGINT, how long the process lets requests in flight "
         "finish before it ends regardless (exit status 70).",
     )
+    idempotency_ttl_s: float = Field(
+        7 * 24 * 3600.0,
+        gt=0,
+        description="How long the response to a request with an Idempotency-Key is replayed, "
+        "in seconds; then the key is free again and its record is deleted.",
+    )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."
     )

@@ -35,6 +35,7 @@ from app.schemas.trips import StateCountsRequest, TripRequest
 from app.services import quotes as quote_service
 from app.services.cpu_pool import CpuPool
 from app.services.group_commit import GroupCommit
+from app.services.idempotency import prune_expired_forever
 from app.services.tenants import KeyCache, bootstrap_first_tenant
 from app.version import SERVICE_VERSION
 from app.worker import run_batch_worker
@@ -147,6 +148,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if settings.run_batch_worker
             else None
         )
+        pruning = asyncio.create_task(
+            prune_expired_forever(app.state.write_sessions, settings.idempotency_ttl_s)
+        )
         exit_deadline = ExitDeadline(settings.shutdown_grace_s)
         exit_deadline.install()
         if key is not None:
@@ -163,6 +167,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             stopping.set()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(asyncio.shield(worker), _WORKER_GRACE_S)
+        pruning.cancel()
         app.state.cpu_pool.close()
         await app.state.loop_lag.stop()
         if checkpoints is not None:

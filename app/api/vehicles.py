@@ -110,7 +110,11 @@ async def post_trip(
         trip = await pool.run(
             ingest.count_trip_body, body, space, max_frames=settings.max_frames_per_trip
         )
-    idempotency = Idempotency(idempotency_key, "" if digest is None else digest.hexdigest())
+    idempotency = Idempotency(
+        idempotency_key,
+        "" if digest is None else digest.hexdigest(),
+        settings.idempotency_ttl_s,
+    )
     return _post(
         request,
         tenant,

@@ -8,25 +8,35 @@ true`), refuses the key with another request (422), or produces the response and
 with the unit's other writes: both commit or neither does. Two requests racing with one key:
 the second insert fails on the unique (tenant, key) and is a 409 ("being processed; retry
 it"), whose retry is a replay. Keys are scoped to the tenant.
+
+A record is replayed for `RISKPRICING_IDEMPOTENCY_TTL_S` after it was stored; then the key is
+free again, and `prune_expired_forever` deletes such records in the background so that the
+table does not grow for ever.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import timedelta
 from urllib.parse import quote
 
 from pydantic import BaseModel
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import Request
 from starlette.responses import Response
 
 from app.db import idempotency as records
+from app.db.base import utc_now
 from app.db.tables import IdempotencyRecord
 from app.errors import ConflictError, FieldIssue, InvalidInputError
 from app.responses import json_response
 from app.services.tenants import TenantRef
+
+log = logging.getLogger("riskpricing")
 
 IDEMPOTENCY_KEY_MAX_LENGTH = 255
 #: An Idempotency-Key is 1 to 255 printable ASCII characters (a structured-field string, as
@@ -58,16 +68,24 @@ class Idempotency:
 
     key: str | None
     request_sha256: str
+    #: How long a stored response is replayed (RISKPRICING_IDEMPOTENCY_TTL_S); after it the
+    #: key is free again, as if never used.
+    lifetime_s: float
 
     @classmethod
     def of(cls, key: str | None, request: Request, body: bytes) -> Idempotency:
         """The request's: its method, path, sorted query pairs and body hashed, if it has a key
         (else nothing is hashed, and its URL not even built: that costs a quote 10 us)."""
+        lifetime_s = request.app.state.settings.idempotency_ttl_s
         if key is None:
-            return cls(None, "")
+            return cls(None, "", lifetime_s)
         digest = request_digest(request)
         digest.update(body)
-        return cls(key, digest.hexdigest())
+        return cls(key, digest.hexdigest(), lifetime_s)
+
+    @property
+    def _lifetime(self) -> timedelta:
+        return timedelta(seconds=self.lifetime_s)
 
     def respond(
         self,
@@ -83,6 +101,9 @@ class Idempotency:
         """
         if self.key is not None:
             record = records.get_record(session, tenant.id, self.key)
+            if record is not None and record.created_at < utc_now() - self._lifetime:
+                records.delete_record(session, record)  # expired: the key is new again
+                record = None
             if record is not None:
                 if record.request_sha256 != self.request_sha256:
                     raise InvalidInputError(
@@ -116,3 +137,26 @@ class Idempotency:
                     [FieldIssue("Idempotency-Key", "in use by a concurrent request")],
                 )
         return response
+
+
+def prune_expired(session: Session, lifetime_s: float, *, limit: int = 10_000) -> int:
+    """Delete up to `limit` records older than `lifetime_s`; how many were deleted."""
+    return records.delete_older_than(session, utc_now() - timedelta(seconds=lifetime_s), limit)
+
+
+async def prune_expired_forever(write_sessions: sessionmaker[Session], lifetime_s: float) -> None:
+    """Delete expired records every tenth of their lifetime (at most every 10 minutes), in a
+    transaction of its own in a thread, until cancelled (at shutdown). A failure (the database
+    away) is logged and tried again at the next round: the records only wait longer."""
+    period_s = min(600.0, max(1.0, lifetime_s / 10))
+
+    def prune_once() -> int:
+        with write_sessions.begin() as session:
+            return prune_expired(session, lifetime_s)
+
+    while True:
+        await asyncio.sleep(period_s)
+        try:
+            await asyncio.to_thread(prune_once)
+        except Exception:
+            log.warning("pruning expired idempotency records failed", exc_info=True)

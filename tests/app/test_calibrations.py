@@ -11,7 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
+from app.config import Settings
 from app.schemas.calibrations import MAX_UNKNOWN_VEHICLES_LISTED, CalibrationOut
 from models import calibrate
 from tests.app.conftest import TenantKey
@@ -389,3 +391,62 @@ def test_a_calibration_stored_before_the_count_reads_back_with_it() -> None:
     many = CalibrationOut.model_validate({**older, "unknown_vehicles": every})
     assert many.unknown_vehicles == every[:MAX_UNKNOWN_VEHICLES_LISTED]
     assert many.unknown_vehicles_count == 250
+
+
+def test_an_idempotency_record_past_its_lifetime_frees_the_key_and_is_pruned(
+    client: TestClient,
+    tenant: TenantKey,
+    fleet: list[dict[str, Any]],
+    database_url: str,
+    settings: Settings,
+) -> None:
+    """A record older than RISKPRICING_IDEMPOTENCY_TTL_S is not replayed: the same key makes a
+    new calibration; `prune_expired` deletes what is older than the lifetime, and only that."""
+    from datetime import timedelta
+
+    from sqlalchemy import update
+
+    from app.db.base import utc_now
+    from app.db.engine import make_engine, make_session_factory, make_write_engine
+    from app.db.tables import IdempotencyRecord
+    from app.services.idempotency import prune_expired
+
+    body = {"currency": "EUR", "rows": fleet}
+    fresh = {**tenant.headers, "Idempotency-Key": "claims-fresh"}
+    assert client.post("/v1/calibrations", json=body, headers=fresh).status_code == 201
+    headers = {**tenant.headers, "Idempotency-Key": "claims-expiring"}
+    first = client.post("/v1/calibrations", json=body, headers=headers)
+    assert first.status_code == 201, first.text
+    engine = make_write_engine(make_engine(database_url))
+    sessions = make_session_factory(engine)
+    try:
+        with sessions.begin() as session:
+            session.execute(
+                update(IdempotencyRecord)
+                .where(IdempotencyRecord.key == "claims-expiring")
+                .values(created_at=utc_now() - timedelta(seconds=settings.idempotency_ttl_s + 1))
+            )
+        again = client.post("/v1/calibrations", json=body, headers=headers)
+        assert again.status_code == 201, again.text
+        assert "Idempotent-Replayed" not in again.headers
+        assert again.json()["calibration_id"] != first.json()["calibration_id"]
+        replayed = client.post("/v1/calibrations", json=body, headers=headers)
+        assert replayed.headers["Idempotent-Replayed"] == "true"
+
+        with sessions.begin() as session:
+            session.execute(
+                update(IdempotencyRecord)
+                .where(IdempotencyRecord.key == "claims-expiring")
+                .values(created_at=utc_now() - timedelta(seconds=settings.idempotency_ttl_s + 1))
+            )
+        with sessions.begin() as session:
+            assert prune_expired(session, settings.idempotency_ttl_s) >= 1
+        with sessions() as session:
+            keys = session.scalars(
+                select(IdempotencyRecord.key).where(
+                    IdempotencyRecord.key.in_(["claims-expiring", "claims-fresh"])
+                )
+            ).all()
+        assert keys == ["claims-fresh"]
+    finally:
+        engine.dispose()
