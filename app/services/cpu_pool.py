@@ -9,8 +9,9 @@ trip, the hot quote path, pay nothing), beyond it in this pool's process.
 
 The pool is one process per service worker by default (`RISKPRICING_CPU_PROCESSES`), spawned at
 the first large request, not at start-up (an idle service pays none of its memory), and reused
-after: its first call pays the imports (about a second). Functions sent to it are pure
-(bytes and small values in, a small result out: counts, not frames), and its errors come back
+after: its first call pays the imports (about a second). Functions sent to it are pure: a
+body in (a temporary file written as the body streams, never joined in memory), a small result
+out (counts, not frames). Their errors come back
 as the same exceptions (`app.errors` and `models.errors` pickle whole), so a 422 from the pool
 is the 422 the inline path gives. A process that dies (killed, out of memory) fails the
 requests it held with `BrokenProcessPool` and is replaced for the next.
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import hashlib
 import multiprocessing
 import os
@@ -30,6 +32,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import BinaryIO, Concatenate, ParamSpec, TypeVar
 
+from app.errors import InsufficientStorageError
+
 P = ParamSpec("P")
 R = TypeVar("R")
 
@@ -37,7 +41,7 @@ R = TypeVar("R")
 @dataclass(frozen=True)
 class SpooledBody:
     """A request body as it was read: in memory up to the pool's inline size (`data`), else in
-    a file (`path`) that the pool's process reads. `CpuPool.spooled` removes the file."""
+    a temporary file (`path`) that the pool's process reads. `CpuPool.spooled` removes it."""
 
     data: bytes | None
     path: str | None
@@ -51,8 +55,6 @@ class CpuPool:
         self.processes = processes
         self.inline_bytes = inline_bytes
         self._executor: ProcessPoolExecutor | None = None
-        # A large body is handed over as a file in memory where there is one (tmpfs).
-        self._handover_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None
 
     @contextlib.asynccontextmanager
     async def spooled(
@@ -74,16 +76,16 @@ class CpuPool:
                 if digest is not None:
                     digest.update(chunk)
                 if handover is not None:
-                    handover.write(chunk)
+                    _write(handover, chunk)
                     continue
                 pieces.append(chunk)
                 if size > self.inline_bytes:
-                    descriptor, path = tempfile.mkstemp(
-                        prefix="riskpricing-body-", dir=self._handover_dir
-                    )
+                    # The system's temporary directory: the child reads it back at once, from
+                    # the page cache.
+                    descriptor, path = tempfile.mkstemp(prefix="riskpricing-body-")
                     handover = os.fdopen(descriptor, "wb")
                     for piece in pieces:
-                        handover.write(piece)
+                        _write(handover, piece)
                     pieces = []
             if handover is not None:
                 handover.close()
@@ -135,6 +137,17 @@ class CpuPool:
         if self._executor is not None:
             self._executor.shutdown(wait=False, cancel_futures=True)
             self._executor = None
+
+
+def _write(handover: BinaryIO, chunk: bytes) -> None:
+    try:
+        handover.write(chunk)
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise InsufficientStorageError(
+                "no room to hold the request body for counting; nothing was stored, retry later"
+            ) from exc
+        raise
 
 
 def _yield_to_the_loop() -> None:
