@@ -40,7 +40,17 @@ class Settings(BaseSettings):
     )
     max_frames_per_trip: int = Field(2_000_000, ge=1, description="Largest trip, in frames.")
     max_intervals: int = Field(
-        200, ge=1, description="Largest D accepted (profiles carry (D+3)^2 counts)."
+        32,
+        ge=1,
+        description="Largest D of a vehicle's or a tenant's state space (state-counts' config, "
+        "a tenant's --state-space): every trip of such a vehicle stores its (D+3)^2 counts "
+        "and a profile of the same size.",
+    )
+    max_solve_intervals: int = Field(
+        400,
+        ge=1,
+        description="Largest D of POST /v1/model/solve, which stores nothing but answers with "
+        "the dense (D+3)^2 transition matrix.",
     )
     batch_dir: str = Field(
         "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."

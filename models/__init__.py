@@ -106,6 +106,7 @@ from models.errors import (
     InvalidParameterError,
     InvalidTelemetryError,
     ModelError,
+    StateSpaceTooLargeError,
 )
 from models.exit import (
     ExitAnalysis,
@@ -282,6 +283,7 @@ __all__ = [
     "SeverityFit",
     "SimulatedTrips",
     "StateSpace",
+    "StateSpaceTooLargeError",
     "StateZeroObservations",
     "StrengthFit",
     "TTCSource",

@@ -6,6 +6,8 @@ offending field (and, for telemetry, the frame index) so that a caller can fix i
 
 from __future__ import annotations
 
+from decimal import Decimal
+
 
 class ModelError(ValueError):
     """Base class of every error raised by `models`."""
@@ -34,3 +36,20 @@ class InvalidTelemetryError(ModelError):
 
 class ConfigMismatchError(ModelError):
     """Two sets of counts were made under different state spaces and cannot be added."""
+
+
+class StateSpaceTooLargeError(ModelError):
+    """A config's number of intervals D is over the caller's limit.
+
+    Raised where D is computed, from the settings alone, before anything of size D exists.
+    `field` is the setting that made D large (`n_intervals`, `sigma_s`, or `detect_s` when the
+    default sigma spans a wide detect - deadline); `n_intervals` is D exactly (an integer
+    that may be far beyond any float) and `limit` the largest D the caller accepts.
+    """
+
+    def __init__(self, field: str, n_intervals: int, limit: int) -> None:
+        self.field = field
+        self.n_intervals = n_intervals
+        self.limit = limit
+        shown = f"{n_intervals:,}" if n_intervals < 10**15 else f"{Decimal(n_intervals):.3e}"
+        super().__init__(f"{field}: D = {shown} intervals, more than the limit of {limit:,}")

@@ -23,7 +23,7 @@ from decimal import ROUND_CEILING, Decimal, localcontext
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models.errors import InvalidParameterError
+from models.errors import InvalidParameterError, StateSpaceTooLargeError
 
 DEFAULT_FRAME_PERIOD_S = 1.0 / 15.0
 DEFAULT_DETECT_S = 2.4
@@ -84,11 +84,16 @@ class StateSpace:
             raise InvalidParameterError(
                 "conflict_state", self.conflict_state, f"must lie in 1..{self.n_intervals}"
             )
-        with localcontext() as ctx:
-            ctx.prec = 50
-            detect, deadline = _decimal(self.detect_s), _decimal(self.deadline_s)
-            width = (detect - deadline) / self.n_intervals
-            edges = [float(detect - i * width) for i in range(self.n_intervals)]
+        # detect - i (detect - deadline) / D as one exact fraction per edge over the common
+        # denominator D 10^k, rounded to the nearest float by int / int (correctly rounded).
+        D = self.n_intervals
+        exponent = min(
+            0, *(int(_decimal(v).as_tuple().exponent) for v in (self.detect_s, self.deadline_s))
+        )
+        detect = int(_decimal(self.detect_s).scaleb(-exponent))
+        span = detect - int(_decimal(self.deadline_s).scaleb(-exponent))
+        denominator = D * 10**-exponent
+        edges = [(detect * D - i * span) / denominator for i in range(D)]
         edges.append(self.deadline_s)
         ttc_edges = np.array(edges, dtype=np.float64)
         ttc_edges.flags.writeable = False
@@ -105,13 +110,19 @@ class StateSpace:
         sigma_s: float | None = None,
         conflict_state: int | None = None,
         conflict_threshold_s: float | None = None,
+        max_intervals: int | None = None,
     ) -> StateSpace:
-        """State space from SPEC section 2 settings, with the paper's defaults.
+        """State space from the settings of eq. 6-7, with the paper's defaults.
 
         D is `n_intervals`, or (detect - deadline) / `sigma_s`, which must be a whole number
         within 1e-9; with neither, sigma = 0.2 s. The conflict state c is `conflict_state`, or
         the state whose interval holds TTA = -`conflict_threshold_s`; with neither, the 2.0 s
         threshold. Giving both forms of a setting is accepted only when they agree.
+
+        With `max_intervals`, a D above it raises `StateSpaceTooLargeError` naming the setting
+        that made D large. D is found by arithmetic on the settings (exact decimals, so a ratio
+        such as 1e260 / 0.2 neither overflows nor rounds), so the check runs before anything
+        of size D is built.
         """
         _require_positive_finite("detect_s", detect_s)
         _require_positive_finite("deadline_s", deadline_s)
@@ -123,6 +134,8 @@ class StateSpace:
         D = n_intervals
         if D is not None and (isinstance(D, bool) or not isinstance(D, int) or D < 1):
             raise InvalidParameterError("n_intervals", D, "must be an integer >= 1")
+        if D is not None and max_intervals is not None and max_intervals < D:
+            raise StateSpaceTooLargeError("n_intervals", D, max_intervals)
         if sigma_s is not None or D is None:
             sigma = DEFAULT_SIGMA_S if sigma_s is None else sigma_s
             _require_positive_finite("sigma_s", sigma)
@@ -130,6 +143,9 @@ class StateSpace:
                 ctx.prec = 50
                 ratio = span / _decimal(sigma)
                 whole = ratio.to_integral_value()
+                if max_intervals is not None and whole > max_intervals:
+                    field = "detect_s" if sigma_s is None else "sigma_s"
+                    raise StateSpaceTooLargeError(field, int(whole), max_intervals)
                 if abs(ratio - whole) > _WHOLE_TOLERANCE or whole < 1:
                     raise InvalidParameterError(
                         "sigma_s",

@@ -39,4 +39,4 @@ async def solve_model(
     """Solve the chain of eq. 11 for given parameters: h, g, trip length and risk entropy."""
     with unit_of_work(request, key):
         parsed = json_body(SolveRequest, body, request.headers.get("content-type"))
-        return json_response(solve(parsed, max_intervals=settings.max_intervals))
+        return json_response(solve(parsed, max_intervals=settings.max_solve_intervals))

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from app.errors import FieldIssue, InvalidInputError
+from app.errors import FieldIssue, InvalidInputError, LimitExceededError
 from app.schemas.common import ResolvedStateSpace, StateSpaceConfig
 from app.schemas.profiles import P0ModelOut, ProfileOut
 from models import (
@@ -17,6 +17,7 @@ from models import (
     InvalidTelemetryError,
     P0Model,
     StateSpace,
+    StateSpaceTooLargeError,
     StateZeroObservations,
     TransitionCounts,
 )
@@ -65,15 +66,14 @@ def finite_or_none(value: float) -> float | None:
 
 
 def space_from_config(config: StateSpaceConfig, *, max_intervals: int) -> StateSpace:
-    """The state space of a request's config, with errors under `config`."""
-    with fields_under("config"):
-        space = StateSpace.from_config(**config.model_dump())
-    if space.n_intervals > max_intervals:
-        raise InvalidInputError(
-            f"config: D = {space.n_intervals} exceeds the service's limit of {max_intervals}",
-            [FieldIssue("config.n_intervals", f"must be <= {max_intervals}")],
-        )
-    return space
+    """The state space of a request's config, with errors under `config`; a D over
+    `max_intervals` is refused (`LimitExceededError` naming the setting that made D large)
+    before anything of size D is built."""
+    try:
+        with fields_under("config"):
+            return StateSpace.from_config(**config.model_dump(), max_intervals=max_intervals)
+    except StateSpaceTooLargeError as exc:
+        raise LimitExceededError(f"config.{exc.field}", max_intervals, f"config.{exc}") from exc
 
 
 def space_to_json(space: StateSpace) -> dict[str, Any]:

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from models.errors import InvalidParameterError
+from models.errors import InvalidParameterError, StateSpaceTooLargeError
 from models.states import StateSpace
 
 # ---------------------------------------------------------------------------------------------
@@ -506,3 +506,62 @@ def test_state_of_ttc_matches_exact_classification_for_any_floats(
     kept = [ttc for ttc in ttcs if ttc not in rounded_edges]
     expected = [_reference_state(ttc, detect_s, deadline_s, n_intervals) for ttc in kept]
     assert space.state_of_ttc(np.array(kept, dtype=np.float64)).tolist() == expected
+
+
+# ---------------------------------------------------------------------------------------------
+# The caller's limit on D, checked from the settings before anything of size D is built
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("settings", "field", "n_intervals"),
+    [
+        # (1e260 - 1e-132) / 0.2 at 50 digits: 5e260 exactly, far beyond float64's integers.
+        ({"detect_s": 1e260, "deadline_s": 1e-132}, "detect_s", 5 * 10**260),
+        ({"n_intervals": 10**9, "frame_period_s": 1e-12}, "n_intervals", 10**9),
+        ({"sigma_s": 1e-10, "frame_period_s": 1e-12}, "sigma_s", 16 * 10**9),
+        ({"detect_s": 1e300, "deadline_s": 1.0, "sigma_s": 1e-300}, "sigma_s", 10**600),
+    ],
+)
+def test_a_d_over_the_limit_names_its_setting_and_the_exact_d(
+    settings: dict[str, float], field: str, n_intervals: int
+) -> None:
+    with pytest.raises(StateSpaceTooLargeError) as raised:
+        StateSpace.from_config(**settings, max_intervals=200)  # type: ignore[arg-type]
+    assert (raised.value.field, raised.value.n_intervals, raised.value.limit) == (
+        field,
+        n_intervals,
+        200,
+    )
+    assert "limit of 200" in str(raised.value)
+
+
+@given(
+    sigma_cs=st.integers(1, 40),
+    n_intervals=st.integers(1, 60),
+    limit=st.integers(1, 60),
+    by_sigma=st.booleans(),
+)
+def test_the_limit_refuses_exactly_the_spaces_over_it(
+    sigma_cs: int, n_intervals: int, limit: int, by_sigma: bool
+) -> None:
+    # detect = deadline + D sigma in hundredths of a second, so both forms give the same D.
+    settings: dict[str, float | int] = {
+        "frame_period_s": 0.001,
+        "deadline_s": 0.5,
+        "detect_s": float(Fraction(50 + n_intervals * sigma_cs, 100)),
+        "conflict_state": 1,
+    }
+    if by_sigma:
+        settings["sigma_s"] = float(Fraction(sigma_cs, 100))
+    else:
+        settings["n_intervals"] = n_intervals
+    unlimited = StateSpace.from_config(**settings)  # type: ignore[arg-type]
+    assert unlimited.n_intervals == n_intervals
+    if n_intervals > limit:
+        with pytest.raises(StateSpaceTooLargeError) as raised:
+            StateSpace.from_config(**settings, max_intervals=limit)  # type: ignore[arg-type]
+        assert raised.value.n_intervals == n_intervals
+        assert raised.value.field == ("sigma_s" if by_sigma else "n_intervals")
+    else:
+        assert StateSpace.from_config(**settings, max_intervals=limit) == unlimited  # type: ignore[arg-type]
