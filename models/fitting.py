@@ -30,6 +30,7 @@ p3 = terminal transitions / all transitions out of state 0.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,54 +179,133 @@ def classify_transitions(matrix: NDArray[np.int64], conflict_state: int) -> Dire
     return classify_rows(matrix, conflict_state).directions()
 
 
-def _log_likelihood(A: int, B: int, M: int, N: int, alpha: float, beta: float) -> float:
-    """log L(alpha, beta) up to a constant; 0 log 0 = 0."""
-    gamma = alpha + beta
-    return float(
-        special.xlogy(A, alpha)
-        + special.xlogy(B, beta)
-        + special.xlogy(M, gamma)
-        + special.xlogy(N, max(0.0, 1.0 - gamma))
-    )
+def _excess(u: float) -> float:
+    """u - log(1 + u) >= 0 for u > -1 (+inf at u <= -1), to full relative precision.
+
+    For |u| < 1e-3 its series u^2/2 - u^3/3 + ... - u^7/7 (the first term left off is below
+    1e-18 of the sum); beyond, the subtraction loses at most a few digits of 16.
+    """
+    if u <= -1.0:
+        return math.inf
+    if abs(u) < 1e-3:
+        return u * u * (0.5 + u * (-1 / 3 + u * (0.25 + u * (-0.2 + u * (1 / 6 + u * (-1 / 7))))))
+    return u - math.log1p(u)
 
 
-def _profile_partner(fixed: float, k_partner: int, M: int, N: int) -> float:
-    """argmax over x in [0, 1 - fixed] of k log x + M log(fixed + x) + N log(1 - fixed - x).
+def _deviance_term(observed: int, relative_change: float, expected: float) -> float:
+    """One cell's share of a likelihood-ratio statistic in the form 2 sum(o log(o/e) - o + e).
+
+    With o > 0 it is o (u - log(1 + u)), u = e/o - 1 = `relative_change` (of the cell's
+    probability from its MLE), a sum of terms >= 0 that never subtracts two large
+    log-likelihoods; with o = 0 it is e. The cells' expected counts sum to their observed ones
+    at every parameter value, which is what makes 2 log(L_max / L) equal to this sum.
+    """
+    return observed * _excess(relative_change) if observed > 0 else expected
+
+
+def _capped(statistic: float) -> float:
+    return min(statistic, _DEVIANCE_CAP) - CHI2_95
+
+
+def _profile_partner(fixed: float, k_partner: int, M: int, N: int) -> tuple[float, float]:
+    """argmax over x in [0, 1 - fixed] of k log x + M log(fixed + x) + N log(1 - fixed - x),
+    with 1 - fixed - x there: (partner, rest).
 
     The score equation is the quadratic (k+M+N) x^2 - b x - k fixed (1 - fixed) = 0 with
     b = k (1 - 2 fixed) + M (1 - fixed) - N fixed; its non-negative root is taken in the
-    cancellation-free form.
+    cancellation-free form. The rest z = 1 - fixed - x solves (k+M+N) z^2 - b' z + N r = 0
+    (r = 1 - fixed, b' = N (1 + r) + k + M r), its smaller root, taken in the same form: each
+    keeps its digits however small, where room - x would lose those of a z near 1e-16.
     """
     room = 1.0 - fixed
     if room <= 0.0:
-        return 0.0
+        return 0.0, 0.0
     K = k_partner + M + N
     if K == 0:
-        return 0.0
+        return 0.0, room
     b = k_partner * (1.0 - 2.0 * fixed) + M * room - N * fixed
     c = k_partner * fixed * room
     disc = math.sqrt(b * b + 4.0 * K * c)
     root = (b + disc) / (2.0 * K) if b >= 0.0 else (2.0 * c / (disc - b) if c > 0.0 else 0.0)
-    return min(max(root, 0.0), room)
+    b_rest = N * (1.0 + room) + k_partner + M * room
+    rest_disc = math.sqrt(max(0.0, b_rest * b_rest - 4.0 * K * N * room))
+    rest = 2.0 * N * room / (b_rest + rest_disc) if N > 0 else 0.0
+    return min(max(root, 0.0), room), min(max(rest, 0.0), room)
+
+
+def _alpha_beta_deviance(
+    counts: tuple[int, int, int, int],
+    mle: tuple[float, float, float],
+    alpha: float,
+    beta: float,
+    rest: float,
+) -> float:
+    """2 log(L(alpha_hat, beta_hat) / L(alpha, beta)) for the counts (A, B, M, N), where
+    `rest` = 1 - alpha - beta (given, so that it keeps its digits when it is tiny).
+
+    With K = (A+B) / gamma_hat the cells' expected counts are K alpha, K beta, M gamma /
+    gamma_hat and n (1 - gamma) (n = A+B+M+N); they sum to n at every (alpha, beta), and equal
+    the counts at the MLE, so the statistic is a sum of `_deviance_term`s: exact to a few
+    digits of 16 even when the counts are near 2^53 (a difference of two log-likelihoods of
+    1e16 would have lost every digit).
+    """
+    A, B, M, N = counts
+    alpha_hat, beta_hat, gamma_hat = mle
+    n = A + B + M + N
+    K = (A + B) / gamma_hat
+    rest_hat = N / n  # 1 - gamma_hat, without the rounding of 1 - a float
+    # gamma - gamma_hat from whichever side holds its digits.
+    gamma_change = rest_hat - rest if rest_hat < 0.5 else (alpha - alpha_hat) + (beta - beta_hat)
+    return 2.0 * (
+        _deviance_term(A, (alpha - alpha_hat) / alpha_hat if A else 0.0, K * alpha)
+        + _deviance_term(B, (beta - beta_hat) / beta_hat if B else 0.0, K * beta)
+        + _deviance_term(M, gamma_change / gamma_hat if M else 0.0, 0.0)
+        + _deviance_term(N, (rest - rest_hat) / rest_hat if N else 0.0, n * rest)
+    )
 
 
 def _profile_interval(
-    estimate: float, k_self: int, k_partner: int, M: int, N: int, best: float
+    counts: tuple[int, int, int, int], mle: tuple[float, float, float], *, of_alpha: bool
 ) -> tuple[float, float]:
-    """95% profile-likelihood interval of the parameter with count k_self."""
+    """95% profile-likelihood interval of alpha (or of beta, `of_alpha` false)."""
+    A, B, M, N = counts
+    k_partner = B if of_alpha else A
+    estimate = mle[0] if of_alpha else mle[1]
 
     def deviance(value: float) -> float:
-        partner = _profile_partner(value, k_partner, M, N)
-        log_l = _log_likelihood(k_self, k_partner, M, N, value, partner)
-        return min(2.0 * (best - log_l), _DEVIANCE_CAP) - CHI2_95
+        partner, rest = _profile_partner(value, k_partner, M, N)
+        alpha, beta = (value, partner) if of_alpha else (partner, value)
+        return _capped(_alpha_beta_deviance(counts, mle, alpha, beta, rest))
 
+    return _interval_around(deviance, estimate, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+
+
+def _interval_around(
+    deviance: Callable[[float], float], estimate: float, *, xtol: float, rtol: float
+) -> tuple[float, float]:
+    """Where `deviance` (the statistic minus its cut-off) crosses 0 either side of the MLE.
+
+    An end stays at 0 (or 1) when the statistic is below the cut-off there. Where floats
+    cannot resolve the MLE from its neighbours (a share within about 1e-16 of 0 or 1 with
+    counts near 2^53: the statistic at the estimate itself is then not below the cut-off),
+    that end is the estimate: the interval is narrower there than the float spacing.
+    """
+    resolved = deviance(estimate) < 0.0
     low = 0.0
     if estimate > 0.0 and deviance(0.0) > 0.0:
-        low = float(optimize.brentq(deviance, 0.0, estimate, xtol=1e-15, rtol=1e-12))
+        low = (
+            float(optimize.brentq(deviance, 0.0, estimate, xtol=xtol, rtol=rtol))
+            if resolved
+            else estimate
+        )
     high = 1.0
     if estimate < 1.0 and deviance(1.0) > 0.0:
-        high = float(optimize.brentq(deviance, estimate, 1.0, xtol=1e-15, rtol=1e-12))
-    return low, high
+        high = (
+            float(optimize.brentq(deviance, estimate, 1.0, xtol=xtol, rtol=rtol))
+            if resolved
+            else estimate
+        )
+    return min(low, estimate), max(high, estimate)
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,19 +360,21 @@ def fit_alpha_beta(directions: DirectionCounts) -> AlphaBetaFit:
     gamma = float(gamma_mle)
     var_gamma = gamma * (1.0 - gamma) / n
     gamma_low, gamma_high = _binomial_profile_interval(A + B + M, N)
+    gamma_low, gamma_high = min(gamma_low, gamma), max(gamma_high, gamma)  # one rounding apart
     gamma_est = ParameterEstimate(gamma, math.sqrt(var_gamma), gamma_low, gamma_high, True)
     if A + B == 0:
         none = ParameterEstimate.unidentifiable()
         return AlphaBetaFit(directions, none, none, gamma_est, nan_cov)
     w = float(w_mle)
-    alpha, beta = gamma * w, gamma * (1.0 - w)
+    other = B / (A + B)  # 1 - w, without the rounding of 1 - a float
+    alpha, beta = gamma * w, gamma * other
     # Observed information is block-diagonal in (gamma, w); the delta method maps it back.
-    var_w = w * (1.0 - w) / (A + B)
-    jacobian = np.array([[w, gamma], [1.0 - w, -gamma]])
+    var_w = w * other / (A + B)
+    jacobian = np.array([[w, gamma], [other, -gamma]])
     covariance = jacobian @ np.diag([var_gamma, var_w]) @ jacobian.T
-    best = _log_likelihood(A, B, M, N, alpha, beta)
-    a_low, a_high = _profile_interval(alpha, A, B, M, N, best)
-    b_low, b_high = _profile_interval(beta, B, A, M, N, best)
+    mle = (alpha, beta, gamma)
+    a_low, a_high = _profile_interval((A, B, M, N), mle, of_alpha=True)
+    b_low, b_high = _profile_interval((A, B, M, N), mle, of_alpha=False)
     return AlphaBetaFit(
         directions=directions,
         alpha=ParameterEstimate(alpha, math.sqrt(covariance[0, 0]), a_low, a_high, True),
@@ -303,18 +385,30 @@ def fit_alpha_beta(directions: DirectionCounts) -> AlphaBetaFit:
 
 
 def _binomial_profile_interval(successes: int, failures: int) -> tuple[float, float]:
-    """95% likelihood-ratio interval of a binomial probability."""
+    """95% likelihood-ratio interval of a binomial probability.
+
+    The statistic is 2 [s (u - log(1 + u)) + f (v - log(1 + v))] with u = (n q - s) / s and
+    v = (s - n q) / f (`_deviance_term`), which keeps its digits for counts near 2^53. It is
+    solved on the side of the smaller share (q <= 1/2, where floats resolve it finely) and
+    mirrored: a share within 1e-16 of 1 is then found as 1 minus a small number.
+    """
     n = successes + failures
     p = successes / n
-    best = float(special.xlogy(successes, p) + special.xlogy(failures, 1.0 - p))
+    if successes > failures:
+        low, high = _binomial_profile_interval(failures, successes)
+        return min(1.0 - high, p), max(1.0 - low, p)
 
     def deviance(q: float) -> float:
-        log_l = float(special.xlogy(successes, q) + special.xlogy(failures, 1.0 - q))
-        return min(2.0 * (best - log_l), _DEVIANCE_CAP) - CHI2_95
+        gap = n * q - successes
+        return _capped(
+            2.0
+            * (
+                _deviance_term(successes, gap / successes if successes else 0.0, n * q)
+                + _deviance_term(failures, -gap / failures if failures else 0.0, n * (1 - q))
+            )
+        )
 
-    low = 0.0 if successes == 0 else float(optimize.brentq(deviance, 0.0, p, xtol=1e-15))
-    high = 1.0 if failures == 0 else float(optimize.brentq(deviance, p, 1.0, xtol=1e-15))
-    return low, high
+    return _interval_around(deviance, p, xtol=1e-300, rtol=4 * np.finfo(float).eps)
 
 
 @dataclass(frozen=True, slots=True)

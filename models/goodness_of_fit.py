@@ -134,13 +134,19 @@ def _cell_roles(D: int, conflict_state: int) -> NDArray[np.intp]:
     return roles
 
 
-def _role_probabilities(alpha: ArrayLike, beta: ArrayLike) -> NDArray[np.float64]:
-    """(..., 4) probabilities of one transition of each role: alpha, beta, gamma/2, 1-gamma."""
+def _role_probabilities(
+    alpha: ArrayLike, beta: ArrayLike, rest: float | None = None
+) -> NDArray[np.float64]:
+    """(..., 4) probabilities of one transition of each role: alpha, beta, gamma/2, 1-gamma.
+
+    `rest` is 1 - gamma where the caller knows it exactly (N / n at the MLE): 1 - (alpha +
+    beta) rounds a gamma within 1e-16 of 1 to a probability of 0, and a G of infinity."""
     alpha_arr, beta_arr = np.broadcast_arrays(
         np.asarray(alpha, dtype=np.float64), np.asarray(beta, dtype=np.float64)
     )
     gamma = alpha_arr + beta_arr
-    return np.stack((alpha_arr, beta_arr, 0.5 * gamma, np.maximum(0.0, 1.0 - gamma)), axis=-1)
+    stay = np.maximum(0.0, 1.0 - gamma) if rest is None else np.full_like(gamma, rest)
+    return np.stack((alpha_arr, beta_arr, 0.5 * gamma, stay), axis=-1)
 
 
 def _g_statistic(
@@ -271,7 +277,11 @@ def goodness_of_fit(
     else:  # A + B = 0: gamma alone is determined; G and X^2 do not depend on the split
         alpha = beta = 0.5 * fit.gamma.value
         n_parameters = 1
-    probabilities = _role_probabilities(alpha, beta)[roles]
+    directions = fit.directions
+    moves = directions.errors + directions.delays + directions.conflict_moves
+    probabilities = _role_probabilities(
+        alpha, beta, directions.intended / (moves + directions.intended)
+    )[roles]
     expected = totals[:, None] * probabilities
     g_rows = _g_statistic(observed[:, None, :], expected[:, None, :])
     g_statistic = float(g_rows.sum())

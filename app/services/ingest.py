@@ -294,8 +294,10 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
                 [FieldIssue("transition_counts", f"must be {n} x {n}")],
             )
         return np.array(rows, dtype=np.int64)
-    matrix = np.zeros((n, n), dtype=np.int64)
     assert request.transitions is not None
+    # Summed in Python's exact integers and checked before anything is cast to int64 (a sum
+    # there wraps past 2**63 with only a warning).
+    totals: dict[tuple[int, int], int] = {}
     for index, item in enumerate(request.transitions):
         for name, state in (("from", item.from_state), ("to", item.to_state)):
             if state >= n:
@@ -303,7 +305,18 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
                     f"transitions[{index}].{name} = {state}: states run 0..{n - 1}",
                     [FieldIssue(f"transitions[{index}].{name}", f"must be <= {n - 1}")],
                 )
-        matrix[item.from_state, item.to_state] += item.count
+        cell = (item.from_state, item.to_state)
+        total = totals.get(cell, 0) + item.count
+        if total > _MAX_TOTAL:
+            raise InvalidInputError(
+                f"transitions[{index}].count: the entries for {cell[0]} -> {cell[1]} sum to "
+                f"{total} by this one, over a vehicle's largest total, 2**62",
+                [FieldIssue(f"transitions[{index}].count", "the entries' sum must be <= 2**62")],
+            )
+        totals[cell] = total
+    matrix = np.zeros((n, n), dtype=np.int64)
+    for (row, column), total in totals.items():
+        matrix[row, column] = total
     return matrix
 
 

@@ -201,3 +201,39 @@ def test_chunked_body_over_the_limit_is_a_413_and_no_error(
     assert response.status_code == 413, response.text
     assert [r.levelname for r in caplog.records if r.levelno >= logging.WARNING] == []
     assert any("client disconnected" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize("entries", [513, 1024, 2049])
+def test_sparse_entries_summing_past_the_total_bound_are_a_422_with_the_true_sum(
+    client: TestClient, tenant: TenantKey, entries: int
+) -> None:
+    # Summed into int64 they wrapped: 1,024 entries of 2**53 showed -2**63, 2,049 were stored
+    # as 2**53 (with only a warning). 512 of them are 2**62, a vehicle's largest total.
+    body = {"transitions": [{"from": 0, "to": 0, "count": MAX_COUNT}] * entries}
+    response = client.post("/v1/vehicles/rv-s1/state-counts", json=body, headers=tenant.headers)
+    assert response.status_code == 422, response.text
+    assert _problem_fields(response) == ["transitions[512].count"]
+    assert str(513 * MAX_COUNT) in response.json()["detail"]
+    assert client.get("/v1/vehicles/rv-s1/profile", headers=tenant.headers).status_code == 404
+
+
+def test_counts_near_the_bound_fit_with_finite_intervals(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    # A = B = 2**53 errors and delays, M = 1000, N = 1: the interval's root-finder met NaN
+    # (the difference of two log-likelihoods of 1e16) and the post was a 500.
+    body = {
+        "transitions": [
+            {"from": 1, "to": 0, "count": MAX_COUNT},
+            {"from": 1, "to": 1, "count": MAX_COUNT},
+            {"from": 2, "to": 1, "count": 1000},
+            {"from": 1, "to": 2, "count": 1},
+        ]
+    }
+    response = client.post("/v1/vehicles/rv-s2/state-counts", json=body, headers=tenant.headers)
+    assert response.status_code == 201, response.text
+    profile = response.json()["profile"]
+    for name in ("alpha", "beta"):
+        interval = profile[f"{name}_ci95"]
+        assert interval["low"] <= profile[name] <= interval["high"]
+    assert profile["fit"]["g_statistic"] is not None

@@ -9,6 +9,9 @@ maximised with scipy, and simulations of chains with known parameters.
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import mpmath
 
 import numpy as np
 import pytest
@@ -654,3 +657,103 @@ def test_chain_of_an_unidentifiable_fit_raises() -> None:
     assert empty.unidentifiable_parameters() == ["alpha", "beta", "p0", "p3"]
     with pytest.raises(InvalidParameterError):
         empty.chain(alpha=0.1, beta=0.2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Counts near 2^53: the intervals against a 60-digit reference
+#
+# The likelihood-ratio statistic is a sum of terms o (u - log(1 + u)) >= 0 (`_deviance_term`),
+# not the difference of two log-likelihoods of 1e16 (which had lost every digit: NaN, or no
+# sign change for the root-finder, and a 500). The reference takes that difference in mpmath
+# at 60 digits, where it is exact to 40. Tolerance: the statistic keeps about 8 digits near
+# the cut-off (the float spacing of n q against sqrt(n)), so each end lies within 1e-6 of its
+# distance from the estimate, plus the root-finder's absolute tolerance, 1e-15 (which also
+# covers an end within a few float spacings of 1).
+# ---------------------------------------------------------------------------------------------
+
+BIG = 2**53
+BIG_COUNTS = [
+    (BIG, BIG, 1000, 1),
+    (5, 7, BIG, BIG // 2),
+    (BIG - 1, 3, BIG, BIG),
+    (1000, BIG, 17, BIG),
+    (BIG, 1, 0, 0),
+    (0, 5, BIG, 5),
+]
+
+
+def _mp_root(function: Any, low: Any, high: Any) -> float:
+    """Bisection at 60 digits (the statistic is monotone on each side of the estimate)."""
+    rising = function(high) > 0
+    for _ in range(400):
+        middle = (low + high) / 2
+        if (function(middle) > 0) == rising:
+            high = middle
+        else:
+            low = middle
+    return float((low + high) / 2)
+
+
+def _mp_gamma_interval(successes: int, failures: int) -> tuple[float, float]:
+    with mpmath.workdps(60):
+        n = mpmath.mpf(successes + failures)
+        s, f = mpmath.mpf(successes), mpmath.mpf(failures)
+        p = s / n
+
+        def log_l(q: Any) -> Any:
+            return (s * mpmath.log(q) if s else 0) + (f * mpmath.log(1 - q) if f else 0)
+
+        best = log_l(p)
+
+        def statistic(q: Any) -> Any:
+            return 2 * (best - log_l(q)) - CHI2_95
+
+        tiny = mpmath.mpf(10) ** -50
+        low = 0.0 if successes == 0 else _mp_root(statistic, tiny, p)
+        high = 1.0 if failures == 0 else _mp_root(statistic, p, 1 - tiny)
+        return low, high
+
+
+def _mp_profile_interval(
+    counts: tuple[int, int, int, int], *, of_alpha: bool
+) -> tuple[float, float]:
+    A, B, M, N = (mpmath.mpf(k) for k in counts)
+    k_self, k_partner = (A, B) if of_alpha else (B, A)
+    with mpmath.workdps(60):
+
+        def profile(x: Any) -> Any:
+            # argmax over y of k_partner log y + M log(x + y) + N log(1 - x - y): the quadratic
+            # (k+M+N) y^2 - b y - k x (1 - x) = 0 of `_profile_partner`, solved at 60 digits.
+            K = k_partner + M + N
+            b = k_partner * (1 - 2 * x) + M * (1 - x) - N * x
+            y = (b + mpmath.sqrt(b * b + 4 * K * k_partner * x * (1 - x))) / (2 * K)
+            terms = [(k_self, x), (k_partner, y), (M, x + y), (N, 1 - x - y)]
+            return sum(k * mpmath.log(v) for k, v in terms if k)
+
+        n = A + B + M + N
+        estimate = (A + B + M) / n * k_self / (A + B)
+        best = profile(estimate)
+
+        def statistic(x: Any) -> Any:
+            return 2 * (best - profile(x)) - CHI2_95
+
+        tiny = mpmath.mpf(10) ** -50
+        low = 0.0 if k_self == 0 else _mp_root(statistic, tiny, estimate)
+        high = _mp_root(statistic, estimate, 1 - tiny) if k_partner + N > 0 else 1.0
+        return low, high
+
+
+@pytest.mark.parametrize("counts", BIG_COUNTS)
+def test_intervals_near_2_53_match_a_60_digit_reference(counts: tuple[int, int, int, int]) -> None:
+    A, B, M, N = counts
+    fit = fit_alpha_beta(directions_of(counts))
+    references = {
+        "gamma": _mp_gamma_interval(A + B + M, N),
+        "alpha": _mp_profile_interval(counts, of_alpha=True),
+        "beta": _mp_profile_interval(counts, of_alpha=False),
+    }
+    for name, (low, high) in references.items():
+        estimate = getattr(fit, name)
+        for ours, reference in ((estimate.ci95_low, low), (estimate.ci95_high, high)):
+            distance = abs(reference - estimate.value)
+            assert ours == pytest.approx(reference, abs=1e-6 * distance + 1e-15), (name, counts)
