@@ -12,7 +12,6 @@ import math
 from typing import Any
 
 import mpmath
-
 import numpy as np
 import pytest
 from hypothesis import given
