@@ -535,6 +535,8 @@ def product_median(first: BetaPrior, second: BetaPrior) -> float:
     log_norm = float(special.betaln(first.a, first.b))
 
     def integrand(x: float, z: float) -> float:
+        if x >= 1.0:
+            return 0.0  # a point of no measure (a node rounded onto 1 when z is within 1e-16)
         log_pdf = (first.a - 1) * math.log(x) + (first.b - 1) * math.log1p(-x) - log_norm
         return math.exp(log_pdf) * float(special.betainc(second.a, second.b, z / x))
 

@@ -17,6 +17,32 @@ class BetaParameters(Strict):
     b: float = Field(gt=0, allow_inf_nan=False, description="Second shape parameter, > 0.")
 
 
+#: The shapes a manual prior may give. Beyond them the quadratures of a quote lose their
+#: footing: a shape of 1e-300 made `beta_jacobi` divide by zero (every quote and profile read
+#: of the tenant a 500), one of 1e-6 spread the logit grid over 10^8 points (a quote never
+#: ended), and at 0.01 a quote took 40 s. The upper end is the strength at which a fleet fit
+#: stops (10^6 observations' worth); a fitted prior is never refused, whatever its shapes.
+MANUAL_SHAPE_MIN = 0.1
+MANUAL_SHAPE_MAX = 1e6
+
+
+class ManualBetaParameters(Strict):
+    """A Beta(a, b) set by hand: each shape in [0.1, 10^6]."""
+
+    a: float = Field(
+        ge=MANUAL_SHAPE_MIN,
+        le=MANUAL_SHAPE_MAX,
+        allow_inf_nan=False,
+        description="First shape parameter, 0.1 to 10^6.",
+    )
+    b: float = Field(
+        ge=MANUAL_SHAPE_MIN,
+        le=MANUAL_SHAPE_MAX,
+        allow_inf_nan=False,
+        description="Second shape parameter, 0.1 to 10^6.",
+    )
+
+
 class PriorParts(Strict):
     """A Beta for each part of the model: gamma = alpha + beta, theta = alpha / gamma, p3 and
     p0 (the last used for vehicles whose p0 has no density model)."""
@@ -60,10 +86,10 @@ class PriorRequest(Strict):
     source: Literal["fleet", "manual"] = Field(
         description="fleet: fit from the tenant's vehicles; manual: the parts given here."
     )
-    gamma: BetaParameters | None = Field(None, description="Manual only: gamma's Beta.")
-    theta: BetaParameters | None = Field(None, description="Manual only: theta's Beta.")
-    p3: BetaParameters | None = Field(None, description="Manual only: p3's Beta.")
-    p0: BetaParameters | None = Field(None, description="Manual only: p0's Beta.")
+    gamma: ManualBetaParameters | None = Field(None, description="Manual only: gamma's Beta.")
+    theta: ManualBetaParameters | None = Field(None, description="Manual only: theta's Beta.")
+    p3: ManualBetaParameters | None = Field(None, description="Manual only: p3's Beta.")
+    p0: ManualBetaParameters | None = Field(None, description="Manual only: p0's Beta.")
     per_state: PerStateStrength | None = Field(
         None,
         description="Manual only, optional: the per_state family's shrinkage (a fleet prior "

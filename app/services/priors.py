@@ -94,7 +94,10 @@ def create_prior(
         capped = PartCapped(**{name: fitted.fits[name].capped for name in PARTS})
         per_state, per_state_fit = _per_state_strength(fleet, min_units=request.min_vehicles)
     else:
-        parts = {name: getattr(request, name) for name in PARTS}  # all four: the schema says
+        parts = {  # all four: the schema says
+            name: BetaParameters(a=getattr(request, name).a, b=getattr(request, name).b)
+            for name in PARTS
+        }
     version = versioned.next_version(session, Prior, tenant.id)
     if request.activate:
         versioned.deactivate(session, Prior, tenant.id)

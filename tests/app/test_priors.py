@@ -122,7 +122,16 @@ def test_a_fleet_too_small_is_refused_by_part_and_nothing_is_stored(
 
 @pytest.mark.parametrize(
     ("part", "field", "value"),
-    [("gamma", "a", 0.0), ("theta", "b", -1.0), ("p3", "a", "NaN"), ("p0", "b", None)],
+    [
+        ("gamma", "a", 0.0),
+        ("theta", "b", -1.0),
+        ("p3", "a", "NaN"),
+        ("p0", "b", None),
+        # Accepted once: beta_jacobi then divided by zero at every quote and profile read.
+        ("gamma", "a", 1e-300),
+        ("theta", "b", 0.0999),
+        ("p3", "a", 1.01e6),
+    ],
 )
 def test_a_manual_prior_with_bad_parameters_names_the_field_and_stores_nothing(
     client: TestClient, tenant: TenantKey, part: str, field: str, value: Any

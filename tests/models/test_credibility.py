@@ -350,3 +350,17 @@ def test_product_median_with_a_point_second_factor_is_a_scaled_beta_median() -> 
     first, second = BetaPrior(3.0, 7.0), BetaPrior(0.25e12, 0.75e12)
     expected = 0.25 * special.betaincinv(first.a, first.b, 0.5)
     assert product_median(first, second) == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
+def test_product_median_of_a_factor_near_1_is_the_monte_carlo_median() -> None:
+    # Beta(1e5, 0.5) puts most of its mass within 1e-16 of 1, where a quadrature node rounded
+    # onto x = 1 made log1p(-x) a math domain error (a 500 for every quote under such a prior).
+    # QUADPACK warns that it cannot reach its 1e-11 there; the median is still right to the
+    # Monte Carlo's resolution, which is what this checks.
+    first = second = BetaPrior(1e5, 0.5)
+    median = product_median(first, second)
+    rng = np.random.default_rng(7)
+    samples = rng.beta(first.a, first.b, 400_000) * rng.beta(second.a, second.b, 400_000)
+    # The sample CDF at the true median is 0.5 within 5 standard errors (sqrt(1/4 / n)).
+    assert abs(float(np.mean(samples <= median)) - 0.5) < 5 * math.sqrt(0.25 / 400_000)
