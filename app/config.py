@@ -52,6 +52,14 @@ class Settings(BaseSettings):
         description="Largest D of POST /v1/model/solve, which stores nothing but answers with "
         "the dense (D+3)^2 transition matrix.",
     )
+    density_bin_veh_per_km: float = Field(
+        0.5,
+        ge=0.01,
+        le=1000.0,
+        description="Traffic densities are kept as the nearest multiple of this bin (veh/km, a "
+        "multiple of 0.01): a vehicle holds at most 1,000 / bin + 1 density keys, however many "
+        "distinct densities its frames carry.",
+    )
     batch_dir: str = Field(
         "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."
     )

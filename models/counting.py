@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from models.counts import scalar_density
+from models.counts import DEFAULT_DENSITY_BIN_VEH_PER_KM, scalar_density
 from models.errors import InvalidParameterError
 from models.states import StateSpace
 from models.telemetry import Telemetry
@@ -22,6 +22,7 @@ def count_trip(
     space: StateSpace,
     *,
     density_veh_per_km: float | ArrayLike | None = None,
+    density_bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM,
 ) -> TripSummary:
     """Count one trip's transitions in a single compiled pass (SPEC sections 1 and 5).
 
@@ -30,7 +31,13 @@ def count_trip(
     bad value; nothing is counted then.
     """
     starts = np.array([0, telemetry.n_frames], dtype=np.int64)
-    return count_trips(telemetry, starts, space, density_veh_per_km=density_veh_per_km)[0]
+    return count_trips(
+        telemetry,
+        starts,
+        space,
+        density_veh_per_km=density_veh_per_km,
+        density_bin_veh_per_km=density_bin_veh_per_km,
+    )[0]
 
 
 def count_trips(
@@ -39,6 +46,7 @@ def count_trips(
     space: StateSpace,
     *,
     density_veh_per_km: float | ArrayLike | None = None,
+    density_bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM,
 ) -> list[TripSummary]:
     """Count the trips whose frames lie back to back in `telemetry`.
 
@@ -54,7 +62,7 @@ def count_trips(
     if np.any(sizes <= 0):
         raise InvalidParameterError("trip_starts", "non-increasing", "every trip needs a frame")
     scalar = scalar_density(density_veh_per_km)
-    counter = TripCounter(space, capacity=sizes.size)
+    counter = TripCounter(space, capacity=sizes.size, density_bin_veh_per_km=density_bin_veh_per_km)
     trips = [counter.open() for _ in range(sizes.size)]
     counter.add(
         telemetry,

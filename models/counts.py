@@ -15,14 +15,18 @@ the data of the p0(k) fit): each transition out of state 0 that is not the trip'
 
     stays = C[0, 0],    moves = C[0, 1] + ... + C[0, D+1].
 
-Densities are kept on a 0.01 veh/km grid (`density_key`; `scalar_density` and
-`per_frame_density_keys` read the density arguments of the counting calls), which bounds the
-table without changing any fit noticeably; observations without a density are kept apart.
+Densities are binned (`density_key`, `per_frame_density_keys`: the one place keys are made):
+a density becomes the nearest multiple of the bin (`DEFAULT_DENSITY_BIN_VEH_PER_KM`, 0.5
+veh/km, or the caller's), stored in units of 0.01 veh/km. With densities at most
+`MAX_DENSITY_VEH_PER_KM` (1,000) a vehicle has at most 1,000 / bin + 1 keys, however many
+distinct densities its frames carried; docs/model.md says what the bin does to p0(k)'s fit.
+Observations without a density are kept apart.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -35,9 +39,22 @@ from models.states import StateSpace
 #: Densities are stored as integers in units of 1 / DENSITY_SCALE veh/km.
 DENSITY_SCALE = 100
 
-#: Largest traffic density accepted, veh/km: far above any road's (about 200 per lane), and
-#: small enough for its grid key to fit an int64.
-MAX_DENSITY_VEH_PER_KM = 1e6
+#: Largest traffic density accepted, veh/km: above any road's (jam density is about 150 to
+#: 200 per lane), and with the bin it bounds a vehicle's number of density keys.
+MAX_DENSITY_VEH_PER_KM = 1000.0
+
+#: The density bin, veh/km: the keys are multiples of it (a multiple of 0.01 itself).
+DEFAULT_DENSITY_BIN_VEH_PER_KM = 0.5
+
+
+def density_bin_keys(bin_veh_per_km: float) -> int:
+    """The bin in key units (0.01 veh/km): a whole number >= 1."""
+    keys = round(bin_veh_per_km * DENSITY_SCALE)
+    if not (math.isfinite(bin_veh_per_km) and keys >= 1):
+        raise InvalidParameterError(
+            "density_bin_veh_per_km", bin_veh_per_km, "must be a finite number >= 0.01"
+        )
+    return keys
 
 
 def read_only(array: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -68,11 +85,17 @@ class StateZeroObservations:
 
     @classmethod
     def at_density(
-        cls, stays: int, moves: int, density_veh_per_km: float | None
+        cls,
+        stays: int,
+        moves: int,
+        density_veh_per_km: float | None,
+        *,
+        bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM,
     ) -> StateZeroObservations:
-        """`stays` and `moves` all observed at one density (None: unknown)."""
+        """`stays` and `moves` all observed at one density (None: unknown), binned."""
         if density_veh_per_km is not None:
-            density_key(density_veh_per_km)  # validates the density even with no observations
+            # validates the density even with no observations
+            density_key(density_veh_per_km, bin_veh_per_km=bin_veh_per_km)
         if stays == 0 and moves == 0:
             return cls.empty()
         if density_veh_per_km is None:
@@ -84,7 +107,7 @@ class StateZeroObservations:
                 unknown_stays=int(stays),
                 unknown_moves=int(moves),
             )
-        key = density_key(density_veh_per_km)
+        key = density_key(density_veh_per_km, bin_veh_per_km=bin_veh_per_km)
         return cls(
             density_keys=read_only(np.array([key], dtype=np.int64)),
             stays=read_only(np.array([stays], dtype=np.int64)),
@@ -158,15 +181,19 @@ class StateZeroObservations:
         )
 
 
-def density_key(density_veh_per_km: float) -> int:
-    """A density (veh/km, finite, >= 0) on the 0.01 veh/km grid."""
+def density_key(
+    density_veh_per_km: float, *, bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM
+) -> int:
+    """A density (veh/km, finite, in [0, 1000]) as the key of its bin: the nearest multiple of
+    the bin, in units of 0.01 veh/km."""
     if not 0.0 <= density_veh_per_km <= MAX_DENSITY_VEH_PER_KM:
         raise InvalidParameterError(
             "density_veh_per_km",
             density_veh_per_km,
             f"must be a number in [0, {MAX_DENSITY_VEH_PER_KM:g}]",
         )
-    return round(density_veh_per_km * DENSITY_SCALE)
+    width = density_bin_keys(bin_veh_per_km)
+    return round(density_veh_per_km * (DENSITY_SCALE / width)) * width
 
 
 def scalar_density(density_veh_per_km: float | ArrayLike | None) -> float | None:
@@ -179,9 +206,13 @@ def scalar_density(density_veh_per_km: float | ArrayLike | None) -> float | None
 
 
 def per_frame_density_keys(
-    density_veh_per_km: float | ArrayLike | None, n: int
+    density_veh_per_km: float | ArrayLike | None,
+    n: int,
+    *,
+    bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM,
 ) -> NDArray[np.int64] | None:
-    """Per-frame density keys (-1 where unknown), or None for a scalar or no density."""
+    """Per-frame density keys (-1 where unknown; `density_key`'s bins), or None for a scalar
+    or no density."""
     if density_veh_per_km is None or np.ndim(density_veh_per_km) == 0:
         scalar_density(density_veh_per_km)
         return None
@@ -201,7 +232,8 @@ def per_frame_density_keys(
         )
     keys = np.full(n, -1, dtype=np.int64)
     known = ~np.isnan(density)
-    keys[known] = np.rint(density[known] * DENSITY_SCALE).astype(np.int64)
+    width = density_bin_keys(bin_veh_per_km)
+    keys[known] = np.rint(density[known] * (DENSITY_SCALE / width)).astype(np.int64) * width
     return keys
 
 
@@ -282,8 +314,10 @@ class TransitionCounts:
         *,
         n_trips: int = 0,
         density_veh_per_km: float | None = None,
+        density_bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM,
     ) -> TransitionCounts:
-        """Counts given as a (D+3) x (D+3) matrix of non-negative integers."""
+        """Counts given as a (D+3) x (D+3) matrix of non-negative integers (the density
+        binned, `density_key`)."""
         array = np.asarray(matrix)
         if array.dtype.kind == "f":
             with np.errstate(invalid="ignore"):
@@ -307,7 +341,9 @@ class TransitionCounts:
         return cls(
             space=space,
             matrix=counts,
-            state0=StateZeroObservations.at_density(stays, moves, density_veh_per_km),
+            state0=StateZeroObservations.at_density(
+                stays, moves, density_veh_per_km, bin_veh_per_km=density_bin_veh_per_km
+            ),
             n_trips=n_trips,
             n_frames=int(counts[:crash, :].sum()) if counts.shape[0] > crash else 0,
         )

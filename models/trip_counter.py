@@ -27,8 +27,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from models._kernels import counting_pass
 from models.counts import (
+    DEFAULT_DENSITY_BIN_VEH_PER_KM,
     StateZeroObservations,
     TransitionCounts,
+    density_bin_keys,
     per_frame_density_keys,
     read_only,
     scalar_density,
@@ -81,8 +83,16 @@ class TripCounter:
     as it was, so the caller can drop the bad trip's rows and add the chunk again.
     """
 
-    def __init__(self, space: StateSpace, *, capacity: int = 16) -> None:
+    def __init__(
+        self,
+        space: StateSpace,
+        *,
+        capacity: int = 16,
+        density_bin_veh_per_km: float = DEFAULT_DENSITY_BIN_VEH_PER_KM,
+    ) -> None:
         self.space = space
+        density_bin_keys(density_bin_veh_per_km)  # validated once
+        self.density_bin_veh_per_km = density_bin_veh_per_km
         self._edges = np.ascontiguousarray(space.ttc_edges_s[::-1])
         self._max_step_s = SEGMENT_GAP_PERIODS * space.frame_period_s
         self._free: list[int] = []
@@ -165,7 +175,9 @@ class TripCounter:
             raise InvalidParameterError("trip_of_row", rows.shape, f"needs one trip per row ({n})")
         if n and (int(rows.min()) < 0 or int(rows.max()) >= self._size):
             raise InvalidParameterError("trip_of_row", "out of range", "names no open trip")
-        per_frame = per_frame_density_keys(density_veh_per_km, n)
+        per_frame = per_frame_density_keys(
+            density_veh_per_km, n, bin_veh_per_km=self.density_bin_veh_per_km
+        )
         self._densities_seen = self._densities_seen or per_frame is not None
         self._chunk += 1
         room = min(n, self._size)
@@ -350,7 +362,10 @@ class TripCounter:
             found = self._observations[trip]
             if found is None:
                 state0 = StateZeroObservations.at_density(
-                    stays[position], moves[position], density_veh_per_km
+                    stays[position],
+                    moves[position],
+                    density_veh_per_km,
+                    bin_veh_per_km=self.density_bin_veh_per_km,
                 )
             else:
                 # Unrecorded observations, and recorded ones without a density, get the trip's.
@@ -361,6 +376,7 @@ class TripCounter:
                     stays[position] - known.total_stays,
                     moves[position] - known.total_moves,
                     density_veh_per_km,
+                    bin_veh_per_km=self.density_bin_veh_per_km,
                 )
             summary = summaries[position]
             results.append(

@@ -60,7 +60,7 @@ def count_file(
     each part, the trips that have gone longest without a row are suspended to the store,
     and resumed when a row of theirs comes. At the end every trip is in the store, counted
     to its last row (and not finished: `_apply` does that, a group at a time)."""
-    counter = TripCounter(space)
+    counter = TripCounter(space, density_bin_veh_per_km=settings.density_bin_veh_per_km)
     cap = trips_in_memory(space, settings)
     trips = _OpenTrips(counter, store, run)
     line_offset = 2 if file_format == "csv" else 1  # the CSV header is line 1

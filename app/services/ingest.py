@@ -246,7 +246,10 @@ def post_trip(
     space = space_from_json(vehicle.state_space)
     with fields_under(prefix):
         trip = count_trip(
-            telemetry, space, density_veh_per_km=per_frame if per_frame is not None else density
+            telemetry,
+            space,
+            density_veh_per_km=per_frame if per_frame is not None else density,
+            density_bin_veh_per_km=settings.density_bin_veh_per_km,
         )
     summary = trip_summary_out(request.trip_id, trip, density)
     session.add(
@@ -332,7 +335,11 @@ def post_state_counts(
     matrix = _matrix_of(request, space)
     with fields_under(""):
         counts = TransitionCounts.from_matrix(
-            space, matrix, n_trips=request.n_trips, density_veh_per_km=request.density_veh_per_km
+            space,
+            matrix,
+            n_trips=request.n_trips,
+            density_veh_per_km=request.density_veh_per_km,
+            density_bin_veh_per_km=settings.density_bin_veh_per_km,
         )
     content = hashlib.sha256(
         repr(

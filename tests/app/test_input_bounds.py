@@ -5,14 +5,19 @@ Found in review: before the bounds each was a 500, wrapped int64 counts or store
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import text
 
+from app.config import Settings
+from app.db.engine import make_engine
 from app.schemas.common import MAX_COUNT
+from models import MAX_DENSITY_VEH_PER_KM
 from tests.app.conftest import TenantKey
 from tests.app.trips import SPACE, simulated_trips
 
@@ -237,3 +242,50 @@ def test_counts_near_the_bound_fit_with_finite_intervals(
         interval = profile[f"{name}_ci95"]
         assert interval["low"] <= profile[name] <= interval["high"]
     assert profile["fit"]["g_statistic"] is not None
+
+
+def test_a_trip_of_many_distinct_densities_stores_at_most_cap_over_bin_keys(
+    client: TestClient, tenant: TenantKey, settings: Settings
+) -> None:
+    # Each frame's own density on the 0.01 veh/km grid: 6,000 keys stored (and decoded and
+    # re-encoded at every later post); binned, at most 1,000 / 0.5 + 1.
+    frames = 6_000
+    body = {
+        "trip_id": "many-densities",
+        "frames": {
+            "t_s": [k * SPACE.frame_period_s for k in range(frames)],
+            "ttc_s": [None] * frames,
+            "density_veh_per_km": [1000.0 * k / (frames - 1) for k in range(frames)],
+        },
+    }
+    response = client.post("/v1/vehicles/rv-dk/trips", json=body, headers=tenant.headers)
+    assert response.status_code == 201, response.text
+    engine = make_engine(settings.database_url)
+    try:
+        with engine.connect() as connection:
+            stored = connection.execute(
+                text("SELECT counts FROM vehicles WHERE vehicle_id = 'rv-dk'")
+            ).scalar_one()
+    finally:
+        engine.dispose()
+    keys = (json.loads(stored) if isinstance(stored, str) else stored)["state0"]["density_keys"]
+    bound = round(MAX_DENSITY_VEH_PER_KM / settings.density_bin_veh_per_km) + 1
+    assert len(keys) == bound
+
+
+@pytest.mark.parametrize("density", [1000.01, 5000.0])
+def test_a_density_above_1000_veh_per_km_is_a_422_naming_the_field(
+    client: TestClient, tenant: TenantKey, density: float
+) -> None:
+    trip = client.post(
+        "/v1/vehicles/rv-dc/trips",
+        json=_trip("a", density_veh_per_km=density),
+        headers=tenant.headers,
+    )
+    assert trip.status_code == 422, trip.text
+    assert _problem_fields(trip) == ["density_veh_per_km"]
+    body = _trip("b")
+    body["frames"]["density_veh_per_km"] = [density] * FRAMES
+    per_frame = client.post("/v1/vehicles/rv-dc/trips", json=body, headers=tenant.headers)
+    assert per_frame.status_code == 422, per_frame.text
+    assert "frames.density_veh_per_km" in _problem_fields(per_frame)

@@ -133,7 +133,7 @@ def _expected_observations(
             unknown_stays += stays
             unknown_moves += not stays
             continue
-        key = round(value * 100)  # the 0.01 veh/km grid
+        key = 50 * round(value * 2)  # the default 0.5 veh/km bin, in units of 0.01 veh/km
         old_stays, old_moves = table.get(key, (0, 0))
         table[key] = (old_stays + stays, old_moves + (not stays))
     return table, unknown_stays, unknown_moves

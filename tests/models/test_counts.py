@@ -12,9 +12,18 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from models.counting import count_trip
-from models.counts import StateZeroObservations, TransitionCounts
+from models.counts import (
+    DEFAULT_DENSITY_BIN_VEH_PER_KM,
+    MAX_DENSITY_VEH_PER_KM,
+    StateZeroObservations,
+    TransitionCounts,
+    density_key,
+    per_frame_density_keys,
+)
 from models.errors import ConfigMismatchError, InvalidParameterError
+from models.fitting import fit_p0
 from models.states import StateSpace
+from models.telemetry import Telemetry
 from tests.models.test_counting import (
     BINARY_DELTA,
     CRASH,
@@ -206,3 +215,55 @@ def test_from_matrix_adds_to_counted_trips() -> None:
     total = counted + uploaded
     np.testing.assert_array_equal(total.matrix, 2 * counted.matrix)
     assert total.state0.total_stays == 2 * counted.state0.total_stays
+
+
+# ---------------------------------------------------------------------------------------------
+# Densities binned to DEFAULT_DENSITY_BIN_VEH_PER_KM and capped at MAX_DENSITY_VEH_PER_KM
+# ---------------------------------------------------------------------------------------------
+
+
+def test_a_trip_of_distinct_densities_keeps_at_most_cap_over_bin_keys() -> None:
+    # On the 0.01 veh/km grid a trip whose every frame had its own density kept a key per
+    # frame: millions for a long one, and every later trip to the vehicle decoded them all.
+    n = 20_001
+    space = StateSpace.from_config()
+    telemetry = Telemetry.from_columns(
+        np.arange(n) * space.frame_period_s, ttc_s=np.full(n, np.nan)
+    )
+    densities = np.linspace(0.0, MAX_DENSITY_VEH_PER_KM, n)
+    state0 = count_trip(telemetry, space, density_veh_per_km=densities).counts.state0
+    bins = round(MAX_DENSITY_VEH_PER_KM / DEFAULT_DENSITY_BIN_VEH_PER_KM) + 1
+    assert state0.density_keys.size == bins
+    assert state0.total_stays + state0.total_moves == n - 1
+    np.testing.assert_array_equal(
+        state0.densities_veh_per_km, np.arange(bins) * DEFAULT_DENSITY_BIN_VEH_PER_KM
+    )
+
+
+@pytest.mark.parametrize("density", [MAX_DENSITY_VEH_PER_KM + 0.01, 1e6])
+def test_a_density_above_the_cap_is_refused(density: float) -> None:
+    with pytest.raises(InvalidParameterError) as raised:
+        density_key(density)
+    assert raised.value.field == "density_veh_per_km"
+
+
+def test_the_p0_fit_on_binned_densities_matches_the_fit_on_exact_ones() -> None:
+    # 200,000 state-0 observations at densities uniform on [10, 60] veh/km, logit p0 =
+    # 2 - 0.03 k. Rounding k to the nearest 0.5 adds an error of variance 0.5^2 / 12 to a
+    # spread of variance 50^2 / 12: it attenuates the slope by 1e-4 of itself, some 1% of the
+    # slope's standard error here. Tolerance: 5% of each standard error.
+    rng = np.random.default_rng(11)
+    k = rng.uniform(10.0, 60.0, 200_000)
+    stays = rng.random(k.size) < 1.0 / (1.0 + np.exp(-(2.0 - 0.03 * k)))
+
+    def observations(bin_veh_per_km: float) -> StateZeroObservations:
+        keys = per_frame_density_keys(k, k.size, bin_veh_per_km=bin_veh_per_km)
+        assert keys is not None
+        return StateZeroObservations.from_arrays(keys, stays)
+
+    exact, binned = fit_p0(observations(0.01)), fit_p0(observations(0.5))
+    assert observations(0.5).density_keys.size <= 101
+    assert binned.slope_per_veh_per_km == pytest.approx(
+        exact.slope_per_veh_per_km, abs=0.05 * exact.slope_se
+    )
+    assert binned.intercept == pytest.approx(exact.intercept, abs=0.05 * exact.intercept_se)
