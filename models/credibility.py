@@ -255,18 +255,30 @@ def beta_jacobi(prior: BetaPrior, nodes: int) -> JacobiMatrix:
     of a few thousand, which a posterior on many frames reaches."""
     if nodes < 1:
         raise InvalidParameterError("nodes", nodes, "must be >= 1")
-    # Jacobi weight (1 - t)^p (1 + t)^q on [-1, 1] with x = (1 + t) / 2.
-    p, q = prior.b - 1.0, prior.a - 1.0
+    # Jacobi weight (1 - t)^p (1 + t)^q on [-1, 1] with x = (1 + t) / 2, p = b - 1, q = a - 1.
+    # Every factor is written in a and b (q - p = a - b, p + q + 2 = a + b, j + p = j - 1 + b),
+    # not in p and q, which round to -1 for shapes near 0 (a = b = 1e-300 divided 0 by 0).
+    a, b = prior.a, prior.b
+    total, difference = a + b, a - b
     k = np.arange(nodes, dtype=np.float64)
-    s = 2 * k + p + q
-    with np.errstate(divide="ignore", invalid="ignore"):
-        diagonal = np.where(s == 0, (q - p) / (p + q + 2), (q * q - p * p) / (s * (s + 2)))
+    s = 2 * (k - 1) + total  # 2 k + p + q, exact at k = 1 where it is a + b
+    diagonal = np.empty(nodes)
+    diagonal[0] = difference / total  # (q^2 - p^2) / (s (s + 2)) at k = 0, s cancelled
+    diagonal[1:] = difference * (total - 2) / (s[1:] * (s[1:] + 2))
     j = k[1:]
-    s = 2 * j + p + q
+    s = 2 * (j - 1) + total
     # (j + p + q) / (s - 1) is 1 at j = 1 (removable where p + q = -1, as for Beta(1/2, 1/2)).
     ratio = np.ones_like(j)
-    ratio[1:] = (j[1:] + p + q) / (s[1:] - 1)
-    off = np.sqrt(4 * j * (j + p) * (j + q) * ratio / (s * s * (s + 1)))
+    ratio[1:] = ((j[1:] - 2) + total) / (s[1:] - 1)
+    # A product of square roots: a b underflows for shapes of 1e-300.
+    off = (
+        2
+        * np.sqrt(j)
+        * np.sqrt(j - 1 + b)
+        * np.sqrt(j - 1 + a)
+        * np.sqrt(ratio)
+        / (s * np.sqrt(s + 1))
+    )
     return JacobiMatrix(diagonal=diagonal, off=off, shift=0.5, scale=0.5)
 
 

@@ -364,3 +364,14 @@ def test_product_median_of_a_factor_near_1_is_the_monte_carlo_median() -> None:
     samples = rng.beta(first.a, first.b, 400_000) * rng.beta(second.a, second.b, 400_000)
     # The sample CDF at the true median is 0.5 within 5 standard errors (sqrt(1/4 / n)).
     assert abs(float(np.mean(samples <= median)) - 0.5) < 5 * math.sqrt(0.25 / 400_000)
+
+
+@pytest.mark.parametrize(("a", "b"), [(1e-300, 1e-300), (1e-12, 1e-12), (1e-300, 1.0), (0.1, 1e6)])
+def test_beta_jacobi_of_extreme_shapes_reproduces_the_beta_moments(a: float, b: float) -> None:
+    # With p = b - 1 and q = a - 1 rounding to -1 the recurrence divided 0 by 0 (a prior of
+    # a = b = 1e-300 made every quote a 500). A 2-node Gauss rule is exact for degree 3:
+    # E[X^n] = prod_{i < n} (a + i) / (a + b + i), to rounding.
+    nodes, weights = beta_quadrature(BetaPrior(a, b), 2)
+    for n in range(4):
+        moment = math.prod((a + i) / (a + b + i) for i in range(n))
+        assert float(weights @ nodes**n) == pytest.approx(moment, rel=1e-9, abs=1e-300)
