@@ -66,7 +66,25 @@ class Settings(BaseSettings):
     )
     max_frames_per_trip: int = Field(2_000_000, ge=1, description="Largest trip, in frames.")
     max_intervals: int = Field(
-        200, ge=1, description="Largest D accepted (profiles carry (D+3)^2 counts)."
+        32,
+        ge=1,
+        description="Largest D of a vehicle's or a tenant's state space (state-counts' config, "
+        "a tenant's --state-space): every trip of such a vehicle stores its (D+3)^2 counts "
+        "and a profile of the same size.",
+    )
+    max_solve_intervals: int = Field(
+        400,
+        ge=1,
+        description="Largest D of POST /v1/model/solve, which stores nothing but answers with "
+        "the dense (D+3)^2 transition matrix.",
+    )
+    density_bin_veh_per_km: float = Field(
+        0.5,
+        ge=0.01,
+        le=1000.0,
+        description="Traffic densities are kept as the nearest multiple of this bin (veh/km, a "
+        "multiple of 0.01): a vehicle holds at most 1,000 / bin + 1 density keys, however many "
+        "distinct densities its frames carry.",
     )
     batch_dir: str = Field(
         "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."

@@ -107,6 +107,7 @@ from models.errors import (
     InvalidParameterError,
     InvalidTelemetryError,
     ModelError,
+    StateSpaceTooLargeError,
 )
 from models.exit import (
     ExitAnalysis,
@@ -285,6 +286,7 @@ __all__ = [
     "SeverityFit",
     "SimulatedTrips",
     "StateSpace",
+    "StateSpaceTooLargeError",
     "StateZeroObservations",
     "StrengthFit",
     "TTCSource",

@@ -35,4 +35,4 @@ SOLVE_BODY = {
 async def solve_model(body: BodyDep, request: Request, settings: SettingsDep) -> Response:
     """Solve the chain of eq. 11 for given parameters: h, g, trip length and risk entropy."""
     parsed = json_body(SolveRequest, body, request.headers.get("content-type"))
-    return json_response(solve(parsed, max_intervals=settings.max_intervals))
+    return json_response(solve(parsed, max_intervals=settings.max_solve_intervals))

@@ -108,7 +108,11 @@ async def post_trip(
     digest = None if idempotency_key is None else request_digest(request)
     async with pool.spooled(request.stream(), digest=digest) as body:
         trip = await pool.run(
-            ingest.count_trip_body, body, space, max_frames=settings.max_frames_per_trip
+            ingest.count_trip_body,
+            body,
+            space,
+            max_frames=settings.max_frames_per_trip,
+            density_bin_veh_per_km=settings.density_bin_veh_per_km,
         )
     idempotency = Idempotency(
         idempotency_key,

@@ -247,9 +247,12 @@ def trip_space(
     return space_from_json(stored) if stored is not None else default_space(tenant, settings)
 
 
-def count_trip_body(body: bytes, space: StateSpace, *, max_frames: int) -> CountedTrip:
-    """Decode a trip body and count it under `space`. It touches no database, so that a large
-    trip can be counted in another process (`services.cpu_pool`)."""
+def count_trip_body(
+    body: bytes, space: StateSpace, *, max_frames: int, density_bin_veh_per_km: float
+) -> CountedTrip:
+    """Decode a trip body and count it under `space`, its densities binned to
+    `density_bin_veh_per_km`. It touches no database, so that a large trip can be counted in
+    another process (`services.cpu_pool`)."""
     decoded = decode_trip(body, max_frames=max_frames)
     request, prefix = decoded.fields, "frames"
     columns = dict(decoded.columns)
@@ -269,7 +272,10 @@ def count_trip_body(body: bytes, space: StateSpace, *, max_frames: int) -> Count
     with fields_under(prefix):
         telemetry = Telemetry.from_columns(**columns)
         trip = count_trip(
-            telemetry, space, density_veh_per_km=per_frame if per_frame is not None else density
+            telemetry,
+            space,
+            density_veh_per_km=per_frame if per_frame is not None else density,
+            density_bin_veh_per_km=density_bin_veh_per_km,
         )
     return CountedTrip(request, content, density, trip)
 
@@ -350,8 +356,10 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
                 [FieldIssue("transition_counts", f"must be {n} x {n}")],
             )
         return np.array(rows, dtype=np.int64)
-    matrix = np.zeros((n, n), dtype=np.int64)
     assert request.transitions is not None
+    # Summed in Python's exact integers and checked before anything is cast to int64 (a sum
+    # there wraps past 2**63 with only a warning).
+    totals: dict[tuple[int, int], int] = {}
     for index, item in enumerate(request.transitions):
         for name, state in (("from", item.from_state), ("to", item.to_state)):
             if state >= n:
@@ -359,7 +367,18 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
                     f"transitions[{index}].{name} = {state}: states run 0..{n - 1}",
                     [FieldIssue(f"transitions[{index}].{name}", f"must be <= {n - 1}")],
                 )
-        matrix[item.from_state, item.to_state] += item.count
+        cell = (item.from_state, item.to_state)
+        total = totals.get(cell, 0) + item.count
+        if total > _MAX_TOTAL:
+            raise InvalidInputError(
+                f"transitions[{index}].count: the entries for {cell[0]} -> {cell[1]} sum to "
+                f"{total} by this one, over a vehicle's largest total, 2**62",
+                [FieldIssue(f"transitions[{index}].count", "the entries' sum must be <= 2**62")],
+            )
+        totals[cell] = total
+    matrix = np.zeros((n, n), dtype=np.int64)
+    for (row, column), total in totals.items():
+        matrix[row, column] = total
     return matrix
 
 
@@ -375,7 +394,11 @@ def post_state_counts(
     matrix = _matrix_of(request, space)
     with fields_under(""):
         counts = TransitionCounts.from_matrix(
-            space, matrix, n_trips=request.n_trips, density_veh_per_km=request.density_veh_per_km
+            space,
+            matrix,
+            n_trips=request.n_trips,
+            density_veh_per_km=request.density_veh_per_km,
+            density_bin_veh_per_km=settings.density_bin_veh_per_km,
         )
     content = hashlib.sha256(
         repr(
