@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated
+from typing import Annotated, Concatenate, ParamSpec, TypeVar
 
 from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel
@@ -12,8 +12,6 @@ from starlette.responses import Response
 
 from app.api.bodies import json_body, json_request_body, require_json
 from app.api.deps import (
-    BodyDep,
-    IdempotencyDep,
     IdempotencyKeyDep,
     PageDep,
     SettingsDep,
@@ -21,6 +19,7 @@ from app.api.deps import (
 )
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
+from app.config import Settings
 from app.schemas.common import (
     IDENTIFIER_MAX_LENGTH,
     IDENTIFIER_PATTERN,
@@ -38,6 +37,9 @@ from app.services.idempotency import Idempotency, request_digest
 from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 VehicleId = Annotated[
     str,
@@ -102,22 +104,14 @@ async def post_trip(
     require_json(request.headers.get("content-type"))
     with unit_of_work(request) as session:
         space = ingest.trip_space(session, tenant, vehicle_id, settings)
-    # A large trip is read to a file as it streams and counted in another process, so that
-    # neither its bytes nor its parse hold the event loop (services.cpu_pool).
-    pool: CpuPool = request.app.state.cpu_pool
-    digest = None if idempotency_key is None else request_digest(request)
-    async with pool.spooled(request.stream(), digest=digest) as body:
-        trip = await pool.run(
-            ingest.count_trip_body,
-            body,
-            space,
-            max_frames=settings.max_frames_per_trip,
-            density_bin_veh_per_km=settings.density_bin_veh_per_km,
-        )
-    idempotency = Idempotency(
+    trip, idempotency = await _counted(
+        request,
+        settings,
         idempotency_key,
-        "" if digest is None else digest.hexdigest(),
-        settings.idempotency_ttl_s,
+        ingest.count_trip_body,
+        space,
+        max_frames=settings.max_frames_per_trip,
+        density_bin_veh_per_km=settings.density_bin_veh_per_km,
     )
     return _post(
         request,
@@ -140,20 +134,61 @@ async def post_trip(
 )
 async def post_state_counts(
     vehicle_id: VehicleId,
-    body: BodyDep,
     request: Request,
     tenant: TenantDep,
     settings: SettingsDep,
-    idempotency: IdempotencyDep,
+    idempotency_key: IdempotencyKeyDep = None,
 ) -> Response:
     """Add aggregated transition counts to the vehicle and refit its profile."""
-    counts = json_body(StateCountsRequest, body, request.headers.get("content-type"))
+    upload, idempotency = await _counted(
+        request,
+        settings,
+        idempotency_key,
+        decode_state_counts,
+        request.headers.get("content-type"),
+        max_intervals=settings.max_intervals,
+        density_bin_veh_per_km=settings.density_bin_veh_per_km,
+    )
     return _post(
         request,
         tenant,
         idempotency,
-        lambda session: ingest.post_state_counts(session, tenant, vehicle_id, counts, settings),
+        lambda session: ingest.post_state_counts(session, tenant, vehicle_id, upload),
     )
+
+
+def decode_state_counts(
+    body: bytes, content_type: str | None, *, max_intervals: int, density_bin_veh_per_km: float
+) -> ingest.CountedUpload:
+    """A state-counts body validated and summed (no database: it may run in the CPU pool's
+    process)."""
+    return ingest.count_state_counts(
+        json_body(StateCountsRequest, body, content_type),
+        max_intervals=max_intervals,
+        density_bin_veh_per_km=density_bin_veh_per_km,
+    )
+
+
+async def _counted(
+    request: Request,
+    settings: Settings,
+    idempotency_key: str | None,
+    count: Callable[Concatenate[bytes, P], R],
+    *args: P.args,
+    **kwargs: P.kwargs,
+) -> tuple[R, Idempotency]:
+    """`count(body, ...)` of the request's body, and the request's Idempotency.
+
+    A large body is read to a file as it streams and counted in another process, so that
+    neither its bytes nor its parse hold the event loop (services.cpu_pool); with an
+    Idempotency-Key it is hashed as it streams.
+    """
+    pool: CpuPool = request.app.state.cpu_pool
+    digest = None if idempotency_key is None else request_digest(request)
+    async with pool.spooled(request.stream(), digest=digest) as body:
+        counted = await pool.run(count, body, *args, **kwargs)
+    sha256 = "" if digest is None else digest.hexdigest()
+    return counted, Idempotency(idempotency_key, sha256, settings.idempotency_ttl_s)
 
 
 @router.get(

@@ -382,15 +382,20 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
     return matrix
 
 
-def post_state_counts(
-    session: Session,
-    tenant: TenantRef,
-    vehicle_id: str,
-    request: StateCountsRequest,
-    settings: Settings,
-) -> Posted:
-    """Add aggregated counts (under their own config) to a vehicle and refit its profile."""
-    space = space_from_config(request.config, max_intervals=settings.max_intervals)
+@dataclass(frozen=True)
+class CountedUpload:
+    """A state-counts upload validated and summed, before anything is stored."""
+
+    upload_id: str | None
+    counts: TransitionCounts
+    content_sha256: str
+
+
+def count_state_counts(
+    request: StateCountsRequest, *, max_intervals: int, density_bin_veh_per_km: float
+) -> CountedUpload:
+    """The counts of an upload under its own config (no database)."""
+    space = space_from_config(request.config, max_intervals=max_intervals)
     matrix = _matrix_of(request, space)
     with fields_under(""):
         counts = TransitionCounts.from_matrix(
@@ -398,13 +403,21 @@ def post_state_counts(
             matrix,
             n_trips=request.n_trips,
             density_veh_per_km=request.density_veh_per_km,
-            density_bin_veh_per_km=settings.density_bin_veh_per_km,
+            density_bin_veh_per_km=density_bin_veh_per_km,
         )
     content = hashlib.sha256(
         repr(
             (space_to_json(space), matrix.tolist(), request.n_trips, request.density_veh_per_km)
         ).encode()
     ).hexdigest()
+    return CountedUpload(request.upload_id, counts, content)
+
+
+def post_state_counts(
+    session: Session, tenant: TenantRef, vehicle_id: str, upload: CountedUpload
+) -> Posted:
+    """Add an upload's counts to a vehicle (created under their config) and refit its profile."""
+    space = upload.counts.space
     vehicle = lock_vehicle(session, tenant.id, vehicle_id, space)
     stored_space = space_from_json(vehicle.state_space)
     if stored_space != space:
@@ -413,12 +426,12 @@ def post_state_counts(
             f"({space_to_json(stored_space)})",
             [FieldIssue("config", "differs from the config of the vehicle's counts")],
         )
-    if request.upload_id is not None:
-        existing = repositories.get_count_upload(session, vehicle.id, request.upload_id)
+    if upload.upload_id is not None:
+        existing = repositories.get_count_upload(session, vehicle.id, upload.upload_id)
         if existing is not None:
-            if existing.content_sha256 != content:
+            if existing.content_sha256 != upload.content_sha256:
                 raise ConflictError(
-                    f"upload {request.upload_id!r} was recorded with other counts",
+                    f"upload {upload.upload_id!r} was recorded with other counts",
                     [FieldIssue("upload_id", "already recorded with different content")],
                 )
             return Posted(
@@ -430,12 +443,12 @@ def post_state_counts(
     session.add(
         CountUpload(
             vehicle_pk=vehicle.id,
-            upload_id=request.upload_id,
-            content_sha256=content,
-            counts=counts_to_json(counts),
+            upload_id=upload.upload_id,
+            content_sha256=upload.content_sha256,
+            counts=counts_to_json(upload.counts),
         )
     )
-    profile = add_counts(session, vehicle, counts)
+    profile = add_counts(session, vehicle, upload.counts)
     return Posted(
         StateCountsResponse(duplicate=False, config=resolved(space), profile=profile), created=True
     )

@@ -57,7 +57,12 @@ def test_a_vehicle_stored_under_an_id_of_dots_stays_readable(
         with make_session_factory(make_write_engine(engine)).begin() as session:
             ref = authenticate(session, tenant.key)
             request = StateCountsRequest.model_validate(SPARSE)
-            ingest.post_state_counts(session, ref, "...", request, settings)
+            upload = ingest.count_state_counts(
+                request,
+                max_intervals=settings.max_intervals,
+                density_bin_veh_per_km=settings.density_bin_veh_per_km,
+            )
+            ingest.post_state_counts(session, ref, "...", upload)
     finally:
         engine.dispose()
     assert client.get("/v1/vehicles/.../profile", headers=tenant.headers).status_code == 200
