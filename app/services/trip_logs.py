@@ -103,6 +103,8 @@ def _chunks(
             ),
         )
     else:
+        # Only the known fields are read: an unknown one is skipped unparsed. Left to pyarrow's
+        # inference, a field nested 20,000 deep in a 40 KB line overflowed its stack (SIGSEGV).
         reader = pa_json.open_json(
             stream,
             read_options=pa_json.ReadOptions(block_size=block),
@@ -110,7 +112,8 @@ def _chunks(
                 explicit_schema=pa.schema(
                     [(name, pa.string()) for name in KEY_COLUMNS]
                     + [(name, pa.float64()) for name in FLOAT_COLUMNS]
-                )
+                ),
+                unexpected_field_behavior="ignore",
             ),
         )
     # The reader's blocks are gathered, and cut, into chunks of chunk_rows.

@@ -5,6 +5,8 @@ from __future__ import annotations
 import gzip
 import io
 import json
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +20,7 @@ import pytest
 from app.services import trip_logs
 from app.services.batch_counting import _dictionary_codes
 from app.services.trip_logs import _gather, read_ahead
+from tests.app.conftest import ROOT
 
 
 def test_chunks_gathered_from_blocks_keep_their_keys() -> None:
@@ -117,3 +120,32 @@ def test_a_malformed_file_is_the_files_fault_and_a_missing_one_is_not(tmp_path: 
         list(trip_logs.read_chunks(not_parquet, "parquet", False, 100))
     with pytest.raises(FileNotFoundError):
         list(trip_logs.read_chunks(tmp_path / "gone.csv", "csv", False, 100))
+
+
+def test_an_unknown_ndjson_field_nested_20000_deep_is_skipped_not_parsed(tmp_path: Path) -> None:
+    """A 40 KB line whose unknown field is nested 20,000 deep: pyarrow inferring its type
+    overflowed its stack and killed the process (SIGSEGV), so the read runs in a subprocess,
+    where a crash fails this test instead of pytest. Only the known fields are read."""
+    depth = 20_000
+    line = '{"vehicle_id":"V","trip_id":"T","t_s":0,"ttc_s":2,"x":' + "[" * depth + "]" * depth
+    path = tmp_path / "deep.ndjson"
+    path.write_text(line + "}\n", encoding="ascii")
+    script = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from app.services import trip_logs\n"
+        "chunks = list(trip_logs.read_chunks(Path(sys.argv[1]), 'ndjson', False, 100))\n"
+        "print(sum(batch.num_rows for batch, _ in chunks), ','.join(chunks[0][0].schema.names))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    rows, names = done.stdout.split(" ", 1)
+    assert rows == "1"
+    assert "x" not in names.strip().split(",")
