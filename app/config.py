@@ -77,6 +77,16 @@ class Settings(BaseSettings):
             "service, a database outage or a shutdown does not count."
         ),
     )
+    batch_max_crashes: int = Field(
+        3,
+        ge=1,
+        description=(
+            "A batch job whose attempts ended this many times in a row with no recorded "
+            "outcome (its process died: killed, out of memory, a crash in a library) and no "
+            "further than the one before is failed, so that no file can keep the workers in a "
+            "crash loop. Outages and jobs given back at shutdown do not count."
+        ),
+    )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."
     )

@@ -207,6 +207,10 @@ class BatchJob(Base):
     content_sha256: Mapped[str] = mapped_column(String(64))
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     failures: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    # Attempts in a row that ended with no recorded outcome (their process died) and got no
+    # further than `crash_mark`, the furthest such an attempt got (`job_queue.progress_mark`).
+    crashes: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    crash_mark: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
     lease_until: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
     progress: Mapped[dict[str, Any]] = mapped_column(JSON)
     errors: Mapped[list[dict[str, Any]]] = mapped_column(JSON)

@@ -40,6 +40,11 @@ class BatchJobOut(BaseModel):
         "batch_max_attempts the job is failed. A crash, a database outage or a shutdown of "
         "the service is not counted: the job is run again."
     )
+    crashes: int = Field(
+        description="How many attempts in a row ended with no recorded outcome (the process "
+        "running the job died) without getting further than the one before; at the service's "
+        "batch_max_crashes the job is failed, so that no file keeps the workers in a crash loop.",
+    )
     created_at: datetime = Field(description="When the upload was stored (UTC).")
     started_at: datetime | None = Field(description="When a worker first started it.")
     finished_at: datetime | None = Field(description="When it finished.")

@@ -43,7 +43,7 @@ from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
 from app.services.tenants import TenantRef, default_space
 from app.services.trip_logs import BadFileError
 from app.services.trip_store import TripStore
-from app.services.uploads import delete_scratch, scratch_path
+from app.services.uploads import delete_job_files, delete_scratch, scratch_path
 
 log = logging.getLogger("riskpricing.batches")
 
@@ -120,9 +120,9 @@ def _give_back(
 ) -> None:
     """Release the job: at once for a shutdown (`reason` None), else to be claimed again
     after a heartbeat's pause, so that a job whose error repeats waits its turn behind the
-    others instead of taking the worker back at once. Retried while the database is away;
-    after a lease's time the lease has run out anyway and any worker may take the job."""
-    deadline = time.monotonic() + settings.batch_lease_s
+    others instead of taking the worker back at once. Retried for as long as the database is
+    away (unless the service is stopping), so that an outage is not taken for a crash: a job
+    whose lease ran out with no outcome recorded counts as one (`job_queue.claim_job`)."""
     not_before = None if reason is None else timedelta(seconds=settings.batch_lease_s / 4)
     pause = 0.05
     while True:
@@ -132,7 +132,7 @@ def _give_back(
         except SupersededError:
             return
         except Exception as error:
-            if not is_environmental(error) or time.monotonic() > deadline:
+            if not is_environmental(error):
                 log.warning("batch job %s: not given back; its lease will run out", claim.job_pk)
                 return
         # Stopping: one try only, so that shutdown is not held up.
@@ -145,8 +145,7 @@ def _give_back(
 def _delete_files(sessions: sessionmaker[Session], claim: Claim) -> None:
     with sessions.begin() as session:
         path = Path(batch_jobs.job_path(session, claim.job_pk))
-    path.unlink(missing_ok=True)
-    delete_scratch(path)
+    delete_job_files(path)
 
 
 def _process(

@@ -11,11 +11,23 @@ writes: a worker writes to its job only while the job is still running as its at
 (`owned`), so a worker that stalled past its lease stops at its next write.
 
 Only a failure of the job's own work counts against it: `record_failure` adds one to
-`failures` and requeues the job, or fails it at `batch_max_attempts`. A crash of the service,
-a database outage and a shutdown are not the job's failures: a stopping or disconnected worker
-gives its job back (`release`), a killed one loses its lease, and the job runs again with its
-budget untouched. (So a job that kills its worker process each time it runs, by exhausting the
-machine's memory say, is retried without end: the service's log shows it.)
+`failures` and requeues the job, or fails it at `batch_max_attempts`. A database outage and a
+shutdown are not the job's failures: a stopping or disconnected worker gives its job back
+(`release`), and the job runs again with its budget untouched.
+
+A killed worker loses its lease, and its attempt ends with no recorded outcome. That is a
+crash, and it is not the job's failure either (the machine was restarted, say), unless it
+repeats: a file that kills its worker each time (by exhausting memory, by a crash in a library
+reading it) would otherwise keep every restarted worker in a crash loop. So when `claim_job`
+takes over a job whose lease ran out, it compares how far the dead attempt got
+(`progress_mark`, from its last saved progress) with the furthest any earlier crashed attempt
+got (`crash_mark`): no further, and it is one more of `crashes`; further, and the count starts
+again. At `batch_max_crashes` the job is failed with the reason, and the claim goes on to the
+next job. A job given back is queued, not running, so a shutdown or an outage the worker lived
+through never counts (the worker gives its job back once the database answers again). What can
+still look like a crash is an outage longer than a lease in which another process takes the job
+over before its owner gives it back: it counts only if that attempt had got no further than an
+earlier crash, and only `batch_max_crashes` of them in a row fail the job.
 """
 
 from __future__ import annotations
@@ -24,6 +36,7 @@ import logging
 import threading
 from dataclasses import dataclass, field
 from datetime import timedelta
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -38,7 +51,7 @@ from app.errors import ConflictError, FieldIssue, InvalidInputError, NotFoundErr
 from app.schemas.batches import BatchJobOut
 from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
-from app.services.uploads import StoredUpload
+from app.services.uploads import StoredUpload, delete_job_files
 
 log = logging.getLogger("riskpricing.batches")
 
@@ -57,6 +70,7 @@ def job_out(job: BatchJob) -> BatchJobOut:
         content_sha256=job.content_sha256,
         attempts=job.attempts,
         failures=job.failures,
+        crashes=job.crashes,
         created_at=job.created_at,
         started_at=job.started_at,
         finished_at=job.finished_at,
@@ -174,22 +188,71 @@ def claim_job(
     read_sessions: sessionmaker[Session], sessions: sessionmaker[Session], settings: Settings
 ) -> Claim | None:
     """Lease the oldest queued job (or one whose worker's lease ran out). A plain read looks
-    first, so an idle worker never takes SQLite's write lock."""
+    first, so an idle worker never takes SQLite's write lock. A job taken over from a dead
+    worker that has crashed `batch_max_crashes` times is failed instead (its files are
+    deleted once that is committed), and the next job is looked at."""
     with read_sessions.begin() as session:
         if not batch_jobs.any_claimable(session, utc_now()):
             return None
+    given_up: list[str] = []
+    claim = None
     with sessions.begin() as session:
         now = utc_now()
-        job = batch_jobs.lock_claimable(session, now)
-        if job is None:
-            return None
-        job.status = "running"
-        job.attempts += 1
-        job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
-        job.started_at = job.started_at or now
-        job.progress = empty_progress()
-        job.errors = retry_notes(job.errors)
-        return Claim(job.id, job.attempts)
+        while (job := batch_jobs.lock_claimable(session, now)) is not None:
+            if job.status == "running" and _crashed_too_often(job, settings):
+                given_up.append(job.path)
+                session.flush()  # no longer claimable: the next one is looked at
+                continue
+            job.status = "running"
+            job.attempts += 1
+            job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
+            job.started_at = job.started_at or now
+            job.progress = empty_progress()
+            job.errors = retry_notes(job.errors)
+            claim = Claim(job.id, job.attempts)
+            break
+    for path in given_up:
+        delete_job_files(Path(path))
+    return claim
+
+
+def progress_mark(progress: dict[str, Any]) -> int:
+    """How far an attempt got, by its saved progress: rows read, then trips applied (or found
+    recorded already, as they are when a job runs again). It only grows during an attempt."""
+    return sum(int(progress[name]) for name in ("rows_read", "trips_applied", "trips_duplicate"))
+
+
+def _crashed_too_often(job: BatchJob, settings: Settings) -> bool:
+    """Count the crash of the job's last attempt (its lease ran out with no outcome recorded)
+    if it got no further than an earlier one; at `batch_max_crashes`, fail the job."""
+    mark = progress_mark(job.progress)
+    if mark > job.crash_mark:  # further than any crash before: not a loop, the count restarts
+        job.crash_mark, job.crashes = mark, 0
+    else:
+        job.crashes += 1
+    if job.crashes < settings.batch_max_crashes:
+        job.errors = [
+            {
+                "attempt": job.attempts,
+                "reason": "ended with no recorded outcome (its process died); "
+                f"{job.crashes} of {settings.batch_max_crashes} such attempts in a row with "
+                "no further progress fail the job",
+            }
+        ]
+        return False
+    job.status = "failed"
+    job.lease_until = None
+    job.finished_at = utc_now()
+    job.errors = [
+        {
+            "reason": f"the job's last {job.crashes} attempts ended with no recorded outcome "
+            "(the process running it died: killed, out of memory, or a crash in a library "
+            "reading the file), each getting no further than the one before: given up, so "
+            "that the file cannot keep the workers in a crash loop. Trips applied before are "
+            "kept"
+        }
+    ]
+    return True
 
 
 def retry_notes(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:

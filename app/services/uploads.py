@@ -80,6 +80,13 @@ def delete_scratch(upload: Path) -> None:
         leftover.unlink(missing_ok=True)
 
 
+def delete_job_files(upload: Path) -> None:
+    """Delete a job's upload and its scratch files (once its end is committed: a crash in
+    between leaves files that no live job names, which the sweep deletes)."""
+    upload.unlink(missing_ok=True)
+    delete_scratch(upload)
+
+
 def _create_locked(directory: Path) -> tuple[Path, int]:
     """A new, empty upload file, flock-ed. A sweep may take the lock between the creation and
     ours and delete the file; then the file we lock has no name, and we start again."""

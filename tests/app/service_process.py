@@ -13,13 +13,19 @@ import httpx
 
 from tests.app.conftest import ROOT, _free_port
 
+#: A batch file holding this kills the process that reads it, in `tests.app.crashing_service`.
+KILL_MARK = b"kill-the-worker"
+
 
 class ServiceProcess:
     """`uvicorn app.main:app` on a port of its own, with the batch worker and `settings`
     (RISKPRICING_* names without the prefix). Started, killed and started again on the same
     port, database and batch directory."""
 
-    def __init__(self, database_url: str, batch_dir: Path, **settings: str) -> None:
+    def __init__(
+        self, database_url: str, batch_dir: Path, asgi_app: str = "app.main:app", **settings: str
+    ) -> None:
+        self.asgi_app = asgi_app
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.batch_dir = batch_dir
@@ -38,21 +44,12 @@ class ServiceProcess:
 
     def start(self) -> float:
         """Start it and wait until it answers; the time (monotonic) it first did."""
-        assert self.process is None
-        self.process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "app.main:app",
-                "--port",
-                str(self.port),
-                "--log-level",
-                "warning",
-            ],
-            cwd=ROOT,
-            env=self.env,
-        )
+        self.launch()
+        return self.wait_up()
+
+    def wait_up(self) -> float:
+        """Wait until it answers; the time (monotonic) it first did."""
+        assert self.process is not None
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             try:
@@ -64,6 +61,34 @@ class ServiceProcess:
                 time.sleep(0.05)
         self.kill()
         raise RuntimeError("uvicorn did not start")
+
+    def launch(self) -> None:
+        """Start it, without waiting for it to answer."""
+        assert self.process is None
+        self.process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                self.asgi_app,
+                "--port",
+                str(self.port),
+                "--log-level",
+                "warning",
+            ],
+            cwd=ROOT,
+            env=self.env,
+        )
+
+    def wait_exit(self, timeout_s: float) -> int:
+        """Wait for the process to end by itself; its return code (-9: SIGKILL)."""
+        assert self.process is not None
+        code = self.process.wait(timeout=timeout_s)
+        self.process = None
+        return code
+
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
 
     def kill(self) -> None:
         """SIGKILL: no shutdown at all."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import random
+import signal
 import subprocess
 import threading
 import time
@@ -31,11 +32,12 @@ from app.db.base import utc_now
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.tables import BatchJob, Tenant, Trip, Vehicle
 from app.main import create_app
+from app.services import job_queue
 from app.services.batches import process_job
 from app.services.job_queue import Claim, claim_job
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import TenantKey, new_tenant
-from tests.app.service_process import ServiceProcess
+from tests.app.service_process import KILL_MARK, ServiceProcess
 from tests.app.test_batches import as_csv, log_rows
 from tests.app.trips import SPACE, simulated_trips
 
@@ -453,3 +455,138 @@ def test_a_worker_whose_job_was_taken_over_stops_and_leaves_it_to_the_new_attemp
     assert done["status"] == "succeeded", done
     assert done["progress"]["trips_applied"] == len(expected)
     assert done["progress"]["trips_duplicate"] == 0
+
+
+# One database: three starts of the service cost about 4 s of CPU each. How a claim counts
+# crashes is tested on both, in process, by the next test.
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_file_that_kills_its_worker_each_time_is_failed_after_batch_max_crashes(
+    database_url: str, client: TestClient, tmp_path: Path
+) -> None:
+    """A job whose file kills the process reading it (SIGKILL before any progress, as the
+    20,000-deep NDJSON line did by crashing pyarrow) is taken over after each restart until
+    `batch_max_crashes` (2 here) attempts in a row have died no further than the one before;
+    then it is failed with the reason, its file deleted, and another tenant's job runs. The
+    job is followed in the database: the service may die before it answers."""
+    service = ServiceProcess(
+        database_url,
+        tmp_path / "spool",
+        asgi_app="tests.app.crashing_service:app",
+        **{**SLOW_JOBS, "batch_max_crashes": "2"},
+    )
+    crasher, other = new_tenant(database_url), new_tenant(database_url)
+    rows, _ = log_rows(seed=401)
+    body = as_csv([{**rows[0], "vehicle_id": KILL_MARK.decode()}, *rows[1:]])
+    service.start()
+    try:
+        with contextlib.suppress(httpx.HTTPError):  # the worker may kill it before the 202
+            post_log(service.url, crasher, body, "crash-loop")
+        deaths = 0
+        while True:  # each death is followed by a restart, as a supervisor would
+            assert service.wait_exit(timeout_s=60) == -signal.SIGKILL
+            deaths += 1
+            assert deaths <= 2, "the job was run again after batch_max_crashes crashes"
+            service.launch()
+            if _ended_while_alive(service, database_url, crasher):
+                break
+        service.wait_up()
+        failed = read_job(service.url, crasher, _job_of(database_url, crasher)[0])
+        assert (failed["status"], failed["attempts"], failed["crashes"]) == ("failed", 2, 2)
+        assert failed["failures"] == 0
+        assert "2 attempts ended with no recorded outcome" in failed["errors"][-1]["reason"]
+        assert leftovers(service.batch_dir) == []
+        good, expected = fleet_log(parts=1)
+        done = wait_done(
+            service.url, other, post_log(service.url, other, good, "after").json()["job_id"]
+        )
+        assert (done["status"], done["crashes"]) == ("succeeded", 0), done
+        assert_counted_once(database_url, other, expected)
+    finally:
+        service.kill()
+
+
+def _job_of(database_url: str, tenant: TenantKey) -> tuple[str, str]:
+    """The tenant's one job: its id and status, read from the database."""
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            job_id, status = connection.execute(
+                select(BatchJob.job_id, BatchJob.status)
+                .join(Tenant, Tenant.id == BatchJob.tenant_id)
+                .where(Tenant.name == tenant.name)
+            ).one()
+    finally:
+        engine.dispose()
+    return job_id, status
+
+
+def _ended_while_alive(service: ServiceProcess, database_url: str, tenant: TenantKey) -> bool:
+    """Whether the tenant's job ended while the service lived (False: the service died)."""
+    while service.running():
+        if _job_of(database_url, tenant)[1] not in ("queued", "running"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_crash_counts_only_when_the_attempt_got_no_further_than_the_one_before(
+    database_url: str, client: TestClient, settings: Settings
+) -> None:
+    """Attempts whose lease ran out with the progress they saved: the count of crashes grows
+    while they get no further than the furthest crash before, starts again when one gets
+    further, is left alone by a job given back, and at batch_max_crashes (2) fails the job
+    and deletes its file instead of claiming it."""
+    tenant = new_tenant(database_url)
+    rows, _ = log_rows(seed=402)
+    job_id = client.post(
+        "/v1/batches", content=as_csv(rows), headers={**tenant.headers, "Content-Type": "text/csv"}
+    ).json()["job_id"]
+    bounded = settings.model_copy(update={"batch_max_crashes": 2})
+    engine = make_engine(database_url)
+    try:
+        read, write = make_session_factory(engine), make_session_factory(make_write_engine(engine))
+        with write.begin() as session:  # no other job of earlier tests is in the way
+            session.execute(
+                update(BatchJob)
+                .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
+                .values(status="failed")
+            )
+
+        def die_after(claim: Claim | None, rows_read: int) -> None:
+            """The attempt saved this progress, then its process died (its lease runs out)."""
+            assert claim is not None
+            with write.begin() as session:
+                job = session.get_one(BatchJob, claim.job_pk)
+                job.progress = {**job.progress, "rows_read": rows_read}
+                job.lease_until = utc_now() - timedelta(seconds=1)
+
+        def crashes() -> tuple[str, int, int]:
+            with read.begin() as session:
+                job = session.scalars(select(BatchJob).where(BatchJob.job_id == job_id)).one()
+                return job.status, job.crashes, job.crash_mark
+
+        claim = claim_job(read, write, bounded)
+        die_after(claim, 0)
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 1, 0)  # no further than nothing: one
+        die_after(claim, 30)
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 0, 30)  # further: the count starts again
+        die_after(claim, 20)
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 1, 30)
+        assert claim is not None
+        job_queue.release(write, claim)  # given back (a shutdown): not a crash
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 1, 30)
+        with read.begin() as session:
+            upload = Path(
+                session.scalars(select(BatchJob.path).where(BatchJob.job_id == job_id)).one()
+            )
+        assert upload.exists()
+        die_after(claim, 30)
+        assert claim_job(read, write, bounded) is None  # failed, and no other job waits
+        assert crashes() == ("failed", 2, 30)
+        assert not upload.exists()
+    finally:
+        engine.dispose()
