@@ -51,6 +51,16 @@ class Settings(BaseSettings):
     batch_chunk_rows: int = Field(
         65_536, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
     )
+    batch_chunk_bytes: int = Field(
+        64 * 1024**2,
+        ge=1024**2,
+        description=(
+            "Most bytes of decoded columns a chunk of a trip log holds: a chunk ends at "
+            "batch_chunk_rows rows or here, whichever comes first (a chunk always takes one of "
+            "the reader's 1 MiB blocks of the file; a line of 2 MiB fails the job, one of 1 MiB "
+            "never)."
+        ),
+    )
     batch_trip_memory_mb: float = Field(
         16.0,
         gt=0,

@@ -66,7 +66,13 @@ def count_file(
     line_offset = 2 if file_format == "csv" else 1  # the CSV header is line 1
     rows_before = 0
     source: str | None = None
-    chunks = read_chunks(path, file_format, compressed, settings.batch_chunk_rows)
+    chunks = read_chunks(
+        path,
+        file_format,
+        compressed,
+        settings.batch_chunk_rows,
+        chunk_bytes=settings.batch_chunk_bytes,
+    )
     for batch, bytes_read in read_ahead(chunks, depth=2):
         names = set(batch.schema.names)
         missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]

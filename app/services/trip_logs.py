@@ -8,6 +8,7 @@ with only a few MiB of pyarrow's buffers held (measured in the comments below).
 
 from __future__ import annotations
 
+import csv
 import queue
 import threading
 from collections.abc import Generator, Iterator
@@ -40,19 +41,30 @@ class BadFileError(Exception):
     mode) it has a bad row. The job fails, as it would on every attempt."""
 
 
+#: The text readers' block, in bytes of the (decompressed) file. A line must fit in a block
+#: and the next (pyarrow joins the two): a line of up to 1 MiB always does, one of 2 MiB
+#: never, and fails the job. Small blocks keep the reader's memory small (1 MiB blocks: 38 MB
+#: of Arrow memory on a 10M-row CSV, 16 MiB blocks: 610 MB); they are gathered into chunks.
+BLOCK_BYTES = 1 << 20
+TOO_LONG = "a line is longer than the reader's 1 MiB blocks allow (up to 2 MiB)"
+
+
 def read_chunks(
-    path: Path, file_format: str, compressed: bool, chunk_rows: int
+    path: Path, file_format: str, compressed: bool, chunk_rows: int, *, chunk_bytes: int
 ) -> Iterator[tuple[pa.RecordBatch, int]]:
-    """The file's rows in record batches of `chunk_rows` (the last may be shorter), each with
-    how many of the file's bytes it took to reach its end (Parquet: in proportion to the
-    rows). pyarrow finding the file malformed (not the format, not gzip, bad values) is a
-    `BadFileError`; the machine failing to read it (no memory, an I/O error, a missing file)
-    is raised as it is."""
+    """The file's rows in record batches of `chunk_rows` (the last may be shorter; so may a
+    batch that reached `chunk_bytes` of decoded columns first), each with how many of the
+    file's bytes it took to reach its end (Parquet: in proportion to the rows). Only the
+    known columns are read. pyarrow finding the file malformed (not the format, not gzip, bad
+    values, a line too long for `BLOCK_BYTES`) is a `BadFileError`; the machine failing to
+    read it (no memory, an I/O error, a missing file) is raised as it is."""
     try:
-        yield from _chunks(path, file_format, compressed, chunk_rows)
+        yield from _chunks(path, file_format, compressed, chunk_rows, chunk_bytes)
     except MemoryError:
         raise  # the machine's, not the file's (pyarrow's ArrowMemoryError is one too)
     except (pa.ArrowException, ValueError) as exc:
+        if "straddling object" in str(exc):  # pyarrow's words for a line over the block
+            raise BadFileError(f"the file could not be read: {TOO_LONG}") from exc
         raise BadFileError(f"the file could not be read: {type(exc).__name__}: {exc}") from exc
     except OSError as exc:
         if exc.errno is not None:
@@ -62,7 +74,7 @@ def read_chunks(
 
 
 def _chunks(
-    path: Path, file_format: str, compressed: bool, chunk_rows: int
+    path: Path, file_format: str, compressed: bool, chunk_rows: int, chunk_bytes: int
 ) -> Iterator[tuple[pa.RecordBatch, int]]:
     if file_format == "parquet":
         if compressed:
@@ -73,7 +85,7 @@ def _chunks(
         # Without pre-buffering, and with a small read buffer, a row group is not held whole:
         # measured 18 MB instead of 353 MB of Arrow memory on a 10M-row log, and faster. Key
         # columns stored as strings are read as the dictionaries Parquet keeps them in.
-        names = pq.read_schema(path).names
+        names = known_columns(pq.read_schema(path).names)
         parquet = pq.ParquetFile(
             path,
             pre_buffer=False,
@@ -81,20 +93,24 @@ def _chunks(
             read_dictionary=[name for name in KEY_COLUMNS if name in names],
         )
         size, total_rows, rows = path.stat().st_size, max(1, parquet.metadata.num_rows), 0
-        for batch in parquet.iter_batches(batch_size=chunk_rows):
+        batch_rows = min(chunk_rows, max(1, chunk_bytes // _parquet_row_bytes(parquet, names)))
+        for batch in parquet.iter_batches(batch_size=batch_rows, columns=names):
             rows += batch.num_rows
             yield batch, min(size, size * rows // total_rows)
         return
+    if file_format == "csv":
+        with _open(path, compressed) as stream:
+            header = _csv_header(stream)
     raw = pa.OSFile(str(path), "rb")
     stream = pa.CompressedInputStream(raw, "gzip") if compressed else raw
-    # Small blocks keep the reader's memory small (1 MiB blocks: 38 MB of Arrow memory on a
-    # 10M-row CSV, 16 MiB blocks: 610 MB); they are gathered into chunks of chunk_rows.
-    block = 1 << 20
+    read_options = {"block_size": BLOCK_BYTES}
     if file_format == "csv":
+        # Only the known columns are converted (a header of 100,000 unknown ones took 4.7 GB).
         reader = pa_csv.open_csv(
             stream,
-            read_options=pa_csv.ReadOptions(block_size=block),
+            read_options=pa_csv.ReadOptions(**read_options),
             convert_options=pa_csv.ConvertOptions(
+                include_columns=known_columns(header),
                 column_types={
                     **{name: pa.float64() for name in FLOAT_COLUMNS},
                     **{name: pa.dictionary(pa.int32(), pa.string()) for name in KEY_COLUMNS},
@@ -107,7 +123,7 @@ def _chunks(
         # inference, a field nested 20,000 deep in a 40 KB line overflowed its stack (SIGSEGV).
         reader = pa_json.open_json(
             stream,
-            read_options=pa_json.ReadOptions(block_size=block),
+            read_options=pa_json.ReadOptions(**read_options),
             parse_options=pa_json.ParseOptions(
                 explicit_schema=pa.schema(
                     [(name, pa.string()) for name in KEY_COLUMNS]
@@ -116,12 +132,18 @@ def _chunks(
                 unexpected_field_behavior="ignore",
             ),
         )
-    # The reader's blocks are gathered, and cut, into chunks of chunk_rows.
+    # The reader's blocks are gathered into chunks of chunk_rows, cut to exactly that, or
+    # shorter once the blocks gathered hold chunk_bytes.
     pending: list[pa.RecordBatch] = []
-    gathered = 0
+    gathered = held = 0
     for batch in reader:
+        size = batch.get_total_buffer_size()
+        if pending and held + size > chunk_bytes:
+            yield _gather(pending), raw.tell()
+            pending, gathered, held = [], 0, 0
         pending.append(batch)
         gathered += batch.num_rows
+        held += size
         if gathered >= chunk_rows:
             rows = _gather(pending)
             whole = rows.num_rows - rows.num_rows % chunk_rows
@@ -129,8 +151,47 @@ def _chunks(
                 yield rows.slice(start, chunk_rows), raw.tell()
             rest = rows.slice(whole)
             pending, gathered = ([rest] if rest.num_rows else []), rest.num_rows
+            held = rest.get_total_buffer_size() if rest.num_rows else 0
     if pending:
         yield _gather(pending), raw.tell()
+
+
+def known_columns(names: list[str]) -> list[str]:
+    """The columns of a log that are read: the known ones it has. Without its key columns and
+    t_s it is not a trip log (and pyarrow, given no column to include, would read them all)."""
+    missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]
+    if missing:
+        raise BadFileError(f"the file has no column {', '.join(missing)}")
+    return [name for name in (*KEY_COLUMNS, *FLOAT_COLUMNS) if name in names]
+
+
+def _open(path: Path, compressed: bool) -> pa.NativeFile:
+    raw = pa.OSFile(str(path), "rb")
+    return pa.CompressedInputStream(raw, "gzip") if compressed else raw
+
+
+def _csv_header(stream: pa.NativeFile) -> list[str]:
+    """The column names of a CSV file, from its first line (as long as the reader allows)."""
+    head = stream.read(2 * BLOCK_BYTES)
+    line, newline, _ = head.partition(b"\n")
+    if not newline and len(head) == 2 * BLOCK_BYTES:
+        raise BadFileError(f"the file could not be read: {TOO_LONG}")
+    text = line.decode("utf-8-sig", errors="replace").rstrip("\r")
+    return next(csv.reader([text]), [])
+
+
+def _parquet_row_bytes(parquet: pq.ParquetFile, names: list[str]) -> int:
+    """The most bytes a row of these columns takes, uncompressed, in any row group."""
+    metadata, widest = parquet.metadata, 1
+    for group in range(metadata.num_row_groups):
+        row_group = metadata.row_group(group)
+        size = sum(
+            row_group.column(index).total_uncompressed_size
+            for index in range(row_group.num_columns)
+            if row_group.column(index).path_in_schema in names
+        )
+        widest = max(widest, -(-size // max(1, row_group.num_rows)))
+    return widest
 
 
 _END = object()
