@@ -64,11 +64,6 @@ def renew_lease(session: Session, job_pk: int, attempt: int, until: datetime) ->
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
-def job_path(session: Session, job_pk: int) -> str:
-    """Where the job's upload is (or was)."""
-    return session.get_one(BatchJob, job_pk).path
-
-
 def get_job(session: Session, tenant_id: int, job_id: str) -> BatchJob | None:
     return session.scalar(
         select(BatchJob).where(BatchJob.tenant_id == tenant_id, BatchJob.job_id == job_id)

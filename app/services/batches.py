@@ -18,6 +18,11 @@ An attempt ends in one of four ways:
   are skipped as recorded, so no trip is counted twice, and its file is kept.
 - Any other error (a bug, say) is a failure of the job's own work: counted, and the job
   retried until it has failed `batch_max_attempts` times.
+
+A job's end is committed first and its files are deleted after (`uploads.delete_job_files`),
+never the other way round: a job still live whose upload was deleted could never run again.
+So for a moment a job reads as ended while its files are still there; if the process dies in
+that moment, the files belong to no live job and the sweep deletes them.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from sqlalchemy import exc as sa_exc
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
-from app.db import batch_jobs, repositories
+from app.db import repositories
 from app.services import job_queue
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
 from app.services.batch_counting import count_file, trips_in_memory
@@ -89,7 +94,7 @@ def process_job(
                     raise StoppedError
 
             path = _process(sessions, claim, settings, check)
-        path.unlink(missing_ok=True)
+        delete_job_files(path)
     except SupersededError:
         log.warning("batch job %s: attempt %s was taken over; stopped", *astuple(claim))
     except StoppedError:
@@ -106,8 +111,8 @@ def process_job(
             given_up = job_queue.record_failure(sessions, claim, reason, settings)
         except SupersededError:
             return
-        if given_up:
-            _delete_files(sessions, claim)
+        if given_up is not None:
+            delete_job_files(given_up)
 
 
 def _give_back(
@@ -140,12 +145,6 @@ def _give_back(
             return
         time.sleep(pause)
         pause = min(2 * pause, 1.0)
-
-
-def _delete_files(sessions: sessionmaker[Session], claim: Claim) -> None:
-    with sessions.begin() as session:
-        path = Path(batch_jobs.job_path(session, claim.job_pk))
-    delete_job_files(path)
 
 
 def _process(

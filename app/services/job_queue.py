@@ -306,9 +306,10 @@ def release(
 
 def record_failure(
     sessions: sessionmaker[Session], claim: Claim, reason: str, settings: Settings
-) -> bool:
+) -> Path | None:
     """Count a failure of the job's own work: the job is queued again, or failed once it has
-    failed `batch_max_attempts` times. True when it is failed (its files may go)."""
+    failed `batch_max_attempts` times. When it is failed, its upload's path: its files go
+    once that is committed (`uploads.delete_job_files`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.failures += 1
@@ -316,7 +317,7 @@ def record_failure(
         if job.failures < settings.batch_max_attempts:
             job.status = "queued"
             job.errors = [{"attempt": job.attempts, "reason": f"failed, retried: {reason}"}]
-            return False
+            return None
         job.status = "failed"
         job.finished_at = utc_now()
         job.errors = [
@@ -326,7 +327,7 @@ def record_failure(
                 "finish it"
             }
         ]
-        return True
+        return Path(job.path)
 
 
 class Heartbeat:

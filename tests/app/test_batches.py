@@ -18,16 +18,19 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 from sqlalchemy.exc import OperationalError
 
 from app.config import Settings
 from app.db import batch_jobs
 from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.db.tables import BatchJob
 from app.main import create_app
-from app.services import job_queue
+from app.services import batches, job_queue
 from app.services.batch_counting import trips_in_memory
 from app.services.job_queue import claim_job
 from app.services.trip_store import TripStore
+from app.services.uploads import delete_job_files
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import ROOT, LiveServer, TenantKey, new_tenant
 from tests.app.trips import SPACE, simulated_trips
@@ -209,25 +212,94 @@ def test_a_job_whose_own_work_fails_is_tried_again_then_failed(
 ) -> None:
     """An error of the job's own work (here a bug in storing its trips), not of its file nor
     of its environment: the job is run again at once, up to batch_max_attempts (2 here), then
-    fails with the reason, and its files go."""
+    fails with the reason, and its files go: after the failure is committed (see the next
+    test), so they are waited for, here made slow to go."""
 
     def broken(*_: object) -> None:
         raise RuntimeError("a bug")
 
     monkeypatch.setattr(TripStore, "put", broken)
+    slow_deletion(monkeypatch, seconds=0.3)
     rows, _ = log_rows(seed=73)
-    job = wait(
-        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
-    )
+    job_id = upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    job = wait(batch_client, tenant, job_id)
     assert job["status"] == "failed"
     assert (job["attempts"], job["failures"]) == (2, 2)
     reason = job["errors"][-1]["reason"]
     assert "failed 2 times" in reason
     assert "RuntimeError: a bug" in reason
-    assert [
-        p.name for p in spool(batch_client).iterdir() if p.suffix in (".upload", ".trips")
-    ] == []
+    assert files_gone(batch_client, job_id)
     assert batch_client.get("/v1/vehicles/veh-1/profile", headers=tenant.headers).status_code == 404
+
+
+def a_bug(*_: object) -> None:
+    raise RuntimeError("a bug")
+
+
+def slow_deletion(monkeypatch: pytest.MonkeyPatch, *, seconds: float) -> None:
+    """Jobs' files take `seconds` to be deleted, as under a loaded machine."""
+    real = delete_job_files
+
+    def slow(upload: Path) -> None:
+        time.sleep(seconds)
+        real(upload)
+
+    monkeypatch.setattr(batches, "delete_job_files", slow)
+
+
+def files_gone(client: TestClient, job_id: str) -> bool:
+    """Whether the upload and scratch files of an ended job are gone (waited for: they are
+    deleted once its end is committed)."""
+    engine = make_engine(client.app.state.settings.database_url)  # type: ignore[attr-defined]
+    try:
+        with engine.connect() as connection:
+            path = connection.execute(
+                select(BatchJob.path).where(BatchJob.job_id == job_id)
+            ).scalar_one()
+    finally:
+        engine.dispose()
+    name = Path(path).name
+    for _ in range(200):
+        if not any(p.name.startswith(name) for p in spool(client).iterdir()):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_jobs_end_is_committed_before_its_files_are_deleted(
+    batch_client: TestClient, tenant: TenantKey, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The order is decided: when a job's files are deleted its end is committed, so a live
+    job never lacks its upload (it could never run again); a crash between the two leaves
+    files of no live job, which the sweep deletes. Checked for a failed and a succeeded job."""
+    seen: list[tuple[str, bool]] = []
+    real = delete_job_files
+    engine = make_engine(batch_client.app.state.settings.database_url)  # type: ignore[attr-defined]
+
+    def recording(path: Path) -> None:
+        with engine.connect() as connection:
+            status = connection.execute(
+                select(BatchJob.status).where(BatchJob.path == str(path))
+            ).scalar_one()
+        seen.append((status, path.exists()))
+        real(path)
+
+    monkeypatch.setattr(batches, "delete_job_files", recording)
+    rows, _ = log_rows(seed=75)
+    done = wait(
+        batch_client, tenant, upload(batch_client, tenant, as_csv(rows), "text/csv")["job_id"]
+    )
+    assert done["status"] == "succeeded"
+    with monkeypatch.context() as broken:
+        broken.setattr(TripStore, "put", a_bug)
+        failed = wait(
+            batch_client,
+            tenant,
+            upload(batch_client, tenant, as_csv(log_rows(seed=76)[0]), "text/csv")["job_id"],
+        )
+    assert failed["status"] == "failed"
+    engine.dispose()
+    assert seen == [("succeeded", True), ("failed", True)]
 
 
 def spool(client: TestClient) -> Path:
