@@ -183,25 +183,16 @@ def slow_body(body: bytes, seconds: float = 0.5, pieces: int = 50) -> Iterator[b
 def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
-    """Twenty SIGKILLs at seeded random moments: a quarter while the upload is being sent, the
-    others inside a job's reading or applying (once its saved progress shows the phase, a
-    random moment more), on a log that is mostly read or one that is mostly applied. After
-    each the service is started again and the client retries its upload with its key."""
+    """Twenty SIGKILLs, each placed by the job's own progress at a seeded point: a quarter
+    halfway through sending the upload (the body then waits for the kill), the others once the
+    job's saved progress has reached a seeded share (10% to 60%) of the rows it reads or of the
+    vehicles it applies, on a log that is mostly read or one that is mostly applied. After each
+    the service is started again and the client retries its upload with its key."""
     rng = random.Random(20261215)
     logs = {"read": fleet_log(), "apply": many_vehicles_log()}
     service = ServiceProcess(database_url, tmp_path / "spool", **SLOW_JOBS)
     service.start()
     try:
-        # Uninterrupted runs: how long each job takes, so that kills land inside one.
-        job_s = {}
-        for kind, (body, expected) in logs.items():
-            tenant = new_tenant(database_url)
-            started = time.monotonic()
-            job = post_log(service.url, tenant, body, "uninterrupted").json()
-            assert wait_done(service.url, tenant, job["job_id"])["status"] == "succeeded"
-            job_s[kind] = time.monotonic() - started
-            assert_counted_once(database_url, tenant, expected)
-
         phases: Counter[str] = Counter()
         resumed_after_s: list[float] = []
         for point in range(KILLS):
@@ -209,24 +200,27 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             kind = "read" if point % 2 else "apply"
             body, expected = logs[kind]
             if point % 4 == 1:  # mid-upload: the client's request dies with the service
+                halfway, killed = threading.Event(), threading.Event()
                 uploader = threading.Thread(
-                    target=_upload_ignoring_errors, args=(service.url, tenant, slow_body(body), key)
+                    target=_upload_ignoring_errors,
+                    args=(service.url, tenant, _body_held_halfway(body, halfway, killed), key),
                 )
                 uploader.start()
-                time.sleep(rng.uniform(0.05, 0.45))
+                assert halfway.wait(timeout=60)
                 service.kill()
+                killed.set()
                 uploader.join()
             else:
                 posted = post_log(service.url, tenant, body, key)
                 assert posted.status_code == 202, posted.text
-                # Into the phase this log is heavy in, as its saved progress shows it, then a
-                # random moment more (up to a third of the job).
-                in_phase = "vehicles_done" if kind == "apply" else "rows_read"
-                while (seen := read_job(service.url, tenant, posted.json()["job_id"]))[
-                    "status"
-                ] in ("queued", "running") and not seen["progress"][in_phase]:
-                    time.sleep(0.01)
-                time.sleep(rng.uniform(0.0, job_s[kind] / 3))
+                # Into the phase this log is heavy in, to a seeded share of it by the progress
+                # saved (four times a second), so that the kill lands inside that phase.
+                share = rng.uniform(0.1, 0.6)
+                if kind == "read":
+                    target = ("rows_read", max(1, int(share * (body.count(b"\n") - 1))))
+                else:
+                    target = ("vehicles_done", max(1, int(share * len(expected))))
+                _wait_for_progress(service.url, tenant, posted.json()["job_id"], *target)
                 service.kill()
             phases[phase_at_kill(database_url, tenant.name)] += 1
             back_at = service.start()
@@ -241,7 +235,10 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
                 time.sleep(0.02)  # the dead worker's lease running out
             resumed_after_s.append(time.monotonic() - back_at)
             done = wait_done(service.url, tenant, job_id)
-            assert (done["status"], done["failures"]) == ("succeeded", 0), (point, done)
+            assert (done["status"], done["failures"], done["crashes"]) == ("succeeded", 0, 0), (
+                point,
+                done,
+            )
             assert_counted_once(database_url, tenant, expected)
         assert leftovers(service.batch_dir) == []
     finally:
@@ -250,9 +247,29 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     # restart, up to 6 s with other test suites loading both cores. The bound is a guard
     # against a lease not honoured (a job left waiting), not a speed check, so it is generous.
     assert max(resumed_after_s) < 15.0, resumed_after_s
-    # Where the kills fell, by the progress the database held (saved four times a second).
-    assert sum(phases.values()) == KILLS, phases
-    assert min(phases["upload"], phases["read"], phases["apply"]) >= 3, phases
+    # Where the kills fell, by the progress the database held: where they were placed.
+    assert phases == {"upload": 5, "read": 5, "apply": 10}, phases
+
+
+def _body_held_halfway(body: bytes, halfway: threading.Event, killed: threading.Event) -> Any:
+    """The body in pieces; after half of them it says so and waits until the service is
+    killed, so that the upload cannot end first."""
+    pieces = [body[start : start + 4096] for start in range(0, len(body), 4096)]
+    for number, piece in enumerate(pieces):
+        if number == len(pieces) // 2:
+            halfway.set()
+            killed.wait(timeout=60)
+        yield piece
+
+
+def _wait_for_progress(url: str, tenant: TenantKey, job_id: str, name: str, at_least: int) -> None:
+    """Until the job's saved progress has `name` at `at_least` or more (it must not end
+    first: that would be a kill that cannot land)."""
+    deadline = time.monotonic() + 120
+    while (seen := read_job(url, tenant, job_id))["progress"][name] < at_least:
+        assert seen["status"] in ("queued", "running"), seen
+        assert time.monotonic() < deadline, seen
+        time.sleep(0.01)
 
 
 def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) -> None:
