@@ -57,7 +57,9 @@ def main(argv: list[str] | None = None) -> int:
         "(the same Idempotency-Key each time, so a retry makes no second job); a 4xx is not.",
         epilog="exit status: 0 the job succeeded, 1 it failed, 2 misuse (no key, unknown file "
         "type, unreadable file), 3 a request refused (4xx) or the service out of reach after "
-        "the retries, 4 still running at --timeout (the job id is printed), 130 interrupted",
+        "the retries, 4 still running at --timeout (the job id is printed), 5 the job "
+        "succeeded but some trips failed (bad rows: printed, those trips left out), "
+        "130 interrupted",
     )
     upload.add_argument("file", type=Path, help=".csv, .ndjson, .jsonl or .parquet, maybe .gz")
     upload.add_argument("--url", default=os.environ.get("RISKPRICING_URL", "http://127.0.0.1:8000"))

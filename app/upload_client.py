@@ -16,11 +16,13 @@ on a terminal, plain lines elsewhere). What happens when something fails:
   id: the job goes on on the server and can be looked up later. A poll that is being retried
   when the time is up finishes its retries first.
 
-The exit status is an `ExitCode`: 0 only when the job succeeded.
+The exit status is an `ExitCode`: 0 only when the job succeeded with every trip, 5 when it
+succeeded but some trips failed (bad rows: their trips were left out).
 """
 
 from __future__ import annotations
 
+import json
 import random
 import sys
 import time
@@ -61,6 +63,9 @@ class ExitCode(IntEnum):
     (connection errors or 5xx) through every retry."""
     TIMED_OUT = 4
     """The job was still queued or running at `--timeout`; its id is printed."""
+    TRIPS_FAILED = 5
+    """The job succeeded but some of its trips failed (bad rows, printed): they were left
+    out, the other trips applied."""
     INTERRUPTED = 130
     """Stopped by Ctrl-C; the job, if created, goes on (its id is printed)."""
 
@@ -276,7 +281,9 @@ def upload_file(
     finally:
         progress.close()  # whatever happened: no bar is left drawing
     _print_summary(job, out)
-    return ExitCode.SUCCEEDED if job.status == "succeeded" else ExitCode.JOB_FAILED
+    if job.status != "succeeded":
+        return ExitCode.JOB_FAILED
+    return ExitCode.TRIPS_FAILED if job.progress["trips_failed"] else ExitCode.SUCCEEDED
 
 
 def _same_key(idempotency_key: str) -> str:
@@ -333,5 +340,5 @@ def _print_summary(job: BatchJobOut, out: TextIO) -> None:
         f"{progress['errors']} errors (read {progress['read_s']} s, apply {progress['apply_s']} s)",
         file=out,
     )
-    for error in job.errors[:10]:
-        print(f"  {error}", file=out)
+    for error in job.errors[:10]:  # as JSON, as the service reports them
+        print(f"  {json.dumps(error, ensure_ascii=False)}", file=out)

@@ -269,6 +269,7 @@ def job_json(status: str, *, job_id: str = "b_scripted", rows: int = 0) -> dict[
         "content_sha256": "0" * 64,
         "attempts": 0 if status == "queued" else 1,
         "failures": 0,
+        "crashes": 0,
         "created_at": "2026-12-14T08:00:00Z",
         "started_at": None,
         "finished_at": None,
@@ -382,6 +383,21 @@ def test_a_failed_job_exits_1(tmp_path: Path) -> None:
     code, text, _ = run_scripted(tmp_path, script)
     assert code == ExitCode.JOB_FAILED
     assert text.splitlines()[-1].startswith("job b_scripted failed:")
+
+
+def test_a_job_with_failed_trips_exits_5_and_prints_its_errors_as_json(tmp_path: Path) -> None:
+    """The job succeeded, but a trip had a bad row: not a clean success (exit 5), and each
+    error is printed as the JSON object the service reports, not as a Python dict."""
+    error = {"line": 3, "vehicle_id": "v", "trip_id": "t", "field": "t_s", "reason": "décroît"}
+    done = job_json("succeeded", rows=2)
+    done["progress"]["trips_failed"] = 1
+    done["errors"] = [error]
+    script = Scripted(
+        [httpx.Response(202, json=job_json("queued"))], [httpx.Response(200, json=done)]
+    )
+    code, text, _ = run_scripted(tmp_path, script)
+    assert (code, int(code)) == (ExitCode.TRIPS_FAILED, 5)
+    assert json.loads(text.splitlines()[-1]) == error
 
 
 def test_retries_are_bounded_and_back_off(tmp_path: Path) -> None:
