@@ -8,7 +8,9 @@ with only a few MiB of pyarrow's buffers held (measured in the comments below).
 
 from __future__ import annotations
 
+import collections
 import csv
+import io
 import queue
 import threading
 from collections.abc import Generator, Iterator
@@ -102,7 +104,8 @@ def _chunks(
         with _open(path, compressed) as stream:
             header = _csv_header(stream)
     raw = pa.OSFile(str(path), "rb")
-    stream = pa.CompressedInputStream(raw, "gzip") if compressed else raw
+    positions = _Positions(raw, pa.CompressedInputStream(raw, "gzip") if compressed else raw)
+    stream = pa.PythonFile(positions, mode="r")
     read_options = {"block_size": BLOCK_BYTES}
     if file_format == "csv":
         # Only the known columns are converted (a header of 100,000 unknown ones took 4.7 GB).
@@ -136,10 +139,10 @@ def _chunks(
     # shorter once the blocks gathered hold chunk_bytes.
     pending: list[pa.RecordBatch] = []
     gathered = held = 0
-    for batch in reader:
+    for blocks, batch in enumerate(reader, start=1):  # the readers make a batch of a block
         size = batch.get_total_buffer_size()
         if pending and held + size > chunk_bytes:
-            yield _gather(pending), raw.tell()
+            yield _gather(pending), positions.of((blocks - 1) * BLOCK_BYTES)
             pending, gathered, held = [], 0, 0
         pending.append(batch)
         gathered += batch.num_rows
@@ -148,12 +151,43 @@ def _chunks(
             rows = _gather(pending)
             whole = rows.num_rows - rows.num_rows % chunk_rows
             for start in range(0, whole, chunk_rows):
-                yield rows.slice(start, chunk_rows), raw.tell()
+                yield rows.slice(start, chunk_rows), positions.of(blocks * BLOCK_BYTES)
             rest = rows.slice(whole)
             pending, gathered = ([rest] if rest.num_rows else []), rest.num_rows
             held = rest.get_total_buffer_size() if rest.num_rows else 0
     if pending:
         yield _gather(pending), raw.tell()
+
+
+class _Positions(io.RawIOBase):
+    """The stream the text readers read (the file, or its gzip decompressor), noting where in
+    the file each of its reads ended, so that a chunk is given the file's position of its
+    rows' blocks (`of`), not the position of the file: pyarrow reads ahead, so that was
+    the end of the file while a third of its rows were counted."""
+
+    def __init__(self, raw: pa.NativeFile, stream: pa.NativeFile) -> None:
+        super().__init__()
+        self._raw, self._stream = raw, stream
+        self._produced = 0
+        self._ends: collections.deque[tuple[int, int]] = collections.deque()
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        data = self._stream.read(len(buffer))
+        size = len(data)
+        buffer[:size] = data
+        self._produced += size
+        self._ends.append((self._produced, self._raw.tell()))
+        return size
+
+    def of(self, consumed: int) -> int:
+        """The file's position where the read that produced byte `consumed` of the stream
+        ended (the reads before it are forgotten: positions only grow)."""
+        while len(self._ends) > 1 and self._ends[0][0] < consumed:
+            self._ends.popleft()
+        return self._ends[0][1] if self._ends else 0
 
 
 def known_columns(names: list[str]) -> list[str]:

@@ -252,3 +252,36 @@ def test_only_the_known_columns_of_a_parquet_file_are_read(tmp_path: Path) -> No
     pq.write_table(table, path)
     chunks = list(trip_logs.read_chunks(path, "parquet", False, 100, chunk_bytes=CHUNK_BYTES))
     assert [batch.schema.names for batch, _ in chunks] == [["vehicle_id", "trip_id", "t_s"]]
+
+
+@pytest.mark.parametrize("compressed", [False, True])
+def test_a_chunks_position_in_the_file_is_where_its_rows_are(
+    tmp_path: Path, compressed: bool
+) -> None:
+    """The position given with a chunk (what a job reports as bytes_read) follows its rows,
+    to within a block of 1 MiB: it was the reader's position, which pyarrow's reading ahead
+    put at the end of the file while a third of its rows were counted (a client showed
+    100% at 3.1 M of 3.78 M rows)."""
+    n = 300_000
+    table = pa.table(
+        {
+            "vehicle_id": ["v"] * n,
+            "trip_id": [f"t{i // 1000}" for i in range(n)],
+            "t_s": np.arange(n, dtype=np.float64),
+            "ttc_s": np.linspace(0.5, 9.0, n),
+        }
+    )
+    sink = io.BytesIO()
+    pa_csv.write_csv(table, sink)
+    text = sink.getvalue()
+    path = tmp_path / "log.csv"
+    path.write_bytes(gzip.compress(text, compresslevel=1) if compressed else text)
+    size, rows, shares = path.stat().st_size, 0, []
+    for batch, position in trip_logs.read_chunks(
+        path, "csv", compressed, 20_000, chunk_bytes=CHUNK_BYTES
+    ):
+        rows += batch.num_rows
+        shares.append((rows / n, position / size))
+    block = (1 << 20) / len(text)  # a block's share of the rows
+    assert all(abs(at - row) <= 2 * block for row, at in shares), shares
+    assert shares[-1] == (1.0, 1.0)
