@@ -314,7 +314,7 @@ def _wait(
     path = f"/v1/batches/{job.job_id}"
     deadline_s = None if timeout_s is None else clock() + timeout_s
     while job.status in ("queued", "running"):
-        progress.job(job.status, job.progress["bytes_read"], job.size_bytes, _rows(job))
+        progress.job(_phase(job), *_share(job), _rows(job))
         remaining_s = poll_s if deadline_s is None else deadline_s - clock()
         if remaining_s <= 0:
             raise _TimedOutError(job)
@@ -325,6 +325,24 @@ def _wait(
         )
         job = _job_of(f"GET {path}", response, (200,))
     return job
+
+
+def _phase(job: BatchJobOut) -> str:
+    """What a running job is doing: reading its file (counting), then applying its trips."""
+    if job.status == "running" and job.progress["read_s"]:
+        return "applying"
+    return job.status
+
+
+def _share(job: BatchJobOut) -> tuple[int, int]:
+    """How far a live job is, and of what: the file's bytes while it is read, then its trips
+    (a job has read its whole file long before it has applied its trips: its bar stood at
+    100% through the applying)."""
+    progress = job.progress
+    if _phase(job) == "applying":
+        done = progress["trips_applied"] + progress["trips_duplicate"]
+        return done, max(1, progress["trips_seen"] - progress["trips_failed"])
+    return progress["bytes_read"], job.size_bytes
 
 
 def _rows(job: BatchJobOut) -> str:

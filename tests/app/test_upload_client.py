@@ -400,6 +400,23 @@ def test_a_job_with_failed_trips_exits_5_and_prints_its_errors_as_json(tmp_path:
     assert json.loads(text.splitlines()[-1]) == error
 
 
+def test_a_job_applying_its_trips_shows_how_many_are_applied_not_100_percent(
+    tmp_path: Path,
+) -> None:
+    """Its file is read (bytes_read at the end, read_s set): the bar is then its trips,
+    here 40 of 100 applied, not the file's 100%."""
+    applying = job_json("running", rows=1000)
+    applying["progress"].update(bytes_read=100, read_s=1.5, trips_seen=100, trips_applied=40)
+    script = Scripted(
+        [httpx.Response(202, json=job_json("queued"))],
+        [httpx.Response(200, json=applying), httpx.Response(200, json=job_json("succeeded"))],
+    )
+    code, text, _ = run_scripted(tmp_path, script)
+    assert code == ExitCode.SUCCEEDED, text
+    assert any(line.startswith("applying    40%") for line in text.splitlines()), text
+    assert not any(line.startswith("running    100%") for line in text.splitlines()), text
+
+
 def test_retries_are_bounded_and_back_off(tmp_path: Path) -> None:
     script = Scripted([httpx.Response(503, text="down for maintenance")], [])
     code, text, time = run_scripted(tmp_path, script)
