@@ -95,6 +95,16 @@ class Settings(BaseSettings):
     batch_chunk_rows: int = Field(
         65_536, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
     )
+    batch_chunk_bytes: int = Field(
+        64 * 1024**2,
+        ge=1024**2,
+        description=(
+            "Most bytes of decoded columns a chunk of a trip log holds: a chunk ends at "
+            "batch_chunk_rows rows or here, whichever comes first (a chunk always takes one of "
+            "the reader's 1 MiB blocks of the file; a line of 2 MiB fails the job, one of 1 MiB "
+            "never)."
+        ),
+    )
     batch_trip_memory_mb: float = Field(
         16.0,
         gt=0,
@@ -137,6 +147,16 @@ class Settings(BaseSettings):
         gt=0,
         description="How long the response to a request with an Idempotency-Key is replayed, "
         "in seconds; then the key is free again and its record is deleted.",
+    )
+    batch_max_crashes: int = Field(
+        3,
+        ge=1,
+        description=(
+            "A batch job whose attempts ended this many times in a row with no recorded "
+            "outcome (its process died: killed, out of memory, a crash in a library) and no "
+            "further than the one before is failed, so that no file can keep the workers in a "
+            "crash loop. Outages and jobs given back at shutdown do not count."
+        ),
     )
     sqlite_busy_timeout_s: float = Field(
         30.0, gt=0, description="How long a SQLite writer waits for the write lock."

@@ -16,11 +16,13 @@ on a terminal, plain lines elsewhere). What happens when something fails:
   id: the job goes on on the server and can be looked up later. A poll that is being retried
   when the time is up finishes its retries first.
 
-The exit status is an `ExitCode`: 0 only when the job succeeded.
+The exit status is an `ExitCode`: 0 only when the job succeeded with every trip, 5 when it
+succeeded but some trips failed (bad rows: their trips were left out).
 """
 
 from __future__ import annotations
 
+import json
 import random
 import sys
 import time
@@ -61,6 +63,9 @@ class ExitCode(IntEnum):
     (connection errors or 5xx) through every retry."""
     TIMED_OUT = 4
     """The job was still queued or running at `--timeout`; its id is printed."""
+    TRIPS_FAILED = 5
+    """The job succeeded but some of its trips failed (bad rows, printed): they were left
+    out, the other trips applied."""
     INTERRUPTED = 130
     """Stopped by Ctrl-C; the job, if created, goes on (its id is printed)."""
 
@@ -276,7 +281,9 @@ def upload_file(
     finally:
         progress.close()  # whatever happened: no bar is left drawing
     _print_summary(job, out)
-    return ExitCode.SUCCEEDED if job.status == "succeeded" else ExitCode.JOB_FAILED
+    if job.status != "succeeded":
+        return ExitCode.JOB_FAILED
+    return ExitCode.TRIPS_FAILED if job.progress["trips_failed"] else ExitCode.SUCCEEDED
 
 
 def _same_key(idempotency_key: str) -> str:
@@ -307,7 +314,7 @@ def _wait(
     path = f"/v1/batches/{job.job_id}"
     deadline_s = None if timeout_s is None else clock() + timeout_s
     while job.status in ("queued", "running"):
-        progress.job(job.status, job.progress["bytes_read"], job.size_bytes, _rows(job))
+        progress.job(_phase(job), *_share(job), _rows(job))
         remaining_s = poll_s if deadline_s is None else deadline_s - clock()
         if remaining_s <= 0:
             raise _TimedOutError(job)
@@ -318,6 +325,24 @@ def _wait(
         )
         job = _job_of(f"GET {path}", response, (200,))
     return job
+
+
+def _phase(job: BatchJobOut) -> str:
+    """What a running job is doing: reading its file (counting), then applying its trips."""
+    if job.status == "running" and job.progress["read_s"]:
+        return "applying"
+    return job.status
+
+
+def _share(job: BatchJobOut) -> tuple[int, int]:
+    """How far a live job is, and of what: the file's bytes while it is read, then its trips
+    (a job has read its whole file long before it has applied its trips: its bar stood at
+    100% through the applying)."""
+    progress = job.progress
+    if _phase(job) == "applying":
+        done = progress["trips_applied"] + progress["trips_duplicate"]
+        return done, max(1, progress["trips_seen"] - progress["trips_failed"])
+    return progress["bytes_read"], job.size_bytes
 
 
 def _rows(job: BatchJobOut) -> str:
@@ -333,5 +358,5 @@ def _print_summary(job: BatchJobOut, out: TextIO) -> None:
         f"{progress['errors']} errors (read {progress['read_s']} s, apply {progress['apply_s']} s)",
         file=out,
     )
-    for error in job.errors[:10]:
-        print(f"  {error}", file=out)
+    for error in job.errors[:10]:  # as JSON, as the service reports them
+        print(f"  {json.dumps(error, ensure_ascii=False)}", file=out)

@@ -18,6 +18,11 @@ An attempt ends in one of four ways:
   are skipped as recorded, so no trip is counted twice, and its file is kept.
 - Any other error (a bug, say) is a failure of the job's own work: counted, and the job
   retried until it has failed `batch_max_attempts` times.
+
+A job's end is committed first and its files are deleted after (`uploads.delete_job_files`),
+never the other way round: a job still live whose upload was deleted could never run again.
+So for a moment a job reads as ended while its files are still there; if the process dies in
+that moment, the files belong to no live job and the sweep deletes them.
 """
 
 from __future__ import annotations
@@ -35,14 +40,14 @@ from sqlalchemy import exc as sa_exc
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
-from app.db import batch_jobs, repositories
+from app.db import repositories
 from app.lazy_imports import freeze_new_modules, import_then_freeze
 from app.services import job_queue
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
 from app.services.tenants import TenantRef, default_space
 from app.services.trip_store import TripStore
-from app.services.uploads import delete_scratch, scratch_path
+from app.services.uploads import delete_job_files, delete_scratch, scratch_path
 
 log = logging.getLogger("riskpricing.batches")
 
@@ -88,7 +93,7 @@ def process_job(
                     raise StoppedError
 
             path = _process(sessions, claim, settings, check)
-        path.unlink(missing_ok=True)
+        delete_job_files(path)
     except SupersededError:
         log.warning("batch job %s: attempt %s was taken over; stopped", *astuple(claim))
     except StoppedError:
@@ -105,8 +110,8 @@ def process_job(
             given_up = job_queue.record_failure(sessions, claim, reason, settings)
         except SupersededError:
             return
-        if given_up:
-            _delete_files(sessions, claim)
+        if given_up is not None:
+            delete_job_files(given_up)
 
 
 def _give_back(
@@ -119,9 +124,9 @@ def _give_back(
 ) -> None:
     """Release the job: at once for a shutdown (`reason` None), else to be claimed again
     after a heartbeat's pause, so that a job whose error repeats waits its turn behind the
-    others instead of taking the worker back at once. Retried while the database is away;
-    after a lease's time the lease has run out anyway and any worker may take the job."""
-    deadline = time.monotonic() + settings.batch_lease_s
+    others instead of taking the worker back at once. Retried for as long as the database is
+    away (unless the service is stopping), so that an outage is not taken for a crash: a job
+    whose lease ran out with no outcome recorded counts as one (`job_queue.claim_job`)."""
     not_before = None if reason is None else timedelta(seconds=settings.batch_lease_s / 4)
     pause = 0.05
     while True:
@@ -131,7 +136,7 @@ def _give_back(
         except SupersededError:
             return
         except Exception as error:
-            if not is_environmental(error) or time.monotonic() > deadline:
+            if not is_environmental(error):
                 log.warning("batch job %s: not given back; its lease will run out", claim.job_pk)
                 return
         # Stopping: one try only, so that shutdown is not held up.
@@ -139,13 +144,6 @@ def _give_back(
             return
         time.sleep(pause)
         pause = min(2 * pause, 1.0)
-
-
-def _delete_files(sessions: sessionmaker[Session], claim: Claim) -> None:
-    with sessions.begin() as session:
-        path = Path(batch_jobs.job_path(session, claim.job_pk))
-    path.unlink(missing_ok=True)
-    delete_scratch(path)
 
 
 def _process(

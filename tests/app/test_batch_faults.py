@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import random
+import signal
 import subprocess
 import threading
 import time
@@ -31,11 +32,12 @@ from app.db.base import utc_now
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.tables import BatchJob, Tenant, Trip, Vehicle
 from app.main import create_app
+from app.services import job_queue
 from app.services.batches import process_job
 from app.services.job_queue import Claim, claim_job
 from models import Telemetry, TransitionCounts, count_trip
 from tests.app.conftest import TenantKey, new_tenant
-from tests.app.service_process import ServiceProcess
+from tests.app.service_process import KILL_MARK, ServiceProcess
 from tests.app.test_batches import as_csv, log_rows
 from tests.app.trips import SPACE, simulated_trips
 
@@ -181,25 +183,16 @@ def slow_body(body: bytes, seconds: float = 0.5, pieces: int = 50) -> Iterator[b
 def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
-    """Twenty SIGKILLs at seeded random moments: a quarter while the upload is being sent, the
-    others inside a job's reading or applying (once its saved progress shows the phase, a
-    random moment more), on a log that is mostly read or one that is mostly applied. After
-    each the service is started again and the client retries its upload with its key."""
+    """Twenty SIGKILLs, each placed by the job's own progress at a seeded point: a quarter
+    halfway through sending the upload (the body then waits for the kill), the others once the
+    job's saved progress has reached a seeded share (10% to 60%) of the rows it reads or of the
+    vehicles it applies, on a log that is mostly read or one that is mostly applied. After each
+    the service is started again and the client retries its upload with its key."""
     rng = random.Random(20261215)
     logs = {"read": fleet_log(), "apply": many_vehicles_log()}
     service = ServiceProcess(database_url, tmp_path / "spool", **SLOW_JOBS)
     service.start()
     try:
-        # Uninterrupted runs: how long each job takes, so that kills land inside one.
-        job_s = {}
-        for kind, (body, expected) in logs.items():
-            tenant = new_tenant(database_url)
-            started = time.monotonic()
-            job = post_log(service.url, tenant, body, "uninterrupted").json()
-            assert wait_done(service.url, tenant, job["job_id"])["status"] == "succeeded"
-            job_s[kind] = time.monotonic() - started
-            assert_counted_once(database_url, tenant, expected)
-
         phases: Counter[str] = Counter()
         resumed_after_s: list[float] = []
         for point in range(KILLS):
@@ -207,24 +200,27 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             kind = "read" if point % 2 else "apply"
             body, expected = logs[kind]
             if point % 4 == 1:  # mid-upload: the client's request dies with the service
+                halfway, killed = threading.Event(), threading.Event()
                 uploader = threading.Thread(
-                    target=_upload_ignoring_errors, args=(service.url, tenant, slow_body(body), key)
+                    target=_upload_ignoring_errors,
+                    args=(service.url, tenant, _body_held_halfway(body, halfway, killed), key),
                 )
                 uploader.start()
-                time.sleep(rng.uniform(0.05, 0.45))
+                assert halfway.wait(timeout=60)
                 service.kill()
+                killed.set()
                 uploader.join()
             else:
                 posted = post_log(service.url, tenant, body, key)
                 assert posted.status_code == 202, posted.text
-                # Into the phase this log is heavy in, as its saved progress shows it, then a
-                # random moment more (up to a third of the job).
-                in_phase = "vehicles_done" if kind == "apply" else "rows_read"
-                while (seen := read_job(service.url, tenant, posted.json()["job_id"]))[
-                    "status"
-                ] in ("queued", "running") and not seen["progress"][in_phase]:
-                    time.sleep(0.01)
-                time.sleep(rng.uniform(0.0, job_s[kind] / 3))
+                # Into the phase this log is heavy in, to a seeded share of it by the progress
+                # saved (four times a second), so that the kill lands inside that phase.
+                share = rng.uniform(0.1, 0.6)
+                if kind == "read":
+                    target = ("rows_read", max(1, int(share * (body.count(b"\n") - 1))))
+                else:
+                    target = ("vehicles_done", max(1, int(share * len(expected))))
+                _wait_for_progress(service.url, tenant, posted.json()["job_id"], *target)
                 service.kill()
             phases[phase_at_kill(database_url, tenant.name)] += 1
             back_at = service.start()
@@ -239,7 +235,10 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
                 time.sleep(0.02)  # the dead worker's lease running out
             resumed_after_s.append(time.monotonic() - back_at)
             done = wait_done(service.url, tenant, job_id)
-            assert (done["status"], done["failures"]) == ("succeeded", 0), (point, done)
+            assert (done["status"], done["failures"], done["crashes"]) == ("succeeded", 0, 0), (
+                point,
+                done,
+            )
             assert_counted_once(database_url, tenant, expected)
         assert leftovers(service.batch_dir) == []
     finally:
@@ -248,9 +247,29 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     # restart, up to 6 s with other test suites loading both cores. The bound is a guard
     # against a lease not honoured (a job left waiting), not a speed check, so it is generous.
     assert max(resumed_after_s) < 15.0, resumed_after_s
-    # Where the kills fell, by the progress the database held (saved four times a second).
-    assert sum(phases.values()) == KILLS, phases
-    assert min(phases["upload"], phases["read"], phases["apply"]) >= 3, phases
+    # Where the kills fell, by the progress the database held: where they were placed.
+    assert phases == {"upload": 5, "read": 5, "apply": 10}, phases
+
+
+def _body_held_halfway(body: bytes, halfway: threading.Event, killed: threading.Event) -> Any:
+    """The body in pieces; after half of them it says so and waits until the service is
+    killed, so that the upload cannot end first."""
+    pieces = [body[start : start + 4096] for start in range(0, len(body), 4096)]
+    for number, piece in enumerate(pieces):
+        if number == len(pieces) // 2:
+            halfway.set()
+            killed.wait(timeout=60)
+        yield piece
+
+
+def _wait_for_progress(url: str, tenant: TenantKey, job_id: str, name: str, at_least: int) -> None:
+    """Until the job's saved progress has `name` at `at_least` or more (it must not end
+    first: that would be a kill that cannot land)."""
+    deadline = time.monotonic() + 120
+    while (seen := read_job(url, tenant, job_id))["progress"][name] < at_least:
+        assert seen["status"] in ("queued", "running"), seen
+        assert time.monotonic() < deadline, seen
+        time.sleep(0.01)
 
 
 def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) -> None:
@@ -453,3 +472,138 @@ def test_a_worker_whose_job_was_taken_over_stops_and_leaves_it_to_the_new_attemp
     assert done["status"] == "succeeded", done
     assert done["progress"]["trips_applied"] == len(expected)
     assert done["progress"]["trips_duplicate"] == 0
+
+
+# One database: three starts of the service cost about 4 s of CPU each. How a claim counts
+# crashes is tested on both, in process, by the next test.
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_file_that_kills_its_worker_each_time_is_failed_after_batch_max_crashes(
+    database_url: str, client: TestClient, tmp_path: Path
+) -> None:
+    """A job whose file kills the process reading it (SIGKILL before any progress, as the
+    20,000-deep NDJSON line did by crashing pyarrow) is taken over after each restart until
+    `batch_max_crashes` (2 here) attempts in a row have died no further than the one before;
+    then it is failed with the reason, its file deleted, and another tenant's job runs. The
+    job is followed in the database: the service may die before it answers."""
+    service = ServiceProcess(
+        database_url,
+        tmp_path / "spool",
+        asgi_app="tests.app.crashing_service:app",
+        **{**SLOW_JOBS, "batch_max_crashes": "2"},
+    )
+    crasher, other = new_tenant(database_url), new_tenant(database_url)
+    rows, _ = log_rows(seed=401)
+    body = as_csv([{**rows[0], "vehicle_id": KILL_MARK.decode()}, *rows[1:]])
+    service.start()
+    try:
+        with contextlib.suppress(httpx.HTTPError):  # the worker may kill it before the 202
+            post_log(service.url, crasher, body, "crash-loop")
+        deaths = 0
+        while True:  # each death is followed by a restart, as a supervisor would
+            assert service.wait_exit(timeout_s=60) == -signal.SIGKILL
+            deaths += 1
+            assert deaths <= 2, "the job was run again after batch_max_crashes crashes"
+            service.launch()
+            if _ended_while_alive(service, database_url, crasher):
+                break
+        service.wait_up()
+        failed = read_job(service.url, crasher, _job_of(database_url, crasher)[0])
+        assert (failed["status"], failed["attempts"], failed["crashes"]) == ("failed", 2, 2)
+        assert failed["failures"] == 0
+        assert "2 attempts ended with no recorded outcome" in failed["errors"][-1]["reason"]
+        assert leftovers(service.batch_dir) == []
+        good, expected = fleet_log(parts=1)
+        done = wait_done(
+            service.url, other, post_log(service.url, other, good, "after").json()["job_id"]
+        )
+        assert (done["status"], done["crashes"]) == ("succeeded", 0), done
+        assert_counted_once(database_url, other, expected)
+    finally:
+        service.kill()
+
+
+def _job_of(database_url: str, tenant: TenantKey) -> tuple[str, str]:
+    """The tenant's one job: its id and status, read from the database."""
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
+            job_id, status = connection.execute(
+                select(BatchJob.job_id, BatchJob.status)
+                .join(Tenant, Tenant.id == BatchJob.tenant_id)
+                .where(Tenant.name == tenant.name)
+            ).one()
+    finally:
+        engine.dispose()
+    return job_id, status
+
+
+def _ended_while_alive(service: ServiceProcess, database_url: str, tenant: TenantKey) -> bool:
+    """Whether the tenant's job ended while the service lived (False: the service died)."""
+    while service.running():
+        if _job_of(database_url, tenant)[1] not in ("queued", "running"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_crash_counts_only_when_the_attempt_got_no_further_than_the_one_before(
+    database_url: str, client: TestClient, settings: Settings
+) -> None:
+    """Attempts whose lease ran out with the progress they saved: the count of crashes grows
+    while they get no further than the furthest crash before, starts again when one gets
+    further, is left alone by a job given back, and at batch_max_crashes (2) fails the job
+    and deletes its file instead of claiming it."""
+    tenant = new_tenant(database_url)
+    rows, _ = log_rows(seed=402)
+    job_id = client.post(
+        "/v1/batches", content=as_csv(rows), headers={**tenant.headers, "Content-Type": "text/csv"}
+    ).json()["job_id"]
+    bounded = settings.model_copy(update={"batch_max_crashes": 2})
+    engine = make_engine(database_url)
+    try:
+        read, write = make_session_factory(engine), make_session_factory(make_write_engine(engine))
+        with write.begin() as session:  # no other job of earlier tests is in the way
+            session.execute(
+                update(BatchJob)
+                .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
+                .values(status="failed")
+            )
+
+        def die_after(claim: Claim | None, rows_read: int) -> None:
+            """The attempt saved this progress, then its process died (its lease runs out)."""
+            assert claim is not None
+            with write.begin() as session:
+                job = session.get_one(BatchJob, claim.job_pk)
+                job.progress = {**job.progress, "rows_read": rows_read}
+                job.lease_until = utc_now() - timedelta(seconds=1)
+
+        def crashes() -> tuple[str, int, int]:
+            with read.begin() as session:
+                job = session.scalars(select(BatchJob).where(BatchJob.job_id == job_id)).one()
+                return job.status, job.crashes, job.crash_mark
+
+        claim = claim_job(read, write, bounded)
+        die_after(claim, 0)
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 1, 0)  # no further than nothing: one
+        die_after(claim, 30)
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 0, 30)  # further: the count starts again
+        die_after(claim, 20)
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 1, 30)
+        assert claim is not None
+        job_queue.release(write, claim)  # given back (a shutdown): not a crash
+        claim = claim_job(read, write, bounded)
+        assert crashes() == ("running", 1, 30)
+        with read.begin() as session:
+            upload = Path(
+                session.scalars(select(BatchJob.path).where(BatchJob.job_id == job_id)).one()
+            )
+        assert upload.exists()
+        die_after(claim, 30)
+        assert claim_job(read, write, bounded) is None  # failed, and no other job waits
+        assert crashes() == ("failed", 2, 30)
+        assert not upload.exists()
+    finally:
+        engine.dispose()
