@@ -16,6 +16,7 @@ from app.errors import InvalidInputError, LimitExceededError, PayloadTooLargeErr
 from app.main import create_app
 from models import InvalidParameterError, InvalidTelemetryError
 from tests.app.conftest import TenantKey, new_tenant
+from tests.app.test_state_counts import SPARSE
 
 
 @pytest.mark.parametrize(
@@ -114,3 +115,37 @@ def test_a_trip_over_the_frame_limit_is_refused_before_its_frames_are_read(
     problem = answer.json()
     assert problem["type"].endswith("/limit-exceeded")
     assert (problem["field"], problem["limit"]) == ("frames", MAX_FRAMES)
+
+
+def test_state_counts_summed_in_the_pool_are_the_counts_summed_inline(
+    client: TestClient, pooled: TestClient, database_url: str
+) -> None:
+    answers, problems = [], []
+    for service in (client, pooled):
+        tenant = new_tenant(database_url)
+        made = service.post("/v1/vehicles/V-1/state-counts", json=SPARSE, headers=tenant.headers)
+        assert made.status_code == 201, made.text
+        answers.append(made.json()["profile"])
+        bad = {**SPARSE, "transitions": [{"from": 0, "to": 99, "count": 1}]}
+        refused = service.post("/v1/vehicles/V-2/state-counts", json=bad, headers=tenant.headers)
+        assert refused.status_code == 422, refused.text
+        problems.append(refused.json())
+    assert answers[0]["alpha"] == answers[1]["alpha"]
+    assert answers[0]["h0"] == answers[1]["h0"]
+    assert problems[0] == problems[1]
+
+
+def test_an_idempotency_key_replays_a_body_hashed_as_it_streamed(
+    pooled: TestClient, tenant: TenantKey
+) -> None:
+    """Through the pool the body is hashed chunk by chunk: the same body replays, another one
+    under the same key is refused."""
+    headers = {**tenant.headers, "Idempotency-Key": "counts-once"}
+    first = pooled.post("/v1/vehicles/V-1/state-counts", json=SPARSE, headers=headers)
+    again = pooled.post("/v1/vehicles/V-1/state-counts", json=SPARSE, headers=headers)
+    assert (first.status_code, again.status_code) == (201, 201)
+    assert again.headers["Idempotent-Replayed"] == "true"
+    other = {**SPARSE, "n_trips": 2}
+    refused = pooled.post("/v1/vehicles/V-1/state-counts", json=other, headers=headers)
+    assert refused.status_code == 422, refused.text
+    assert refused.json()["errors"][0]["field"] == "Idempotency-Key"

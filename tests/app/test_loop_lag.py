@@ -19,6 +19,7 @@ import pytest
 
 from tests.app.conftest import new_tenant
 from tests.app.service_process import ServiceProcess
+from tests.app.test_state_counts import SPARSE
 
 #: The service's promise (docs/service.md): the loop is never late by more, and /healthz
 #: answers within its bound throughout.
@@ -98,6 +99,29 @@ def test_the_largest_trip_is_counted_off_the_loop(
         lag_ms = worst_loop_lag_ms(client)
     assert answer.status_code == 201, answer.text
     assert answer.json()["trip"]["n_frames"] == n_frames
+    assert probe.answers > 0
+    assert lag_ms < LOOP_LAG_BOUND_MS
+    assert probe.slowest_s < HEALTHZ_BOUND_S
+
+
+def test_a_large_state_count_upload_is_summed_off_the_loop(
+    service: ServiceProcess, database_url: str
+) -> None:
+    """200,000 sparse entries (7 MB): on the loop their validation took about 0.6 s. (The
+    largest body the limit accepts, 64 MB, is the same path for longer; it is not sent here to
+    keep the suite short.)"""
+    entries = SPARSE["transitions"] * (200_000 // len(SPARSE["transitions"]))
+    body = orjson.dumps({**SPARSE, "transitions": entries, "upload_id": "big-upload"})
+    tenant = new_tenant(database_url)
+    headers = {**tenant.headers, "Content-Type": "application/json"}
+    with httpx.Client(base_url=service.url, timeout=120) as client:
+        warm = client.post("/v1/vehicles/VIN-0/state-counts", json=SPARSE, headers=headers)
+        assert warm.is_success, warm.text
+        worst_loop_lag_ms(client)
+        with HealthProbe(service.url) as probe:
+            answer = client.post("/v1/vehicles/VIN-BIG/state-counts", content=body, headers=headers)
+        lag_ms = worst_loop_lag_ms(client)
+    assert answer.status_code == 201, answer.text
     assert probe.answers > 0
     assert lag_ms < LOOP_LAG_BOUND_MS
     assert probe.slowest_s < HEALTHZ_BOUND_S
