@@ -6,7 +6,10 @@ each into `application/problem+json` with the offending fields named.
 
 from __future__ import annotations
 
+import errno
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,6 +98,18 @@ class PayloadTooLargeError(LimitExceededError):
 
 class InsufficientStorageError(ServiceError):
     """The service has no room to store the request (507); nothing was stored."""
+
+
+@contextmanager
+def full_disk_is_insufficient_storage(detail: str) -> Iterator[None]:
+    """Turn a full disk or quota (ENOSPC, EDQUOT) inside into `InsufficientStorageError`
+    (`detail`, a 507); any other OSError goes on as it is."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise InsufficientStorageError(detail) from exc
+        raise
 
 
 class UnsupportedMediaTypeError(ServiceError):

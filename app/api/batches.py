@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -17,10 +16,10 @@ from app.api.unit_of_work import unit_of_work
 from app.config import Settings
 from app.errors import (
     FieldIssue,
-    InsufficientStorageError,
     InvalidInputError,
     PayloadTooLargeError,
     UnsupportedMediaTypeError,
+    full_disk_is_insufficient_storage,
 )
 from app.responses import json_response
 from app.schemas.batches import FORMATS, SUFFIXES, BatchJobOut
@@ -152,14 +151,10 @@ async def _create_from_form(
     # The batch route is exempt from the body limit of the others; the form's own parts are
     # spooled to temporary files, so the upload's limit holds while the form is read.
     limited = Request(request.scope, _limited(request.receive, settings.max_batch_bytes))
-    try:
+    with full_disk_is_insufficient_storage(
+        "no room to spool the multipart upload: nothing was stored; retry later"
+    ):
         form = await limited.form(max_files=1, max_fields=4)
-    except OSError as exc:
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise InsufficientStorageError(
-                "no room to spool the multipart upload: nothing was stored; retry later"
-            ) from exc
-        raise
     try:
         part = form.get("file")
         if not isinstance(part, UploadFile):

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import hashlib
 import multiprocessing
 import os
@@ -32,7 +31,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import BinaryIO, Concatenate, ParamSpec, TypeVar
 
-from app.errors import InsufficientStorageError
+from app.errors import full_disk_is_insufficient_storage
 
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -140,14 +139,10 @@ class CpuPool:
 
 
 def _write(handover: BinaryIO, chunk: bytes) -> None:
-    try:
+    with full_disk_is_insufficient_storage(
+        "no room to hold the request body for counting; nothing was stored, retry later"
+    ):
         handover.write(chunk)
-    except OSError as exc:
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise InsufficientStorageError(
-                "no room to hold the request body for counting; nothing was stored, retry later"
-            ) from exc
-        raise
 
 
 def _yield_to_the_loop() -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import fcntl
 import hashlib
 import logging
@@ -33,9 +32,9 @@ from typing import BinaryIO
 from app.config import Settings
 from app.errors import (
     FieldIssue,
-    InsufficientStorageError,
     InvalidInputError,
     PayloadTooLargeError,
+    full_disk_is_insufficient_storage,
 )
 
 log = logging.getLogger("riskpricing.batches")
@@ -49,7 +48,6 @@ _PREFIX = "upload-"
 _PARTIAL = ".part"
 _STORED = ".upload"
 _SCRATCH = ".trips"
-_DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 
 
 @dataclass
@@ -133,14 +131,10 @@ async def store_upload(chunks: AsyncIterator[bytes], settings: Settings) -> Stor
     only after they have finished with it. The caller must `release` the result once its
     job is committed.
     """
-    try:
+    with full_disk_is_insufficient_storage(
+        "the batch directory is full: the upload was not stored; retry later"
+    ):
         return await _store(chunks, settings)
-    except OSError as exc:
-        if exc.errno in _DISK_FULL:
-            raise InsufficientStorageError(
-                "the batch directory is full: the upload was not stored; retry later"
-            ) from exc
-        raise
 
 
 async def _store(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUpload:

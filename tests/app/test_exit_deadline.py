@@ -9,11 +9,12 @@ import time
 from pathlib import Path
 
 from app.exit_deadline import EXIT_AFTER_GRACE
+from tests.app.conftest import TenantKey
 from tests.app.service_process import ServiceProcess
 
 
 def test_a_request_in_flight_past_the_grace_period_does_not_keep_the_process(
-    database_url: str, tmp_path: Path
+    database_url: str, tmp_path: Path, tenant: TenantKey
 ) -> None:
     """A body that never arrives (its read timeout an hour away) holds a graceful stop for as
     long; the deadline ends the process after the 1 s grace instead."""
@@ -29,8 +30,8 @@ def test_a_request_in_flight_past_the_grace_period_does_not_keep_the_process(
     with socket.create_connection(("127.0.0.1", service.port), timeout=30) as connection:
         connection.sendall(
             b"POST /v1/model/solve HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-            b"Authorization: Bearer unused-bootstrap-key-0123456789abcdef\r\n"
-            b"Content-Length: 1000\r\n\r\n{"
+            + f"Authorization: Bearer {tenant.key}\r\n".encode()
+            + b"Content-Length: 1000\r\n\r\n{"
         )
         time.sleep(0.5)  # the route is reading the body
         stopped_at = time.monotonic()

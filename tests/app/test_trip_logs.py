@@ -199,13 +199,17 @@ def test_a_csv_with_100000_empty_columns_is_read_in_little_memory(tmp_path: Path
     path = tmp_path / "wide.csv.gz"
     _wide_csv(path, rows=300, extra_columns=100_000)
     assert path.stat().st_size < 1 << 20
+    # VmHWM, the peak of this process's own memory: getrusage's ru_maxrss keeps the peak of
+    # the process it was forked from (a pytest worker of a gigabyte) across the exec.
     script = (
-        "import resource, sys\n"
+        "import sys\n"
         "from pathlib import Path\n"
         "from app.services import trip_logs\n"
         "rows = sum(b.num_rows for b, _ in trip_logs.read_chunks(\n"
         "    Path(sys.argv[1]), 'csv', True, 65536, chunk_bytes=1 << 26))\n"
-        "print(rows, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n"
+        "status = Path('/proc/self/status').read_text()\n"
+        "peak_kb = next(int(l.split()[1]) for l in status.splitlines() if l.startswith('VmHWM'))\n"
+        "print(rows, peak_kb // 1024)\n"
     )
     done = subprocess.run(
         [sys.executable, "-c", script, str(path)],
