@@ -132,9 +132,10 @@ class CpuPool:
         return self._executor
 
     def close(self) -> None:
-        """Stop the process (at shutdown); work in flight is cancelled."""
+        """Stop the process and wait for it (at shutdown, once no request is left to wait on
+        it; work still queued is cancelled)."""
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 
 
