@@ -168,6 +168,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(asyncio.shield(worker), _WORKER_GRACE_S)
         pruning.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await pruning
         await asyncio.to_thread(app.state.cpu_pool.close)
         await app.state.loop_lag.stop()
         if checkpoints is not None:

@@ -180,6 +180,7 @@ def slow_body(body: bytes, seconds: float = 0.5, pieces: int = 50) -> Iterator[b
         yield body[start : start + size]
 
 
+@pytest.mark.long
 def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
