@@ -147,6 +147,23 @@ def _free_port() -> int:
         return int(probe.getsockname()[1])
 
 
+def wait_until_healthy(
+    url: str, process: subprocess.Popen[bytes], *, timeout_s: float = 120
+) -> None:
+    """Wait until the service at `url` answers /healthz; a RuntimeError if its process ends or
+    `timeout_s` passes first."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the service at {url} did not start")
+        time.sleep(0.2)
+
+
 @dataclass(frozen=True)
 class LiveServer:
     url: str
@@ -181,16 +198,7 @@ def live_server(settings: Settings, client: TestClient) -> Iterator[LiveServer]:
     )
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if process.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("uvicorn did not start")
-            time.sleep(0.2)
+        wait_until_healthy(url, process, timeout_s=60)
         yield LiveServer(url, settings.database_url)
     finally:
         process.terminate()

@@ -101,9 +101,8 @@ def test_a_calibration_is_models_calibrate_on_the_mle_basis(
     assert body["proportional"]["kappa_ci95"]["low"] < body["proportional"]["kappa"]
 
 
-def test_a_csv_upload_fits_like_the_same_rows_as_json(
-    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
-) -> None:
+def claims_csv(rows: list[dict[str, Any]]) -> bytes:
+    """Claim rows as the CSV upload takes them (claim_amounts a JSON array in its field)."""
     text = io.StringIO()
     writer = csv.DictWriter(
         text,
@@ -117,11 +116,17 @@ def test_a_csv_upload_fits_like_the_same_rows_as_json(
         ],
     )
     writer.writeheader()
-    for row in fleet:
+    for row in rows:
         writer.writerow({**row, "claim_amounts": json.dumps(row["claim_amounts"])})
+    return text.getvalue().encode()
+
+
+def test_a_csv_upload_fits_like_the_same_rows_as_json(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
     answer = client.post(
         "/v1/calibrations?currency=EUR&activate=true",
-        content=text.getvalue().encode(),
+        content=claims_csv(fleet),
         headers={**tenant.headers, "Content-Type": "text/csv"},
     )
     assert answer.status_code == 201, answer.text
@@ -293,12 +298,7 @@ def test_an_idempotency_key_covers_the_query_in_any_order(
     """The query is part of the request's identity: a key reused with `?currency=USD&
     activate=true` is another request (a 422), not a replay of the EUR, inactive one; the same
     pairs in another order are the same request."""
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=list(fleet[0]))
-    writer.writeheader()
-    for row in fleet:
-        writer.writerow({**row, "claim_amounts": json.dumps(row["claim_amounts"])})
-    body = text.getvalue().encode()
+    body = claims_csv(fleet)
     headers = {**tenant.headers, "Content-Type": "text/csv", "Idempotency-Key": "claims-2025"}
     first = client.post("/v1/calibrations?currency=EUR", content=body, headers=headers)
     assert first.status_code == 201, first.text

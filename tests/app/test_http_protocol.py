@@ -18,10 +18,9 @@ import sys
 import time
 from collections.abc import Iterator
 
-import httpx
 import pytest
 
-from tests.app.conftest import ROOT, _free_port
+from tests.app.conftest import ROOT, _free_port, wait_until_healthy
 
 KEY = "h2c-test-key-0123456789abcdef0123456789"
 OFFER = (
@@ -68,16 +67,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     server = subprocess.Popen(command, cwd=ROOT, env=env, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if server.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("riskpricing serve did not start")
-            time.sleep(0.2)
+        wait_until_healthy(url, server)
         yield url
     finally:
         server.terminate()
