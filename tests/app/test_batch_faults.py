@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db.base import utc_now
@@ -145,6 +146,17 @@ def assert_counted_once(database_url: str, tenant: TenantKey, expected: Expected
     assert found == {
         vehicle: (counts, n_trips, n_trips) for vehicle, (counts, n_trips) in expected.items()
     }, tenant.name
+
+
+def fail_other_jobs(write: sessionmaker[Session], job_id: str) -> None:
+    """Mark every other unfinished job failed, so that none of earlier tests is in the way of
+    `job_id` being claimed."""
+    with write.begin() as session:
+        session.execute(
+            update(BatchJob)
+            .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
+            .values(status="failed")
+        )
 
 
 def leftovers(batch_dir: Path) -> list[str]:
@@ -444,12 +456,7 @@ def test_a_worker_whose_job_was_taken_over_stops_and_leaves_it_to_the_new_attemp
     engine = make_engine(database_url)
     try:
         read, write = make_session_factory(engine), make_session_factory(make_write_engine(engine))
-        with write.begin() as session:  # no other job of earlier tests is in the way
-            session.execute(
-                update(BatchJob)
-                .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
-                .values(status="failed")
-            )
+        fail_other_jobs(write, job_id)
         first = claim_job(read, write, settings)
         assert first is not None
         with write.begin() as session:  # A's lease runs out
@@ -563,12 +570,7 @@ def test_a_crash_counts_only_when_the_attempt_got_no_further_than_the_one_before
     engine = make_engine(database_url)
     try:
         read, write = make_session_factory(engine), make_session_factory(make_write_engine(engine))
-        with write.begin() as session:  # no other job of earlier tests is in the way
-            session.execute(
-                update(BatchJob)
-                .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
-                .values(status="failed")
-            )
+        fail_other_jobs(write, job_id)
 
         def die_after(claim: Claim | None, rows_read: int) -> None:
             """The attempt saved this progress, then its process died (its lease runs out)."""
