@@ -20,6 +20,8 @@ concept per module, re-exported here:
                   its empirical-Bayes strength, LR test and BIC
 * `goodness_of_fit` the G-test of the paper's chain against the saturated rows, and the
                   drift test between a vehicle's older and newer trips
+* `trip_history`  a vehicle's trips in bounded space: totals, between-trip moments of each
+                  part, and the drift test's checkpoints
 * `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior
 * `calibration`   kappa (and b) from claims, validation, cross-validation, severity
 * `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
@@ -94,6 +96,7 @@ from models.credibility import (
     logit_beta_jacobi,
     logit_beta_quadrature,
     product_median,
+    trip_part_counts,
     truncated_beta_jacobi,
 )
 from models.entropy import (
@@ -145,6 +148,7 @@ from models.fitting import (
     RowCounts,
     classify_rows,
     classify_transitions,
+    classify_trips,
     fit_alpha_beta,
     fit_p0,
     fit_p3,
@@ -161,7 +165,9 @@ from models.goodness_of_fit import (
     direction_cells,
     goodness_of_fit,
     homogeneity_test,
+    older_half_threshold,
     split_halves,
+    transitions_out_of_rows,
 )
 from models.posterior import (
     BAND_DRAWS,
@@ -207,6 +213,7 @@ from models.states import (
 )
 from models.telemetry import Telemetry, TTCSource, time_to_accident, time_to_collision
 from models.trip_counter import SEGMENT_GAP_PERIODS, TripCounter, TripSummary
+from models.trip_history import Checkpoint, PartMoments, TripHistory, grid_index, halves_at
 from models.warmup import warm_up
 
 #: Version of the model's mathematics; quotes record it. Bump when any number can change.
@@ -241,6 +248,7 @@ __all__ = [
     "BetaPrior",
     "Calibration",
     "CalibrationModel",
+    "Checkpoint",
     "ClaimFrequency",
     "ConfigMismatchError",
     "CrossValidation",
@@ -266,6 +274,7 @@ __all__ = [
     "P0Model",
     "ParameterEstimate",
     "PartCounts",
+    "PartMoments",
     "PerStateEstimate",
     "PerStateStrength",
     "PosteriorBand",
@@ -295,6 +304,7 @@ __all__ = [
     "TransitionCounts",
     "TripCounter",
     "TripHalves",
+    "TripHistory",
     "TripSummary",
     "Validation",
     "ValidationGroup",
@@ -313,6 +323,7 @@ __all__ = [
     "claims_validation",
     "classify_rows",
     "classify_transitions",
+    "classify_trips",
     "compare_families",
     "compound_poisson_moments",
     "count_trip",
@@ -339,14 +350,17 @@ __all__ = [
     "fit_severity",
     "gamma_share_mle",
     "goodness_of_fit",
+    "grid_index",
     "h0_elasticities",
     "h0_elasticities_over_p0",
+    "halves_at",
     "homogeneity_test",
     "log_ruin_sum",
     "logit_beta_jacobi",
     "logit_beta_quadrature",
     "model_risk_entropy",
     "occupancy_entropy",
+    "older_half_threshold",
     "ordered_lorenz_gini",
     "per_state_bands",
     "per_state_exit",
@@ -366,6 +380,8 @@ __all__ = [
     "time_to_accident",
     "time_to_collision",
     "to_money",
+    "transitions_out_of_rows",
+    "trip_part_counts",
     "trips_from_hours",
     "truncated_beta_jacobi",
     "validate_transition_matrix",

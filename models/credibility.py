@@ -49,7 +49,7 @@ from scipy.linalg import lapack
 
 from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
-from models.fitting import classify_transitions
+from models.fitting import classify_trips
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (docs/model.md, section 10).
 MAX_CONCENTRATION = 1e6
@@ -446,6 +446,25 @@ _TAIL_LOG = 40.0
 PARTS = ("gamma", "theta", "p3", "p0")
 
 
+def trip_part_counts(matrices: NDArray[np.int64], conflict_state: int) -> NDArray[np.int64]:
+    """Each part's (successes, trials) in each of m trips, from their (D+3) x (D+3) counts
+    stacked as m x (D+3) x (D+3): an m x 4 x 2 array, the parts in `PARTS` order (what
+    `PartCounts` says of one vehicle's counts)."""
+    stack = np.asarray(matrices, dtype=np.int64)
+    A, B, M, N = classify_trips(stack, conflict_state).T
+    row0 = stack[:, 0, :]
+    parts = np.empty((stack.shape[0], len(PARTS), 2), dtype=np.int64)
+    parts[:, 0, 0] = A + B + M
+    parts[:, 0, 1] = parts[:, 0, 0] + N
+    parts[:, 1, 0] = A
+    parts[:, 1, 1] = A + B
+    parts[:, 2, 0] = row0[:, -1]  # trip ends: the terminal state is the last
+    parts[:, 2, 1] = row0.sum(axis=-1)
+    parts[:, 3, 0] = row0[:, 0]
+    parts[:, 3, 1] = parts[:, 2, 1] - parts[:, 2, 0]
+    return parts
+
+
 @dataclass(frozen=True, slots=True)
 class PartCounts:
     """A vehicle's data as (successes, trials) of each part's binomial kernel:
@@ -459,21 +478,11 @@ class PartCounts:
 
     @classmethod
     def of(cls, counts: TransitionCounts) -> PartCounts:
-        directions = classify_transitions(counts.matrix, counts.space.conflict_state)
-        A, B, M, N = (
-            directions.errors,
-            directions.delays,
-            directions.conflict_moves,
-            directions.intended,
-        )
-        row0 = counts.matrix[0]
-        stays, moves = counts.state0.total_stays, counts.state0.total_moves
-        return cls(
-            gamma=(A + B + M, A + B + M + N),
-            theta=(A, A + B),
-            p3=(int(row0[counts.space.terminal_state]), int(row0.sum())),
-            p0=(stays, stays + moves),
-        )
+        # The matrix's row 0 holds the state-0 observations' stays and moves (a
+        # TransitionCounts invariant).
+        parts = trip_part_counts(counts.matrix[np.newaxis], counts.space.conflict_state)[0]
+        gamma, theta, p3, p0 = ((int(k), int(n)) for k, n in parts.tolist())
+        return cls(gamma=gamma, theta=theta, p3=p3, p0=p0)
 
     def part(self, name: str) -> tuple[int, int]:
         found: tuple[int, int] = getattr(self, name)

@@ -146,32 +146,64 @@ class RowCounts:
         )
 
 
-def classify_rows(matrix: NDArray[np.int64], conflict_state: int) -> RowCounts:
-    """Sort the transitions out of each row 1..D of a (D+3) x (D+3) count matrix by
-    direction (docs/model.md, section 6): the one place the classification is written."""
-    counts = np.asarray(matrix, dtype=np.int64)
-    D = counts.shape[0] - 3
+def _row_roles(
+    counts: NDArray[np.int64], conflict_state: int
+) -> tuple[
+    NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]
+]:
+    """Errors, delays, conflict moves, intended moves and non-adjacent jumps out of each row
+    1..D of (D+3) x (D+3) count matrices stacked on any leading axes (docs/model.md, section
+    6): the one place the classification is written. Each has shape (..., D)."""
+    D = counts.shape[-1] - 3
     c = conflict_state
     rows = np.arange(1, D + 1)[:, None]
     cols = np.arange(D + 2)[None, :]
-    block = counts[1 : D + 1, : D + 2]  # the terminal column is 0 in rows 1..D
+    block = counts[..., 1 : D + 1, : D + 2]  # the terminal column is 0 in rows 1..D
 
     def by_row(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
-        summed: NDArray[np.int64] = np.where(mask, block, 0).sum(axis=1)
+        summed: NDArray[np.int64] = np.where(mask, block, 0).sum(axis=-1)
         return summed
 
     below, same, above = by_row(cols < rows), by_row(cols == rows), by_row(cols > rows)
     state = rows[:, 0]
     tension, conflict, relaxation = state < c, state == c, state > c
     zero = np.zeros(D, dtype=np.int64)
-    return RowCounts(
-        conflict_state=c,
-        errors=np.where(tension, below, np.where(relaxation, above, zero)),
-        delays=np.where(conflict, zero, same),
-        conflict_moves=np.where(conflict, below + above, zero),
-        intended=np.where(tension, above, np.where(relaxation, below, same)),
-        non_adjacent=by_row(np.abs(cols - rows) > 1),
+    return (
+        np.where(tension, below, np.where(relaxation, above, zero)),
+        np.where(conflict, zero, same),
+        np.where(conflict, below + above, zero),
+        np.where(tension, above, np.where(relaxation, below, same)),
+        by_row(np.abs(cols - rows) > 1),
     )
+
+
+def classify_rows(matrix: NDArray[np.int64], conflict_state: int) -> RowCounts:
+    """Sort the transitions out of each row 1..D of a (D+3) x (D+3) count matrix by
+    direction (docs/model.md, section 6)."""
+    errors, delays, conflict_moves, intended, non_adjacent = _row_roles(
+        np.asarray(matrix, dtype=np.int64), conflict_state
+    )
+    return RowCounts(
+        conflict_state=conflict_state,
+        errors=errors,
+        delays=delays,
+        conflict_moves=conflict_moves,
+        intended=intended,
+        non_adjacent=non_adjacent,
+    )
+
+
+def classify_trips(matrices: NDArray[np.int64], conflict_state: int) -> NDArray[np.int64]:
+    """`classify_transitions` of each of m trips at once: from their (D+3) x (D+3) counts
+    stacked as m x (D+3) x (D+3), an m x 4 array of A, B, M, N (`DirectionCounts`' errors,
+    delays, conflict moves and intended moves)."""
+    errors, delays, conflict_moves, intended, _ = _row_roles(
+        np.asarray(matrices, dtype=np.int64), conflict_state
+    )
+    totals: NDArray[np.int64] = np.stack([errors, delays, conflict_moves, intended], axis=-1).sum(
+        axis=-2
+    )
+    return totals
 
 
 def classify_transitions(matrix: NDArray[np.int64], conflict_state: int) -> DirectionCounts:

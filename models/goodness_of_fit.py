@@ -463,6 +463,20 @@ class TripHalves:
     """Trips in the newer half."""
 
 
+def transitions_out_of_rows(trip_matrices: NDArray[np.int64]) -> NDArray[np.int64]:
+    """t_k, the transitions out of rows 1..D of each trip of an n x (D+3) x (D+3) stack: what
+    the drift test's halves are cut by."""
+    D = trip_matrices.shape[-1] - 3
+    counted: NDArray[np.int64] = trip_matrices[:, 1 : D + 1, :].sum(axis=(1, 2), dtype=np.int64)
+    return counted
+
+
+def older_half_threshold(total_transitions: int) -> int:
+    """H = ceil(S / 2): the older half runs to the first trip whose running sum of
+    transitions out of rows 1..D reaches H (2 s_k >= S, without doubling s_k)."""
+    return (total_transitions + 1) // 2
+
+
 def split_halves(trip_matrices: Sequence[ArrayLike] | NDArray[np.int64]) -> TripHalves:
     """Cut trips, in recorded order and whole, into halves by transitions out of rows 1..D.
 
@@ -489,11 +503,10 @@ def split_halves(trip_matrices: Sequence[ArrayLike] | NDArray[np.int64]) -> Trip
         )
     if stacked.dtype.kind not in "iub":
         raise InvalidParameterError("trip_matrices", str(stacked.dtype), "must hold integers")
-    D = stacked.shape[1] - 3
-    per_trip = stacked[:, 1 : D + 1, :].sum(axis=(1, 2), dtype=np.int64)
-    running = np.cumsum(per_trip)
+    running = np.cumsum(transitions_out_of_rows(stacked))
     total = int(running[-1])
-    cut = int(np.argmax(2 * running >= total)) + 1 if total > 0 else stacked.shape[0]
+    reached = running >= older_half_threshold(total)
+    cut = int(np.argmax(reached)) + 1 if total > 0 else stacked.shape[0]
     older = stacked[:cut].sum(axis=0, dtype=np.int64)
     newer = stacked[cut:].sum(axis=0, dtype=np.int64)
     return TripHalves(

@@ -182,16 +182,6 @@ def recorded_trip_ids(session: Session, vehicle_pk: int, trip_ids: list[str]) ->
     return recorded
 
 
-def trip_transition_counts(session: Session, vehicle_pk: int) -> list[str]:
-    """Each recorded trip's (D+3) x (D+3) transition counts as JSON text, in the order the
-    trips were recorded (their primary keys). The database extracts that member of the stored
-    summary and hands it over as text, so that a long history is decoded in one pass
-    (`codec.count_matrices`) rather than as one JSON document per trip."""
-    counts = Trip.summary["transition_counts"].as_string()
-    query = select(counts).where(Trip.vehicle_pk == vehicle_pk).order_by(Trip.id)
-    return list(session.execute(query).scalars())
-
-
 def count_uploads(session: Session, vehicle_pk: int) -> int:
     """How many aggregate count uploads the vehicle has."""
     return int(

@@ -71,7 +71,8 @@ class Vehicle(Base):
 
 
 class Trip(Base):
-    """One trip's telemetry summary; (vehicle, trip_id) is unique, so a trip counts once."""
+    """One trip's telemetry summary; (vehicle, trip_id) is unique, so a trip counts once.
+    Trips are recorded in the order of their primary keys, never changed."""
 
     __tablename__ = "trips"
     __table_args__ = (UniqueConstraint("vehicle_pk", "trip_id"),)
@@ -80,8 +81,44 @@ class Trip(Base):
     vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
     trip_id: Mapped[str] = mapped_column(String(128))
     content_sha256: Mapped[str] = mapped_column(String(64))
+    #: `TripSummaryOut` in its JSON form but for `transition_counts`, which is `counts`.
     summary: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: The trip's (D+3) x (D+3) counts as a compact record (`codec.pack_counts`).
+    counts: Mapped[bytes] = mapped_column(LargeBinary)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class TripSums(Base):
+    """A vehicle's trips summed (`models.TripHistory`): their number, their transitions out of
+    rows 1..D, their counts and each part's between-trip moments. One row per vehicle with
+    trips, written in the transaction that records them, under the vehicle's lock."""
+
+    __tablename__ = "trip_sums"
+
+    vehicle_pk: Mapped[int] = mapped_column(
+        ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True
+    )
+    n_trips: Mapped[int] = mapped_column(BigInteger)
+    transitions: Mapped[int] = mapped_column(BigInteger)
+    #: The trips' summed counts (`codec.pack_counts`).
+    counts: Mapped[bytes] = mapped_column(LargeBinary)
+    #: Each part's sums of k, n, k^2, k n and n^2 (`codec.moments_to_json`): JSON, whose
+    #: integers are exact past 64 bits.
+    moments: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class DriftCheckpoint(Base):
+    """The cumulative counts of a vehicle's first `n_trips` trips, kept where the drift test
+    may cut them (`models.trip_history`): a few dozen per vehicle, whatever its trips."""
+
+    __tablename__ = "drift_checkpoints"
+
+    vehicle_pk: Mapped[int] = mapped_column(
+        ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True
+    )
+    n_trips: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    transitions: Mapped[int] = mapped_column(BigInteger)
+    counts: Mapped[bytes] = mapped_column(LargeBinary)
 
 
 class CountUpload(Base):

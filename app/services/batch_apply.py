@@ -13,11 +13,13 @@ import itertools
 import operator
 from collections.abc import Callable
 
+import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import repositories
 from app.db.base import utc_now
-from app.services.codec import space_from_json
+from app.services import trip_history
+from app.services.codec import pack_counts, space_from_json
 from app.services.ingest import add_counts, lock_vehicle, trip_summary_json
 from app.services.job_queue import JobRun
 from app.services.trip_store import TripStore
@@ -68,12 +70,10 @@ def _apply_group(
     with sessions.begin() as session:
         vehicle = lock_vehicle(session, tenant_id, vehicle_id, space)
         stored_space = space_from_json(vehicle.state_space)
-        added: list[TransitionCounts] = []
         recorded = repositories.recorded_trip_ids(
             session, vehicle.id, [trip_id for trip_id, _ in trips]
         )
         new_trips = []
-        now = utc_now()
         for trip_id, summary in trips:
             if trip_id in recorded:
                 run.progress["trips_duplicate"] += 1
@@ -85,7 +85,15 @@ def _apply_group(
                     reason="the vehicle's counts are under another state space",
                 )
                 continue
-            new_trips.append(
+            new_trips.append((trip_id, summary))
+            run.progress["trips_applied"] += 1
+        if not new_trips:
+            return
+        matrices = np.array([summary.counts.matrix for _, summary in new_trips])
+        now = utc_now()
+        repositories.insert_trips(
+            session,
+            [
                 {
                     "vehicle_pk": vehicle.id,
                     "trip_id": trip_id,
@@ -93,11 +101,11 @@ def _apply_group(
                         f"batch:{content_sha256}:{vehicle_id}:{trip_id}".encode()
                     ).hexdigest(),
                     "summary": trip_summary_json(trip_id, summary, None),
+                    "counts": record,
                     "created_at": now,
                 }
-            )
-            added.append(summary.counts)
-            run.progress["trips_applied"] += 1
-        repositories.insert_trips(session, new_trips)
-        if added:
-            add_counts(session, vehicle, TransitionCounts.total(added))
+                for (trip_id, summary), record in zip(new_trips, pack_counts(matrices), strict=True)
+            ],
+        )
+        trip_history.record_trips(session, vehicle.id, stored_space, matrices)
+        add_counts(session, vehicle, TransitionCounts.total([s.counts for _, s in new_trips]))

@@ -13,9 +13,11 @@ from app.errors import FieldIssue, InvalidInputError, LimitExceededError
 from app.schemas.common import ResolvedStateSpace, StateSpaceConfig
 from app.schemas.profiles import P0ModelOut, ProfileOut
 from models import (
+    PARTS,
     InvalidParameterError,
     InvalidTelemetryError,
     P0Model,
+    PartMoments,
     StateSpace,
     StateSpaceTooLargeError,
     StateZeroObservations,
@@ -143,15 +145,73 @@ def counts_from_json(space: StateSpace, data: dict[str, Any]) -> TransitionCount
     )
 
 
-def count_matrices(texts: list[str], n_states: int) -> NDArray[np.int64]:
-    """Count matrices stored as JSON text (lists of lists of integers), as one array of shape
-    (len(texts), n_states, n_states): the brackets dropped and every number read in one
-    numpy pass, a tenth of what decoding each document takes."""
-    joined = ",".join(texts).replace("[", " ").replace("]", " ")
-    values = np.fromstring(joined, dtype=np.int64, sep=",") if texts else np.empty(0, np.int64)
-    if values.size != len(texts) * n_states * n_states:
-        raise ValueError(f"stored count matrices are not all {n_states} x {n_states}")
-    return values.reshape(len(texts), n_states, n_states)
+#: The first byte of a count record in the format below.
+COUNT_RECORD_FORMAT = 1
+_RECORD_HEADER = 4
+_VALUE_WIDTHS = (1, 2, 4, 8)
+
+
+def pack_counts(matrices: NDArray[np.int64]) -> list[bytes]:
+    """Count matrices (m x n x n, n = D + 3, counts >= 0) as compact records, one each: a trip's
+    stored counts and a drift checkpoint's.
+
+    A record is: the format (1 byte, `COUNT_RECORD_FORMAT`), the width w of its values in bytes
+    (1, 2, 4 or 8: the fewest that hold its largest count), n (2 bytes), a bitmap of its n^2
+    cells row by row (1 where the count is not 0; least significant bit first, padded to whole
+    bytes), then the nonzero counts in the same order, unsigned little-endian of w bytes. Most
+    of a trip's cells are 0 (a trip moves between neighbouring states), so the record is a few
+    bytes per nonzero count instead of JSON's few per cell. The bitmaps of many matrices are
+    one `np.packbits`, as a batch of trips needs."""
+    stack = np.asarray(matrices, dtype=np.int64)
+    m, n = stack.shape[0], stack.shape[-1]
+    if stack.shape != (m, n, n) or n > 0xFFFF or (stack < 0).any():
+        raise ValueError(f"counts to pack must be m x n x n, n < 65536, >= 0; got {stack.shape}")
+    flat = stack.reshape(m, n * n)
+    nonzero = flat != 0
+    bitmaps = np.packbits(nonzero, axis=1, bitorder="little")
+    largest = flat.max(axis=1, initial=0)
+    records = []
+    for index in range(m):
+        width = next(w for w in _VALUE_WIDTHS if int(largest[index]) < 1 << (8 * w))
+        header = bytes((COUNT_RECORD_FORMAT, width)) + n.to_bytes(2, "little")
+        values = flat[index][nonzero[index]].astype(f"<u{width}")
+        records.append(header + bitmaps[index].tobytes() + values.tobytes())
+    return records
+
+
+def unpack_counts(record: bytes, n_states: int) -> NDArray[np.int64]:
+    """The n_states x n_states matrix of a record of `pack_counts`; a ValueError if the record
+    is not one of that size."""
+    if len(record) < _RECORD_HEADER or record[0] != COUNT_RECORD_FORMAT:
+        raise ValueError("not a count record")
+    width, n = record[1], int.from_bytes(record[2:4], "little")
+    bitmap_end = _RECORD_HEADER + -(-n * n // 8)
+    if width not in _VALUE_WIDTHS or n != n_states or len(record) < bitmap_end:
+        raise ValueError(f"not a count record of {n_states} x {n_states} counts")
+    bitmap = np.frombuffer(
+        record, dtype=np.uint8, count=bitmap_end - _RECORD_HEADER, offset=_RECORD_HEADER
+    )
+    nonzero = np.unpackbits(bitmap, count=n * n, bitorder="little").astype(np.bool_)
+    values = np.frombuffer(record, dtype=f"<u{width}", offset=bitmap_end)
+    if values.size != np.count_nonzero(nonzero) or (width == 8 and (values >= 2**63).any()):
+        raise ValueError(f"a count record of {n_states} x {n_states} counts is damaged")
+    matrix = np.zeros(n * n, dtype=np.int64)
+    matrix[nonzero] = values
+    return matrix.reshape(n, n)
+
+
+def moments_to_json(parts: tuple[PartMoments, ...]) -> dict[str, list[int]]:
+    """The stored form of a history's between-trip moments: per part of `PARTS`, its sums of
+    k, n, k^2, k n and n^2 (JSON integers are exact at any size)."""
+    return {
+        name: [part.sum_k, part.sum_n, part.sum_k2, part.sum_kn, part.sum_n2]
+        for name, part in zip(PARTS, parts, strict=True)
+    }
+
+
+def moments_from_json(data: dict[str, list[int]]) -> tuple[PartMoments, ...]:
+    """Stored between-trip moments, in `PARTS` order."""
+    return tuple(PartMoments(*(int(value) for value in data[name])) for name in PARTS)
 
 
 def p0_model_from(stored: P0ModelOut) -> P0Model:

@@ -39,16 +39,18 @@ from app.schemas.trips import (
     TripResponse,
     TripSummaryOut,
 )
-from app.services import profiles
+from app.services import profiles, trip_history
 from app.services.codec import (
     counts_from_json,
     counts_to_json,
     fields_under,
     finite_or_none,
+    pack_counts,
     resolved,
     space_from_config,
     space_from_json,
     space_to_json,
+    unpack_counts,
 )
 from app.services.tenants import TenantRef, default_space
 from models import (
@@ -298,12 +300,13 @@ def post_trip(
                 "frames; post it under a new trip_id",
                 [FieldIssue("trip_id", "already recorded with different content")],
             )
-        summary = TripSummaryOut.model_validate(existing.summary)
+        summary = recorded_summary(existing, space_from_json(vehicle.state_space))
         return Posted(
             TripResponse(trip=summary, duplicate=True, profile=_latest(session, vehicle)),
             created=False,
         )
-    if space_from_json(vehicle.state_space) != counted.trip.counts.space:
+    space = space_from_json(vehicle.state_space)
+    if space != counted.trip.counts.space:
         # Created under its own config by a state-counts post since the trip was counted.
         raise ConflictError(
             f"vehicle {vehicle_id!r} was given another state space while the trip was "
@@ -311,25 +314,40 @@ def post_trip(
             [FieldIssue("frames", "counted under another state space than the vehicle's")],
         )
     summary = trip_summary_out(trip_id, counted.trip, counted.density_veh_per_km)
+    matrix = counted.trip.counts.matrix[np.newaxis]
+    (record,) = pack_counts(matrix)
     session.add(
         Trip(
             vehicle_pk=vehicle.id,
             trip_id=trip_id,
             content_sha256=counted.content_sha256,
-            summary=summary.model_dump(mode="json"),
+            summary=summary.model_dump(mode="json", exclude={"transition_counts"}),
+            counts=record,
         )
     )
+    trip_history.record_trips(session, vehicle.id, space, matrix)
     profile = add_counts(session, vehicle, counted.trip.counts)
     return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
 
 
 def trip_summary_out(trip_id: str, trip: TripSummary, density: float | None) -> TripSummaryOut:
     """A counted trip as the API shows it."""
-    return TripSummaryOut.model_validate(trip_summary_json(trip_id, trip, density))
+    stored = trip_summary_json(trip_id, trip, density)
+    return TripSummaryOut.model_validate(
+        {**stored, "transition_counts": trip.counts.matrix.tolist()}
+    )
+
+
+def recorded_summary(trip: Trip, space: StateSpace) -> TripSummaryOut:
+    """A recorded trip as the API shows it (what its first post answered): its stored
+    summary with the counts of its record."""
+    counts = unpack_counts(trip.counts, space.n_states)
+    return TripSummaryOut.model_validate({**trip.summary, "transition_counts": counts.tolist()})
 
 
 def trip_summary_json(trip_id: str, trip: TripSummary, density: float | None) -> dict[str, Any]:
-    """A counted trip as it is stored (and shown): `TripSummaryOut` in its JSON form."""
+    """A counted trip as it is stored: `TripSummaryOut` in its JSON form but for its counts,
+    which are stored as a compact record (`Trip.counts`)."""
     return {
         "trip_id": trip_id,
         "n_frames": trip.n_frames,
@@ -342,7 +360,6 @@ def trip_summary_json(trip_id: str, trip: TripSummary, density: float | None) ->
         "min_ttc_s": finite_or_none(trip.min_ttc_s),
         "state_frames": trip.state_frames.tolist(),
         "density_veh_per_km": density,
-        "transition_counts": trip.counts.matrix.tolist(),
     }
 
 

@@ -4,7 +4,7 @@ and family blocks a profile carries, and the fit route's full report with behavi
 The blocks are pure functions of a profile's counts, computed when the profile is fitted and
 stored with it; the bootstrap behind a small-sample p-value is seeded from the counts
 themselves, so the same counts always give the same p-value. Drift is computed on demand, from
-the per-trip counts the trips table keeps, never at a refit.
+the vehicle's trip totals and one drift checkpoint (`services.trip_history`), never at a refit.
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ from app.schemas.fit import (
     RowFitOut,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.codec import count_matrices, finite_or_none, profile_counts
+from app.services import trip_history
+from app.services.codec import finite_or_none, profile_counts
 from app.services.memo import Memo
 from models import (
     AlphaBetaFit,
@@ -37,7 +38,6 @@ from models import (
     compare_families,
     goodness_of_fit,
     homogeneity_test,
-    split_halves,
 )
 
 #: The rows a profile's block lists; the fit route lists them all.
@@ -126,17 +126,17 @@ def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
 
 
 def _drift(session: Session, vehicle_pk: int, n_states: int) -> tuple[DriftOut | None, str | None]:
-    trips = repositories.trip_transition_counts(session, vehicle_pk)
+    drift = trip_history.drift_halves(session, vehicle_pk, n_states)
     uploads = repositories.count_uploads(session, vehicle_pk)
-    if len(trips) < 2:
+    if drift.n_trips < 2:
         reason = (
             "the vehicle was fed by state counts only: aggregated counts have no trip order"
-            if not trips and uploads
+            if not drift.n_trips and uploads
             else "drift compares two halves of the vehicle's trips: it needs at least two"
         )
         return None, reason
-    halves = split_halves(count_matrices(trips, n_states))
-    if halves.n_newer_trips == 0:
+    halves = drift.halves
+    if halves is None or halves.n_newer_trips == 0:
         return None, "no trip has a transition out of states 1..D: there is nothing to compare"
     test = homogeneity_test(halves.older, halves.newer)
     return (

@@ -23,7 +23,7 @@ from models import (
     split_halves,
 )
 from tests.app.conftest import TenantKey
-from tests.app.trips import simulated_trips
+from tests.app.trips import drift_cut, recorded_history, simulated_trips
 
 SPACE = StateSpace.from_config()
 
@@ -106,12 +106,34 @@ def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
     report = client.get("/v1/vehicles/drifter/fit", headers=tenant.headers)
     assert report.status_code == 200, report.text
     body = report.json()
+    assert list(body) == [
+        "vehicle_id",
+        "profile_version",
+        "fit",
+        "rows",
+        "families",
+        "drift",
+        "drift_unavailable",
+    ]
     assert [row["row"] for row in body["rows"]] == list(range(1, 9))
     assert body["profile_version"] == 80
-    halves = split_halves(np.asarray(matrices))
+    # Cut at the first checkpoint at or past the half point: here the exact cut.
+    halves = drift_cut(*recorded_history(matrices))
+    exact = split_halves(np.asarray(matrices))
+    assert (exact.n_older_trips, exact.n_newer_trips) == (29, 51)
+    assert (halves.n_older_trips, halves.n_newer_trips) == (29, 51)
+    assert np.array_equal(halves.older, exact.older)
     expected = homogeneity_test(halves.older, halves.newer)
     drift = body["drift"]
-    assert drift["older_trips"] + drift["newer_trips"] == 80
+    assert list(drift) == [
+        "g_statistic",
+        "df",
+        "p_value",
+        "older_trips",
+        "newer_trips",
+        "count_uploads_left_out",
+    ]
+    assert (drift["older_trips"], drift["newer_trips"]) == (29, 51)
     assert np.isclose(drift["g_statistic"], expected.g_statistic, rtol=1e-12)
     assert drift["df"] == expected.df
     assert drift["p_value"] < 0.01

@@ -206,13 +206,15 @@ def test_malformed_trip_bodies_name_the_field(client: TestClient, tenant: Tenant
 def test_the_stored_summary_is_the_api_summary_in_its_json_form(
     ttc_s: list[float], density: float | None
 ) -> None:
-    """Batches store `trip_summary_json` directly; single posts validate it first."""
+    """Batches store `trip_summary_json` directly; single posts validate it first. Both store
+    the counts apart, as a record."""
     t = np.arange(len(ttc_s)) * SPACE.frame_period_s
     trip = count_trip(Telemetry.from_columns(t, ttc_s=ttc_s), SPACE, density_veh_per_km=density)
     stored = trip_summary_json("trip-1", trip, density)
     shown = trip_summary_out("trip-1", trip, density)
-    assert shown.model_dump(mode="json") == stored
-    assert TripSummaryOut.model_fields.keys() == stored.keys()
+    assert shown.model_dump(mode="json", exclude={"transition_counts"}) == stored
+    assert shown.transition_counts == trip.counts.matrix.tolist()
+    assert TripSummaryOut.model_fields.keys() - {"transition_counts"} == stored.keys()
     assert stored["min_ttc_s"] == (
         None if np.isnan(ttc_s).all() else min(np.nan_to_num(ttc_s, nan=np.inf))
     )

@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from models import RiskChain, StateSpace, simulate_trips
+from models import (
+    Checkpoint,
+    RiskChain,
+    StateSpace,
+    TripHalves,
+    TripHistory,
+    halves_at,
+    older_half_threshold,
+    simulate_trips,
+)
 
 SPACE = StateSpace.from_config()
 
@@ -55,3 +65,26 @@ def simulated_trips(
             }
         )
     return bodies
+
+
+def recorded_history(
+    matrices: Sequence[np.ndarray[Any, np.dtype[np.int64]]], space: StateSpace = SPACE
+) -> tuple[TripHistory, list[Checkpoint]]:
+    """The history the service keeps of trips recorded in this order, and the checkpoints it
+    keeps (those the older half has not passed), as the model makes them appending the trips
+    one at a time (grouped otherwise, it makes the same: tests/models/test_trip_history.py)."""
+    history = TripHistory.empty(space.n_states)
+    kept: dict[int, Checkpoint] = {}
+    for matrix in matrices:
+        history, new = history.advance([matrix], space.conflict_state)
+        kept.update((checkpoint.n_trips, checkpoint) for checkpoint in new)
+    threshold = older_half_threshold(history.transitions)
+    return history, [cp for _, cp in sorted(kept.items()) if cp.transitions >= threshold]
+
+
+def drift_cut(history: TripHistory, checkpoints: list[Checkpoint]) -> TripHalves:
+    """The halves the fit route's drift compares: cut at the first checkpoint that reaches
+    half of the transitions out of rows 1..D."""
+    threshold = older_half_threshold(history.transitions)
+    older = next(cp for cp in checkpoints if cp.transitions >= threshold)
+    return halves_at(older, Checkpoint(history.n_trips, history.transitions, history.counts))
