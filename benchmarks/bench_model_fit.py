@@ -1,5 +1,5 @@
 """What the goodness of fit costs the service (docs/model.md, section 13): the fit blocks beside
-posting a 100,000-frame trip, and the fit route with drift for a vehicle of 10,000 trips.
+posting a 100,000-frame trip, and the fit route with drift for a vehicle of many trips.
 
     python -m benchmarks.bench_model_fit [--repeats 7] [--trips 10000] [--database-url URL]
 
@@ -8,9 +8,11 @@ posting a 100,000-frame trip, and the fit route with drift for a vehicle of 10,0
   `model_fit.fit_blocks` on the counts the vehicle has then, the part of the refit the blocks
   add. The blocks are computed at every refit and never per quote, so the quote path is
   unchanged.
-* The fit route: a vehicle whose 10,000 trips are inserted directly (each with its own
-  11 x 11 counts, as a posted trip stores them) and GET /v1/vehicles/{id}/fit timed, drift
-  included (it reads every trip's counts).
+* The fit route: a vehicle whose `--trips` simulated trips (D = 8) are recorded directly, a
+  thousand per transaction as a batch job records them (`repositories.insert_trips` and
+  `trip_history.record_trips`), then GET /v1/vehicles/{id}/fit timed, drift included, and the
+  growth of the process's resident memory during one request (its peak, reset before it,
+  less what it held before).
 
 Medians of `--repeats` runs, with the slowest.
 """
@@ -25,14 +27,17 @@ from pathlib import Path
 
 import numpy as np
 from fastapi.testclient import TestClient
-from sqlalchemy import insert, select
-from sqlalchemy.orm import Session
+from sqlalchemy import select
 
 from app.config import Settings
-from app.db.engine import make_engine
-from app.db.tables import Tenant, Trip, Vehicle
+from app.db import repositories
+from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.db.tables import Tenant, Vehicle
 from app.main import create_app
-from app.services.codec import counts_to_json, space_to_json
+from app.services import trip_history
+from app.services.batch_apply import APPLY_GROUP_TRIPS
+from app.services.codec import counts_to_json, pack_counts
+from app.services.ingest import lock_vehicle
 from app.services.model_fit import fit_blocks
 from app.services.profiles import refit
 from benchmarks.bench_service import trip_bodies
@@ -71,59 +76,76 @@ def bench_posting(client: TestClient, repeats: int) -> None:
     print(f"  of which the fit blocks   {_summary(blocks)}   ({share:.1%} of the post)")
 
 
-def bench_fit_route(client: TestClient, url: str, n_trips: int, repeats: int) -> None:
+def _resident_kib() -> tuple[int, int]:
+    """The process's resident memory now and at its peak, KiB (Linux)."""
+    found = {}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        name, _, value = line.partition(":")
+        if name in ("VmRSS", "VmHWM"):
+            found[name] = int(value.split()[0])
+    return found["VmRSS"], found["VmHWM"]
+
+
+def record_history(url: str, n_trips: int) -> None:
+    """A vehicle "history" of the default tenant with `n_trips` simulated trips, recorded a
+    thousand per transaction, and its profile."""
     space = SPACE
     chain = RiskChain.from_parameters(space, alpha=0.1, beta=0.3, p0=0.9, p3=0.02)
     simulated = simulate_trips(chain, n_trips, seed=5)
+    engine = make_write_engine(make_engine(url))
+    sessions = make_session_factory(engine)
+    with sessions.begin() as session:
+        tenant_id = session.scalar(select(Tenant.id).where(Tenant.name == "default"))
+        assert tenant_id is not None
+        vehicle = lock_vehicle(session, tenant_id, "history", space)
+        vehicle_pk = vehicle.id
     n = space.n_states
-    matrices = []
-    for index in range(n_trips):
-        states = simulated.trip(index)
-        matrix = np.zeros((n, n), dtype=np.int64)
-        np.add.at(matrix, (states[:-1], states[1:]), 1)
-        matrices.append(matrix.tolist())
-    engine = make_engine(url)
-    with engine.begin() as connection:
-        tenant_id = connection.scalar(select(Tenant.id).where(Tenant.name == "default"))
-        total = simulated.counts()
-        vehicle_pk = connection.scalar(
-            insert(Vehicle)
-            .values(
-                tenant_id=tenant_id,
-                vehicle_id="history",
-                state_space=space_to_json(space),
-                counts=counts_to_json(total),
-                profile_version=0,
+    for start in range(0, n_trips, APPLY_GROUP_TRIPS):
+        matrices = np.zeros((min(APPLY_GROUP_TRIPS, n_trips - start), n, n), dtype=np.int64)
+        for offset in range(matrices.shape[0]):
+            states = simulated.trip(start + offset)
+            np.add.at(matrices[offset], (states[:-1], states[1:]), 1)
+        with sessions.begin() as session:
+            repositories.insert_trips(
+                session,
+                [
+                    {
+                        "vehicle_pk": vehicle_pk,
+                        "trip_id": f"t-{start + offset}",
+                        "content_sha256": "0" * 64,
+                        "summary": {"trip_id": f"t-{start + offset}"},
+                        "counts": record,
+                    }
+                    for offset, record in enumerate(pack_counts(matrices))
+                ],
             )
-            .returning(Vehicle.id)
-        )
-        connection.execute(
-            insert(Trip),
-            [
-                {
-                    "vehicle_pk": vehicle_pk,
-                    "trip_id": f"t-{index}",
-                    "content_sha256": "0" * 64,
-                    "summary": {"trip_id": f"t-{index}", "transition_counts": matrix},
-                }
-                for index, matrix in enumerate(matrices)
-            ],
-        )
-
-    with Session(engine) as session, session.begin():
+            trip_history.record_trips(session, vehicle_pk, space, matrices)
+    with sessions.begin() as session:
         vehicle = session.get_one(Vehicle, vehicle_pk)
+        vehicle.counts = counts_to_json(simulated.counts())
         refit(session, vehicle)
     engine.dispose()
-    times = []
+
+
+def bench_fit_route(client: TestClient, url: str, n_trips: int, repeats: int) -> None:
+    start = time.perf_counter()
+    record_history(url, n_trips)
+    recorded = time.perf_counter() - start
+    times, growth = [], []
     for _ in range(repeats):
+        Path("/proc/self/clear_refs").write_text("5")  # resets the peak (VmHWM)
+        before, _ = _resident_kib()
         start = time.perf_counter()
         answer = client.get("/v1/vehicles/history/fit", headers=HEADERS)
         times.append(time.perf_counter() - start)
+        growth.append(_resident_kib()[1] - before)
         assert answer.status_code == 200, answer.text
     drift = answer.json()["drift"]
     print(
         f"GET fit, {n_trips:,} trips        {_summary(times)}   "
-        f"(drift G = {drift['g_statistic']:.1f}, df {drift['df']})"
+        f"resident memory +{statistics.median(growth) / 1024:.1f} MiB (max "
+        f"+{max(growth) / 1024:.1f})   (drift G = {drift['g_statistic']:.1f}, df {drift['df']}, "
+        f"{drift['older_trips']:,} + {drift['newer_trips']:,} trips; recorded in {recorded:.0f} s)"
     )
 
 

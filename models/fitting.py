@@ -29,6 +29,7 @@ infinite then). p3 = terminal transitions / all transitions out of state 0.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -146,35 +147,43 @@ class RowCounts:
         )
 
 
+@functools.lru_cache(maxsize=64)
+def _role_weights(n_states: int, conflict_state: int) -> NDArray[np.int64]:
+    """W[i - 1, j, r] = 1 where a transition i -> j out of row i in 1..D has role r: error,
+    delay, conflict move, intended move, then (besides its role) a jump of more than one
+    state (docs/model.md, section 6): the one place the classification is written. The
+    terminal column is left out (0 in rows 1..D)."""
+    D, c = n_states - 3, conflict_state
+    rows = np.arange(1, D + 1)[:, None]
+    cols = np.arange(D + 2)[None, :]
+    below, same, above = cols < rows, cols == rows, cols > rows
+    tension, conflict, relaxation = rows < c, rows == c, rows > c
+    weights = np.stack(
+        [
+            (tension & below) | (relaxation & above),
+            ~conflict & same,
+            conflict & ~same,
+            (tension & above) | (relaxation & below) | (conflict & same),
+            np.abs(cols - rows) > 1,
+        ],
+        axis=-1,
+    ).astype(np.int64)
+    weights.flags.writeable = False
+    return weights
+
+
 def _row_roles(
     counts: NDArray[np.int64], conflict_state: int
 ) -> tuple[
     NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]
 ]:
     """Errors, delays, conflict moves, intended moves and non-adjacent jumps out of each row
-    1..D of (D+3) x (D+3) count matrices stacked on any leading axes (docs/model.md, section
-    6): the one place the classification is written. Each has shape (..., D)."""
-    D = counts.shape[-1] - 3
-    c = conflict_state
-    rows = np.arange(1, D + 1)[:, None]
-    cols = np.arange(D + 2)[None, :]
-    block = counts[..., 1 : D + 1, : D + 2]  # the terminal column is 0 in rows 1..D
-
-    def by_row(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
-        summed: NDArray[np.int64] = np.where(mask, block, 0).sum(axis=-1)
-        return summed
-
-    below, same, above = by_row(cols < rows), by_row(cols == rows), by_row(cols > rows)
-    state = rows[:, 0]
-    tension, conflict, relaxation = state < c, state == c, state > c
-    zero = np.zeros(D, dtype=np.int64)
-    return (
-        np.where(tension, below, np.where(relaxation, above, zero)),
-        np.where(conflict, zero, same),
-        np.where(conflict, below + above, zero),
-        np.where(tension, above, np.where(relaxation, below, same)),
-        by_row(np.abs(cols - rows) > 1),
-    )
+    1..D of (D+3) x (D+3) count matrices stacked on any leading axes, each of shape (..., D)."""
+    n = counts.shape[-1]
+    block = counts[..., 1 : n - 2, : n - 1]
+    roles = np.einsum("...ij,ijr->r...i", block, _role_weights(n, conflict_state))
+    errors, delays, conflict_moves, intended, non_adjacent = roles
+    return errors, delays, conflict_moves, intended, non_adjacent
 
 
 def classify_rows(matrix: NDArray[np.int64], conflict_state: int) -> RowCounts:

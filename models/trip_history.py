@@ -8,9 +8,9 @@ of them, whatever their number:
   the transitions out of rows 1..D of trip k (`transitions_out_of_rows`);
 * the between-trip sums (`PartMoments`): for each part of credibility's factorised likelihood
   (`PARTS`: gamma, theta, p3, p0), with k_t and n_t its successes and trials in trip t
-  (`trip_part_counts`), the sums of k, n, k^2, k n and n^2 over the trips, exact integers:
-  the moments a between-trip dispersion of the part is estimated from (docs/model.md,
-  section 10);
+  (`trip_part_counts`), the sums of k, n, k^2, k n, n^2 and n^3 over the trips, exact
+  integers: the moments a between-trip dispersion of the part is estimated from
+  (docs/model.md, section 10);
 * drift checkpoints (`Checkpoint`): the cumulative counts at a few trips, from which the drift
   test's halves are read (`halves_at`) instead of from every trip.
 
@@ -89,35 +89,27 @@ class Checkpoint:
 
 @dataclass(frozen=True, slots=True)
 class PartMoments:
-    """Sums over a vehicle's trips of one part's successes k_t and trials n_t per trip, in
-    Python's exact integers (a square of a count near 2^62 does not fit in 64 bits)."""
+    """Sums over a vehicle's trips of one part's successes k_t and trials n_t per trip: what a
+    moment estimator of the part's between-trip dispersion reads (docs/model.md, section 10).
+    Python's exact integers: a cube of a count near 2^62 is far past 64 bits."""
 
     sum_k: int
     sum_n: int
     sum_k2: int
     sum_kn: int
     sum_n2: int
+    sum_n3: int
 
     @staticmethod
     def of_trips(parts: NDArray[np.int64]) -> tuple[PartMoments, ...]:
         """The moments of each part over trips, from their `trip_part_counts` (m x 4 x 2), in
-        `PARTS` order: in int64 where nothing can overflow there (m max^2 < 2^63), else in
+        `PARTS` order: in int64 where nothing can overflow there (m max^3 < 2^63), else in
         Python integers."""
         largest = int(parts.max(initial=0))
-        exact = parts.astype(object) if largest * largest * parts.shape[0] >= 2**63 else parts
+        exact = parts.astype(object) if largest**3 * parts.shape[0] >= 2**63 else parts
         k, n = exact[..., 0], exact[..., 1]
-        sum_k, sum_n = k.sum(axis=0), n.sum(axis=0)
-        sum_k2, sum_kn, sum_n2 = (k * k).sum(axis=0), (k * n).sum(axis=0), (n * n).sum(axis=0)
-        return tuple(
-            PartMoments(
-                sum_k=int(sum_k[part]),
-                sum_n=int(sum_n[part]),
-                sum_k2=int(sum_k2[part]),
-                sum_kn=int(sum_kn[part]),
-                sum_n2=int(sum_n2[part]),
-            )
-            for part in range(len(PARTS))
-        )
+        totals = np.stack([k, n, k * k, k * n, n * n, n * n * n]).sum(axis=1)  # 6 x 4
+        return tuple(PartMoments(*(int(total) for total in part)) for part in totals.T.tolist())
 
     def __add__(self, other: PartMoments) -> PartMoments:
         return PartMoments(
@@ -126,10 +118,11 @@ class PartMoments:
             self.sum_k2 + other.sum_k2,
             self.sum_kn + other.sum_kn,
             self.sum_n2 + other.sum_n2,
+            self.sum_n3 + other.sum_n3,
         )
 
 
-_NO_MOMENTS = tuple(PartMoments(0, 0, 0, 0, 0) for _ in PARTS)
+_NO_MOMENTS = tuple(PartMoments(0, 0, 0, 0, 0, 0) for _ in PARTS)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -174,8 +167,8 @@ class TripHistory:
                 f"{self.counts.shape[0]}: the history's state space",
             )
         running = self.transitions + np.cumsum(transitions_out_of_rows(stack))
-        previous = np.concatenate(([self.transitions], running[:-1]))
-        crossing = np.flatnonzero(grid_index(running) > grid_index(previous))
+        index = grid_index(np.concatenate(([self.transitions], running)))
+        crossing = np.flatnonzero(index[1:] > index[:-1])
         total = int(running[-1])
         threshold = older_half_threshold(total)
         # Positions in the group: k crossed a grid value, so k (F) and k - 1 (L) are kept;

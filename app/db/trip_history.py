@@ -9,20 +9,51 @@ between them can drop the checkpoint the first one's totals call for.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, cast
 
-from sqlalchemy import Table, and_, bindparam, delete, func, select
+from sqlalchemy import Executable, Table, and_, bindparam, delete, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from app.db.tables import DriftCheckpoint, TripSums
 
+# The statements are built once (building one costs more than running it on SQLite) and run
+# on the session's connection, without the ORM's per-statement work.
 _CHECKPOINTS = cast(Table, DriftCheckpoint.__table__)
 _SUMS_TABLE = cast(Table, TripSums.__table__)
 _SUMS = select(TripSums.n_trips, TripSums.transitions, TripSums.counts, TripSums.moments).where(
     TripSums.vehicle_pk == bindparam("vehicle_pk")
+)
+_DROP = delete(_CHECKPOINTS).where(
+    _CHECKPOINTS.c.vehicle_pk == bindparam("vehicle_pk"),
+    _CHECKPOINTS.c.transitions < bindparam("threshold"),
+)
+
+
+def _by_dialect(
+    build: Callable[[Callable[[Table], Any]], Executable],
+) -> dict[str, Executable]:
+    return {"postgresql": build(pg_insert), "sqlite": build(sqlite_insert)}
+
+
+def _upsert_sums(insert: Callable[[Table], Any]) -> Executable:
+    statement = insert(_SUMS_TABLE)
+    changed = ("n_trips", "transitions", "counts", "moments")
+    return statement.on_conflict_do_update(  # type: ignore[no-any-return]
+        index_elements=["vehicle_pk"], set_={name: statement.excluded[name] for name in changed}
+    )
+
+
+_SAVE_SUMS = _by_dialect(_upsert_sums)
+# A checkpoint stored already (the trip before a group may be) stays as it is: its counts are
+# the same.
+_ADD_CHECKPOINTS = _by_dialect(
+    lambda insert: insert(_CHECKPOINTS).on_conflict_do_nothing(
+        index_elements=["vehicle_pk", "n_trips"]
+    )
 )
 
 # The first checkpoint at or past the half point: its running sum reaches
@@ -86,50 +117,38 @@ class SumsAndOlder:
 
 def get_sums(session: Session, vehicle_pk: int) -> StoredSums | None:
     """The vehicle's sums (None: it has no trips), read for the transaction that holds its
-    lock to update (Core, not the ORM: a session's identity map would hand a second group of
-    the same session the first one's row)."""
-    row = session.execute(_SUMS, {"vehicle_pk": vehicle_pk}).first()
+    lock to update."""
+    row = session.connection().execute(_SUMS, {"vehicle_pk": vehicle_pk}).first()
     return None if row is None else StoredSums(*row)
 
 
 def save_sums(session: Session, vehicle_pk: int, sums: StoredSums) -> None:
     """Write the vehicle's sums, inserting its row with its first trips."""
-    dialect = session.get_bind().dialect.name
-    insert = pg_insert if dialect == "postgresql" else sqlite_insert
-    values = asdict(sums)
-    session.execute(
-        insert(_SUMS_TABLE)
-        .values(vehicle_pk=vehicle_pk, **values)
-        .on_conflict_do_update(index_elements=["vehicle_pk"], set_=values)
+    connection = session.connection()
+    connection.execute(
+        _SAVE_SUMS[connection.dialect.name], {"vehicle_pk": vehicle_pk, **asdict(sums)}
     )
 
 
 def add_checkpoints(session: Session, vehicle_pk: int, rows: list[StoredCheckpoint]) -> None:
-    """Store checkpoints; one stored already (the trip before a group may be) stays as it is,
-    as its counts are the same."""
-    if not rows:
-        return
-    dialect = session.get_bind().dialect.name
-    insert = pg_insert if dialect == "postgresql" else sqlite_insert
-    session.execute(
-        insert(_CHECKPOINTS).on_conflict_do_nothing(index_elements=["vehicle_pk", "n_trips"]),
-        [{"vehicle_pk": vehicle_pk, **asdict(row)} for row in rows],
-    )
+    """Store checkpoints."""
+    if rows:
+        connection = session.connection()
+        connection.execute(
+            _ADD_CHECKPOINTS[connection.dialect.name],
+            [{"vehicle_pk": vehicle_pk, **asdict(row)} for row in rows],
+        )
 
 
 def drop_checkpoints_below(session: Session, vehicle_pk: int, transitions: int) -> None:
     """Delete the vehicle's checkpoints whose running sum is below `transitions`."""
-    session.execute(
-        delete(DriftCheckpoint).where(
-            DriftCheckpoint.vehicle_pk == vehicle_pk, DriftCheckpoint.transitions < transitions
-        )
-    )
+    session.connection().execute(_DROP, {"vehicle_pk": vehicle_pk, "threshold": transitions})
 
 
 def sums_and_older(session: Session, vehicle_pk: int) -> SumsAndOlder | None:
     """The vehicle's sums and its older half's checkpoint, in one statement (None: it has no
     trips)."""
-    row = session.execute(_SUMS_AND_OLDER, {"vehicle_pk": vehicle_pk}).first()
+    row = session.connection().execute(_SUMS_AND_OLDER, {"vehicle_pk": vehicle_pk}).first()
     if row is None:
         return None
     n_trips, transitions, counts, older_trips, older_transitions, older_counts = row

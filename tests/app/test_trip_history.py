@@ -185,6 +185,7 @@ def check_against_trips(found: dict[str, Any], bodies: list[dict[str, Any]]) -> 
             sum_k2=sum(k * k for k, _ in pairs),
             sum_kn=sum(k * n for k, n in pairs),
             sum_n2=sum(n * n for _, n in pairs),
+            sum_n3=sum(n**3 for _, n in pairs),
         )
     history, checkpoints = recorded_history(matrices)
     assert sums.transitions == history.transitions
@@ -235,7 +236,7 @@ def test_moments_past_64_bits_are_stored_exactly(
     database_url: str, client: TestClient, tenant: TenantKey
 ) -> None:
     assert post(client, tenant, "big", simulated_trips(1, seed=31)[0]) == 201
-    huge = PartMoments(2**62, 2**62 + 1, 2**124, 2**124 + 2**62, 2**124 + 2**63 + 1)
+    huge = PartMoments(2**62, 2**62 + 1, 2**124, 2**124 + 2**62, 2**124 + 2**63 + 1, 2**186 + 1)
     history = TripHistory(
         n_trips=2,
         transitions=2**62,

@@ -238,6 +238,7 @@ def test_the_moments_are_the_sums_over_the_trips(
             sum_k2=sum(k * k for k, _ in pairs),
             sum_kn=sum(k * n for k, n in pairs),
             sum_n2=sum(n * n for _, n in pairs),
+            sum_n3=sum(n**3 for _, n in pairs),
         )
 
 
@@ -251,6 +252,7 @@ def test_the_moments_are_exact_past_64_bits() -> None:
     gamma = history.moments[PARTS.index("gamma")]
     assert gamma.sum_n == 3 * 2**61
     assert gamma.sum_n2 == 3 * 2**122
+    assert gamma.sum_n3 == 3 * 2**183
     assert gamma.sum_k == gamma.sum_kn == 0
     p0 = history.moments[PARTS.index("p0")]
     assert (p0.sum_k, p0.sum_k2, p0.sum_kn) == (3 * 2**60, 3 * 2**120, 3 * 2**120)
