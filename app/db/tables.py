@@ -102,8 +102,8 @@ class TripSums(Base):
     transitions: Mapped[int] = mapped_column(BigInteger)
     #: The trips' summed counts (`codec.pack_counts`).
     counts: Mapped[bytes] = mapped_column(LargeBinary)
-    #: Each part's sums of k, n, k^2, k n and n^2 (`codec.moments_to_json`): JSON, whose
-    #: integers are exact past 64 bits.
+    #: Each part's sums of k, n, k^2, k n, n^2 and n^3 (`codec.moments_to_json`): JSON,
+    #: whose integers are exact past 64 bits.
     moments: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 

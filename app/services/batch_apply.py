@@ -108,4 +108,4 @@ def _apply_group(
             ],
         )
         trip_history.record_trips(session, vehicle.id, stored_space, matrices)
-        add_counts(session, vehicle, TransitionCounts.total([s.counts for _, s in new_trips]))
+        add_counts(session, vehicle, TransitionCounts.total([t.counts for _, t in new_trips]))

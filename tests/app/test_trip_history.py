@@ -76,16 +76,27 @@ def csv_of(vehicle: str, bodies: list[dict[str, Any]]) -> bytes:
     )
 
 
-def stored(database_url: str, tenant: TenantKey, vehicle: str) -> dict[str, Any]:
-    """The vehicle's trips (in recorded order), sums and checkpoints as stored."""
+def vehicle_pk_of(database_url: str, tenant: TenantKey, vehicle: str) -> int:
     engine = make_engine(database_url)
     try:
         with engine.connect() as connection:
-            pk = connection.execute(
-                select(Vehicle.id)
-                .join(Tenant, Tenant.id == Vehicle.tenant_id)
-                .where(Tenant.name == tenant.name, Vehicle.vehicle_id == vehicle)
-            ).scalar_one()
+            return int(
+                connection.execute(
+                    select(Vehicle.id)
+                    .join(Tenant, Tenant.id == Vehicle.tenant_id)
+                    .where(Tenant.name == tenant.name, Vehicle.vehicle_id == vehicle)
+                ).scalar_one()
+            )
+    finally:
+        engine.dispose()
+
+
+def stored(database_url: str, tenant: TenantKey, vehicle: str) -> dict[str, Any]:
+    """The vehicle's trips (in recorded order), sums and checkpoints as stored."""
+    pk = vehicle_pk_of(database_url, tenant, vehicle)
+    engine = make_engine(database_url)
+    try:
+        with engine.connect() as connection:
             trips = connection.execute(
                 select(Trip.trip_id, Trip.counts).where(Trip.vehicle_pk == pk).order_by(Trip.id)
             ).all()
@@ -127,15 +138,17 @@ def test_single_posts_and_batches_keep_the_sums_and_checkpoints_of_their_trips(
     for index in rng.choice(singles, 2, replace=False):  # posted again: nothing changes
         assert post(batch_client, tenant, "mixed", bodies[index]) == 200
     # A batch of new trips and two recorded ones, whose third group fails once: the job is
-    # run again, its first groups' trips then duplicates.
+    # run again, its first groups' trips then duplicates. (Only this vehicle's groups are
+    # counted: the worker may take other tests' jobs meanwhile.)
     real = trip_history.record_trips
+    vehicle_pk = vehicle_pk_of(database_url, tenant, "mixed")
     calls = {"n": 0}
 
-    def fails_once(*args: Any) -> None:
-        calls["n"] += 1
-        if calls["n"] == 3:
+    def fails_once(session: Session, pk: int, *args: Any) -> None:
+        calls["n"] += pk == vehicle_pk
+        if pk == vehicle_pk and calls["n"] == 3:
             raise RuntimeError("a failure inside the group's transaction")
-        real(*args)
+        real(session, pk, *args)
 
     monkeypatch.setattr(trip_history, "record_trips", fails_once)
     log = csv_of("mixed", [bodies[i] for i in [*batched, *singles[:2]]])
