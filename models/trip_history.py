@@ -94,11 +94,17 @@ class PartMoments:
     Python's exact integers: a cube of a count near 2^62 is far past 64 bits."""
 
     sum_k: int
+    """sum_t k_t: the part's successes (its k in `PartCounts`)."""
     sum_n: int
+    """sum_t n_t: its trials."""
     sum_k2: int
+    """sum_t k_t^2."""
     sum_kn: int
+    """sum_t k_t n_t."""
     sum_n2: int
+    """sum_t n_t^2."""
     sum_n3: int
+    """sum_t n_t^3."""
 
     @staticmethod
     def of_trips(parts: NDArray[np.int64]) -> tuple[PartMoments, ...]:

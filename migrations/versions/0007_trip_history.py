@@ -9,12 +9,13 @@ in bounded space (docs/model.md, sections 10 and 13).
 
 Existing trips are converted a vehicle at a time, in the order of their primary keys (the order
 they were recorded), with the service's own functions (`models.TripHistory`, `codec`,
-`services.trip_history`), so the rows are those the service would have written. The downgrade
-writes the dense counts back into each summary and drops the rest.
+`services.trip_history`), so the rows are those the service would have written; a later change
+of the record's format (its first byte names it) comes with a migration of its own. The
+downgrade writes the dense counts back into each summary and drops the rest.
 
 Revision ID: 0007
 Revises: 0006
-Create Date: 2027-01-05
+Create Date: 2026-12-22
 """
 
 from __future__ import annotations
