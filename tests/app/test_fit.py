@@ -3,12 +3,13 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select, update
+from sqlalchemy import event, select, update
 
 from app.db.engine import make_engine
 from app.db.tables import RiskProfile, Tenant, Vehicle
@@ -148,6 +149,29 @@ def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
     again = client.get("/v1/vehicles/drifter/fit", headers=tenant.headers).json()
     assert again["drift"]["count_uploads_left_out"] == 1
     assert again["drift"]["g_statistic"] == pytest.approx(drift["g_statistic"], rel=1e-12)
+
+
+def test_the_fit_route_reads_no_trip(client: TestClient, tenant: TenantKey) -> None:
+    """Drift comes from the vehicle's trip totals and one checkpoint, read in one statement:
+    however many trips it has, the route does not read them (it read every one's counts)."""
+    for body in simulated_trips(6, seed=13):
+        answer = client.post("/v1/vehicles/reader/trips", json=body, headers=tenant.headers)
+        assert answer.status_code == 201, answer.text
+    statements: list[str] = []
+
+    def seen(_conn: Any, _cursor: Any, statement: str, *_: Any) -> None:
+        statements.append(statement)
+
+    engine = client.app.state.engine  # type: ignore[attr-defined]
+    event.listen(engine, "before_cursor_execute", seen)
+    try:
+        report = client.get("/v1/vehicles/reader/fit", headers=tenant.headers)
+    finally:
+        event.remove(engine, "before_cursor_execute", seen)
+    assert report.status_code == 200, report.text
+    assert report.json()["drift"]["older_trips"] + report.json()["drift"]["newer_trips"] == 6
+    assert not [s for s in statements if re.search(r"\bFROM trips\b", s)], statements
+    assert len([s for s in statements if "drift_checkpoints" in s]) == 1
 
 
 def test_the_fit_route_of_an_unknown_vehicle_is_a_404(
