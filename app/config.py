@@ -92,6 +92,31 @@ class Settings(BaseSettings):
     max_batch_bytes: int = Field(
         16 * 1024**3, ge=1024, description="Largest trip-log upload, in bytes (as sent)."
     )
+    batch_max_decompressed_bytes: int = Field(
+        64 * 1024**3,
+        ge=1024,
+        description="Most bytes a trip log may hold once decompressed (a gzip stream as it "
+        "inflates, a text file as it is, a Parquet file's columns read, uncompressed): a job "
+        "over it fails with the reason, nothing applied.",
+    )
+    batch_max_rows: int = Field(
+        500_000_000,
+        ge=1,
+        description="Most rows a trip log may hold: a job over it fails with the reason, "
+        "nothing applied.",
+    )
+    batch_max_queued_uploads: int = Field(
+        1000,
+        ge=1,
+        description="Most uploads of one tenant queued or running at once; another is a 429 "
+        "until some have finished.",
+    )
+    batch_max_queued_bytes: int = Field(
+        64 * 1024**3,
+        ge=1024,
+        description="Most bytes (as sent) of one tenant's queued or running uploads on disk; "
+        "an upload that would go over is a 429 (and is deleted) until some have finished.",
+    )
     batch_chunk_rows: int = Field(
         65_536, ge=1, description="Rows read per chunk of a trip log (bounds the memory)."
     )

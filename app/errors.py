@@ -96,6 +96,13 @@ class PayloadTooLargeError(LimitExceededError):
         super().__init__(field, limit, detail)
 
 
+class QueueFullError(LimitExceededError):
+    """A tenant's queue of batch uploads is at one of its limits (429, with Retry-After): the
+    upload is refused, and one is taken again once some of the tenant's jobs have finished."""
+
+    retry_after_s = 60
+
+
 class InsufficientStorageError(ServiceError):
     """The service has no room to store the request (507); nothing was stored."""
 
@@ -127,6 +134,7 @@ _PROBLEMS: dict[type[Exception], tuple[int, str, str]] = {
     ConflictError: (409, "conflict", "Conflict with stored data"),
     UnauthenticatedError: (401, "unauthenticated", "Missing or unknown API key"),
     PayloadTooLargeError: (413, "limit-exceeded", "Request body too large"),
+    QueueFullError: (429, "limit-exceeded", "The tenant's batch queue is full"),
     LimitExceededError: (422, "limit-exceeded", "A size is over the service's limit"),
     NotPriceableError: (422, "not-priceable", "The profile cannot be priced as asked"),
     UnsupportedMediaTypeError: (415, "unsupported-media-type", "Unsupported media type"),
@@ -209,6 +217,8 @@ async def _handle(request: Request, exc: Exception) -> Response:
     for kind, (status, slug, title) in _PROBLEMS.items():
         if isinstance(exc, kind):
             headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+            if isinstance(exc, QueueFullError):
+                headers = {"Retry-After": str(exc.retry_after_s)}
             extensions = (
                 {"field": exc.field, "limit": exc.limit}
                 if isinstance(exc, LimitExceededError)

@@ -1,10 +1,12 @@
 """The batch worker: each service process runs one beside its event loop (`run_batch_worker`).
 
 It claims a job, runs it in a thread (`services.batches.process_job`), and looks for the next;
-an idle worker looks every `batch_poll_s`, or at once when this process queued a job. It sweeps
-the batch directory of orphaned files (`services.uploads.sweep`) when it starts and every
-minute while idle. When the service stops, the job it is running gives itself back to the
-queue at its next save (within a chunk), so a restarted service resumes it at once.
+an idle worker looks every `batch_poll_s`, or at once when this process queued a job. A job
+that gave itself back for another tenant's turn is parked here, where it stands, and goes on
+from there when its job is claimed again. The worker sweeps the batch directory of orphaned
+files (`services.uploads.sweep`) when it starts and every minute while idle. When the service
+stops, the job it is running gives itself back to the queue at its next save (within a
+chunk), so a restarted service resumes it at once, from there.
 """
 
 from __future__ import annotations
@@ -19,13 +21,17 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db import batch_jobs
-from app.services.batches import process_job
+from app.services.batches import Parked, process_job
 from app.services.job_queue import claim_job
 from app.services.uploads import sweep
 
 log = logging.getLogger("riskpricing.batches")
 
 _SWEEP_EVERY_S = 60.0
+#: Attempts a worker holds parked (each its file's reader, a chunk or two read ahead, and its
+#: counter's arrays: tens of MB at most). Two take three tenants in turn at no cost; a job
+#: dropped resumes from the point it kept, reading its counted rows again.
+MAX_PARKED = 2
 
 
 def sweep_batch_dir(read_sessions: sessionmaker[Session], settings: Settings) -> int:
@@ -47,29 +53,48 @@ async def run_batch_worker(
     stopping: threading.Event,
 ) -> None:
     """Claim and run batch jobs, one at a time, until `stop` is set (`stopping` is its
-    counterpart for the job's thread)."""
+    counterpart for the job's thread). The attempts parked for another tenant's turn are
+    held by job, at most `MAX_PARKED`, and go on when their job is claimed again."""
     swept_at = -_SWEEP_EVERY_S
-    while not stop.is_set():
-        try:
-            if time.monotonic() - swept_at >= _SWEEP_EVERY_S:
-                await asyncio.to_thread(sweep_batch_dir, read_sessions, settings)
-                swept_at = time.monotonic()
-            queued.clear()
-            claim = await asyncio.to_thread(claim_job, read_sessions, sessions, settings)
-            if claim is None:
-                woken = asyncio.ensure_future(queued.wait())
-                stopped = asyncio.ensure_future(stop.wait())
-                await asyncio.wait(
-                    (woken, stopped),
-                    timeout=settings.batch_poll_s,
-                    return_when=asyncio.FIRST_COMPLETED,
+    parked: dict[int, Parked] = {}
+    try:
+        while not stop.is_set():
+            try:
+                if time.monotonic() - swept_at >= _SWEEP_EVERY_S:
+                    await asyncio.to_thread(sweep_batch_dir, read_sessions, settings)
+                    swept_at = time.monotonic()
+                queued.clear()
+                claim = await asyncio.to_thread(claim_job, read_sessions, sessions, settings)
+                if claim is None:
+                    # Nothing to claim: the parked jobs run elsewhere, or ended.
+                    await _drop(parked, keep=0)
+                    woken = asyncio.ensure_future(queued.wait())
+                    stopped = asyncio.ensure_future(stop.wait())
+                    await asyncio.wait(
+                        (woken, stopped),
+                        timeout=settings.batch_poll_s,
+                        return_when=asyncio.FIRST_COMPLETED,
+                    )
+                    woken.cancel()
+                    stopped.cancel()
+                    continue
+                held = parked.pop(claim.job_pk, None)
+                now_parked = await asyncio.to_thread(
+                    process_job, sessions, claim, settings, stopping, held
                 )
-                woken.cancel()
-                stopped.cancel()
-                continue
-            await asyncio.to_thread(process_job, sessions, claim, settings, stopping)
-        except asyncio.CancelledError:
-            raise
-        except Exception:
-            log.exception("batch worker")  # the database is away, say: try again shortly
-            await asyncio.sleep(settings.batch_poll_s)
+                if now_parked is not None:
+                    parked[claim.job_pk] = now_parked
+                    await _drop(parked, keep=MAX_PARKED)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("batch worker")  # the database is away, say: try again shortly
+                await asyncio.sleep(settings.batch_poll_s)
+    finally:
+        await _drop(parked, keep=0)
+
+
+async def _drop(parked: dict[int, Parked], *, keep: int) -> None:
+    """Let the attempts parked longest go, down to `keep` (closing one stops its reader)."""
+    while len(parked) > keep:
+        await asyncio.to_thread(parked.pop(next(iter(parked))).drop)

@@ -59,6 +59,12 @@ UPLOAD_BODY = {
         200: {"model": BatchJobOut, "description": "Known Idempotency-Key: that job."},
         415: {"description": "Not CSV, NDJSON or Parquet."},
         **PROBLEMS,
+        429: {
+            **PROBLEMS[413],
+            "description": "The tenant's queue is full (`field` queued_uploads or queued_bytes, "
+            "with its `limit`): nothing was stored; retry after Retry-After, once some of its "
+            "jobs have finished.",
+        },
         507: {
             **PROBLEMS[413],
             "description": "No room in the batch directory: nothing was stored, retry later.",
@@ -101,15 +107,48 @@ async def create_batch(
             f"Content-Encoding {encoding!r}: send gzip or none",
             [FieldIssue("Content-Encoding", "only gzip")],
         )
-    upload = await uploads.store_upload(request.stream(), settings)
+    room = _room(request, tenant, settings, idempotency_key)
+    length = request.headers.get("content-length", "")
+    if room is not None and length.isdigit() and int(length) > room:
+        raise job_queue.queue_full_of_bytes(settings)  # before any byte is read
+    upload = await uploads.store_upload(_within(request.stream(), room, settings), settings)
     return _queue(
-        request, tenant, upload, FORMATS[media], encoding == "gzip", strict, idempotency_key
+        request,
+        tenant,
+        settings,
+        upload,
+        FORMATS[media],
+        encoding == "gzip",
+        strict,
+        idempotency_key,
     )
+
+
+def _room(
+    request: Request, tenant: TenantRef, settings: Settings, idempotency_key: str | None
+) -> int | None:
+    """The bytes the tenant's queue has room for (`job_queue.upload_room`), or a 429 now."""
+    with unit_of_work(request) as session:
+        return job_queue.upload_room(session, tenant, settings, idempotency_key)
+
+
+async def _within(
+    chunks: AsyncIterator[bytes], room: int | None, settings: Settings
+) -> AsyncIterator[bytes]:
+    """`chunks`, refused (429) once they are more than `room` bytes: the partial upload is
+    deleted, as any upload cut off is."""
+    seen = 0
+    async for chunk in chunks:
+        seen += len(chunk)
+        if room is not None and seen > room:
+            raise job_queue.queue_full_of_bytes(settings)
+        yield chunk
 
 
 def _queue(
     request: Request,
     tenant: TenantRef,
+    settings: Settings,
     upload: uploads.StoredUpload,
     file_format: str,
     compressed: bool,
@@ -124,6 +163,7 @@ def _queue(
                 session,
                 tenant,
                 upload,
+                settings,
                 file_format=file_format,
                 compressed=compressed,
                 strict=strict,
@@ -148,6 +188,7 @@ async def _create_from_form(
     The multipart parser spools the part to a temporary file (never memory beyond 1 MiB);
     it is then streamed into the batch directory like a raw upload.
     """
+    room = _room(request, tenant, settings, idempotency_key)
     # The batch route is exempt from the body limit of the others; the form's own parts are
     # spooled to temporary files, so the upload's limit holds while the form is read.
     limited = Request(request.scope, _limited(request.receive, settings.max_batch_bytes))
@@ -178,10 +219,12 @@ async def _create_from_form(
             while chunk := await part.read(1 << 20):
                 yield chunk
 
-        upload = await uploads.store_upload(chunks(), settings)
+        upload = await uploads.store_upload(_within(chunks(), room, settings), settings)
     finally:
         await form.close()  # and its spooled parts
-    return _queue(request, tenant, upload, file_format, compressed, strict, idempotency_key)
+    return _queue(
+        request, tenant, settings, upload, file_format, compressed, strict, idempotency_key
+    )
 
 
 def _limited(receive: Receive, max_bytes: int) -> Receive:

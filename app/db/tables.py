@@ -38,6 +38,9 @@ class Tenant(Base):
     #: The model family its vehicles are priced with (docs/model.md, section 14): "paper" or
     #: "per_state".
     model_family: Mapped[str] = mapped_column(String(16), default="paper", server_default="paper")
+    #: When a batch worker last claimed one of its jobs: a worker claims for the tenant that has
+    #: waited longest since (one never served first), so tenants take turns (`job_queue`).
+    batch_claimed_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
 

@@ -34,7 +34,10 @@ class BatchJobOut(BaseModel):
     strict: bool = Field(description="Whether one bad row fails the whole file.")
     size_bytes: int = Field(description="Size of the upload as sent, bytes.")
     content_sha256: str = Field(description="SHA-256 of the upload as sent.")
-    attempts: int = Field(description="How many times a worker has started the job.")
+    attempts: int = Field(
+        description="How many times a worker has started the job, or resumed it after it was "
+        "given back (for another tenant's turn, or at a shutdown: neither is a failure)."
+    )
     failures: int = Field(
         description="How many attempts failed in the job's own work; at the service's "
         "batch_max_attempts the job is failed. A crash, a database outage or a shutdown of "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import operator
-from collections.abc import Callable
+from collections.abc import Iterator
 
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -27,6 +27,9 @@ from models import StateSpace, TransitionCounts, TripCounter, TripSummary
 #: or of as many as the job's memory budget holds, if fewer.
 APPLY_GROUP_TRIPS = 1000
 
+Entry = tuple[str, str, bytes]
+"""A suspended trip in the store: vehicle_id, trip_id, record."""
+
 
 def apply_trips(
     sessions: sessionmaker[Session],
@@ -35,24 +38,39 @@ def apply_trips(
     store: TripStore,
     content_sha256: str,
     run: JobRun,
-    save_progress: Callable[[], None],
     group_trips: int,
-) -> None:
+) -> Iterator[None]:
     """Apply each vehicle's new trips, in transactions of up to `group_trips` trips with one
-    refit each, saving progress between them. Trips are finished (resumed from the store)
-    a group at a time, so memory holds one group's summaries."""
+    refit each, yielding after each: there the job may be saved and given back. Trips are
+    finished (resumed from the store) a group at a time, so memory holds one group's
+    summaries (and the next group's records).
+
+    It goes on after `run.applied_through`, the last trip applied by an earlier attempt that
+    gave the job back (`job_resume`), if set, and keeps it up to date; at each yield a vehicle
+    counts in `vehicles_done` once all of its trips are applied."""
     counter = TripCounter(space)
-    for vehicle_id, entries in itertools.groupby(store.suspended(), key=operator.itemgetter(0)):
-        while group := list(itertools.islice(entries, group_trips)):
+    rest = store.suspended(after=run.applied_through)
+    for vehicle_id, entries in itertools.groupby(rest, key=operator.itemgetter(0)):
+        for group, last in _groups(entries, group_trips):
             summaries = counter.finish_many(counter.resume([record for _, _, record in group]))
             trips = [
                 (trip_id, summary)
                 for (_, trip_id, _), summary in zip(group, summaries, strict=True)
             ]
             _apply_group(sessions, tenant_id, space, vehicle_id, trips, content_sha256, run)
-            save_progress()
-        run.progress["vehicles_done"] += 1
-        save_progress()
+            run.applied_through = (vehicle_id, group[-1][1])
+            if last:
+                run.progress["vehicles_done"] += 1
+            yield
+
+
+def _groups(entries: Iterator[Entry], size: int) -> Iterator[tuple[list[Entry], bool]]:
+    """The entries in lists of up to `size`, each with whether it is the last."""
+    group = list(itertools.islice(entries, size))
+    while group:
+        following = list(itertools.islice(entries, size))
+        yield group, not following
+        group = following
 
 
 def _apply_group(

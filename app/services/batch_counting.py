@@ -10,7 +10,7 @@ trips go on; in strict mode it fails the job.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from app.services.trip_logs import (
     BadFileError,
     read_ahead,
     read_chunks,
+    too_many_rows,
 )
 from app.services.trip_store import Key, TripStore
 from models import InvalidTelemetryError, StateSpace, Telemetry, TripCounter
@@ -50,16 +51,24 @@ def count_file(
     space: StateSpace,
     settings: Settings,
     run: JobRun,
-    save_progress: Callable[[], None],
     store: TripStore,
-) -> None:
+    *,
+    counted_rows: int = 0,
+) -> Iterator[Callable[[], None]]:
     """Count every trip of the file into `store`; failed trips are reported and left out.
 
     At most `trips_in_memory` trips are held open, and as many more as a part of a chunk
     brings (a chunk with rows of more trips is counted in parts of at most that many): after
     each part, the trips that have gone longest without a row are suspended to the store,
     and resumed when a row of theirs comes. At the end every trip is in the store, counted
-    to its last row (and not finished: `_apply` does that, a group at a time)."""
+    to its last row (and not finished: `_apply` does that, a group at a time).
+
+    It yields after each chunk, where the job may be saved and given back: what it yields,
+    called, suspends every open trip, so that the store holds every row counted so far. The
+    first `counted_rows` rows were counted into `store` by an attempt that gave the job back
+    (`job_resume`): they are read, not counted. A file of more than `batch_max_rows` rows
+    fails before its chunk over the limit is counted (`FileLimitError`; so does one over
+    `batch_max_decompressed_bytes`)."""
     counter = TripCounter(space, density_bin_veh_per_km=settings.density_bin_veh_per_km)
     cap = trips_in_memory(space, settings)
     trips = _OpenTrips(counter, store, run)
@@ -72,6 +81,8 @@ def count_file(
         compressed,
         settings.batch_chunk_rows,
         chunk_bytes=settings.batch_chunk_bytes,
+        max_rows=settings.batch_max_rows,
+        max_decompressed_bytes=settings.batch_max_decompressed_bytes,
     )
     for batch, bytes_read in read_ahead(chunks, depth=2):
         names = set(batch.schema.names)
@@ -81,6 +92,15 @@ def count_file(
         if source is None:
             # The TTC source is the file's: a ttc_s column, else a gap_m column, else positions.
             source = "ttc_s" if "ttc_s" in names else "gap_m" if "gap_m" in names else "positions"
+        if rows_before + batch.num_rows > settings.batch_max_rows:
+            raise too_many_rows(settings.batch_max_rows)
+        if rows_before + batch.num_rows <= counted_rows:
+            rows_before += batch.num_rows
+            yield trips.suspend_all
+            continue
+        if rows_before < counted_rows:
+            batch = batch.slice(counted_rows - rows_before)
+            rows_before = counted_rows
         vehicle_codes, vehicles = _dictionary_codes(batch.column("vehicle_id"))
         trip_codes, trip_ids = _dictionary_codes(batch.column("trip_id"))
         columns = {name: _floats(batch, name) for name in FLOAT_COLUMNS if name in names}
@@ -111,8 +131,8 @@ def count_file(
         rows_before += batch.num_rows
         run.progress["rows_read"] = rows_before
         run.progress["bytes_read"] = bytes_read
-        save_progress()
-    trips.suspend_idle(keep=np.empty(0, dtype=np.int64), above=0)
+        yield trips.suspend_all
+    trips.suspend_all()
 
 
 class _OpenTrips:
@@ -178,6 +198,9 @@ class _OpenTrips:
         self.counter.finish(trip)  # frees its index
         self.store.put([(*key, None)])
         return key
+
+    def suspend_all(self) -> None:
+        self.suspend_idle(keep=np.empty(0, dtype=np.int64), above=0)
 
     def suspend_idle(self, *, keep: np.ndarray[Any, np.dtype[np.int64]], above: int) -> None:
         """With more than `above` trips open, suspend to the store those that went longest

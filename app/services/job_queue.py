@@ -47,7 +47,13 @@ from app.config import Settings
 from app.db import batch_jobs
 from app.db.base import utc_now
 from app.db.tables import BatchJob
-from app.errors import ConflictError, FieldIssue, InvalidInputError, NotFoundError
+from app.errors import (
+    ConflictError,
+    FieldIssue,
+    InvalidInputError,
+    NotFoundError,
+    QueueFullError,
+)
 from app.schemas.batches import BatchJobOut
 from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
@@ -96,10 +102,12 @@ def empty_progress() -> dict[str, Any]:
 
 @dataclass
 class JobRun:
-    """What an attempt at a job has seen so far: its progress and error report."""
+    """What an attempt at a job has seen so far: its progress and error report, and the last
+    trip it applied (vehicle_id, trip_id), once it applies."""
 
     progress: dict[str, Any] = field(default_factory=empty_progress)
     errors: list[dict[str, Any]] = field(default_factory=list)
+    applied_through: tuple[str, str] | None = None
 
     def error(self, **entry: Any) -> None:
         self.progress["errors"] += 1
@@ -112,10 +120,47 @@ class JobRun:
 JOB_ID_PATTERN = id_pattern("b_")
 
 
+def upload_room(
+    session: Session, tenant: TenantRef, settings: Settings, idempotency_key: str | None
+) -> int | None:
+    """How many bytes an upload of the tenant may bring before its body is read: what its
+    queue has room for (a QueueFullError if that is no more upload, or no byte). None: the
+    Idempotency-Key names a job already, which the upload returns."""
+    if idempotency_key is not None and batch_jobs.get_job_by_idempotency_key(
+        session, tenant.id, idempotency_key
+    ):
+        return None
+    count, size = batch_jobs.queued_uploads(session, tenant.id)
+    if count >= settings.batch_max_queued_uploads:
+        limit = settings.batch_max_queued_uploads
+        raise QueueFullError(
+            "queued_uploads",
+            limit,
+            f"this tenant has {count:,} uploads queued or running, the most it may have "
+            "(RISKPRICING_BATCH_MAX_QUEUED_UPLOADS): retry once some of its jobs have finished",
+        )
+    room = settings.batch_max_queued_bytes - size
+    if room <= 0:
+        raise queue_full_of_bytes(settings)
+    return room
+
+
+def queue_full_of_bytes(settings: Settings) -> QueueFullError:
+    """The refusal of an upload that would take its tenant's queue over its bytes."""
+    limit = settings.batch_max_queued_bytes
+    return QueueFullError(
+        "queued_bytes",
+        limit,
+        f"this tenant's queued and running uploads would hold more than {limit:,} bytes "
+        "(RISKPRICING_BATCH_MAX_QUEUED_BYTES): retry once some of its jobs have finished",
+    )
+
+
 def create_job(
     session: Session,
     tenant: TenantRef,
     upload: StoredUpload,
+    settings: Settings,
     *,
     file_format: str,
     compressed: bool,
@@ -124,7 +169,10 @@ def create_job(
 ) -> tuple[BatchJobOut, bool]:
     """The job of a stored upload; with a known Idempotency-Key, the existing job instead.
 
-    Returns the job and whether it is new. The same key with another file is a 422.
+    Returns the job and whether it is new. The same key with another file is a 422. A new
+    job is admitted against its tenant's queue limits again, the tenant's uploads one at a
+    time (`upload_room` looked before the body came, and others may have been queued since);
+    refused, its upload is deleted.
     """
     if idempotency_key is not None:
         existing = batch_jobs.get_job_by_idempotency_key(session, tenant.id, idempotency_key)
@@ -136,6 +184,14 @@ def create_job(
                     [FieldIssue("Idempotency-Key", "reused with a different upload")],
                 )
             return job_out(existing), False
+    batch_jobs.lock_tenant_queue(session, tenant.id)
+    try:
+        room = upload_room(session, tenant, settings, None)
+        if room is not None and upload.size_bytes > room:
+            raise queue_full_of_bytes(settings)
+    except QueueFullError:
+        upload.path.unlink(missing_ok=True)
+        raise
     job = BatchJob(
         job_id=new_id("b_"),
         tenant_id=tenant.id,
@@ -187,10 +243,12 @@ class SupersededError(Exception):
 def claim_job(
     read_sessions: sessionmaker[Session], sessions: sessionmaker[Session], settings: Settings
 ) -> Claim | None:
-    """Lease the oldest queued job (or one whose worker's lease ran out). A plain read looks
-    first, so an idle worker never takes SQLite's write lock. A job taken over from a dead
-    worker that has crashed `batch_max_crashes` times is failed instead (its files are
-    deleted once that is committed), and the next job is looked at."""
+    """Lease a queued job (or one whose worker's lease ran out): the oldest of the tenant
+    served least recently (`batch_jobs.lock_claimable`). A plain read looks first, so an idle
+    worker never takes SQLite's write lock. A job taken over from a dead worker that has
+    crashed `batch_max_crashes` times is failed instead (its files are deleted once that is
+    committed), and the next job is looked at. The job's progress is the last attempt's until
+    the new one saves its own (`services.batches`)."""
     with read_sessions.begin() as session:
         if not batch_jobs.any_claimable(session, utc_now()):
             return None
@@ -207,8 +265,7 @@ def claim_job(
             job.attempts += 1
             job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
             job.started_at = job.started_at or now
-            job.progress = empty_progress()
-            job.errors = retry_notes(job.errors)
+            batch_jobs.mark_claimed(session, job.tenant_id, now)
             claim = Claim(job.id, job.attempts)
             break
     for path in given_up:
@@ -269,11 +326,14 @@ def owned(session: Session, claim: Claim) -> BatchJob:
     return job
 
 
-def save_progress(sessions: sessionmaker[Session], claim: Claim, run: JobRun) -> None:
+def save_progress(sessions: sessionmaker[Session], claim: Claim, run: JobRun) -> bool:
+    """Save the attempt's progress; whether another tenant's job is waiting meanwhile (the
+    attempt then gives its job back, `services.batches`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.progress = dict(run.progress)
         job.errors = list(run.errors)
+        return batch_jobs.others_waiting(session, job.tenant_id, utc_now())
 
 
 def finish(sessions: sessionmaker[Session], claim: Claim, run: JobRun, *, failed: bool) -> None:
@@ -293,13 +353,18 @@ def release(
     *,
     after: timedelta | None = None,
     reason: str | None = None,
+    run: JobRun | None = None,
 ) -> None:
-    """Give the job back to the queue, its budget untouched (a shutdown, an outage): to be
-    claimed again at once, or not before `after` from now; `reason` is kept in its report."""
+    """Give the job back to the queue, its budget untouched (a shutdown, an outage, another
+    tenant's turn): to be claimed again at once, or not before `after` from now; `reason` is
+    kept in its report. `run`: the progress and report it resumes from (`job_resume`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.status = "queued"
         job.lease_until = None if after is None else utc_now() + after
+        if run is not None:
+            job.progress = dict(run.progress)
+            job.errors = list(run.errors)
         if reason is not None:
             job.errors = [{"attempt": job.attempts, "reason": f"given back, to retry: {reason}"}]
 

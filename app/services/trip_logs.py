@@ -12,6 +12,7 @@ import collections
 import csv
 import io
 import queue
+import sys
 import threading
 from collections.abc import Generator, Iterator
 from pathlib import Path
@@ -39,8 +40,31 @@ KEY_COLUMNS = ("vehicle_id", "trip_id")
 
 
 class BadFileError(Exception):
-    """The file cannot be ingested: pyarrow cannot read it, it is not a trip log, or (strict
-    mode) it has a bad row. The job fails, as it would on every attempt."""
+    """The file cannot be ingested: pyarrow cannot read it, it is not a trip log, it is over a
+    limit, or (strict mode) it has a bad row. The job fails, as it would on every attempt."""
+
+
+class FileLimitError(BadFileError):
+    """The file is over one of the service's limits: `field` (rows, decompressed_bytes) and
+    the `limit` in force are kept in the job's report."""
+
+    def __init__(self, field: str, limit: int, setting: str, what: str) -> None:
+        super().__init__(
+            f"the file has more than {limit:,} {what}, the most a batch may have "
+            f"(RISKPRICING_{setting}): nothing was applied; split it into smaller uploads"
+        )
+        self.field = field
+        self.limit = limit
+
+
+def too_many_rows(limit: int) -> FileLimitError:
+    return FileLimitError("rows", limit, "BATCH_MAX_ROWS", "rows")
+
+
+def too_many_bytes(limit: int) -> FileLimitError:
+    return FileLimitError(
+        "decompressed_bytes", limit, "BATCH_MAX_DECOMPRESSED_BYTES", "bytes once decompressed"
+    )
 
 
 #: The text readers' block, in bytes of the (decompressed) file. A line must fit in a block
@@ -52,16 +76,36 @@ TOO_LONG = "a line is longer than the reader's 1 MiB blocks allow (up to 2 MiB)"
 
 
 def read_chunks(
-    path: Path, file_format: str, compressed: bool, chunk_rows: int, *, chunk_bytes: int
+    path: Path,
+    file_format: str,
+    compressed: bool,
+    chunk_rows: int,
+    *,
+    chunk_bytes: int,
+    max_rows: int | None = None,
+    max_decompressed_bytes: int | None = None,
 ) -> Iterator[tuple[pa.RecordBatch, int]]:
     """The file's rows in record batches of `chunk_rows` (the last may be shorter; so may a
     batch that reached `chunk_bytes` of decoded columns first), each with how many of the
     file's bytes it took to reach its end (Parquet: in proportion to the rows). Only the
     known columns are read. pyarrow finding the file malformed (not the format, not gzip, bad
     values, a line too long for `BLOCK_BYTES`) is a `BadFileError`; the machine failing to
-    read it (no memory, an I/O error, a missing file) is raised as it is."""
+    read it (no memory, an I/O error, a missing file) is raised as it is.
+
+    A file over `max_decompressed_bytes` (a text file as its stream inflates, a Parquet file
+    by its columns' uncompressed size) or, Parquet, `max_rows` (by its metadata, before any
+    row is read: the text formats' rows are counted by the caller) is a `FileLimitError`;
+    None is no limit."""
     try:
-        yield from _chunks(path, file_format, compressed, chunk_rows, chunk_bytes)
+        yield from _chunks(
+            path,
+            file_format,
+            compressed,
+            chunk_rows,
+            chunk_bytes,
+            sys.maxsize if max_rows is None else max_rows,
+            sys.maxsize if max_decompressed_bytes is None else max_decompressed_bytes,
+        )
     except MemoryError:
         raise  # the machine's, not the file's (pyarrow's ArrowMemoryError is one too)
     except (pa.ArrowException, ValueError) as exc:
@@ -76,7 +120,13 @@ def read_chunks(
 
 
 def _chunks(
-    path: Path, file_format: str, compressed: bool, chunk_rows: int, chunk_bytes: int
+    path: Path,
+    file_format: str,
+    compressed: bool,
+    chunk_rows: int,
+    chunk_bytes: int,
+    max_rows: int,
+    max_bytes: int,
 ) -> Iterator[tuple[pa.RecordBatch, int]]:
     if file_format == "parquet":
         if compressed:
@@ -94,6 +144,10 @@ def _chunks(
             buffer_size=1 << 20,
             read_dictionary=[name for name in KEY_COLUMNS if name in names],
         )
+        if parquet.metadata.num_rows > max_rows:
+            raise too_many_rows(max_rows)
+        if _parquet_bytes(parquet, names) > max_bytes:
+            raise too_many_bytes(max_bytes)
         size, total_rows, rows = path.stat().st_size, max(1, parquet.metadata.num_rows), 0
         batch_rows = min(chunk_rows, max(1, chunk_bytes // _parquet_row_bytes(parquet, names)))
         for batch in parquet.iter_batches(batch_size=batch_rows, columns=names):
@@ -104,7 +158,9 @@ def _chunks(
         with _open(path, compressed) as stream:
             header = _csv_header(stream)
     raw = pa.OSFile(str(path), "rb")
-    positions = _Positions(raw, pa.CompressedInputStream(raw, "gzip") if compressed else raw)
+    positions = _Positions(
+        raw, pa.CompressedInputStream(raw, "gzip") if compressed else raw, max_bytes
+    )
     stream = pa.PythonFile(positions, mode="r")
     read_options = {"block_size": BLOCK_BYTES}
     if file_format == "csv":
@@ -163,11 +219,13 @@ class _Positions(io.RawIOBase):
     """The stream the text readers read (the file, or its gzip decompressor), noting where in
     the file each of its reads ended, so that a chunk is given the file's position of its
     rows' blocks (`of`), not the position of the file: pyarrow reads ahead, so that was
-    the end of the file while a third of its rows were counted."""
+    the end of the file while a third of its rows were counted. A stream that goes on past
+    `max_bytes` is a `FileLimitError` (pyarrow passes it on as it is)."""
 
-    def __init__(self, raw: pa.NativeFile, stream: pa.NativeFile) -> None:
+    def __init__(self, raw: pa.NativeFile, stream: pa.NativeFile, max_bytes: int) -> None:
         super().__init__()
         self._raw, self._stream = raw, stream
+        self._max_bytes = max_bytes
         self._produced = 0
         self._ends: collections.deque[tuple[int, int]] = collections.deque()
 
@@ -175,10 +233,12 @@ class _Positions(io.RawIOBase):
         return True
 
     def readinto(self, buffer: Any) -> int:
-        data = self._stream.read(len(buffer))
+        data = self._stream.read(min(len(buffer), self._max_bytes + 1 - self._produced))
         size = len(data)
         buffer[:size] = data
         self._produced += size
+        if self._produced > self._max_bytes:
+            raise too_many_bytes(self._max_bytes)
         self._ends.append((self._produced, self._raw.tell()))
         return size
 
@@ -212,6 +272,17 @@ def _csv_header(stream: pa.NativeFile) -> list[str]:
         raise BadFileError(f"the file could not be read: {TOO_LONG}")
     text = line.decode("utf-8-sig", errors="replace").rstrip("\r")
     return next(csv.reader([text]), [])
+
+
+def _parquet_bytes(parquet: pq.ParquetFile, names: list[str]) -> int:
+    """The uncompressed bytes of these columns, over the file's row groups."""
+    metadata = parquet.metadata
+    return sum(
+        metadata.row_group(group).column(index).total_uncompressed_size
+        for group in range(metadata.num_row_groups)
+        for index in range(metadata.row_group(group).num_columns)
+        if metadata.row_group(group).column(index).path_in_schema in names
+    )
 
 
 def _parquet_row_bytes(parquet: pq.ParquetFile, names: list[str]) -> int:

@@ -5,14 +5,17 @@ a job cannot finish a trip before the file's end. It keeps a bounded number open
 `models.TripCounter` and suspends the rest here, as `TripCounter.suspend` records keyed by
 (vehicle_id, trip_id), with failed trips as records without a state. The file is scratch: no
 journal and no fsync, since a job that is run again (after a crash) starts a new one. Its
-memory is SQLite's page cache, whatever the number of trips.
+memory is SQLite's page cache, whatever the number of trips. A job given back keeps its store,
+with the point it reached, as the file its next attempt resumes from (`job_resume`).
 """
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 #: Keys per lookup statement (two parameters each, far below SQLite's limit).
 _LOOKUP_KEYS = 400
@@ -24,29 +27,40 @@ Key = tuple[str, str]
 class TripStore:
     """Suspended trips of one job, by (vehicle_id, trip_id); None marks a failed trip."""
 
-    def __init__(self, path: Path) -> None:
-        path.unlink(missing_ok=True)
+    def __init__(self, path: Path, *, reopen: bool = False) -> None:
+        """A new, empty store at `path`; with `reopen`, the store a job kept there."""
+        if not reopen:
+            path.unlink(missing_ok=True)
         self.path = path
         self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
         try:
-            self._create()
+            self._pragmas()
+            if not reopen:
+                self._create()
         except BaseException:
             self.close()
             raise
-        self.empty = True
+        self.empty = not reopen
 
-    def _create(self) -> None:
+    def _pragmas(self) -> None:
         self._db.executescript(
             f"""
             PRAGMA journal_mode = OFF;
             PRAGMA synchronous = OFF;
             PRAGMA cache_size = -{_PAGE_CACHE_KIB};
+            """
+        )
+
+    def _create(self) -> None:
+        self._db.executescript(
+            """
             CREATE TABLE trip (
                 vehicle_id TEXT NOT NULL,
                 trip_id TEXT NOT NULL,
                 state BLOB,
                 PRIMARY KEY (vehicle_id, trip_id)
             ) WITHOUT ROWID;
+            CREATE TABLE point (body TEXT NOT NULL);
             """
         )
 
@@ -79,14 +93,26 @@ class TripStore:
                 found[(vehicle_id, trip_id)] = state
         return found
 
-    def suspended(self) -> Iterator[tuple[str, str, bytes]]:
-        """Every suspended trip, by vehicle_id then trip_id."""
-        cursor = self._db.execute(
-            "SELECT vehicle_id, trip_id, state FROM trip WHERE state IS NOT NULL "
-            "ORDER BY vehicle_id, trip_id"
-        )
+    def suspended(self, after: Key | None = None) -> Iterator[tuple[str, str, bytes]]:
+        """Every suspended trip, by vehicle_id then trip_id (those after the key `after`)."""
+        query = "SELECT vehicle_id, trip_id, state FROM trip WHERE state IS NOT NULL"
+        if after is not None:
+            query += " AND (vehicle_id, trip_id) > (?, ?)"
+        cursor = self._db.execute(query + " ORDER BY vehicle_id, trip_id", after or ())
         while rows := cursor.fetchmany(1000):
             yield from rows
+
+    def mark(self, point: dict[str, Any]) -> None:
+        """Keep with the trips the point the job reached (JSON), replacing any before."""
+        self._db.execute("BEGIN")
+        self._db.execute("DELETE FROM point")
+        self._db.execute("INSERT INTO point VALUES (?)", (json.dumps(point),))
+        self._db.execute("COMMIT")
+
+    def point(self) -> dict[str, Any] | None:
+        """The point kept by `mark`, if any."""
+        row = self._db.execute("SELECT body FROM point").fetchone()
+        return None if row is None else dict(json.loads(row[0]))
 
     def close(self) -> None:
         """Close and delete the file."""

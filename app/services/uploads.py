@@ -48,6 +48,7 @@ _PREFIX = "upload-"
 _PARTIAL = ".part"
 _STORED = ".upload"
 _SCRATCH = ".trips"
+_RESUME = ".resume-"
 
 
 @dataclass
@@ -72,10 +73,23 @@ def scratch_path(upload: Path) -> Path:
     return upload.with_name(f"{upload.name}.{uuid.uuid4().hex}{_SCRATCH}")
 
 
-def delete_scratch(upload: Path) -> None:
-    """Delete the scratch files of every attempt at the job of this upload."""
+def resume_path(upload: Path, attempt: int) -> Path:
+    """Where attempt `attempt` at the job of this upload keeps its scratch file when it gives
+    the job back (`upload-<id>.upload.resume-<attempt>.trips`)."""
+    return upload.with_name(f"{upload.name}{_RESUME}{attempt:09d}{_SCRATCH}")
+
+
+def resume_paths(upload: Path) -> list[Path]:
+    """The files kept by the attempts that gave the job of this upload back, newest first."""
+    kept = upload.parent.glob(f"{upload.name}{_RESUME}*{_SCRATCH}")
+    return sorted(kept, key=lambda path: path.name, reverse=True)
+
+
+def delete_scratch(upload: Path, *, but: Path | None = None) -> None:
+    """Delete the scratch files of every attempt at the job of this upload (but `but`)."""
     for leftover in upload.parent.glob(f"{upload.name}.*{_SCRATCH}"):
-        leftover.unlink(missing_ok=True)
+        if leftover != but:
+            leftover.unlink(missing_ok=True)
 
 
 def delete_job_files(upload: Path) -> None:
@@ -194,7 +208,7 @@ async def _store(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUplo
                 upload.file.close()
         final = path.with_suffix(_STORED)
         path.rename(final)
-        _fsync_directory(directory)
+        fsync_directory(directory)
     except BaseException:
         path.unlink(missing_ok=True)
         path.with_suffix(_STORED).unlink(missing_ok=True)
@@ -208,7 +222,7 @@ async def _store(chunks: AsyncIterator[bytes], settings: Settings) -> StoredUplo
     return stored
 
 
-def _fsync_directory(directory: Path) -> None:
+def fsync_directory(directory: Path) -> None:
     descriptor = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(descriptor)

@@ -151,7 +151,8 @@ def test_a_job_holds_its_budget_of_trips_and_counts_each_as_alone(
     _SpyCounter.most_open = _SpyCounter.resumed = 0
     run = JobRun()
     store = TripStore(tmp_path / "job.trips")
-    batch_counting.count_file(path, "csv", False, False, SPACE, settings, run, lambda: None, store)
+    for _ in batch_counting.count_file(path, "csv", False, False, SPACE, settings, run, store):
+        pass
     # Never more than twice the budget open (of twelve), so trips left before the file's
     # end; in the time-sorted log they came back, many times.
     assert _SpyCounter.most_open <= 2 * cap

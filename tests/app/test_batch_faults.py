@@ -148,13 +148,13 @@ def assert_counted_once(database_url: str, tenant: TenantKey, expected: Expected
     }, tenant.name
 
 
-def fail_other_jobs(write: sessionmaker[Session], job_id: str) -> None:
+def fail_other_jobs(write: sessionmaker[Session], *job_ids: str) -> None:
     """Mark every other unfinished job failed, so that none of earlier tests is in the way of
-    `job_id` being claimed."""
+    `job_ids` being claimed."""
     with write.begin() as session:
         session.execute(
             update(BatchJob)
-            .where(BatchJob.job_id != job_id, BatchJob.status.in_(("queued", "running")))
+            .where(BatchJob.job_id.not_in(job_ids), BatchJob.status.in_(("queued", "running")))
             .values(status="failed")
         )
 
@@ -184,12 +184,16 @@ def phase_at_kill(database_url: str, tenant_name: str) -> str:
     return status
 
 
-def slow_body(body: bytes, seconds: float = 0.5, pieces: int = 50) -> Iterator[bytes]:
-    """The body, sent in `pieces` over about `seconds`."""
+def slow_body(
+    body: bytes, seconds: float = 0.5, pieces: int = 50, sending: threading.Event | None = None
+) -> Iterator[bytes]:
+    """The body, sent in `pieces` over about `seconds`; `sending` is set once the first is."""
     size = -(-len(body) // pieces)
     for start in range(0, len(body), size):
         time.sleep(seconds / pieces)
         yield body[start : start + size]
+        if sending is not None:
+            sending.set()
 
 
 @pytest.mark.long
@@ -305,15 +309,20 @@ def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
         job = post_log(service.url, tenant, body, "sigterm").json()
         while read_job(service.url, tenant, job["job_id"])["status"] != "running":
             time.sleep(0.01)
-        # A request in flight when the signal comes: a slow upload, still sending.
+        # A request in flight when the signal comes: a slow upload, still sending (once it
+        # has begun: a loaded machine may take longer than a fixed pause to connect).
         answers: list[httpx.Response] = []
+        sending = threading.Event()
         uploader = threading.Thread(
             target=lambda: answers.append(
-                post_log(service.url, other, slow_body(body, seconds=0.6), "in-flight")
+                post_log(
+                    service.url, other, slow_body(body, seconds=0.6, sending=sending), "in-flight"
+                )
             )
         )
         uploader.start()
-        time.sleep(0.2)
+        assert sending.wait(timeout=30)
+        time.sleep(0.1)
         assert service.process is not None
         stopping = service.process
         stopping.terminate()

@@ -1,0 +1,31 @@
+"""Tenants take turns at the batch workers: each keeps when a worker last claimed one of its
+jobs, and a worker claims for the tenant that has waited longest since.
+
+Revision ID: 0008
+Revises: 0006
+Create Date: 2027-01-05
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0008"
+down_revision: str | None = "0006"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    op.add_column(
+        "tenants", sa.Column("batch_claimed_at", sa.DateTime(timezone=True), nullable=True)
+    )
+
+
+def downgrade() -> None:
+    # Batch mode rebuilds the table on SQLite, without the column.
+    with op.batch_alter_table("tenants") as batch:
+        batch.drop_column("batch_claimed_at")
