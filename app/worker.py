@@ -28,9 +28,10 @@ from app.services.uploads import sweep
 log = logging.getLogger("riskpricing.batches")
 
 _SWEEP_EVERY_S = 60.0
-#: Attempts a worker holds parked (each its file's reader, a chunk or two read ahead, and its
-#: counter's arrays: tens of MB at most). Two take three tenants in turn at no cost; a job
-#: dropped resumes from the point it kept, reading its counted rows again.
+#: Attempts a worker holds parked: each holds its file's reader, with chunks read ahead
+#: (docs/service.md, "Batch uploads": about 55 MB). Two let two tenants' long jobs alternate
+#: at no cost (each is parked while the other runs, both for a moment); a job dropped resumes
+#: from the point it kept, reading its counted rows again.
 MAX_PARKED = 2
 
 

@@ -239,7 +239,7 @@ def _process(sessions: sessionmaker[Session], attempt: _Attempt, settings: Setti
     )
     reread = point.rows if point.phase == "read" else 0
     saves = _Saves(sessions, attempt, settings, run, reread=reread)  # the first call saves
-    giving = _Job(sessions, attempt, settings, path, store, counting, run, saves)
+    giving = _GivingBack(sessions, attempt, settings, path, store, counting, run, saves)
     failed = False
     try:
         if point.phase == "read":
@@ -289,8 +289,8 @@ def _process(sessions: sessionmaker[Session], attempt: _Attempt, settings: Setti
 
 
 @dataclass
-class _Job:
-    """What `_process` gives a job back with."""
+class _GivingBack:
+    """What `_process` gives its job back with, at a save."""
 
     sessions: sessionmaker[Session]
     attempt: _Attempt
@@ -367,9 +367,11 @@ class _Saves:
         self._sessions, self._attempt, self._run = sessions, attempt, run
         self._interval = min(1.0, settings.batch_lease_s / 4)
         self._reread = reread
+        self._started = self._last = 0.0
+        self._caught_up_at: float | None = None
         self.restart()
         if reread:
-            self._caught_up_at: float | None = None
+            self._caught_up_at = None  # until a save finds it past the rows read again
 
     def restart(self) -> None:
         """A new turn begins, with nothing to read again: the next call saves."""
