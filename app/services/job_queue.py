@@ -1,12 +1,14 @@
 """The batch job queue: a job per stored upload, claimed by one worker at a time under a lease.
 
-A worker claims the oldest queued job, or a running one whose lease ran out because its worker
-died. While it runs the job a `Heartbeat` thread renews the lease every quarter of
-`batch_lease_s`, so a job whose worker was killed is taken over within `batch_lease_s` (four
-heartbeats), not after the longest a job may take. The price: the heartbeat speaks for the
-process, not for the job's progress, so a job whose thread hung (it never has, but a deadlock
-would) keeps its lease while its process lives; the service's log and the job's progress,
-which then stands still, tell. `attempts` counts the starts and fences the
+A worker claims a queued job, the oldest of the tenant served least recently (so tenants take
+turns, and a job gives its job back at a save while another tenant's waits: `services.batches`),
+or a running one whose lease ran out because its worker died. A tenant's queue is bounded in
+uploads and bytes (`upload_room`). While it runs the job a `Heartbeat` thread renews the
+lease every quarter of `batch_lease_s`, so a job whose worker was killed is taken over within
+`batch_lease_s` (four heartbeats), not after the longest a job may take. The price: the
+heartbeat speaks for the process, not for the job's progress, so a job whose thread hung (it
+never has, but a deadlock would) keeps its lease while its process lives; the service's log
+and the job's progress, which then stands still, tell. `attempts` counts the starts and fences the
 writes: a worker writes to its job only while the job is still running as its attempt
 (`owned`), so a worker that stalled past its lease stops at its next write.
 
