@@ -86,6 +86,13 @@ class Settings(BaseSettings):
         "multiple of 0.01): a vehicle holds at most 1,000 / bin + 1 density keys, however many "
         "distinct densities its frames carry.",
     )
+    prior_sync_max_vehicles: int = Field(
+        2000,
+        ge=0,
+        description="A fleet prior (POST /v1/priors, source fleet) of a tenant with at most "
+        "this many vehicles is fitted during the request, in the worker's CPU process; one "
+        "with more is a job of the batch queue (a 202 to poll).",
+    )
     batch_dir: str = Field(
         "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."
     )

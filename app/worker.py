@@ -1,9 +1,10 @@
 """The batch worker: each service process runs one beside its event loop (`run_batch_worker`).
 
-It claims a job, runs it in a thread (`services.batches.process_job`), and looks for the next;
-an idle worker looks every `batch_poll_s`, or at once when this process queued a job. A job
-that gave itself back for another tenant's turn is parked here, where it stands, and goes on
-from there when its job is claimed again. The worker sweeps the batch directory of orphaned
+It claims a job (an upload's trip log, or a fleet prior's fit: `services.prior_jobs`), runs it
+in a thread (`services.batches.process_job`), and looks for the next; an idle worker looks
+every `batch_poll_s`, or at once when this process queued a job. A job that gave itself back
+for another tenant's turn is parked here, where it stands, and goes on from there when its
+job is claimed again. The worker sweeps the batch directory of orphaned
 files (`services.uploads.sweep`) when it starts and every minute while idle. When the service
 stops, the job it is running gives itself back to the queue at its next save (within a
 chunk), so a restarted service resumes it at once, from there.
@@ -12,6 +13,7 @@ chunk), so a restarted service resumes it at once, from there.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import threading
 import time
@@ -81,7 +83,12 @@ async def run_batch_worker(
                     continue
                 held = parked.pop(claim.job_pk, None)
                 now_parked = await asyncio.to_thread(
-                    process_job, sessions, claim, settings, stopping, held
+                    functools.partial(process_job, read_sessions=read_sessions),
+                    sessions,
+                    claim,
+                    settings,
+                    stopping,
+                    held,
                 )
                 if now_parked is not None:
                     parked[claim.job_pk] = now_parked

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
@@ -14,8 +15,11 @@ from app.api.deps import BodyDep, IdempotencyDep, PageDep, SettingsDep, TenantDe
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.common import Page
-from app.schemas.priors import PriorOut, PriorRequest
-from app.services import priors
+from app.schemas.priors import PriorJobOut, PriorOut, PriorRequest
+from app.services import prior_jobs, priors
+from app.services.cpu_pool import CpuPool
+from app.services.idempotency import Idempotency
+from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/priors", tags=["priors"])
 
@@ -29,7 +33,14 @@ CREATE_PRIOR_BODY = json_request_body("PriorRequest")
     operation_id="create_prior",
     response_model=PriorOut,
     status_code=201,
-    responses=PROBLEMS,
+    responses={
+        202: {
+            "model": PriorJobOut,
+            "description": "A fleet prior of a tenant with more vehicles than a request fits "
+            "(the service's prior_sync_max_vehicles): queued as a job; poll its Location.",
+        },
+        **PROBLEMS,
+    },
     openapi_extra=CREATE_PRIOR_BODY,
 )
 async def create_prior(
@@ -39,15 +50,65 @@ async def create_prior(
     settings: SettingsDep,
     idempotency: IdempotencyDep,
 ) -> Response:
-    """Fit the tenant's prior from its vehicles, or set one by hand, as its next version."""
+    """Fit the tenant's prior from its vehicles, or set one by hand, as its next version. A
+    fleet of more vehicles than the service fits during a request is a job (202)."""
     parsed = json_body(PriorRequest, body, request.headers.get("content-type"))
+    fitted = None
+    if parsed.source == "fleet":
+
+        def read_fleet() -> tuple[int, list[tuple[str, str]] | None]:
+            with unit_of_work(request) as session:
+                return priors.fleet_for_request(session, tenant, settings)
+
+        # Read in a thread, row by row (the loop is not held for the fleet's size), then
+        # decoded and fitted in the worker's CPU process.
+        vehicles, rows = await asyncio.to_thread(read_fleet)
+        if rows is None:
+            return _queue_job(request, tenant, parsed, vehicles, idempotency)
+        pool: CpuPool = request.app.state.cpu_pool
+        space = priors.fleet_space(tenant, settings)
+        fitted = await pool.call(priors.fit_fleet, rows, space, parsed.min_vehicles)
     with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:
-            prior = priors.create_prior(session, tenant, parsed, settings)
+            prior = priors.create_prior(session, tenant, parsed, settings, fitted)
             return 201, prior, {"Location": f"/v1/priors/{prior.prior_id}"}
 
         return idempotency.respond(session, tenant, produce)
+
+
+def _queue_job(
+    request: Request,
+    tenant: TenantRef,
+    parsed: PriorRequest,
+    vehicles: int,
+    idempotency: Idempotency,
+) -> Response:
+    """Queue the fleet prior as a job of the batch queue: a 202 whose Location is the job."""
+    with unit_of_work(request, write=True) as session:
+
+        def produce() -> tuple[int, BaseModel, dict[str, str]]:
+            job = prior_jobs.queue_job(session, tenant, parsed, vehicles)
+            return 202, job, {"Location": f"/v1/priors/jobs/{job.job_id}"}
+
+        response = idempotency.respond(session, tenant, produce)
+    request.app.state.batch_queued.set()  # this process's worker takes it up at once
+    return response
+
+
+@router.get(
+    "/jobs/{job_id}", operation_id="read_prior_job", response_model=PriorJobOut, responses=PROBLEMS
+)
+async def read_prior_job(
+    job_id: Annotated[
+        str, Path(pattern=prior_jobs.PRIOR_JOB_ID_PATTERN, description="The job's id.")
+    ],
+    request: Request,
+    tenant: TenantDep,
+) -> PriorJobOut:
+    """A fleet prior being fitted as a job: its status, and the prior it made once done."""
+    with unit_of_work(request) as session:
+        return prior_jobs.read_job(session, tenant, job_id)
 
 
 @router.get("", operation_id="list_priors", response_model=Page[PriorOut], responses=PROBLEMS)

@@ -8,7 +8,7 @@ from typing import Any
 from sqlalchemy import ColumnElement, Select, func, or_, select, update
 from sqlalchemy.orm import Session
 
-from app.db.tables import BatchJob, Tenant
+from app.db.tables import FLEET_PRIOR, TRIP_LOG, BatchJob, Tenant
 
 LIVE = ("queued", "running")
 
@@ -73,10 +73,25 @@ def queued_uploads(session: Session, tenant_id: int) -> tuple[int, int]:
     """How many uploads of the tenant are queued or running, and their bytes (as sent)."""
     count, size = session.execute(
         select(func.count(BatchJob.id), func.coalesce(func.sum(BatchJob.size_bytes), 0)).where(
-            BatchJob.tenant_id == tenant_id, BatchJob.status.in_(LIVE)
+            BatchJob.tenant_id == tenant_id,
+            BatchJob.kind == TRIP_LOG,
+            BatchJob.status.in_(LIVE),
         )
     ).one()
     return int(count), int(size)
+
+
+def live_prior_job(session: Session, tenant_id: int) -> BatchJob | None:
+    """The tenant's fleet-prior job that is queued or running, if any."""
+    return session.scalar(
+        select(BatchJob)
+        .where(
+            BatchJob.tenant_id == tenant_id,
+            BatchJob.kind == FLEET_PRIOR,
+            BatchJob.status.in_(LIVE),
+        )
+        .limit(1)
+    )
 
 
 def lock_attempt(session: Session, job_pk: int, attempt: int) -> BatchJob | None:
@@ -98,9 +113,11 @@ def renew_lease(session: Session, job_pk: int, attempt: int, until: datetime) ->
     return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
-def get_job(session: Session, tenant_id: int, job_id: str) -> BatchJob | None:
+def get_job(session: Session, tenant_id: int, job_id: str, kind: str = TRIP_LOG) -> BatchJob | None:
     return session.scalar(
-        select(BatchJob).where(BatchJob.tenant_id == tenant_id, BatchJob.job_id == job_id)
+        select(BatchJob).where(
+            BatchJob.tenant_id == tenant_id, BatchJob.job_id == job_id, BatchJob.kind == kind
+        )
     )
 
 
@@ -112,4 +129,8 @@ def get_job_by_idempotency_key(session: Session, tenant_id: int, key: str) -> Ba
 
 def live_paths(session: Session) -> list[str]:
     """The upload paths of queued and running jobs."""
-    return list(session.scalars(select(BatchJob.path).where(BatchJob.status.in_(LIVE))))
+    return list(
+        session.scalars(
+            select(BatchJob.path).where(BatchJob.kind == TRIP_LOG, BatchJob.status.in_(LIVE))
+        )
+    )

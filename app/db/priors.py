@@ -2,26 +2,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Any
-
-from sqlalchemy import select
+from sqlalchemy import Text, cast, func, select
 from sqlalchemy.orm import Session
 
 from app.db.tables import Vehicle
 
 
-def fleet_counts(
-    session: Session, tenant_id: int, state_space: dict[str, Any], *, batch_size: int = 1000
-) -> Iterator[dict[str, Any]]:
-    """The stored counts of the tenant's vehicles under `state_space` (its stored form),
-    streamed in batches."""
+def fleet_size(session: Session, tenant_id: int) -> int:
+    """How many vehicles the tenant has (under any state space)."""
+    count = session.scalar(select(func.count(Vehicle.id)).where(Vehicle.tenant_id == tenant_id))
+    return int(count or 0)
+
+
+def fleet_texts(session: Session, tenant_id: int) -> list[tuple[str, str]]:
+    """Each of the tenant's vehicles' state space and counts as stored, JSON text not decoded:
+    whoever fits the prior decodes them (`services.priors.fit_fleet`, in another process when
+    a request fits it)."""
     query = (
-        select(Vehicle.state_space, Vehicle.counts)
+        select(cast(Vehicle.state_space, Text), cast(Vehicle.counts, Text))
         .where(Vehicle.tenant_id == tenant_id)
         .order_by(Vehicle.id)
-        .execution_options(yield_per=batch_size)
     )
-    for space, counts in session.execute(query):
-        if space == state_space:
-            yield counts
+    return [(space, counts) for space, counts in session.execute(query)]

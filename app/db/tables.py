@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import (
@@ -189,6 +190,10 @@ class Quote(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
+#: The kinds of batch job (`BatchJob.kind`).
+TRIP_LOG, FLEET_PRIOR = "trip_log", "fleet_prior"
+
+
 class BatchJob(Base):
     """An uploaded trip log and the job that ingests it (status, progress, error report)."""
 
@@ -201,6 +206,11 @@ class BatchJob(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     job_id: Mapped[str] = mapped_column(String(40), unique=True)
     tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    #: "trip_log": an upload counted into its vehicles; "fleet_prior": a fleet prior fitted
+    #: (`services.prior_jobs`) as `request` asks. A fleet prior's job has no upload: its path
+    #: and format are empty, its size 0, its content_sha256 its request's.
+    kind: Mapped[str] = mapped_column(String(16), default=TRIP_LOG, server_default=TRIP_LOG)
+    request: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
     idempotency_key: Mapped[str | None] = mapped_column(String(255), default=None)
     status: Mapped[str] = mapped_column(String(16))
     file_format: Mapped[str] = mapped_column(String(16))
@@ -221,6 +231,11 @@ class BatchJob(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
+
+    @property
+    def upload(self) -> Path | None:
+        """The job's upload (None: a fleet prior's job has none)."""
+        return Path(self.path) if self.kind == TRIP_LOG else None
 
 
 class IdempotencyRecord(Base):

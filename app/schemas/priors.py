@@ -244,3 +244,29 @@ class ProfileCredibility(BaseModel):
     h0_numerical_error: float = Field(
         description="Relative numerical error of h0_posterior_mean (below 0.01)."
     )
+
+
+class PriorJobOut(BaseModel):
+    """A fleet prior being fitted by the batch workers: POST /v1/priors answers with one when
+    the tenant has more vehicles than a request fits. Poll it until it has ended, then read
+    the prior it made."""
+
+    job_id: str = Field(description="The job's id.")
+    status: Literal["queued", "running", "succeeded", "failed"] = Field(
+        description="queued, running, succeeded or failed."
+    )
+    vehicles: int = Field(description="The tenant's vehicles when the job was queued.")
+    prior_id: str | None = Field(
+        description="The prior it made, once it has succeeded (GET /v1/priors/{prior_id}); "
+        "null before, or if it failed."
+    )
+    error: str | None = Field(
+        description="Why it failed (the fleet cannot give a prior: too few vehicles with data "
+        "for a part, say); null unless it failed."
+    )
+    attempts: int = Field(
+        description="How many times a worker has started it (once, unless a worker died)."
+    )
+    created_at: datetime = Field(description="When it was queued (UTC).")
+    started_at: datetime | None = Field(description="When a worker first started it.")
+    finished_at: datetime | None = Field(description="When it ended.")

@@ -38,7 +38,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Generator
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
 from typing import Literal
@@ -48,8 +48,9 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db import repositories
+from app.db.tables import FLEET_PRIOR
 from app.lazy_imports import freeze_new_modules, import_then_freeze
-from app.services import job_queue, job_resume
+from app.services import job_queue, job_resume, prior_jobs
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
 from app.services.codec import space_to_json
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
@@ -115,14 +116,21 @@ def process_job(
     settings: Settings,
     stopping: threading.Event | None = None,
     parked: Parked | None = None,
+    *,
+    read_sessions: sessionmaker[Session] | None = None,
 ) -> Parked | None:
     """Run one attempt at a claimed job (or, `parked`, go on with the attempt that gave it
     back, if this claim is the next and its point is still there) and record how it ended (in
     a worker thread; see the module docstring). `stopping`, once set, makes the attempt give
-    its job back at its next save. Returns the attempt if it is parked."""
+    its job back at its next save. Returns the attempt if it is parked. A fleet prior's job
+    (`services.prior_jobs`) reads its fleet in `read_sessions` (default: `sessions`) and is
+    never given back."""
     stopping = stopping or threading.Event()
     try:
         with Heartbeat(sessions, claim, settings) as heartbeat:
+            if claim.kind == FLEET_PRIOR:
+                prior_jobs.run(read_sessions or sessions, sessions, claim, settings)
+                return None
             if (
                 parked is not None
                 and claim.attempt == parked.attempt.claim.attempt + 1
@@ -147,14 +155,14 @@ def process_job(
         else:
             delete_job_files(ended)
     except SupersededError:
-        log.warning("batch job %s: attempt %s was taken over; stopped", *astuple(claim))
+        log.warning("batch job %s: attempt %s was taken over; stopped", *_named(claim))
     except Exception as error:
         reason = f"{type(error).__name__}: {error}"
         if is_environmental(error):
             log.warning("batch job %s: given back, to retry: %s", claim.job_pk, reason)
             _give_back(sessions, claim, settings, stopping, reason=reason)
             return None
-        log.exception("batch job %s: attempt %s failed", *astuple(claim))
+        log.exception("batch job %s: attempt %s failed", *_named(claim))
         try:
             given_up = job_queue.record_failure(sessions, claim, reason, settings)
         except SupersededError:
@@ -162,6 +170,10 @@ def process_job(
         if given_up is not None:
             delete_job_files(given_up)
     return None
+
+
+def _named(claim: Claim) -> tuple[int, int]:
+    return claim.job_pk, claim.attempt
 
 
 def _give_back(

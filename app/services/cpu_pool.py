@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import hashlib
 import multiprocessing
 import os
@@ -110,10 +111,16 @@ class CpuPool:
         if body.data is not None:
             return fn(body.data, *args, **kwargs)
         assert body.path is not None
+        return await self.call(_call_on_file, fn, body.path, args, kwargs)
+
+    async def call(self, fn: Callable[P, R], *args: P.args, **kwargs: P.kwargs) -> R:
+        """`fn(*args, **kwargs)` awaited from the pool's process, whatever its input (work
+        whose size is known before it starts: a fleet prior's fit). The arguments are pickled
+        to it by the executor's own thread, not the loop."""
         executor = self._executor_now()
         loop = asyncio.get_running_loop()
         try:
-            return await loop.run_in_executor(executor, _call_on_file, fn, body.path, args, kwargs)
+            return await loop.run_in_executor(executor, functools.partial(fn, *args, **kwargs))
         except BrokenProcessPool:
             if self._executor is executor:  # the next request gets a new process
                 self._executor = None

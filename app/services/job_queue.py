@@ -48,7 +48,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.config import Settings
 from app.db import batch_jobs
 from app.db.base import utc_now
-from app.db.tables import BatchJob
+from app.db.tables import TRIP_LOG, BatchJob
 from app.errors import (
     ConflictError,
     FieldIssue,
@@ -232,10 +232,11 @@ def read_job(session: Session, tenant: TenantRef, job_id: str) -> BatchJobOut:
 
 @dataclass(frozen=True)
 class Claim:
-    """A job leased by `claim_job`: its primary key and which attempt this is."""
+    """A job leased by `claim_job`: its primary key, which attempt this is, and its kind."""
 
     job_pk: int
     attempt: int
+    kind: str = TRIP_LOG
 
 
 class SupersededError(Exception):
@@ -254,13 +255,14 @@ def claim_job(
     with read_sessions.begin() as session:
         if not batch_jobs.any_claimable(session, utc_now()):
             return None
-    given_up: list[str] = []
+    given_up: list[Path] = []
     claim = None
     with sessions.begin() as session:
         now = utc_now()
         while (job := batch_jobs.lock_claimable(session, now)) is not None:
             if job.status == "running" and _crashed_too_often(job, settings):
-                given_up.append(job.path)
+                if job.upload is not None:
+                    given_up.append(job.upload)
                 session.flush()  # no longer claimable: the next one is looked at
                 continue
             job.status = "running"
@@ -268,17 +270,18 @@ def claim_job(
             job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
             job.started_at = job.started_at or now
             batch_jobs.mark_claimed(session, job.tenant_id, now)
-            claim = Claim(job.id, job.attempts)
+            claim = Claim(job.id, job.attempts, job.kind)
             break
     for path in given_up:
-        delete_job_files(Path(path))
+        delete_job_files(path)
     return claim
 
 
 def progress_mark(progress: dict[str, Any]) -> int:
     """How far an attempt got, by its saved progress: rows read, then trips applied (or found
     recorded already, as they are when a job runs again). It only grows during an attempt."""
-    return sum(int(progress[name]) for name in ("rows_read", "trips_applied", "trips_duplicate"))
+    names = ("rows_read", "trips_applied", "trips_duplicate")  # (a fleet prior's job: none)
+    return sum(int(progress.get(name, 0)) for name in names)
 
 
 def _crashed_too_often(job: BatchJob, settings: Settings) -> bool:
@@ -341,12 +344,16 @@ def save_progress(sessions: sessionmaker[Session], claim: Claim, run: JobRun) ->
 def finish(sessions: sessionmaker[Session], claim: Claim, run: JobRun, *, failed: bool) -> None:
     """Record the attempt's outcome: the job succeeded, or failed for a fault of its file."""
     with sessions.begin() as session:
-        job = owned(session, claim)
-        job.status = "failed" if failed else "succeeded"
-        job.progress = run.progress
-        job.errors = run.errors
-        job.finished_at = utc_now()
-        job.lease_until = None
+        end(owned(session, claim), run, failed=failed)
+
+
+def end(job: BatchJob, run: JobRun, *, failed: bool) -> None:
+    """Mark an owned job ended, in the caller's transaction, with its progress and report."""
+    job.status = "failed" if failed else "succeeded"
+    job.progress = run.progress
+    job.errors = run.errors
+    job.finished_at = utc_now()
+    job.lease_until = None
 
 
 def release(
@@ -375,8 +382,8 @@ def record_failure(
     sessions: sessionmaker[Session], claim: Claim, reason: str, settings: Settings
 ) -> Path | None:
     """Count a failure of the job's own work: the job is queued again, or failed once it has
-    failed `batch_max_attempts` times. When it is failed, its upload's path: its files go
-    once that is committed (`uploads.delete_job_files`)."""
+    failed `batch_max_attempts` times. When it is failed, its upload's path (if it has one):
+    its files go once that is committed (`uploads.delete_job_files`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.failures += 1
@@ -387,14 +394,16 @@ def record_failure(
             return None
         job.status = "failed"
         job.finished_at = utc_now()
+        then = (
+            "Nothing more is applied, trips applied before are kept: upload the file again "
+            "to finish it"
+            if job.upload is not None
+            else "No prior was made"
+        )
         job.errors = [
-            {
-                "reason": f"the job failed {job.failures} times; the last: {reason}. Nothing "
-                "more is applied, trips applied before are kept: upload the file again to "
-                "finish it"
-            }
+            {"reason": f"the job failed {job.failures} times; the last: {reason}. {then}"}
         ]
-        return Path(job.path)
+        return job.upload
 
 
 class Heartbeat:

@@ -10,7 +10,10 @@ such writes of one tenant never interleave (its numbering and its one active pri
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
+import orjson
 from sqlalchemy.orm import Session
 
 from app.config import Settings
@@ -31,7 +34,7 @@ from app.schemas.priors import (
     PriorRequest,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.codec import counts_from_json, resolved, space_to_json
+from app.services.codec import counts_from_json, resolved, space_from_json, space_to_json
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.resource_ids import id_pattern, new_id
@@ -62,43 +65,91 @@ def fleet_prior_of(prior: PriorOut) -> FleetPrior:
     return FleetPrior(**{name: BetaPrior(part.a, part.b) for name, part in parts.items()})
 
 
+@dataclass(frozen=True)
+class FleetFit:
+    """A prior fitted to a fleet: each part's Beta, and what the fit used."""
+
+    parts: dict[str, BetaParameters]
+    n_vehicles: PartVehicles
+    capped: PartCapped
+    per_state: PerStateStrength | None
+    per_state_fit: PerStateFit | None
+
+
+def fleet_for_request(
+    session: Session, tenant: TenantRef, settings: Settings
+) -> tuple[int, list[tuple[str, str]] | None]:
+    """How many vehicles the tenant has, and, if a request fits them (at most
+    `prior_sync_max_vehicles`), their state spaces and counts as stored, for `fit_fleet`.
+    None: a job fits them (`services.prior_jobs`)."""
+    vehicles = queries.fleet_size(session, tenant.id)
+    if vehicles > settings.prior_sync_max_vehicles:
+        return vehicles, None
+    return vehicles, queries.fleet_texts(session, tenant.id)
+
+
+def fleet_space(tenant: TenantRef, settings: Settings) -> dict[str, Any]:
+    """The stored form of the state space a fleet prior of the tenant is fitted under."""
+    return space_to_json(default_space(tenant, settings))
+
+
+def fit_fleet(rows: list[tuple[str, str]], space: dict[str, Any], min_vehicles: int) -> FleetFit:
+    """The prior of the vehicles under `space` (its stored form) among `rows`, their state
+    spaces and counts as stored (`db.priors.fleet_texts`). Pure, so that a request runs it in
+    its worker's CPU process and a job in its batch worker's thread. A fleet with too few
+    vehicles with data for a part is a 422 naming `source`."""
+    state_space = space_from_json(space)
+    fleet = [
+        counts_from_json(state_space, orjson.loads(counts))
+        for stored_space, counts in rows
+        if orjson.loads(stored_space) == space
+    ]
+    try:
+        fitted = fit_fleet_prior(fleet, min_units=min_vehicles)
+    except InvalidParameterError as exc:
+        raise InvalidInputError(
+            f"source: the fleet cannot give a prior for {exc.field}: {exc.reason} "
+            f"(it has {exc.value} under the tenant's state space)",
+            [FieldIssue("source", f"too few vehicles with data for {exc.field}")],
+        ) from exc
+    per_state, per_state_fit = _per_state_strength(fleet, min_units=min_vehicles)
+    return FleetFit(
+        parts={
+            name: BetaParameters(a=fitted.prior.part(name).a, b=fitted.prior.part(name).b)
+            for name in PARTS
+        },
+        n_vehicles=PartVehicles(**{name: fitted.fits[name].n_units for name in PARTS}),
+        capped=PartCapped(**{name: fitted.fits[name].capped for name in PARTS}),
+        per_state=per_state,
+        per_state_fit=per_state_fit,
+    )
+
+
 def create_prior(
     session: Session,
     tenant: TenantRef,
     request: PriorRequest,
     settings: Settings,
+    fitted: FleetFit | None,
 ) -> PriorOut:
-    """Fit (source "fleet") or take (source "manual") a prior under the tenant's default state
-    space, store it as the tenant's next version, and activate it if asked."""
+    """Store a prior under the tenant's default state space, fitted (source "fleet":
+    `fitted`, from `fit_fleet`) or taken (source "manual"), as the tenant's next version, and
+    activate it if asked."""
     space = default_space(tenant, settings)
     versioned.lock_tenant(session, tenant.id)
-    n_vehicles = capped = per_state_fit = None
-    per_state = request.per_state
-    if request.source == "fleet":
-        fleet = [
-            counts_from_json(space, stored)
-            for stored in queries.fleet_counts(session, tenant.id, space_to_json(space))
-        ]
-        try:
-            fitted = fit_fleet_prior(fleet, min_units=request.min_vehicles)
-        except InvalidParameterError as exc:
-            raise InvalidInputError(
-                f"source: the fleet cannot give a prior for {exc.field}: {exc.reason} "
-                f"(it has {exc.value} under the tenant's state space)",
-                [FieldIssue("source", f"too few vehicles with data for {exc.field}")],
-            ) from exc
-        parts = {
-            name: BetaParameters(a=fitted.prior.part(name).a, b=fitted.prior.part(name).b)
-            for name in PARTS
-        }
-        n_vehicles = PartVehicles(**{name: fitted.fits[name].n_units for name in PARTS})
-        capped = PartCapped(**{name: fitted.fits[name].capped for name in PARTS})
-        per_state, per_state_fit = _per_state_strength(fleet, min_units=request.min_vehicles)
+    n_vehicles: PartVehicles | None = None
+    capped: PartCapped | None = None
+    per_state_fit: PerStateFit | None = None
+    if fitted is not None:
+        parts = fitted.parts
+        n_vehicles, capped = fitted.n_vehicles, fitted.capped
+        per_state, per_state_fit = fitted.per_state, fitted.per_state_fit
     else:
         parts = {  # all four: the schema says
             name: BetaParameters(a=getattr(request, name).a, b=getattr(request, name).b)
             for name in PARTS
         }
+        per_state = request.per_state
     version = versioned.next_version(session, Prior, tenant.id)
     if request.activate:
         versioned.deactivate(session, Prior, tenant.id)

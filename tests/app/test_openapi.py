@@ -30,6 +30,7 @@ OPERATIONS = {
     ("get", "/v1/priors"): "list_priors",
     ("get", "/v1/priors/active"): "read_active_prior",
     ("post", "/v1/priors/active/deactivate"): "deactivate_prior",
+    ("get", "/v1/priors/jobs/{job_id}"): "read_prior_job",
     ("get", "/v1/priors/{prior_id}"): "read_prior",
     ("post", "/v1/priors/{prior_id}/activate"): "activate_prior",
     ("post", "/v1/calibrations"): "create_calibration",
