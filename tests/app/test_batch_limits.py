@@ -105,8 +105,13 @@ def test_a_log_over_a_batch_limit_fails_its_job_with_the_limit(
 
 
 @pytest.fixture
-def small_queue(settings: Settings, client: TestClient, tmp_path: Path) -> Iterator[TestClient]:
-    """A service whose tenants may queue two uploads of 8 KB in all (no worker runs them)."""
+def small_queue(
+    settings: Settings,
+    sessions: tuple[sessionmaker[Session], sessionmaker[Session]],
+    tmp_path: Path,
+) -> Iterator[TestClient]:
+    """A service whose tenants may queue two uploads of 8 KB in all (no worker runs them:
+    they are failed afterwards, their files gone with the test's directory)."""
     limited = settings.model_copy(
         update={
             "batch_max_queued_uploads": 2,
@@ -116,6 +121,7 @@ def small_queue(settings: Settings, client: TestClient, tmp_path: Path) -> Itera
     )
     with TestClient(create_app(limited), raise_server_exceptions=False) as http:
         yield http
+    fail_other_jobs(sessions[1])
 
 
 def post(http: TestClient, tenant: TenantKey, body: Any, **headers: str) -> Any:
