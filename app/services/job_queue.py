@@ -1,12 +1,14 @@
 """The batch job queue: a job per stored upload, claimed by one worker at a time under a lease.
 
-A worker claims the oldest queued job, or a running one whose lease ran out because its worker
-died. While it runs the job a `Heartbeat` thread renews the lease every quarter of
-`batch_lease_s`, so a job whose worker was killed is taken over within `batch_lease_s` (four
-heartbeats), not after the longest a job may take. The price: the heartbeat speaks for the
-process, not for the job's progress, so a job whose thread hung (it never has, but a deadlock
-would) keeps its lease while its process lives; the service's log and the job's progress,
-which then stands still, tell. `attempts` counts the starts and fences the
+A worker claims a queued job, the oldest of the tenant served least recently (so tenants take
+turns, and a job gives its job back at a save while another tenant's waits: `services.batches`),
+or a running one whose lease ran out because its worker died. A tenant's queue is bounded in
+uploads and bytes (`upload_room`). While it runs the job a `Heartbeat` thread renews the
+lease every quarter of `batch_lease_s`, so a job whose worker was killed is taken over within
+`batch_lease_s` (four heartbeats), not after the longest a job may take. The price: the
+heartbeat speaks for the process, not for the job's progress, so a job whose thread hung (it
+never has, but a deadlock would) keeps its lease while its process lives; the service's log
+and the job's progress, which then stands still, tell. `attempts` counts the starts and fences the
 writes: a worker writes to its job only while the job is still running as its attempt
 (`owned`), so a worker that stalled past its lease stops at its next write.
 
@@ -46,8 +48,14 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.config import Settings
 from app.db import batch_jobs
 from app.db.base import utc_now
-from app.db.tables import BatchJob
-from app.errors import ConflictError, FieldIssue, InvalidInputError, NotFoundError
+from app.db.tables import TRIP_LOG, BatchJob
+from app.errors import (
+    ConflictError,
+    FieldIssue,
+    InvalidInputError,
+    NotFoundError,
+    QueueFullError,
+)
 from app.schemas.batches import BatchJobOut
 from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
@@ -96,10 +104,12 @@ def empty_progress() -> dict[str, Any]:
 
 @dataclass
 class JobRun:
-    """What an attempt at a job has seen so far: its progress and error report."""
+    """What an attempt at a job has seen so far: its progress and error report, and the last
+    trip it applied (vehicle_id, trip_id), once it applies."""
 
     progress: dict[str, Any] = field(default_factory=empty_progress)
     errors: list[dict[str, Any]] = field(default_factory=list)
+    applied_through: tuple[str, str] | None = None
 
     def error(self, **entry: Any) -> None:
         self.progress["errors"] += 1
@@ -112,10 +122,47 @@ class JobRun:
 JOB_ID_PATTERN = id_pattern("b_")
 
 
+def upload_room(
+    session: Session, tenant: TenantRef, settings: Settings, idempotency_key: str | None
+) -> int | None:
+    """How many bytes an upload of the tenant may bring before its body is read: what its
+    queue has room for (a QueueFullError if that is no more upload, or no byte). None: the
+    Idempotency-Key names a job already, which the upload returns."""
+    if idempotency_key is not None and batch_jobs.get_job_by_idempotency_key(
+        session, tenant.id, idempotency_key
+    ):
+        return None
+    count, size = batch_jobs.queued_uploads(session, tenant.id)
+    if count >= settings.batch_max_queued_uploads:
+        limit = settings.batch_max_queued_uploads
+        raise QueueFullError(
+            "queued_uploads",
+            limit,
+            f"this tenant has {count:,} uploads queued or running, the most it may have "
+            "(RISKPRICING_BATCH_MAX_QUEUED_UPLOADS): retry once some of its jobs have finished",
+        )
+    room = settings.batch_max_queued_bytes - size
+    if room <= 0:
+        raise queue_full_of_bytes(settings)
+    return room
+
+
+def queue_full_of_bytes(settings: Settings) -> QueueFullError:
+    """The refusal of an upload that would take its tenant's queue over its bytes."""
+    limit = settings.batch_max_queued_bytes
+    return QueueFullError(
+        "queued_bytes",
+        limit,
+        f"this tenant's queued and running uploads would hold more than {limit:,} bytes "
+        "(RISKPRICING_BATCH_MAX_QUEUED_BYTES): retry once some of its jobs have finished",
+    )
+
+
 def create_job(
     session: Session,
     tenant: TenantRef,
     upload: StoredUpload,
+    settings: Settings,
     *,
     file_format: str,
     compressed: bool,
@@ -124,7 +171,10 @@ def create_job(
 ) -> tuple[BatchJobOut, bool]:
     """The job of a stored upload; with a known Idempotency-Key, the existing job instead.
 
-    Returns the job and whether it is new. The same key with another file is a 422.
+    Returns the job and whether it is new. The same key with another file is a 422. A new
+    job is admitted against its tenant's queue limits again, the tenant's uploads one at a
+    time (`upload_room` looked before the body came, and others may have been queued since);
+    refused, its upload is deleted.
     """
     if idempotency_key is not None:
         existing = batch_jobs.get_job_by_idempotency_key(session, tenant.id, idempotency_key)
@@ -136,6 +186,14 @@ def create_job(
                     [FieldIssue("Idempotency-Key", "reused with a different upload")],
                 )
             return job_out(existing), False
+    batch_jobs.lock_tenant_queue(session, tenant.id)
+    try:
+        room = upload_room(session, tenant, settings, None)
+        if room is not None and upload.size_bytes > room:
+            raise queue_full_of_bytes(settings)
+    except QueueFullError:
+        upload.path.unlink(missing_ok=True)
+        raise
     job = BatchJob(
         job_id=new_id("b_"),
         tenant_id=tenant.id,
@@ -174,10 +232,11 @@ def read_job(session: Session, tenant: TenantRef, job_id: str) -> BatchJobOut:
 
 @dataclass(frozen=True)
 class Claim:
-    """A job leased by `claim_job`: its primary key and which attempt this is."""
+    """A job leased by `claim_job`: its primary key, which attempt this is, and its kind."""
 
     job_pk: int
     attempt: int
+    kind: str = TRIP_LOG
 
 
 class SupersededError(Exception):
@@ -187,39 +246,42 @@ class SupersededError(Exception):
 def claim_job(
     read_sessions: sessionmaker[Session], sessions: sessionmaker[Session], settings: Settings
 ) -> Claim | None:
-    """Lease the oldest queued job (or one whose worker's lease ran out). A plain read looks
-    first, so an idle worker never takes SQLite's write lock. A job taken over from a dead
-    worker that has crashed `batch_max_crashes` times is failed instead (its files are
-    deleted once that is committed), and the next job is looked at."""
+    """Lease a queued job (or one whose worker's lease ran out): the oldest of the tenant
+    served least recently (`batch_jobs.lock_claimable`). A plain read looks first, so an idle
+    worker never takes SQLite's write lock. A job taken over from a dead worker that has
+    crashed `batch_max_crashes` times is failed instead (its files are deleted once that is
+    committed), and the next job is looked at. The job's progress is the last attempt's until
+    the new one saves its own (`services.batches`)."""
     with read_sessions.begin() as session:
         if not batch_jobs.any_claimable(session, utc_now()):
             return None
-    given_up: list[str] = []
+    given_up: list[Path] = []
     claim = None
     with sessions.begin() as session:
         now = utc_now()
         while (job := batch_jobs.lock_claimable(session, now)) is not None:
             if job.status == "running" and _crashed_too_often(job, settings):
-                given_up.append(job.path)
+                if job.upload is not None:
+                    given_up.append(job.upload)
                 session.flush()  # no longer claimable: the next one is looked at
                 continue
             job.status = "running"
             job.attempts += 1
             job.lease_until = now + timedelta(seconds=settings.batch_lease_s)
             job.started_at = job.started_at or now
-            job.progress = empty_progress()
-            job.errors = retry_notes(job.errors)
-            claim = Claim(job.id, job.attempts)
+            batch_jobs.mark_claimed(session, job.tenant_id, now)
+            claim = Claim(job.id, job.attempts, job.kind)
             break
     for path in given_up:
-        delete_job_files(Path(path))
+        delete_job_files(path)
     return claim
 
 
 def progress_mark(progress: dict[str, Any]) -> int:
     """How far an attempt got, by its saved progress: rows read, then trips applied (or found
     recorded already, as they are when a job runs again). It only grows during an attempt."""
-    return sum(int(progress[name]) for name in ("rows_read", "trips_applied", "trips_duplicate"))
+    names = ("rows_read", "trips_applied", "trips_duplicate")  # (a fleet prior's job: none)
+    return sum(int(progress.get(name, 0)) for name in names)
 
 
 def _crashed_too_often(job: BatchJob, settings: Settings) -> bool:
@@ -269,22 +331,29 @@ def owned(session: Session, claim: Claim) -> BatchJob:
     return job
 
 
-def save_progress(sessions: sessionmaker[Session], claim: Claim, run: JobRun) -> None:
+def save_progress(sessions: sessionmaker[Session], claim: Claim, run: JobRun) -> bool:
+    """Save the attempt's progress; whether another tenant's job is waiting meanwhile (the
+    attempt then gives its job back, `services.batches`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.progress = dict(run.progress)
         job.errors = list(run.errors)
+        return batch_jobs.others_waiting(session, job.tenant_id, utc_now())
 
 
 def finish(sessions: sessionmaker[Session], claim: Claim, run: JobRun, *, failed: bool) -> None:
     """Record the attempt's outcome: the job succeeded, or failed for a fault of its file."""
     with sessions.begin() as session:
-        job = owned(session, claim)
-        job.status = "failed" if failed else "succeeded"
-        job.progress = run.progress
-        job.errors = run.errors
-        job.finished_at = utc_now()
-        job.lease_until = None
+        end(owned(session, claim), run, failed=failed)
+
+
+def end(job: BatchJob, run: JobRun, *, failed: bool) -> None:
+    """Mark an owned job ended, in the caller's transaction, with its progress and report."""
+    job.status = "failed" if failed else "succeeded"
+    job.progress = run.progress
+    job.errors = run.errors
+    job.finished_at = utc_now()
+    job.lease_until = None
 
 
 def release(
@@ -293,13 +362,18 @@ def release(
     *,
     after: timedelta | None = None,
     reason: str | None = None,
+    run: JobRun | None = None,
 ) -> None:
-    """Give the job back to the queue, its budget untouched (a shutdown, an outage): to be
-    claimed again at once, or not before `after` from now; `reason` is kept in its report."""
+    """Give the job back to the queue, its budget untouched (a shutdown, an outage, another
+    tenant's turn): to be claimed again at once, or not before `after` from now; `reason` is
+    kept in its report. `run`: the progress and report it resumes from (`job_resume`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.status = "queued"
         job.lease_until = None if after is None else utc_now() + after
+        if run is not None:
+            job.progress = dict(run.progress)
+            job.errors = list(run.errors)
         if reason is not None:
             job.errors = [{"attempt": job.attempts, "reason": f"given back, to retry: {reason}"}]
 
@@ -308,8 +382,8 @@ def record_failure(
     sessions: sessionmaker[Session], claim: Claim, reason: str, settings: Settings
 ) -> Path | None:
     """Count a failure of the job's own work: the job is queued again, or failed once it has
-    failed `batch_max_attempts` times. When it is failed, its upload's path: its files go
-    once that is committed (`uploads.delete_job_files`)."""
+    failed `batch_max_attempts` times. When it is failed, its upload's path (if it has one):
+    its files go once that is committed (`uploads.delete_job_files`)."""
     with sessions.begin() as session:
         job = owned(session, claim)
         job.failures += 1
@@ -320,14 +394,16 @@ def record_failure(
             return None
         job.status = "failed"
         job.finished_at = utc_now()
+        then = (
+            "Nothing more is applied, trips applied before are kept: upload the file again "
+            "to finish it"
+            if job.upload is not None
+            else "No prior was made"
+        )
         job.errors = [
-            {
-                "reason": f"the job failed {job.failures} times; the last: {reason}. Nothing "
-                "more is applied, trips applied before are kept: upload the file again to "
-                "finish it"
-            }
+            {"reason": f"the job failed {job.failures} times; the last: {reason}. {then}"}
         ]
-        return Path(job.path)
+        return job.upload
 
 
 class Heartbeat:
