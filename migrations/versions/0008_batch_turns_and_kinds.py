@@ -3,8 +3,8 @@ jobs, and a worker claims for the tenant that has waited longest since. A batch 
 kind: an upload's trip log, or a fleet prior fitted as its request asks (no upload).
 
 Revision ID: 0008
-Revises: 0006
-Create Date: 2027-01-05
+Revises: 0007
+Create Date: 2026-12-22
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0008"
-down_revision: str | None = "0006"
+down_revision: str | None = "0007"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
