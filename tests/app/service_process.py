@@ -19,13 +19,20 @@ KILL_MARK = b"kill-the-worker"
 
 class ServiceProcess:
     """`uvicorn app.main:app` on a port of its own, with the batch worker and `settings`
-    (RISKPRICING_* names without the prefix). Started, killed and started again on the same
-    port, database and batch directory."""
+    (RISKPRICING_* names without the prefix), in one worker process or `workers`. Started,
+    killed and started again on the same port, database and batch directory."""
 
     def __init__(
-        self, database_url: str, batch_dir: Path, asgi_app: str = "app.main:app", **settings: str
+        self,
+        database_url: str,
+        batch_dir: Path,
+        asgi_app: str = "app.main:app",
+        *,
+        workers: int = 1,
+        **settings: str,
     ) -> None:
         self.asgi_app = asgi_app
+        self.workers = workers
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.batch_dir = batch_dir
@@ -75,6 +82,7 @@ class ServiceProcess:
                 str(self.port),
                 "--log-level",
                 "warning",
+                *(["--workers", str(self.workers)] if self.workers > 1 else []),
             ],
             cwd=ROOT,
             env=self.env,

@@ -1,12 +1,19 @@
-"""Parallel posts for one vehicle lose no counts, on a real server, on both databases."""
+"""Parallel posts for one vehicle lose no counts, on a real server, on both databases; on
+SQLite with two workers, a large post does not hold the write lock from the other posts."""
 
 from __future__ import annotations
 
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import httpx
+import orjson
 
+from app.db.migrate import upgrade_to_head
 from tests.app.conftest import LiveServer, new_tenant
+from tests.app.service_process import ServiceProcess
 from tests.app.trips import simulated_trips
 
 
@@ -94,3 +101,78 @@ def test_parallel_quotes_are_each_stored_once(live_server: LiveServer) -> None:
         listed = http.get("/v1/vehicles/quoted-car/quotes", params={"limit": 200}).json()
     stored = {item["quote_id"] for item in listed["items"]}
     assert stored == {quote_id for _, quote_id in plain} | keyed_ids
+
+
+#: How long a small trip post may take while a large one is decoded and counted: far above
+#: what one takes (tens of milliseconds), far below the seconds a held write lock made them
+#: wait.
+SMALL_POST_BOUND_S = 2.0
+
+
+def test_a_large_trip_does_not_hold_the_write_lock_from_the_other_workers(tmp_path: Path) -> None:
+    """SQLite has one write lock for every worker. Authenticating and decoding a body once ran
+    inside the writing transaction (BEGIN IMMEDIATE, from the key's lookup to the commit): a
+    trip of 600,000 frames as rows held the lock through its decode, and every small post of
+    either worker waited about 4 s for it. Keys are looked up in a read session and bodies
+    decoded before the writing unit opens, so the small posts (each looking its key up: the
+    key cache is off) answer as fast as ever while the large one is counted."""
+    url = f"sqlite:///{tmp_path / 'two-workers.db'}"
+    upgrade_to_head(url)  # before two workers start, which would each migrate a new file
+    service = ServiceProcess(
+        url,
+        tmp_path / "batches",
+        workers=2,
+        run_batch_worker="false",
+        migrate_on_start="false",
+        auth_cache_ttl_s="0",
+    )
+    service.start()
+    try:
+        large, small = new_tenant(url), [new_tenant(url) for _ in range(2)]
+        n_frames = 600_000  # as rows, which are validated one by one (seconds)
+        frames = [
+            {"t_s": i / 15, "ttc_s": None if i % 7 == 0 else 1.0 + (i % 40) / 10}
+            for i in range(n_frames)
+        ]
+        body = orjson.dumps(
+            {"trip_id": "the-long-drive", "density_veh_per_km": 20, "frames": frames}
+        )
+        large_done = threading.Event()
+        large_status: list[int] = []
+
+        def post_large() -> None:
+            headers = {**large.headers, "Content-Type": "application/json"}
+            try:
+                with httpx.Client(base_url=service.url, timeout=120) as http:
+                    answer = http.post("/v1/vehicles/LONG/trips", content=body, headers=headers)
+                    large_status.append(answer.status_code)
+            finally:
+                large_done.set()
+
+        def post_small(client_index: int) -> list[float]:
+            """Small trips, one after another, until the large one is answered."""
+            took: list[float] = []
+            tenant = small[client_index]
+            with httpx.Client(base_url=service.url, headers=tenant.headers, timeout=120) as http:
+                while not large_done.is_set():
+                    trip = {
+                        "trip_id": f"short-{client_index}-{len(took)}",
+                        "frames": {"t_s": [0, 0.1, 0.2], "ttc_s": [None, 2.0, 1.5]},
+                    }
+                    started = time.perf_counter()
+                    answer = http.post(f"/v1/vehicles/SHORT-{client_index}/trips", json=trip)
+                    took.append(time.perf_counter() - started)
+                    assert answer.status_code == 201, answer.text
+                    large_done.wait(0.05)  # a steady trickle, not a load test
+            return took
+
+        with ThreadPoolExecutor(max_workers=1 + len(small)) as pool:
+            large_post = pool.submit(post_large)
+            timings = list(pool.map(post_small, range(len(small))))
+            large_post.result()
+    finally:
+        service.terminate()
+    assert large_status == [201]
+    every = [seconds for client in timings for seconds in client]
+    assert max(every) < SMALL_POST_BOUND_S, sorted(every)[-5:]
+    assert len(every) >= 20  # they ran throughout the large one's decode and count
