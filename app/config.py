@@ -7,6 +7,8 @@ from functools import lru_cache
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from app.schemas.calibrations import MAX_CLAIM_ROWS
+
 DEFAULT_DATABASE_URL = "sqlite:///./riskpricing.db"
 
 
@@ -85,6 +87,13 @@ class Settings(BaseSettings):
         description="Traffic densities are kept as the nearest multiple of this bin (veh/km, a "
         "multiple of 0.01): a vehicle holds at most 1,000 / bin + 1 density keys, however many "
         "distinct densities its frames carry.",
+    )
+    max_claim_rows: int = Field(
+        MAX_CLAIM_ROWS,
+        ge=1,
+        le=MAX_CLAIM_ROWS,
+        description="Most claim rows one calibration takes, JSON or CSV (at most the request "
+        "schema's 1,000,000): counted before any row is validated.",
     )
     batch_dir: str = Field(
         "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."

@@ -1,18 +1,19 @@
 """Libraries that one path alone needs, imported when that path first runs in a process.
 
-pyarrow and pandas (batch jobs: pyarrow imports pandas at its first conversion) and statsmodels
-(calibrations, with pandas, which imports pyarrow) are about 120 MB of a worker's memory, which
-the quote and trip paths never use. Start-up does not import them; a process's first batch
-job or calibration does, through `import_then_freeze` (the figures: docs/service.md,
-"Memory").
+pyarrow and pandas (batch jobs: pyarrow imports pandas at its first conversion) are tens of MB
+of a worker's memory, which the quote and trip paths never use. Start-up does not import them;
+a process's first batch job does, through `import_then_freeze` (the figures: docs/service.md,
+"Memory"). (statsmodels, which calibrations need, is imported only by the CPU pool's process
+that fits them.)
 
 Start-up freezes what it made out of the garbage collector's full passes
-(`app.main.tune_collector`), and so does each such import: statsmodels and pandas are 265,000
-references, which every full pass would otherwise follow (18 to 27 ms a pass instead of 2 to 4,
-the quotes' p99). The freeze takes in whatever else the process holds at that moment too (the
-caches' entries, the requests in flight): they are still freed when their last reference goes,
-but garbage among them in reference cycles is never collected. That happens only when a module
-was imported: after a process's first batch job and after its first calibration.
+(`app.main.tune_collector`), and so does each such import: such libraries are hundreds of
+thousands of references, which every full pass would otherwise follow (18 to 27 ms a pass
+instead of 2 to 4, the quotes' p99, with statsmodels and pandas). The freeze takes in whatever
+else the process holds at that moment too (the caches' entries, the requests in flight): they
+are still freed when their last reference goes, but garbage among them in reference cycles is
+never collected. That happens only when a module was imported: after a process's first batch
+job.
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ def import_then_freeze(*names: str) -> None:
 def freeze_new_modules() -> None:
     """Freeze what the process holds out of the collector's full passes if it has imported a
     module since the last time: a path calls it after its work as well, for what its libraries
-    import on their first use (pyarrow imports pandas at its first conversion, statsmodels'
-    GLM a module at its first fit). Otherwise a comparison of two counts."""
+    import on their first use (pyarrow imports pandas at its first conversion). Otherwise a
+    comparison of two counts."""
     global _modules_at_freeze
     if len(sys.modules) == _modules_at_freeze:
         return

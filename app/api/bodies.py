@@ -1,20 +1,43 @@
-"""JSON request bodies, read by hand: after the key, in one pass of pydantic over the bytes.
+"""Request bodies, read by hand: after the key, streamed, and decoded where their size allows.
 
-Every JSON route reads its body so, so a request without a key is a 401 whatever its body, and
+Every route reads its body so, so a request without a key is a 401 whatever its body, and
 errors are reported as FastAPI reports them for a declared body (a 422 naming the field; a body
-that is not JSON, the `body` field).
+that is not JSON, the `body` field). `streamed_body` reads it as it arrives, hashing it for an
+Idempotency-Key on the way, and keeps it in memory up to the CPU pool's inline size, in a file
+beyond (`services.cpu_pool`): the route then decodes it with the pool's `run`, inline for a
+small body and in the pool's process for a large one, so that no parse of a large body holds
+the event loop.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import AsyncIterator
 from typing import Any, TypeVar
 
+from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
 from app.errors import unreadable_body
+from app.services.cpu_pool import CpuPool, SpooledBody
+from app.services.idempotency import Idempotency, request_digest
 
 M = TypeVar("M", bound=BaseModel)
+
+
+@contextlib.asynccontextmanager
+async def streamed_body(
+    request: Request, idempotency_key: str | None = None
+) -> AsyncIterator[tuple[SpooledBody, Idempotency]]:
+    """The request's body as it was read (`CpuPool.spooled`: removed at the end), and the
+    request's Idempotency, its body hashed as it streamed (nothing is hashed without a key)."""
+    pool: CpuPool = request.app.state.cpu_pool
+    digest = None if idempotency_key is None else request_digest(request)
+    async with pool.spooled(request.stream(), digest=digest) as body:
+        sha256 = "" if digest is None else digest.hexdigest()
+        lifetime_s = request.app.state.settings.idempotency_ttl_s
+        yield body, Idempotency(idempotency_key, sha256, lifetime_s)
 
 
 def media_type(content_type: str | None) -> str:

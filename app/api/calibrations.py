@@ -3,24 +3,27 @@
 
 from __future__ import annotations
 
-import asyncio
-from typing import Annotated
+from dataclasses import dataclass
+from typing import Annotated, Literal
 
+import orjson
 from fastapi import APIRouter, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel
 from starlette.responses import Response
 
-from app.api.bodies import json_body, json_request_body, media_type
-from app.api.deps import BodyDep, IdempotencyDep, PageDep, TenantDep
+from app.api.bodies import json_body, json_request_body, media_type, require_json, streamed_body
+from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
-from app.lazy_imports import import_then_freeze
 from app.schemas.calibrations import CalibrationOut, CalibrationRequest
 from app.schemas.common import Page
 from app.schemas.quotes import CurrencyCode
 from app.services import calibrations
-from app.services.claims_csv import read_claim_rows
+from app.services.calibration_fit import FittedCalibration, fit_calibration
+from app.services.claims_csv import read_claim_rows, too_many_claim_rows
+from app.services.cpu_pool import CpuPool, database_sessions
+from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
 
@@ -61,10 +64,10 @@ def _is_csv(request: Request) -> bool:
     openapi_extra=CREATE_CALIBRATION_BODY,
 )
 async def create_calibration(
-    body: BodyDep,
     request: Request,
     tenant: TenantDep,
-    idempotency: IdempotencyDep,
+    settings: SettingsDep,
+    idempotency_key: IdempotencyKeyDep = None,
     currency: Annotated[
         CurrencyCode | None, Query(description=f"CSV only: the currency. Columns: {CSV_COLUMNS}.")
     ] = None,
@@ -75,36 +78,102 @@ async def create_calibration(
     activate: Annotated[bool, Query(description="CSV only: activate it at once.")] = False,
 ) -> Response:
     """Fit the tenant's frequency and severity to claims experience, as its next version."""
-    if _is_csv(request):
-        if currency is None:
-            raise RequestValidationError(
-                [
-                    {
-                        "type": "missing",
-                        "loc": ("query", "currency"),
-                        "msg": "a CSV upload gives its currency as ?currency=",
-                        "input": None,
-                    }
-                ]
-            )
-        parsed = CalibrationRequest(
-            currency=currency,
-            rows=read_claim_rows(body),
-            model="elastic" if model == "elastic" else "proportional",
-            activate=activate,
+    is_csv = _is_csv(request)
+    if is_csv and currency is None:
+        raise RequestValidationError(
+            [
+                {
+                    "type": "missing",
+                    "loc": ("query", "currency"),
+                    "msg": "a CSV upload gives its currency as ?currency=",
+                    "input": None,
+                }
+            ]
         )
-    else:
-        parsed = json_body(CalibrationRequest, body, request.headers.get("content-type"))
-    # A process's first calibration imports statsmodels here: in a thread, so that neither the
-    # loop nor a transaction (SQLite's write lock) waits for it.
-    await asyncio.to_thread(import_then_freeze, calibrations.GLM_MODULE)
+    content_type = request.headers.get("content-type")
+    if not is_csv:
+        require_json(content_type)
+    form = ClaimsForm(
+        content_type=content_type,
+        csv=is_csv,
+        currency=currency,
+        model="elastic" if model == "elastic" else "proportional",
+        activate=activate,
+    )
+    # Decoded and fitted in the CPU pool's process whatever the body's size: a few thousand
+    # rows' fit already costs more than the loop may give (and statsmodels stays out of the
+    # worker).
+    pool: CpuPool = request.app.state.cpu_pool
+    async with streamed_body(request, idempotency_key) as (body, idempotency):
+        fitted = await pool.run_in_process(
+            fit_claims,
+            body,
+            form=form,
+            database_url=settings.database_url,
+            sqlite_busy_timeout_s=settings.sqlite_busy_timeout_s,
+            tenant=tenant,
+            max_rows=settings.max_claim_rows,
+        )
     with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:
-            made = calibrations.create_calibration(session, tenant, parsed)
+            made = calibrations.store_calibration(session, tenant, fitted)
             return 201, made, {"Location": f"/v1/calibrations/{made.calibration_id}"}
 
         return idempotency.respond(session, tenant, produce)
+
+
+@dataclass(frozen=True, slots=True)
+class ClaimsForm:
+    """How a claims body is read: JSON (a `CalibrationRequest`), or CSV with the rest of the
+    request in the query."""
+
+    content_type: str | None
+    csv: bool
+    currency: str | None
+    """CSV only (the route refuses a CSV without it)."""
+    model: Literal["proportional", "elastic"]
+    activate: bool
+
+
+def fit_claims(
+    body: bytes,
+    *,
+    form: ClaimsForm,
+    database_url: str,
+    sqlite_busy_timeout_s: float,
+    tenant: TenantRef,
+    max_rows: int,
+) -> FittedCalibration:
+    """Decode a claims body (`decode_claims`) and fit the tenant's calibration to it, reading
+    the tenant's data in a read transaction of the calling process (the CPU pool's:
+    `cpu_pool.database_sessions`)."""
+    request = decode_claims(body, form, max_rows=max_rows)
+    with database_sessions(database_url, sqlite_busy_timeout_s)() as session:
+        return fit_calibration(session, tenant, request)
+
+
+def decode_claims(body: bytes, form: ClaimsForm, *, max_rows: int) -> CalibrationRequest:
+    """The calibration request of a claims body: a CSV's rows with the query's currency, model
+    and activation, or a JSON `CalibrationRequest`. More than `max_rows` rows is a 422 naming
+    `rows` before any row is validated."""
+    if form.csv:
+        assert form.currency is not None  # the route refuses a CSV without it
+        return CalibrationRequest(
+            currency=form.currency,
+            rows=read_claim_rows(body, max_rows=max_rows),
+            model=form.model,
+            activate=form.activate,
+        )
+    try:
+        document = orjson.loads(body)
+    except orjson.JSONDecodeError:
+        document = None  # not JSON: pydantic says so below, as for every JSON body
+    rows = document.get("rows") if isinstance(document, dict) else None
+    if isinstance(rows, list) and len(rows) > max_rows:
+        raise too_many_claim_rows(max_rows, len(rows))
+    del document, rows
+    return json_body(CalibrationRequest, body, form.content_type)
 
 
 @router.get(

@@ -10,7 +10,7 @@ from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.api.bodies import json_body, json_request_body, require_json
+from app.api.bodies import json_body, json_request_body, require_json, streamed_body
 from app.api.deps import (
     IdempotencyKeyDep,
     PageDep,
@@ -19,7 +19,6 @@ from app.api.deps import (
 )
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
-from app.config import Settings
 from app.schemas.common import (
     IDENTIFIER_MAX_LENGTH,
     IDENTIFIER_PATTERN,
@@ -33,7 +32,7 @@ from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
 from app.services import ingest, model_fit, profiles, quotes
 from app.services.cpu_pool import CpuPool
-from app.services.idempotency import Idempotency, request_digest
+from app.services.idempotency import Idempotency
 from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
@@ -106,7 +105,6 @@ async def post_trip(
         space = ingest.trip_space(session, tenant, vehicle_id, settings)
     trip, idempotency = await _counted(
         request,
-        settings,
         idempotency_key,
         ingest.count_trip_body,
         space,
@@ -142,7 +140,6 @@ async def post_state_counts(
     """Add aggregated transition counts to the vehicle and refit its profile."""
     upload, idempotency = await _counted(
         request,
-        settings,
         idempotency_key,
         decode_state_counts,
         request.headers.get("content-type"),
@@ -171,24 +168,17 @@ def decode_state_counts(
 
 async def _counted(
     request: Request,
-    settings: Settings,
     idempotency_key: str | None,
     count: Callable[Concatenate[bytes, P], R],
     *args: P.args,
     **kwargs: P.kwargs,
 ) -> tuple[R, Idempotency]:
-    """`count(body, ...)` of the request's body, and the request's Idempotency.
-
-    A large body is read to a file as it streams and counted in another process, so that
-    neither its bytes nor its parse hold the event loop (services.cpu_pool); with an
-    Idempotency-Key it is hashed as it streams.
-    """
+    """`count(body, ...)` of the request's body, and the request's Idempotency: a large body
+    is counted in the CPU pool's process, so that neither its bytes nor its parse hold the
+    event loop (`bodies.streamed_body`)."""
     pool: CpuPool = request.app.state.cpu_pool
-    digest = None if idempotency_key is None else request_digest(request)
-    async with pool.spooled(request.stream(), digest=digest) as body:
-        counted = await pool.run(count, body, *args, **kwargs)
-    sha256 = "" if digest is None else digest.hexdigest()
-    return counted, Idempotency(idempotency_key, sha256, settings.idempotency_ttl_s)
+    async with streamed_body(request, idempotency_key) as (body, idempotency):
+        return await pool.run(count, body, *args, **kwargs), idempotency
 
 
 @router.get(

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
 from typing import Any, cast
 
 from sqlalchemy import Connection, Table, bindparam, func, insert, select, text
@@ -223,10 +223,11 @@ def get_profile(session: Session, vehicle_pk: int, version: int) -> RiskProfile 
 
 def latest_profiles(
     session: Session, tenant_id: int, vehicle_ids: list[str], *, chunk: int = 1000
-) -> dict[str, dict[str, Any]]:
-    """The latest profile's body of each of the tenant's vehicles among `vehicle_ids` that has
-    one (unknown vehicles, and vehicles without a profile, are left out)."""
-    found: dict[str, dict[str, Any]] = {}
+) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(vehicle id, latest profile's body) of each of the tenant's vehicles among
+    `vehicle_ids` that has one (unknown vehicles, and vehicles without a profile, are left
+    out), read `chunk` vehicles at a time: a caller that keeps only what it needs of each
+    holds one chunk of bodies at once."""
     for start in range(0, len(vehicle_ids), chunk):
         rows = session.execute(
             select(Vehicle.vehicle_id, RiskProfile.body)
@@ -241,8 +242,7 @@ def latest_profiles(
             )
         )
         for vehicle_id, body in rows:
-            found[vehicle_id] = body
-    return found
+            yield str(vehicle_id), body
 
 
 def list_profiles(

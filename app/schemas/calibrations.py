@@ -17,6 +17,10 @@ MAX_CLAIM_ROWS = 1_000_000
 #: The most unknown vehicle ids a calibration lists (the first in sorted order); all are
 #: counted in `unknown_vehicles_count`. A million rows of unknown ids had made 56 MB answers.
 MAX_UNKNOWN_VEHICLES_LISTED = 100
+#: The most excluded vehicles a calibration lists (the first in the rows' order); all are
+#: counted in `excluded_vehicles_count`. A tenant whose million vehicles have no h0 would
+#: otherwise store, cache and answer a million reasons.
+MAX_EXCLUDED_VEHICLES_LISTED = 100
 
 
 class ClaimRow(Strict):
@@ -245,6 +249,7 @@ class CalibrationOut(BaseModel):
                     "unknown_vehicles": [],
                     "unknown_vehicles_count": 0,
                     "excluded_vehicles": [],
+                    "excluded_vehicles_count": 0,
                 }
             ]
         }
@@ -278,22 +283,31 @@ class CalibrationOut(BaseModel):
         description="How many of the rows' vehicles the tenant does not have."
     )
     excluded_vehicles: list[ExcludedVehicle] = Field(
-        description="Known vehicles left out of the fit (h0 = 0, or no profile)."
+        description="Known vehicles left out of the fit (h0 = 0, or no profile): the first "
+        f"{MAX_EXCLUDED_VEHICLES_LISTED:,} in the rows' order (excluded_vehicles_count counts "
+        "all)."
+    )
+    excluded_vehicles_count: int = Field(
+        description="How many known vehicles were left out of the fit."
     )
 
     @model_validator(mode="before")
     @classmethod
     def _listed_and_counted(cls, data: Any) -> Any:
-        """At most MAX_UNKNOWN_VEHICLES_LISTED unknown ids, and their count: a calibration
-        stored before the count existed (stored ones never change) listed every id, so its
-        count is its list's length and its answer lists the first of them."""
-        if not isinstance(data, dict) or "unknown_vehicles" not in data:
+        """At most MAX_UNKNOWN_VEHICLES_LISTED unknown ids and MAX_EXCLUDED_VEHICLES_LISTED
+        excluded vehicles, and their counts: a calibration stored before a count existed
+        (stored ones never change) listed every one, so its count is its list's length and
+        its answer lists the first of them."""
+        if not isinstance(data, dict):
             return data
-        unknown = data["unknown_vehicles"]
-        if "unknown_vehicles_count" in data and len(unknown) <= MAX_UNKNOWN_VEHICLES_LISTED:
-            return data
-        return {
-            **data,
-            "unknown_vehicles": unknown[:MAX_UNKNOWN_VEHICLES_LISTED],
-            "unknown_vehicles_count": data.get("unknown_vehicles_count", len(unknown)),
-        }
+        for listed, counted, most in (
+            ("unknown_vehicles", "unknown_vehicles_count", MAX_UNKNOWN_VEHICLES_LISTED),
+            ("excluded_vehicles", "excluded_vehicles_count", MAX_EXCLUDED_VEHICLES_LISTED),
+        ):
+            if listed not in data:
+                continue
+            found = data[listed]
+            if counted in data and len(found) <= most:
+                continue
+            data = {**data, listed: found[:most], counted: data.get(counted, len(found))}
+        return data

@@ -6,7 +6,8 @@ Columns: `vehicle_id`, `period_start`, `period_end` (ISO dates), `exposure_trips
 `claim_count`, and optionally `claim_amounts`, a JSON array in its field (`"[1200.5, 310]"`,
 quoted as CSV quotes any field with a comma). The file is UTF-8 (a byte-order mark is
 allowed). A bad row is a 422 naming its line (the header is line 1) and its column; nothing is
-stored.
+stored. Rows past the limit are not read: the limit's 422 (`too_many_claim_rows`) comes at the
+first of them.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ import orjson
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
-from app.errors import unreadable_body
-from app.schemas.calibrations import MAX_CLAIM_ROWS, ClaimRow
+from app.errors import LimitExceededError, unreadable_body
+from app.schemas.calibrations import ClaimRow
 
 #: The columns a claims CSV may have; the first four and claim_count are required.
 COLUMNS = (
@@ -44,8 +45,18 @@ def _line_error(line: int, column: str, message: str, value: Any = None) -> dict
     }
 
 
-def read_claim_rows(body: bytes) -> list[ClaimRow]:
-    """The claim rows of a CSV body, each validated as a JSON row is."""
+def too_many_claim_rows(max_rows: int, n_rows: int | None = None) -> LimitExceededError:
+    """The limit on a calibration's claim rows, in either form (`n_rows`: how many there were,
+    None where they were not all counted)."""
+    had = f"more than {max_rows:,}" if n_rows is None else f"{n_rows:,}"
+    return LimitExceededError(
+        "rows", max_rows, f"rows: the claims have {had} rows; a calibration takes {max_rows:,}"
+    )
+
+
+def read_claim_rows(body: bytes, *, max_rows: int) -> list[ClaimRow]:
+    """The claim rows of a CSV body, each validated as a JSON row is; more than `max_rows` is
+    `too_many_claim_rows`."""
     try:
         text = body.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -66,11 +77,10 @@ def read_claim_rows(body: bytes) -> list[ClaimRow]:
     rows: list[ClaimRow] = []
     errors: list[dict[str, Any]] = []
     try:
-        for record in reader:
+        for n_rows, record in enumerate(reader, start=1):
+            if n_rows > max_rows:
+                raise too_many_claim_rows(max_rows)
             line = reader.line_num
-            if len(rows) + len(errors) >= MAX_CLAIM_ROWS:
-                errors.append(_line_error(line, "vehicle_id", f"more than {MAX_CLAIM_ROWS} rows"))
-                break
             if None in record:  # more fields than the header
                 errors.append(_line_error(line, header[-1], "more fields than the header"))
                 continue

@@ -9,18 +9,22 @@ trip, the hot quote path, pay nothing), beyond it in this pool's process.
 
 The pool is one process per service worker by default (`RISKPRICING_CPU_PROCESSES`), spawned at
 the first large request, not at start-up (an idle service pays none of its memory), and reused
-after: its first call pays the imports (about a second). Functions sent to it are pure: a
-body in (a temporary file written as the body streams, never joined in memory), a small result
-out (counts, not frames). Their errors come back
-as the same exceptions (`app.errors` and `models.errors` pickle whole), so a 422 from the pool
-is the 422 the inline path gives. A process that dies (killed, out of memory) fails the
-requests it held with `BrokenProcessPool` and is replaced for the next.
+after: its first call pays the imports (about a second). Functions sent to it take a body
+(a temporary file written as the body streams, never joined in memory) and give a small result
+(counts, not frames; a calibration's figures, not its rows). Most are pure; one that needs the
+database to go with its body (a calibration reads the profiles of its claims' vehicles) reads
+it through `database_sessions`, in a read transaction of its own, and writes nothing: the
+worker stores the result. Their errors come back as the same exceptions (`app.errors` and
+`models.errors` pickle whole), so a 422 from the pool is the 422 the inline path gives. A
+process that dies (killed, out of memory) fails the requests it held with `BrokenProcessPool`
+and is replaced for the next.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import hashlib
 import multiprocessing
 import os
@@ -31,6 +35,9 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import BinaryIO, Concatenate, ParamSpec, TypeVar
 
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.db.engine import make_engine, make_session_factory
 from app.errors import full_disk_is_insufficient_storage
 
 P = ParamSpec("P")
@@ -109,11 +116,27 @@ class CpuPool:
         pool's process, which reads the body's file."""
         if body.data is not None:
             return fn(body.data, *args, **kwargs)
-        assert body.path is not None
+        return await self.run_in_process(fn, body, *args, **kwargs)
+
+    async def run_in_process(
+        self,
+        fn: Callable[Concatenate[bytes, P], R],
+        body: SpooledBody,
+        *args: P.args,
+        **kwargs: P.kwargs,
+    ) -> R:
+        """`fn(body, *args, **kwargs)` awaited from the pool's process whatever the body's size,
+        for work that costs more than its body says (a calibration's fit): a body in memory
+        goes to it whole (at most `inline_bytes`), a file by its name."""
         executor = self._executor_now()
         loop = asyncio.get_running_loop()
+        call = (
+            functools.partial(fn, body.data, *args, **kwargs)
+            if body.data is not None
+            else functools.partial(_call_on_file, fn, body.path, args, kwargs)
+        )
         try:
-            return await loop.run_in_executor(executor, _call_on_file, fn, body.path, args, kwargs)
+            return await loop.run_in_executor(executor, call)
         except BrokenProcessPool:
             if self._executor is executor:  # the next request gets a new process
                 self._executor = None
@@ -137,6 +160,15 @@ class CpuPool:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+
+
+@functools.cache
+def database_sessions(database_url: str, sqlite_busy_timeout_s: float) -> sessionmaker[Session]:
+    """Read sessions on the service's database for work in the pool's process, made once per
+    process (a spawned process inherits none of the worker's connections)."""
+    return make_session_factory(
+        make_engine(database_url, sqlite_busy_timeout_s=sqlite_busy_timeout_s)
+    )
 
 
 def _write(handover: BinaryIO, chunk: bytes) -> None:

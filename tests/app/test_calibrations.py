@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,12 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.config import Settings
-from app.schemas.calibrations import MAX_UNKNOWN_VEHICLES_LISTED, CalibrationOut
+from app.main import create_app
+from app.schemas.calibrations import (
+    MAX_EXCLUDED_VEHICLES_LISTED,
+    MAX_UNKNOWN_VEHICLES_LISTED,
+    CalibrationOut,
+)
 from models import calibrate
 from tests.app.conftest import TenantKey
 from tests.app.test_priors import MANUAL, fleet_counts, post_fleet
@@ -380,17 +386,99 @@ def test_unknown_vehicles_are_counted_and_at_most_a_hundred_listed(
     assert listed == [made]
 
 
-def test_a_calibration_stored_before_the_count_reads_back_with_it() -> None:
-    """Stored calibrations never change: one stored with its whole list (and no count) reads
-    back with the count of its list and the first MAX_UNKNOWN_VEHICLES_LISTED of it."""
+def test_excluded_vehicles_are_counted_and_at_most_a_hundred_listed(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    """A known vehicle without an h0 to calibrate on is left out with its reason: the first
+    MAX_EXCLUDED_VEHICLES_LISTED in the rows' order are listed and all are counted (a tenant
+    of a million such vehicles stored, cached and answered a million reasons)."""
+    never_erred = [f"calm-{index:04d}" for index in range(MAX_EXCLUDED_VEHICLES_LISTED + 10)]
+    for vehicle_id in never_erred:  # h0 = 0 at the MLE: no error move, no prior
+        trip = {"trip_id": "t", "frames": {"t_s": [0, 0.1, 0.2], "ttc_s": [None, 2.3, None]}}
+        posted = client.post(f"/v1/vehicles/{vehicle_id}/trips", json=trip, headers=tenant.headers)
+        assert posted.status_code == 201, posted.text
+    rows = [*fleet, *({**fleet[0], "vehicle_id": vehicle_id} for vehicle_id in never_erred)]
+    answer = client.post(
+        "/v1/calibrations", json={"currency": "EUR", "rows": rows}, headers=tenant.headers
+    )
+    assert answer.status_code == 201, answer.text
+    made = answer.json()
+    listed = [vehicle["vehicle_id"] for vehicle in made["excluded_vehicles"]]
+    assert listed == never_erred[:MAX_EXCLUDED_VEHICLES_LISTED]
+    assert made["excluded_vehicles_count"] == len(never_erred)
+    assert made["excluded_vehicles"][0]["reason"].startswith("h0 is 0")
+    assert made["n_vehicles"] == len({row["vehicle_id"] for row in fleet})
+
+
+def test_a_calibration_stored_before_the_counts_reads_back_with_them() -> None:
+    """Stored calibrations never change: one stored with its whole lists (and no counts) reads
+    back with the counts of its lists and the first MAX_UNKNOWN_VEHICLES_LISTED (and
+    MAX_EXCLUDED_VEHICLES_LISTED) of them."""
     example = CalibrationOut.model_json_schema()["examples"][0]
-    older = {key: value for key, value in example.items() if key != "unknown_vehicles_count"}
+    counts = ("unknown_vehicles_count", "excluded_vehicles_count")
+    older = {key: value for key, value in example.items() if key not in counts}
     few = CalibrationOut.model_validate({**older, "unknown_vehicles": ["a", "b", "c"]})
     assert (few.unknown_vehicles, few.unknown_vehicles_count) == (["a", "b", "c"], 3)
+    assert (few.excluded_vehicles, few.excluded_vehicles_count) == ([], 0)
     every = [f"v-{index:04d}" for index in range(250)]
-    many = CalibrationOut.model_validate({**older, "unknown_vehicles": every})
+    reasons = [{"vehicle_id": vehicle_id, "reason": "h0 is 0"} for vehicle_id in every]
+    many = CalibrationOut.model_validate(
+        {**older, "unknown_vehicles": every, "excluded_vehicles": reasons}
+    )
     assert many.unknown_vehicles == every[:MAX_UNKNOWN_VEHICLES_LISTED]
     assert many.unknown_vehicles_count == 250
+    excluded = [vehicle.vehicle_id for vehicle in many.excluded_vehicles]
+    assert excluded == every[:MAX_EXCLUDED_VEHICLES_LISTED]
+    assert many.excluded_vehicles_count == 250
+
+
+MAX_ROWS = 5
+
+
+@pytest.fixture
+def few_rows(settings: Settings, client: TestClient) -> Iterator[TestClient]:
+    """The service with RISKPRICING_MAX_CLAIM_ROWS at MAX_ROWS."""
+    limited = settings.model_copy(update={"max_claim_rows": MAX_ROWS})
+    with TestClient(create_app(limited), raise_server_exceptions=False) as limited_client:
+        yield limited_client
+
+
+@pytest.mark.parametrize("form", ["json", "csv"])
+def test_more_claim_rows_than_the_limit_are_refused_before_they_are_validated(
+    few_rows: TestClient, tenant: TenantKey, form: str
+) -> None:
+    """The rows are counted first: every row here is invalid, and the answer is the limit
+    (`rows`, RISKPRICING_MAX_CLAIM_ROWS), not a row's error."""
+    bad = {
+        "vehicle_id": "v-0",
+        "period_start": "2025-01-01",
+        "period_end": "2024-01-01",  # before its start
+        "exposure_trips": 10.0,
+        "claim_count": 0,
+        "claim_amounts": [],
+    }
+    rows = [bad] * (MAX_ROWS + 1)
+    if form == "json":
+        answer = few_rows.post(
+            "/v1/calibrations", json={"currency": "EUR", "rows": rows}, headers=tenant.headers
+        )
+    else:
+        answer = few_rows.post(
+            "/v1/calibrations?currency=EUR",
+            content=claims_csv(rows),
+            headers={**tenant.headers, "Content-Type": "text/csv"},
+        )
+    assert answer.status_code == 422, answer.text
+    problem = answer.json()
+    assert problem["type"].endswith("/limit-exceeded")
+    assert (problem["field"], problem["limit"]) == ("rows", MAX_ROWS)
+    at_the_limit = few_rows.post(
+        "/v1/calibrations",
+        json={"currency": "EUR", "rows": rows[:MAX_ROWS]},
+        headers=tenant.headers,
+    )
+    assert at_the_limit.status_code == 422, at_the_limit.text
+    assert at_the_limit.json()["type"].endswith("/validation-error")  # its rows were read
 
 
 def test_an_idempotency_record_past_its_lifetime_frees_the_key_and_is_pruned(

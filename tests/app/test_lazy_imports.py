@@ -1,5 +1,6 @@
-"""What only batches or calibrations need is imported by a process's first of them, and frozen
-out of the collector's full passes then (`app.lazy_imports`); the quote path never imports it.
+"""What only batches need is imported by a process's first of them, and frozen out of the
+collector's full passes then (`app.lazy_imports`); the quote path never imports it, and a
+calibration, fitted in the CPU pool's process, imports none of it into the worker.
 
 Checked in a fresh interpreter, the service started as uvicorn starts it (its lifespan run):
 in the test process other tests have imported everything already, so nothing could fail.
@@ -161,13 +162,10 @@ def test_a_first_batch_imports_pyarrow_and_pandas_then_freezes_them_and_a_second
     assert service_run["second_batch"]["new"] == []
 
 
-def test_a_first_calibration_imports_statsmodels_then_freezes_it_and_a_second_nothing(
+def test_a_calibration_does_not_import_statsmodels_into_the_worker(
     service_run: dict[str, Any],
 ) -> None:
-    """The collector's full passes would otherwise follow statsmodels' references (265,000
-    with pandas'), and a later calibration pays no import."""
-    first = service_run["first_calibration"]
-    assert "statsmodels" in first["new"]
-    assert first["froze_again"]
-    assert first["unfrozen"] == []
-    assert service_run["second_calibration"]["new"] == []
+    """Its fit runs in the CPU pool's process, which imports it (and holds its memory)
+    instead of the worker."""
+    for run in ("first_calibration", "second_calibration"):
+        assert "statsmodels" not in service_run[run]["new"], run
