@@ -74,3 +74,21 @@ def json_body(model: type[M], body: bytes, content_type: str | None) -> M:
             {**error, "loc": ("body", *error["loc"])} for error in exc.errors(include_url=False)
         ]
         raise RequestValidationError(errors) from exc
+
+
+async def read_json(
+    request: Request, model: type[M], idempotency_key: str | None = None
+) -> tuple[M, Idempotency]:
+    """The request's JSON body parsed into `model` (a non-JSON Content-Type refused before any
+    of it is read), and the request's Idempotency: streamed, and parsed in the CPU pool's
+    process when it is large (`streamed_body`)."""
+    content_type = request.headers.get("content-type")
+    require_json(content_type)
+    pool: CpuPool = request.app.state.cpu_pool
+    async with streamed_body(request, idempotency_key) as (body, idempotency):
+        return await pool.run(_parsed, body, model, content_type), idempotency
+
+
+def _parsed(body: bytes, model: type[M], content_type: str | None) -> M:
+    """`json_body` with the body first, as `CpuPool.run` passes it."""
+    return json_body(model, body, content_type)

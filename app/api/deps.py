@@ -13,7 +13,6 @@ from app.services.idempotency import (
     IDEMPOTENCY_KEY_DESCRIPTION,
     IDEMPOTENCY_KEY_MAX_LENGTH,
     IDEMPOTENCY_KEY_PATTERN,
-    Idempotency,
 )
 from app.services.pagination import CURSOR_PATTERN
 from app.services.tenants import TenantRef
@@ -32,15 +31,6 @@ TenantDep = Annotated[TenantRef, Depends(authenticated)]
 known one."""
 
 
-async def raw_body(request: Request, _: TenantDep) -> bytes:
-    """The request body as sent (read once, after the key: depending on `TenantDep` makes
-    that so whatever order a route declares its parameters in)."""
-    return await request.body()
-
-
-BodyDep = Annotated[bytes, Depends(raw_body)]
-
-
 IdempotencyKeyDep = Annotated[
     str | None,
     Header(
@@ -50,17 +40,7 @@ IdempotencyKeyDep = Annotated[
         description=IDEMPOTENCY_KEY_DESCRIPTION,
     ),
 ]
-"""The Idempotency-Key header alone (for a route that hashes its body as it streams)."""
-
-
-async def idempotency(
-    request: Request, _: TenantDep, idempotency_key: IdempotencyKeyDep = None
-) -> Idempotency:
-    body = b"" if idempotency_key is None else await request.body()
-    return Idempotency.of(idempotency_key, request, body)
-
-
-IdempotencyDep = Annotated[Idempotency, Depends(idempotency)]
+"""The Idempotency-Key header (the body is hashed as it streams: `bodies.streamed_body`)."""
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from app.api.bodies import json_body
-from app.api.deps import BodyDep, SettingsDep
+from app.api.bodies import read_json
+from app.api.deps import SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.responses import json_response
 from app.schemas.solve import SolveRequest, SolveResponse
@@ -32,7 +32,7 @@ SOLVE_BODY = {
     responses=PROBLEMS,
     openapi_extra=SOLVE_BODY,
 )
-async def solve_model(body: BodyDep, request: Request, settings: SettingsDep) -> Response:
+async def solve_model(request: Request, _: TenantDep, settings: SettingsDep) -> Response:
     """Solve the chain of eq. 11 for given parameters: h, g, trip length and risk entropy."""
-    parsed = json_body(SolveRequest, body, request.headers.get("content-type"))
+    parsed, _ = await read_json(request, SolveRequest)
     return json_response(solve(parsed, max_intervals=settings.max_solve_intervals))

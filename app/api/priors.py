@@ -9,8 +9,8 @@ from fastapi import APIRouter, Path, Request
 from pydantic import BaseModel
 from starlette.responses import Response
 
-from app.api.bodies import json_body, json_request_body
-from app.api.deps import BodyDep, IdempotencyDep, PageDep, SettingsDep, TenantDep
+from app.api.bodies import json_request_body, read_json
+from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.common import Page
@@ -33,14 +33,13 @@ CREATE_PRIOR_BODY = json_request_body("PriorRequest")
     openapi_extra=CREATE_PRIOR_BODY,
 )
 async def create_prior(
-    body: BodyDep,
     request: Request,
     tenant: TenantDep,
     settings: SettingsDep,
-    idempotency: IdempotencyDep,
+    idempotency_key: IdempotencyKeyDep = None,
 ) -> Response:
     """Fit the tenant's prior from its vehicles, or set one by hand, as its next version."""
-    parsed = json_body(PriorRequest, body, request.headers.get("content-type"))
+    parsed, idempotency = await read_json(request, PriorRequest, idempotency_key)
     with unit_of_work(request, write=True) as session:
 
         def produce() -> tuple[int, BaseModel, dict[str, str]]:

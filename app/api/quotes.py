@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from starlette.responses import Response
 
 from app.api.auth import bearer_key, tenant_of
-from app.api.bodies import json_body
+from app.api.bodies import json_body, read_json
 from app.api.deps import TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
@@ -26,6 +26,7 @@ from app.errors import ServiceError
 from app.responses import json_response
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import quotes
+from app.services.cpu_pool import CpuPool
 from app.services.group_commit import GroupCommit, Refused
 from app.services.idempotency import (
     IDEMPOTENCY_KEY_DESCRIPTION,
@@ -130,14 +131,11 @@ async def create_quote(request: Request) -> Response:
     # Before the body: without a known key the request is a 401 and none of its body is read.
     tenant = tenant_of(request, bearer_key(request))  # a key the cache knows costs no query
     dry_run = _dry_run(request)
-    raw = await request.body()
+    body, idempotency = await _quote_request(request, dry_run=dry_run)
     if dry_run:
-        body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
         with unit_of_work(request) as session:
             preview = quotes.price_quote(session, tenant, body)
         return json_response(preview)
-    idempotency = Idempotency.of(_idempotency_key(request), request, raw)
-    body = json_body(QuoteRequest, raw, request.headers.get("content-type"))
 
     def unit(session: Session) -> Response | Refused:
         def produce() -> tuple[int, bytes, dict[str, str]]:
@@ -161,6 +159,23 @@ async def create_quote(request: Request) -> Response:
     return await commits.submit(
         unit, needs=(tenant.id, body.vehicle_id), order=f"{tenant.id}:{idempotency.key or ''}"
     )
+
+
+async def _quote_request(request: Request, *, dry_run: bool) -> tuple[QuoteRequest, Idempotency]:
+    """The quote's body and Idempotency (none for a dry run, which ignores the key). A body
+    whose Content-Length says it is small, as a quote's is, is read and parsed at once; any
+    other streams, and a large one is parsed in the CPU pool's process (`bodies.read_json`),
+    so that no body a client can send holds the event loop."""
+    content_type = request.headers.get("content-type")
+    length = request.headers.get("content-length")
+    pool: CpuPool = request.app.state.cpu_pool
+    if length is None or not length.isdigit() or int(length) > pool.inline_bytes:
+        return await read_json(
+            request, QuoteRequest, None if dry_run else _idempotency_key(request)
+        )
+    raw = await request.body()
+    idempotency = Idempotency.of(None if dry_run else _idempotency_key(request), request, raw)
+    return json_body(QuoteRequest, raw, content_type), idempotency
 
 
 @router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from app.api.bodies import json_body, json_request_body
-from app.api.deps import BodyDep, SettingsDep, TenantDep
+from app.api.bodies import json_request_body, read_json
+from app.api.deps import SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.schemas.tenants import TenantOut, TenantPatch
@@ -29,11 +29,9 @@ async def read_tenant(request: Request, tenant: TenantDep, settings: SettingsDep
     responses=PROBLEMS,
     openapi_extra=json_request_body("TenantPatch"),
 )
-async def update_tenant(
-    body: BodyDep, request: Request, tenant: TenantDep, settings: SettingsDep
-) -> TenantOut:
+async def update_tenant(request: Request, tenant: TenantDep, settings: SettingsDep) -> TenantOut:
     """Choose the model family the tenant's quotes use from now on. Setting the family it has
     already changes nothing, so a retry is safe."""
-    patch = json_body(TenantPatch, body, request.headers.get("content-type"))
+    patch, _ = await read_json(request, TenantPatch)
     with unit_of_work(request, write=True) as session:
         return tenants.set_model_family(session, tenant, patch, settings)

@@ -16,6 +16,8 @@ from app.errors import InvalidInputError, LimitExceededError, PayloadTooLargeErr
 from app.main import create_app
 from models import InvalidParameterError, InvalidTelemetryError
 from tests.app.conftest import TenantKey, new_tenant
+from tests.app.test_priors import MANUAL
+from tests.app.test_quotes import QUOTE
 from tests.app.test_state_counts import SPARSE
 
 
@@ -147,5 +149,68 @@ def test_an_idempotency_key_replays_a_body_hashed_as_it_streamed(
     assert again.headers["Idempotent-Replayed"] == "true"
     other = {**SPARSE, "n_trips": 2}
     refused = pooled.post("/v1/vehicles/V-1/state-counts", json=other, headers=headers)
+    assert refused.status_code == 422, refused.text
+    assert refused.json()["errors"][0]["field"] == "Idempotency-Key"
+
+
+SOLVE = {"alpha": 0.02, "beta": 0.34, "p0": 0.9, "p3": 0.01}
+NEW_VEHICLE = {**QUOTE, "vehicle_id": "V-NEW", "new_vehicle": True}
+
+#: (method, path, a good body, a bad one, the field the bad one's problem names): the routes
+#: whose JSON body is parsed in the pool's process when it is large.
+PARSED_IN_THE_POOL = [
+    ("POST", "/v1/priors", MANUAL, {**MANUAL, "gamma": {"a": 0.01, "b": 7.0}}, "gamma.a"),
+    ("PATCH", "/v1/tenant", {"model_family": "per_state"}, {"model_family": "x"}, "model_family"),
+    ("POST", "/v1/model/solve", SOLVE, {**SOLVE, "alpha": 2}, "alpha"),
+    ("POST", "/v1/quotes?dry_run=true", NEW_VEHICLE, {**NEW_VEHICLE, "currency": 1}, "currency"),
+]
+
+
+@pytest.mark.parametrize(("method", "path", "good", "bad", "field"), PARSED_IN_THE_POOL)
+def test_a_body_parsed_in_the_pool_is_the_body_parsed_inline(
+    client: TestClient,
+    pooled: TestClient,
+    database_url: str,
+    method: str,
+    path: str,
+    good: dict[str, Any],
+    bad: dict[str, Any],
+    field: str,
+) -> None:
+    """The same answer (but for what is new in each: ids and times) and the same problem."""
+    answers, problems = [], []
+    for service in (client, pooled):
+        tenant = new_tenant(database_url)
+        made = service.post("/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers)
+        assert made.status_code == 201, made.text
+        answer = service.request(method, path, json=good, headers=tenant.headers)
+        assert answer.is_success, answer.text
+        answers.append(_without_what_is_new(answer.json()))
+        refused = service.request(method, path, json=bad, headers=tenant.headers)
+        assert refused.status_code == 422, refused.text
+        problems.append(refused.json())
+    assert answers[0] == answers[1]
+    assert problems[0] == problems[1]
+    assert problems[0]["errors"][0]["field"] == field
+
+
+def _without_what_is_new(body: dict[str, Any]) -> dict[str, Any]:
+    """The answer without the ids, names and times each tenant makes anew (and a quote's band,
+    whose draws are seeded by its prior's id)."""
+    new = {"prior_id", "created_at", "name", "version", "active", "band"}
+    return {name: value for name, value in body.items() if name not in new}
+
+
+def test_a_prior_replays_by_its_body_hashed_as_it_streamed(
+    pooled: TestClient, tenant: TenantKey
+) -> None:
+    headers = {**tenant.headers, "Idempotency-Key": "prior-once"}
+    first = pooled.post("/v1/priors", json=MANUAL, headers=headers)
+    again = pooled.post("/v1/priors", json=MANUAL, headers=headers)
+    assert (first.status_code, again.status_code) == (201, 201)
+    assert again.headers["Idempotent-Replayed"] == "true"
+    assert again.json() == first.json()
+    other = {**MANUAL, "activate": True}
+    refused = pooled.post("/v1/priors", json=other, headers=headers)
     assert refused.status_code == 422, refused.text
     assert refused.json()["errors"][0]["field"] == "Idempotency-Key"
