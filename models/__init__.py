@@ -166,6 +166,7 @@ from models.goodness_of_fit import (
 from models.posterior import (
     BAND_DRAWS,
     BAND_LEVELS,
+    MAX_RULE_POINTS,
     TARGET_RELATIVE_ERROR,
     LogisticP0,
     PosteriorBand,
@@ -227,6 +228,7 @@ __all__ = [
     "DENSITY_SCALE",
     "MAX_CONCENTRATION",
     "MAX_DENSITY_VEH_PER_KM",
+    "MAX_RULE_POINTS",
     "MIN_UNITS",
     "MODEL_VERSION",
     "PARTS",

@@ -345,6 +345,14 @@ def truncated_beta_jacobi(prior: BetaPrior, nodes: int, low: float, high: float)
     return JacobiMatrix(diagonal=diagonal, off=off, shift=centre, scale=spread)
 
 
+def discretised_points(prior: BetaPrior) -> int:
+    """The most points `truncated_beta_jacobi` discretises `prior` on (a range that is its
+    whole support; `logit_beta_jacobi` takes an eighth of them): what a Jacobi matrix of it
+    costs, a Lanczos step per node and point, for callers that bound their work."""
+    grid = _LogitGrid.of(prior)
+    return 8 * math.ceil((grid.high - grid.low) / grid.step)
+
+
 @dataclass(frozen=True, slots=True)
 class _LogitGrid:
     """Where and how finely the density of U = logit X, X ~ Beta(a, b), is discretised.
@@ -409,18 +417,21 @@ def _lanczos(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The Jacobi matrix (diagonal, off-diagonal) of the discrete measure sum_i w_i delta(x_i)
     (normalised) up to `nodes`: Lanczos on diag(x) from sqrt(w / sum w), with full
-    reorthogonalisation (Gram-Schmidt twice), which keeps it stable for nodes << points."""
+    reorthogonalisation (Gram-Schmidt twice), which keeps it stable for nodes << points. The
+    products are einsum's, not BLAS's: on these shapes (a few dozen rows of thousands of
+    points) OpenBLAS's threads cost a busy two-core machine 10 to 60 times the work."""
     basis = np.zeros((nodes, x.size))
     basis[0] = np.sqrt(w / w.sum())
     diagonal, off = np.empty(nodes), np.empty(nodes - 1)
     for k in range(nodes):
         vector = x * basis[k]
-        diagonal[k] = vector @ basis[k]
+        diagonal[k] = np.einsum("p,p->", vector, basis[k])
         if k == nodes - 1:
             break
+        made = basis[: k + 1]
         for _ in range(2):
-            vector -= basis[: k + 1].T @ (basis[: k + 1] @ vector)
-        off[k] = math.sqrt(vector @ vector)
+            vector -= np.einsum("k,kp->p", np.einsum("kp,p->k", made, vector), made)
+        off[k] = math.sqrt(np.einsum("p,p->", vector, vector))
         basis[k + 1] = vector / off[k]
     return diagonal, off
 

@@ -85,6 +85,7 @@ from models.credibility import (
     VehiclePosterior,
     beta_jacobi,
     beta_quadrature,
+    discretised_points,
     logit_beta_jacobi,
     truncated_beta_jacobi,
 )
@@ -95,8 +96,17 @@ from models.fitting import P0Model
 from models.premium import SHARE_TOLERANCE
 from models.states import StateSpace
 
-#: The relative numerical error of E[X] a quote accepts (docs/model.md, section 10).
+#: The relative numerical error of E[X] a quote aims at (docs/model.md, section 10).
 TARGET_RELATIVE_ERROR = 0.01
+#: The most work a refinement may take, in points of the rule's tensor
+#: (`PricingPosterior.rule_points`): about 0.1 s and 100 MB here. A rule twice as fine in every
+#: dimension has 32 times the points (128 with a logistic p0), so without a bound 100 traffic
+#: items refined twice took 19 s and 4 GB; with it, a posterior whose rule does not meet the
+#: target within the bound keeps the last rule that fits and states its larger error.
+MAX_RULE_POINTS = 2**21
+#: A Lanczos step per node and discretisation point of a Jacobi matrix, in tensor points
+#: (measured: about 3 ns against about 30 ns for a point of the tensor).
+_LANCZOS_POINT = 1 / 10
 #: Draws of the band by default.
 BAND_DRAWS = 4000
 #: The band's quantiles.
@@ -226,6 +236,9 @@ class PosteriorFrequency:
     without an override, and with both; with one, the moments are conditional on it."""
     nodes: QuadratureNodes
     """The rule that gave these figures (after any refinement)."""
+    capped: bool = False
+    """A refinement the error asked for was not made: its rule was over the bound on points
+    (`MAX_RULE_POINTS`); the figures are the last rule's, with its error."""
 
     @property
     def standard_deviation(self) -> float:
@@ -362,10 +375,13 @@ class PricingPosterior:
         nodes: QuadratureNodes | None = None,
         target_relative_error: float = TARGET_RELATIVE_ERROR,
         max_refinements: int = 2,
+        max_points: int = MAX_RULE_POINTS,
     ) -> PosteriorFrequency:
         """E[h_j], E[X] and Var(X) by the tensor rule, with its relative error; the nodes are
         doubled while that error is above `target_relative_error` (at most `max_refinements`
-        times). An override no node of the posterior can meet is an InvalidParameterError."""
+        times, and only to a rule of at most `max_points`: `rule_points`; the first rule is
+        made whatever its points). An override no node of the posterior can meet is an
+        InvalidParameterError."""
         nodes = QuadratureNodes() if nodes is None else nodes
         if not (math.isfinite(target_relative_error) and target_relative_error > 0.0):
             raise InvalidParameterError(
@@ -376,10 +392,15 @@ class PricingPosterior:
         matrices = self._matrices(nodes)
         coarse = self._moments(matrices, nodes.halved())
         fine = self._moments(matrices, nodes)
+        capped = False
         for _ in range(max_refinements):
             if _relative_change(fine.mean, coarse.mean) <= target_relative_error:
                 break
-            nodes = nodes.doubled()
+            finer = nodes.doubled()
+            if self.rule_points(finer) > max_points:
+                capped = True
+                break
+            nodes = finer
             coarse, fine = fine, self._moments(self._matrices(nodes), nodes)
         return PosteriorFrequency(
             item_means=fine.item_means,
@@ -389,7 +410,28 @@ class PricingPosterior:
             variance_relative_error=_relative_change(fine.variance, coarse.variance),
             feasible_share=fine.feasible_share,
             nodes=nodes,
+            capped=capped,
         )
+
+    def rule_points(self, nodes: QuadratureNodes) -> int:
+        """The work of the rule with `nodes`, in points of its tensor: (gamma, theta) nodes
+        times p3's times p0's, the last per traffic item with a logistic p0 (a Beta p0's one
+        column stands for every item); and the Jacobi matrices the rule is made from, a
+        Lanczos step per node and discretisation point (`discretised_points`): p3's and a Beta
+        p0's, and where an override cuts the posterior, gamma's on each side of the cut and
+        one of theta's for each gamma node above it. (The rule with half the nodes, made with
+        it for the error estimate, adds a few per cent.)"""
+        post, n = self.posterior, nodes.gamma_theta
+        both = self.alpha is not None and self.beta is not None
+        p0 = nodes.p0 if self.p0_model is None else nodes.p0_logistic**2 * len(self.shares)
+        lanczos = nodes.p3**2 * discretised_points(post.p3) // 8
+        if self.p0_model is None:
+            lanczos += nodes.p0**2 * discretised_points(post.p0) // 8
+        if self._cut() is not None:
+            lanczos += n**2 * (
+                2 * discretised_points(post.gamma) + n * discretised_points(post.theta)
+            )
+        return (1 if both else n * n) * nodes.p3 * p0 + math.ceil(lanczos * _LANCZOS_POINT)
 
     def band(self, seed: int | Sequence[int], *, n_draws: int = BAND_DRAWS) -> PosteriorBand:
         """The 5%, 50% and 95% quantiles of X over `n_draws` seeded draws of the posterior

@@ -4,53 +4,64 @@ watched from inside (`app.loop_lag`, a 10 ms sleeper: never late by 50 ms) and f
 PostgreSQL.
 
 One worker, so that a blocked loop shows: with two, the other would answer the probe.
+
+`LOOP_LAG_TABLE` maps every operation of the OpenAPI document to the heaviest requests it
+accepts, or to what bounds it where a request chooses no size of its work; a test fails when an
+operation is missing. The suite sends the table's requests at `SUITE` sizes, each above the
+size that moves its work off the loop, to one service per database; `LARGEST` sends the
+largest the limits accept (a long check: minutes). A request whose watch goes over a bound is
+sent again, up to three times: a loop that its request holds is late every time, while the
+scheduling noise of a loaded two-core machine is not (the worst of the runs is reported).
 """
 
 from __future__ import annotations
 
+import secrets
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import httpx
 import orjson
 import pytest
+from sqlalchemy import select
 
-from tests.app.conftest import new_tenant
+from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.db.tables import Calibration
+from app.main import create_app
+from app.services.resource_ids import new_id
+from app.services.tenants import create_tenant
+from tests.app.conftest import TenantKey
 from tests.app.service_process import ServiceProcess
+from tests.app.test_quotes import QUOTE
 from tests.app.test_state_counts import SPARSE
 
 #: The service's promise (docs/service.md): the loop is never late by more, and /healthz
 #: answers within its bound throughout.
 LOOP_LAG_BOUND_MS = 50.0
 HEALTHZ_BOUND_S = 0.100
-
-
-@pytest.fixture
-def service(database_url: str, tmp_path: Path) -> Iterator[ServiceProcess]:
-    process = ServiceProcess(
-        database_url, tmp_path / "batches", run_batch_worker="false", expose_loop_lag="true"
-    )
-    process.start()
-    try:
-        yield process
-    finally:
-        process.terminate()
+#: How many times a request over a bound is sent before it fails.
+ATTEMPTS = 3
 
 
 class HealthProbe:
-    """Polls /healthz every 20 ms in a thread, keeping the slowest answer's time."""
+    """Polls /healthz every 20 ms in a thread, keeping the slowest answer's time; entered once
+    it has had its first answer."""
 
     def __init__(self, url: str) -> None:
         self.url = url
         self.slowest_s = 0.0
         self.answers = 0
         self._stop = threading.Event()
+        self._answered = threading.Event()
         self._thread = threading.Thread(target=self._poll, daemon=True)
 
     def __enter__(self) -> HealthProbe:
         self._thread.start()
+        assert self._answered.wait(timeout=10)
         return self
 
     def __exit__(self, *_: object) -> None:
@@ -64,6 +75,7 @@ class HealthProbe:
                 assert client.get("/healthz").status_code == 200
                 self.slowest_s = max(self.slowest_s, time.perf_counter() - started)
                 self.answers += 1
+                self._answered.set()
                 self._stop.wait(0.02)
 
 
@@ -72,56 +84,521 @@ def worst_loop_lag_ms(client: httpx.Client) -> float:
     return lag
 
 
-def test_the_largest_trip_is_counted_off_the_loop(
-    service: ServiceProcess, database_url: str
-) -> None:
-    n_frames = 2_000_000  # the default RISKPRICING_MAX_FRAMES_PER_TRIP
-    body = orjson.dumps(
-        {
-            "trip_id": "the-longest-drive",
-            "density_veh_per_km": 20,
+@dataclass(frozen=True)
+class Sizes:
+    """What the table's requests carry."""
+
+    trip_frames: int
+    state_count_entries: int
+    claim_rows: int
+    fleet_vehicles: int
+    padded_body_bytes: int
+
+
+#: Above each size that moves work off the loop (RISKPRICING_INLINE_BODY_BYTES: 1 MiB), and
+#: small enough for the suite.
+SUITE = Sizes(
+    trip_frames=300_000,
+    state_count_entries=100_000,
+    claim_rows=100_000,
+    fleet_vehicles=300,
+    padded_body_bytes=4 * 1024 * 1024,
+)
+#: The largest the limits accept (bodies of RISKPRICING_MAX_BODY_BYTES, 64 MiB, at most);
+#: the fleet as `SUITE`'s until a fleet prior over many vehicles is a job.
+LARGEST = Sizes(
+    trip_frames=2_000_000,
+    state_count_entries=1_900_000,
+    claim_rows=1_000_000,
+    fleet_vehicles=300,
+    padded_body_bytes=60 * 1024 * 1024,
+)
+
+#: The tenant's state space: the largest D a tenant may have (RISKPRICING_MAX_INTERVALS).
+HEAVY_SPACE = {"frame_period_s": 0.01, "n_intervals": 32}
+#: A manual prior at the shapes that cost its posterior's quadrature most (each at an end of
+#: the accepted [0.1, 10^6]): its rule refines to the most nodes it may take.
+EXTREME_PRIOR = {
+    "source": "manual",
+    "gamma": {"a": 0.1, "b": 0.1},
+    "theta": {"a": 0.1, "b": 1e6},
+    "p3": {"a": 1e6, "b": 0.1},
+    "p0": {"a": 0.1, "b": 0.1},
+    "activate": True,
+}
+#: The most traffic items a quote takes, each at its own density.
+TRAFFIC = [{"share": 0.01, "density_veh_per_km": 5.0 + 9.5 * index} for index in range(100)]
+
+
+@dataclass
+class Scenario:
+    """One service and one tenant whose data the table's requests build up, in order."""
+
+    service: ServiceProcess
+    database_url: str
+    sizes: Sizes
+    tenant: TenantKey
+    http: httpx.Client
+    found: dict[str, str] = field(default_factory=dict)
+    """Ids an earlier request made, for a later one."""
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {**self.tenant.headers, "Content-Type": "application/json"}
+
+    def post(self, path: str, body: Any, **headers: str) -> httpx.Response:
+        content = body if isinstance(body, bytes) else orjson.dumps(body)
+        return self.http.post(path, content=content, headers={**self.headers, **headers})
+
+    def get(self, path: str) -> httpx.Response:
+        return self.http.get(path, headers=self.headers)
+
+
+Send = Callable[[Scenario], httpx.Response]
+
+
+@dataclass(frozen=True)
+class Heavy:
+    """The heaviest request of its kind an operation accepts, sent while the loop is watched
+    (`prepare`, unwatched, first)."""
+
+    what: str
+    send: Send
+    status: int
+    prepare: Callable[[Scenario], None] | None = None
+
+
+@dataclass(frozen=True)
+class Bounded:
+    """An operation whose work no request chooses the size of: what bounds it."""
+
+    bound: str
+
+
+def padded(body: dict[str, Any], size: int) -> bytes:
+    """`body` as JSON padded with whitespace to `size` bytes: as heavy to parse as any body
+    of that size, and still the request it was."""
+    text = orjson.dumps(body)
+    return text[:-1] + b" " * max(0, size - len(text)) + b"}"
+
+
+def columns_trip(trip_id: str, n_frames: int) -> dict[str, Any]:
+    """A trip of `n_frames` columnar frames at the tenant's 10 ms, conflicts in every state,
+    its per-frame densities over the whole range (0 to 1,000 veh/km by the 0.5 bin: 2,001
+    density keys)."""
+    return {
+        "trip_id": trip_id,
+        "frames": {
+            "t_s": [index / 100 for index in range(n_frames)],
+            "ttc_s": [
+                None if index % 7 == 0 else 0.3 + (index % 60) / 10 for index in range(n_frames)
+            ],
+            "density_veh_per_km": [(index % 2001) / 2 for index in range(n_frames)],
+        },
+    }
+
+
+def fleet_log(n_vehicles: int) -> bytes:
+    """A CSV trip log of two short trips for each of `n_vehicles` vehicles."""
+    lines = ["vehicle_id,trip_id,t_s,ttc_s,density_veh_per_km"]
+    for vehicle in range(n_vehicles):
+        for trip in range(2):
+            for index in range(60):
+                ttc = (
+                    ""
+                    if (index + vehicle) % 5 == 0
+                    else f"{0.4 + ((index * 7 + vehicle) % 45) / 10:.2f}"
+                )
+                lines.append(
+                    f"fleet-{vehicle},trip-{trip},{index / 100:.2f},{ttc},{10 + 20 * trip}"
+                )
+    return ("\n".join(lines) + "\n").encode()
+
+
+def claims_csv(scenario: Scenario) -> bytes:
+    """Claim rows over the fleet's vehicles (and as many unknown ones), a year each."""
+    lines = ["vehicle_id,period_start,period_end,exposure_trips,claim_count,claim_amounts"]
+    n_fleet = scenario.sizes.fleet_vehicles
+    for index in range(scenario.sizes.claim_rows):
+        vehicle = f"fleet-{index % n_fleet}" if index % 2 == 0 else f"unknown-{index}"
+        claims = index % 3 == 0
+        amounts = f'"[{1000 + index % 5000}.0]"' if claims else ""
+        lines.append(f"{vehicle},2025-01-01,2025-12-31,{500 + index % 900},{int(claims)},{amounts}")
+    return ("\n".join(lines) + "\n").encode()
+
+
+def post_batch_and_wait(scenario: Scenario) -> httpx.Response:
+    made = scenario.http.post(
+        "/v1/batches",
+        content=fleet_log(scenario.sizes.fleet_vehicles),
+        headers={**scenario.tenant.headers, "Content-Type": "text/csv"},
+    )
+    assert made.status_code == 202, made.text
+    job_id = made.json()["job_id"]
+    deadline = time.monotonic() + 300
+    while True:
+        job = scenario.get(f"/v1/batches/{job_id}")
+        if job.json()["status"] in ("succeeded", "failed") or time.monotonic() > deadline:
+            return job
+        time.sleep(0.2)
+
+
+def copies_of_the_calibration(scenario: Scenario) -> None:
+    """The tenant's calibration stored 199 times more, as a page of 200 (the limit) holds."""
+    engine = make_write_engine(make_engine(scenario.database_url))
+    try:
+        with make_session_factory(engine).begin() as session:
+            made = session.scalar(
+                select(Calibration).where(
+                    Calibration.calibration_id == scenario.found["calibration_id"]
+                )
+            )
+            assert made is not None
+            for version in range(made.version + 1, made.version + 200):
+                calibration_id = new_id("cal_")
+                session.add(
+                    Calibration(
+                        calibration_id=calibration_id,
+                        tenant_id=made.tenant_id,
+                        version=version,
+                        active=False,
+                        prior_pk=made.prior_pk,
+                        created_at=made.created_at,
+                        body={**made.body, "calibration_id": calibration_id, "version": version},
+                    )
+                )
+    finally:
+        engine.dispose()
+
+
+def thin_vehicle(scenario: Scenario) -> None:
+    """A vehicle of four short trips at two densities: its p0 has a density model, and its
+    posterior is near the prior's."""
+    for index, density in enumerate((10, 10, 60, 60)):
+        trip = {
+            "trip_id": f"thin-{index}",
+            "density_veh_per_km": density,
             "frames": {
-                "t_s": [i / 15 for i in range(n_frames)],
-                "ttc_s": [None if i % 7 == 0 else 1.0 + (i % 40) / 10 for i in range(n_frames)],
+                "t_s": [k / 100 for k in range(40)],
+                "ttc_s": [None if k % 3 else 2.5 for k in range(40)],
             },
         }
+        assert scenario.post("/v1/vehicles/THIN/trips", trip).status_code == 201
+
+
+def quote(scenario: Scenario, **changes: Any) -> httpx.Response:
+    return scenario.post(
+        "/v1/quotes", {**QUOTE, "vehicle_id": "THIN", "traffic": TRAFFIC, **changes}
     )
-    tenant = new_tenant(database_url)
-    headers = {**tenant.headers, "Content-Type": "application/json"}
-    with httpx.Client(base_url=service.url, timeout=120) as client:
-        # A worker's first trip compiles the route's SQL statements once (tens of ms): the
-        # bound is for a worker that has served one, whatever its size.
-        first = {"trip_id": "warm-up", "frames": {"t_s": [0, 0.1], "ttc_s": [None, 2.0]}}
-        assert client.post("/v1/vehicles/VIN-0/trips", json=first, headers=headers).is_success
-        worst_loop_lag_ms(client)  # start-up's own lateness does not count
-        with HealthProbe(service.url) as probe:
-            answer = client.post("/v1/vehicles/VIN-LONG/trips", content=body, headers=headers)
-        lag_ms = worst_loop_lag_ms(client)
-    assert answer.status_code == 201, answer.text
-    assert answer.json()["trip"]["n_frames"] == n_frames
-    assert probe.answers > 0
-    assert lag_ms < LOOP_LAG_BOUND_MS
-    assert probe.slowest_s < HEALTHZ_BOUND_S
 
 
-def test_a_large_state_count_upload_is_summed_off_the_loop(
-    service: ServiceProcess, database_url: str
+def more_quotes(scenario: Scenario) -> None:
+    """199 more quotes of the thin vehicle's 100 traffic items: a page of 200."""
+    for index in range(199):
+        made = quote(scenario, exposure={"trips_per_year": 1000 + index})
+        assert made.status_code == 201, made.text
+
+
+def versions_of_the_thin_vehicle(scenario: Scenario) -> None:
+    """The thin vehicle's profile made 200 times: a page of 200 versions."""
+    for index in range(200):
+        counts = {
+            "config": HEAVY_SPACE,
+            "transitions": [{"from": 0, "to": 0, "count": 1}],
+            "upload_id": f"u-{index}",
+        }
+        assert scenario.post("/v1/vehicles/THIN/state-counts", counts).is_success
+
+
+def made(key: str, send: Send) -> Send:
+    """`send`, keeping the id its answer names under `key` for later requests."""
+
+    def keep(scenario: Scenario) -> httpx.Response:
+        answer = send(scenario)
+        if answer.is_success:
+            scenario.found[key] = answer.json()[key]
+        return answer
+
+    return keep
+
+
+ONE_ROW = "one row of fixed size"
+
+#: Every operation -> its heaviest accepted requests (sent in this order: later ones use what
+#: earlier ones made), or what bounds it.
+LOOP_LAG_TABLE: dict[str, tuple[Heavy, ...] | Bounded] = {
+    "healthz": Bounded("no input: answers from the process alone"),
+    "readyz": Bounded("no input: one database round trip"),
+    "read_tenant": Bounded(ONE_ROW),
+    "update_tenant": (
+        Heavy(
+            "a patch padded to the body size",
+            lambda s: s.http.patch(
+                "/v1/tenant",
+                content=padded({"model_family": "paper"}, s.sizes.padded_body_bytes),
+                headers=s.headers,
+            ),
+            200,
+        ),
+    ),
+    "solve_model": (
+        Heavy(
+            "D = 400 (RISKPRICING_MAX_SOLVE_INTERVALS): the dense 403 x 403 matrix answered",
+            lambda s: s.post(
+                "/v1/model/solve",
+                {
+                    "config": {"frame_period_s": 0.001, "n_intervals": 400},
+                    "alpha": 0.02,
+                    "beta": 0.34,
+                    "p0": 0.9,
+                    "p3": 0.01,
+                },
+            ),
+            200,
+        ),
+        Heavy(
+            "a solve padded to the body size",
+            lambda s: s.post(
+                "/v1/model/solve",
+                padded(
+                    {"alpha": 0.02, "beta": 0.34, "p0": 0.9, "p3": 0.01}, s.sizes.padded_body_bytes
+                ),
+            ),
+            200,
+        ),
+    ),
+    "post_state_counts": (
+        Heavy(
+            "sparse entries of a D = 32 vehicle",
+            lambda s: s.post(
+                "/v1/vehicles/HEAVY/state-counts",
+                {
+                    **SPARSE,
+                    "config": HEAVY_SPACE,
+                    "transitions": SPARSE["transitions"]
+                    * (s.sizes.state_count_entries // len(SPARSE["transitions"])),
+                    "upload_id": secrets.token_hex(8),
+                },
+            ),
+            201,
+        ),
+    ),
+    "post_trip": (
+        Heavy(
+            "columnar frames with per-frame densities over 0 to 1,000 veh/km (2,001 density keys)",
+            lambda s: s.post(
+                "/v1/vehicles/HEAVY/trips",
+                columns_trip(secrets.token_hex(8), s.sizes.trip_frames),
+            ),
+            201,
+        ),
+        Heavy(
+            "three frames to that vehicle (D = 32, 2,001 density keys): its refit",
+            lambda s: s.post(
+                "/v1/vehicles/HEAVY/trips",
+                {
+                    "trip_id": secrets.token_hex(8),
+                    "frames": {"t_s": [0, 0.01, 0.02], "ttc_s": [None, 2.0, 1.0]},
+                },
+            ),
+            201,
+        ),
+    ),
+    "create_batch": (
+        Heavy(
+            "a trip log of the fleet's vehicles, two trips each, until its job has ended",
+            post_batch_and_wait,
+            200,
+        ),
+    ),
+    "read_batch": Bounded("one job row; its error report holds at most 1,000 entries"),
+    "create_prior": (
+        Heavy(
+            "a fleet prior over the fleet's vehicles (a few hundred until the fleet fit is a job)",
+            made("prior_id", lambda s: s.post("/v1/priors", {"source": "fleet", "activate": True})),
+            201,
+        ),
+        Heavy(
+            "a manual prior at the extreme accepted shapes, padded to the body size",
+            made(
+                "prior_id",
+                lambda s: s.post("/v1/priors", padded(EXTREME_PRIOR, s.sizes.padded_body_bytes)),
+            ),
+            201,
+        ),
+    ),
+    "list_priors": Bounded(
+        "a page of at most 200 priors, each of fixed size (four Betas, two strengths)"
+    ),
+    "read_active_prior": Bounded(ONE_ROW),
+    "read_prior": Bounded(ONE_ROW),
+    "activate_prior": Bounded(ONE_ROW),
+    "deactivate_prior": Bounded(ONE_ROW),
+    "create_calibration": (
+        Heavy(
+            "claim rows as CSV over the fleet's vehicles and as many unknown ones, on the "
+            "extreme prior",
+            made(
+                "calibration_id",
+                lambda s: s.http.post(
+                    "/v1/calibrations?currency=EUR",
+                    content=claims_csv(s),
+                    headers={**s.tenant.headers, "Content-Type": "text/csv"},
+                ),
+            ),
+            201,
+        ),
+    ),
+    "list_calibrations": (
+        Heavy(
+            "a page of 200 calibrations (stored copies of the one above)",
+            lambda s: s.get("/v1/calibrations?limit=200"),
+            200,
+            prepare=copies_of_the_calibration,
+        ),
+    ),
+    "read_calibration": Bounded("one row: its lists of vehicles hold at most 100 each"),
+    "activate_calibration": Bounded(ONE_ROW),
+    "create_quote": (
+        Heavy(
+            "100 traffic items at their own densities, a thin vehicle with a density model of p0, "
+            "on the extreme prior's posterior, cold",
+            made("quote_id", quote),
+            201,
+            prepare=thin_vehicle,
+        ),
+        Heavy(
+            "a quote padded to the body size",
+            lambda s: s.post(
+                "/v1/quotes", padded({**QUOTE, "vehicle_id": "THIN"}, s.sizes.padded_body_bytes)
+            ),
+            201,
+        ),
+    ),
+    "read_quote": Bounded("one row: a quote of at most 100 traffic items"),
+    "list_vehicle_quotes": (
+        Heavy(
+            "a page of 200 quotes of 100 traffic items each",
+            lambda s: s.get("/v1/vehicles/THIN/quotes?limit=200"),
+            200,
+            prepare=more_quotes,
+        ),
+    ),
+    "read_profile": (
+        Heavy(
+            "the thin vehicle's profile with its credibility on the extreme prior",
+            lambda s: s.get("/v1/vehicles/THIN/profile"),
+            200,
+        ),
+    ),
+    "list_profiles": (
+        Heavy(
+            "a page of 200 versions of the thin vehicle's profile, each with its credibility",
+            lambda s: s.get("/v1/vehicles/THIN/profiles?limit=200"),
+            200,
+            prepare=versions_of_the_thin_vehicle,
+        ),
+    ),
+    "read_fit": (
+        Heavy(
+            "the D = 32 vehicle's fit, with the drift of its trips",
+            lambda s: s.get("/v1/vehicles/HEAVY/fit"),
+            200,
+        ),
+    ),
+}
+
+
+def test_the_table_covers_every_operation() -> None:
+    """A route added later without a row fails here."""
+    document = create_app().openapi()
+    operations = {
+        operation["operationId"]
+        for item in document["paths"].values()
+        for operation in item.values()
+    }
+    assert sorted(LOOP_LAG_TABLE) == sorted(operations)
+
+
+@dataclass(frozen=True)
+class Watched:
+    """What the watch of one request saw: the worst of its attempts."""
+
+    operation: str
+    what: str
+    lag_ms: float
+    healthz_s: float
+    attempts: int
+    took_s: float
+
+    @property
+    def within(self) -> bool:
+        return self.lag_ms < LOOP_LAG_BOUND_MS and self.healthz_s < HEALTHZ_BOUND_S
+
+
+def watch(scenario: Scenario, operation: str, heavy: Heavy, *, attempts: int) -> Watched:
+    """Send `heavy` while the loop is watched: again while a bound is missed, at most
+    `attempts` times (all of them with `attempts` > 1 and `keep_going`)."""
+    worst_lag = worst_healthz = took = 0.0
+    for attempt in range(1, attempts + 1):
+        worst_loop_lag_ms(scenario.http)  # what came before does not count
+        started = time.perf_counter()
+        with HealthProbe(scenario.service.url) as probe:
+            answer = heavy.send(scenario)
+        took = max(took, time.perf_counter() - started)
+        lag_ms = worst_loop_lag_ms(scenario.http)
+        assert answer.status_code == heavy.status, (operation, answer.text[:2000])
+        worst_lag, worst_healthz = max(worst_lag, lag_ms), max(worst_healthz, probe.slowest_s)
+        if lag_ms < LOOP_LAG_BOUND_MS and probe.slowest_s < HEALTHZ_BOUND_S:
+            return Watched(operation, heavy.what, lag_ms, probe.slowest_s, attempt, took)
+    return Watched(operation, heavy.what, worst_lag, worst_healthz, attempts, took)
+
+
+def run_table(database_url: str, tmp_path: Path, sizes: Sizes, *, attempts: int) -> list[Watched]:
+    """Every heavy request of the table, in order, against one service; what each did."""
+    service = ServiceProcess(database_url, tmp_path / "batches", expose_loop_lag="true")
+    service.start()
+    try:
+        engine = make_write_engine(make_engine(database_url))
+        try:
+            with make_session_factory(engine).begin() as session:
+                _, key = create_tenant(
+                    session, f"heavy-{secrets.token_hex(6)}", state_space=HEAVY_SPACE
+                )
+        finally:
+            engine.dispose()
+        with httpx.Client(base_url=service.url, timeout=600) as http:
+            scenario = Scenario(service, database_url, sizes, TenantKey("heavy", key), http)
+            # A worker's first trip compiles the route's SQL statements once (tens of ms).
+            warm = {"trip_id": "warm-up", "frames": {"t_s": [0, 0.01], "ttc_s": [None, 2.0]}}
+            assert scenario.post("/v1/vehicles/WARM/trips", warm).status_code == 201
+            watched = []
+            for operation, entry in LOOP_LAG_TABLE.items():
+                if isinstance(entry, Bounded):
+                    continue
+                for heavy in entry:
+                    if heavy.prepare is not None:
+                        heavy.prepare(scenario)
+                    seen = watch(scenario, operation, heavy, attempts=attempts)
+                    print(
+                        f"{seen.operation}: {seen.what}: lag {seen.lag_ms:.0f} ms, /healthz "
+                        f"{1000 * seen.healthz_s:.0f} ms ({seen.attempts} attempts, "
+                        f"{seen.took_s:.1f} s)"
+                    )
+                    watched.append(seen)
+    finally:
+        service.terminate()
+    return watched
+
+
+def test_no_route_holds_the_loop(database_url: str, tmp_path: Path) -> None:
+    watched = run_table(database_url, tmp_path, SUITE, attempts=ATTEMPTS)
+    assert [seen for seen in watched if not seen.within] == []
+
+
+@pytest.mark.long
+def test_no_route_holds_the_loop_with_the_largest_requests(
+    database_url: str, tmp_path: Path
 ) -> None:
-    """200,000 sparse entries (7 MB): on the loop their validation took about 0.6 s. (The
-    largest body the limit accepts, 64 MB, is the same path for longer; it is not sent here to
-    keep the suite short.)"""
-    entries = SPARSE["transitions"] * (200_000 // len(SPARSE["transitions"]))
-    body = orjson.dumps({**SPARSE, "transitions": entries, "upload_id": "big-upload"})
-    tenant = new_tenant(database_url)
-    headers = {**tenant.headers, "Content-Type": "application/json"}
-    with httpx.Client(base_url=service.url, timeout=120) as client:
-        warm = client.post("/v1/vehicles/VIN-0/state-counts", json=SPARSE, headers=headers)
-        assert warm.is_success, warm.text
-        worst_loop_lag_ms(client)
-        with HealthProbe(service.url) as probe:
-            answer = client.post("/v1/vehicles/VIN-BIG/state-counts", content=body, headers=headers)
-        lag_ms = worst_loop_lag_ms(client)
-    assert answer.status_code == 201, answer.text
-    assert probe.answers > 0
-    assert lag_ms < LOOP_LAG_BOUND_MS
-    assert probe.slowest_s < HEALTHZ_BOUND_S
+    watched = run_table(database_url, tmp_path, LARGEST, attempts=ATTEMPTS)
+    assert [seen for seen in watched if not seen.within] == []

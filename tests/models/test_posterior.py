@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 from scipy import integrate, special, stats
 
 from models import (
+    MAX_RULE_POINTS,
+    TARGET_RELATIVE_ERROR,
     BetaPrior,
     FleetPrior,
     InvalidParameterError,
@@ -254,6 +256,45 @@ def test_the_rule_is_refined_until_its_error_meets_the_target() -> None:
     assert refined.relative_error < default.relative_error / 10
     fine = diffuse.frequency(nodes=QuadratureNodes(128, 64, 32, 4), max_refinements=0)
     assert abs(refined.mean - fine.mean) <= refined.relative_error * fine.mean
+
+
+def test_a_refinement_over_the_bound_on_points_is_not_made_and_says_so() -> None:
+    """100 traffic items with a logistic p0, on a posterior whose rule does not meet the
+    target, took 19 s and 4 GB refined twice (128 times the points each time). A rule is
+    refined only to one of at most `max_points` (`rule_points`): this one keeps its first rule,
+    states that rule's error, and says that it wanted more."""
+    extreme = vehicle((0.1, 0.1), (2.0, 1e6), (1e6, 2.0), (2.0, 2.0))
+    densities = [5.0 + 5.0 * index for index in range(100)]
+    model = PricingPosterior(
+        SPACE, extreme, shares=[0.01] * 100, densities_veh_per_km=densities, p0_model=LOGISTIC
+    )
+    got = model.frequency()
+    assert got.capped
+    assert got.nodes == QuadratureNodes()
+    assert model.rule_points(QuadratureNodes().doubled()) > MAX_RULE_POINTS
+    first = model.frequency(max_refinements=0)
+    assert (got.mean, got.relative_error) == (first.mean, first.relative_error)
+    assert got.relative_error > TARGET_RELATIVE_ERROR
+    # One traffic item: the first refinement fits (1/100 of the points), the second not.
+    one = PricingPosterior(
+        SPACE, extreme, shares=[1.0], densities_veh_per_km=[20.0], p0_model=LOGISTIC
+    ).frequency()
+    assert (one.capped, one.nodes) == (True, QuadratureNodes().doubled())
+
+
+def test_a_rules_points_count_its_tensor_and_its_matrices() -> None:
+    """A Beta p0's one column stands for every item; a logistic p0 has its points per item;
+    an override that cuts the posterior adds a theta matrix per gamma node."""
+    nodes = QuadratureNodes()
+    beta_p0 = pricing(THIN, shares=[0.25] * 4)
+    assert beta_p0.rule_points(nodes) == pricing(THIN, shares=[1.0]).rule_points(nodes)
+    assert beta_p0.rule_points(nodes) >= 12 * 12 * 8 * 6
+    logistic = PricingPosterior(
+        SPACE, THIN, shares=SHARES, densities_veh_per_km=DENSITIES, p0_model=LOGISTIC
+    )
+    assert logistic.rule_points(nodes) >= 12 * 12 * 8 * 16 * 2
+    cut = pricing(THIN, beta=0.7)  # gamma above 0.3 meets it only with theta high enough
+    assert cut.rule_points(nodes) > beta_p0.rule_points(nodes) + 12**3
 
 
 def test_p0_and_p3_at_their_means_are_off_by_more_than_one_percent_for_a_thin_vehicle() -> None:
