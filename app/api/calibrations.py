@@ -15,7 +15,8 @@ from starlette.responses import Response
 from app.api.bodies import json_body, json_request_body, media_type, require_json, streamed_body
 from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
-from app.api.unit_of_work import unit_of_work
+from app.api.unit_of_work import read_in_a_thread, unit_of_work
+from app.responses import page_response
 from app.schemas.calibrations import CalibrationOut, CalibrationRequest
 from app.schemas.common import Page
 from app.schemas.quotes import CurrencyCode
@@ -179,12 +180,14 @@ def decode_claims(body: bytes, form: ClaimsForm, *, max_rows: int) -> Calibratio
 @router.get(
     "", operation_id="list_calibrations", response_model=Page[CalibrationOut], responses=PROBLEMS
 )
-async def list_calibrations(
-    request: Request, tenant: TenantDep, page: PageDep
-) -> Page[CalibrationOut]:
+async def list_calibrations(request: Request, tenant: TenantDep, page: PageDep) -> Response:
     """The tenant's calibrations, newest first."""
-    with unit_of_work(request) as session:
-        return calibrations.list_calibrations(session, tenant, limit=page.limit, cursor=page.cursor)
+    return await read_in_a_thread(
+        request,
+        lambda session: page_response(
+            calibrations.list_calibrations(session, tenant, limit=page.limit, cursor=page.cursor)
+        ),
+    )
 
 
 @router.get(

@@ -8,9 +8,10 @@ from starlette.responses import Response
 from app.api.bodies import read_json
 from app.api.deps import SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
-from app.responses import json_response
 from app.schemas.solve import SolveRequest, SolveResponse
-from app.services.solve import solve
+from app.services.codec import space_from_config
+from app.services.cpu_pool import CpuPool
+from app.services.solve import INLINE_INTERVALS, solved_json
 
 router = APIRouter(prefix="/v1/model", tags=["model"])
 
@@ -34,5 +35,12 @@ SOLVE_BODY = {
 )
 async def solve_model(request: Request, _: TenantDep, settings: SettingsDep) -> Response:
     """Solve the chain of eq. 11 for given parameters: h, g, trip length and risk entropy."""
-    parsed, _ = await read_json(request, SolveRequest)
-    return json_response(solve(parsed, max_intervals=settings.max_solve_intervals))
+    parsed = (await read_json(request, SolveRequest))[0]
+    limit = settings.max_solve_intervals
+    space = space_from_config(parsed.config, max_intervals=limit)  # D refused here if too large
+    if space.n_intervals <= INLINE_INTERVALS:
+        answer = solved_json(parsed, max_intervals=limit)
+    else:
+        pool: CpuPool = request.app.state.cpu_pool
+        answer = await pool.call(solved_json, parsed, max_intervals=limit)
+    return Response(answer, media_type="application/json")

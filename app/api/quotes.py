@@ -8,6 +8,10 @@ hands the quote to the app's group commit (`services.group_commit`).
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import functools
+from collections.abc import Awaitable, Callable
 from typing import Annotated, TypeVar
 
 from fastapi import APIRouter, Path, Request
@@ -25,7 +29,7 @@ from app.db import repositories
 from app.errors import ServiceError
 from app.responses import json_response
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
-from app.services import quotes
+from app.services import posteriors, quotes
 from app.services.cpu_pool import CpuPool
 from app.services.group_commit import GroupCommit, Refused
 from app.services.idempotency import (
@@ -133,22 +137,26 @@ async def create_quote(request: Request) -> Response:
     dry_run = _dry_run(request)
     body, idempotency = await _quote_request(request, dry_run=dry_run)
     if dry_run:
-        with unit_of_work(request) as session:
-            preview = quotes.price_quote(session, tenant, body)
-        return json_response(preview)
 
-    def unit(session: Session) -> Response | Refused:
+        async def preview(on_the_loop: bool) -> Response:
+            with unit_of_work(request) as session, _share(on_the_loop):
+                return json_response(quotes.price_quote(session, tenant, body))
+
+        return await _priced(preview)
+
+    def unit(session: Session, on_the_loop: bool) -> Response | Refused:
         def produce() -> tuple[int, bytes, dict[str, str]]:
             quote = quotes.create_quote(session, tenant, body)
             return 201, quote.body, {"Location": f"/v1/quotes/{quote.quote_id}"}
 
         queued = repositories.queued_quotes(session)
         try:
-            return idempotency.respond(session, tenant, produce)
-        except ServiceError as exc:
+            with _share(on_the_loop):
+                return idempotency.respond(session, tenant, produce)
+        except (ServiceError, quotes.QuoteOffTheLoop) as exc:
             # A quote is queued, and its idempotency record added, only once it is priced:
-            # an error before that (unknown vehicle, not priceable, a reused key) wrote
-            # nothing, and its neighbours need not be rerun.
+            # an error before that (unknown vehicle, not priceable, a reused key, figures to
+            # compute off the loop) wrote nothing, and its neighbours need not be rerun.
             if repositories.queued_quotes(session) == queued and not session.new:
                 return Refused(exc)
             raise
@@ -156,9 +164,40 @@ async def create_quote(request: Request) -> Response:
     # Quotes that arrive together are stored in one transaction (services.group_commit), in
     # the order of their idempotency records' keys, the only rows a quote locks.
     commits: GroupCommit = request.app.state.quote_commits
-    return await commits.submit(
-        unit, needs=(tenant.id, body.vehicle_id), order=f"{tenant.id}:{idempotency.key or ''}"
-    )
+
+    async def issue(on_the_loop: bool) -> Response:
+        return await commits.submit(
+            functools.partial(unit, on_the_loop=on_the_loop),
+            needs=(tenant.id, body.vehicle_id),
+            order=f"{tenant.id}:{idempotency.key or ''}",
+        )
+
+    return await _priced(issue)
+
+
+#: The posterior work a quote may do on the event loop (`posteriors.loop_share`), in rule
+#: points: about 10 ms here. A quote of a few traffic items prices within it; one of many
+#: items with a density model of p0, or on a posterior whose rule must be refined, is priced
+#: in a thread first (docs/service.md, The event loop).
+LOOP_SHARE_POINTS = 300_000
+#: Times a quote's figures are computed in a thread before it is priced on the loop whatever
+#: they cost (each time they changed under it: another profile, prior or calibration).
+OFF_THE_LOOP_ROUNDS = 3
+
+
+def _share(on_the_loop: bool) -> contextlib.AbstractContextManager[None]:
+    return posteriors.loop_share(LOOP_SHARE_POINTS) if on_the_loop else contextlib.nullcontext()
+
+
+async def _priced(answer: Callable[[bool], Awaitable[Response]]) -> Response:
+    """`answer(on_the_loop)`, whose figures are computed in a thread first wherever they are
+    over the loop's share (`quotes.QuoteOffTheLoop`); the loop then finds them."""
+    for _ in range(OFF_THE_LOOP_ROUNDS):
+        try:
+            return await answer(True)
+        except quotes.QuoteOffTheLoop as heavy:
+            await asyncio.to_thread(heavy.price)
+    return await answer(False)
 
 
 async def _quote_request(request: Request, *, dry_run: bool) -> tuple[QuoteRequest, Idempotency]:

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import asyncio
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import TypeVar
 
 from fastapi import Request
 from sqlalchemy.orm import Session
+
+R = TypeVar("R")
 
 
 @contextmanager
@@ -38,3 +42,18 @@ def unit_of_work(request: Request, *, write: bool = False) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+
+async def read_in_a_thread(request: Request, read: Callable[[Session], R]) -> R:
+    """`read(session)` in a read unit of work on a worker thread, for a read whose work grows
+    with what it reads, not with the request: a page of 200 large items, or their posterior's
+    credibility, took up to seconds on the event loop. Its work is many short calls (a row's
+    parse, a rule's array step), between which the GIL goes back to the loop, so the loop runs
+    on meanwhile; a single long call would hold it all the same, which is why a page is written
+    an item at a time (`responses.page_response`)."""
+
+    def unit() -> R:
+        with unit_of_work(request) as session:
+            return read(session)
+
+    return await asyncio.to_thread(unit)

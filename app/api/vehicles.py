@@ -18,7 +18,8 @@ from app.api.deps import (
     TenantDep,
 )
 from app.api.problems import PROBLEMS
-from app.api.unit_of_work import unit_of_work
+from app.api.unit_of_work import read_in_a_thread, unit_of_work
+from app.responses import json_response, page_response
 from app.schemas.common import (
     IDENTIFIER_MAX_LENGTH,
     IDENTIFIER_PATTERN,
@@ -189,10 +190,12 @@ async def _counted(
 )
 async def read_profile(
     vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep
-) -> ProfileOut:
+) -> Response:
     """The vehicle's latest risk profile."""
-    with unit_of_work(request) as session:
-        return profiles.read_latest_profile(session, tenant.id, vehicle_id)
+    return await read_in_a_thread(
+        request,
+        lambda session: json_response(profiles.read_latest_profile(session, tenant.id, vehicle_id)),
+    )
 
 
 @router.get(
@@ -203,12 +206,16 @@ async def read_profile(
 )
 async def list_profiles(
     vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep, page: PageDep
-) -> Page[ProfileOut]:
+) -> Response:
     """The vehicle's profile history, newest first."""
-    with unit_of_work(request) as session:
-        return profiles.list_profiles(
-            session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
-        )
+    return await read_in_a_thread(
+        request,
+        lambda session: page_response(
+            profiles.list_profiles(
+                session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
+            )
+        ),
+    )
 
 
 @router.get(
@@ -217,13 +224,16 @@ async def list_profiles(
     response_model=FitReport,
     responses=PROBLEMS,
 )
-async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep) -> FitReport:
+async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep) -> Response:
     """How well the chain describes the vehicle: the latest profile's G-test with
     every row, both model families' fits, and behaviour drift between the older and newer
     halves of its trips (computed now, from the trips as recorded)."""
-    with unit_of_work(request) as session:
+
+    def report(session: Session) -> Response:
         vehicle_pk, profile = profiles.latest_stored_profile(session, tenant.id, vehicle_id)
-        return model_fit.fit_report(session, vehicle_pk, profile)
+        return json_response(model_fit.fit_report(session, vehicle_pk, profile))
+
+    return await read_in_a_thread(request, report)
 
 
 @router.get(
@@ -234,7 +244,11 @@ async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: Tenant
 )
 async def list_vehicle_quotes(
     vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep, page: PageDep
-) -> Page[QuoteOut]:
+) -> Response:
     """The vehicle's quotes, newest first."""
-    with unit_of_work(request) as session:
-        return quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)
+    return await read_in_a_thread(
+        request,
+        lambda session: page_response(
+            quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)
+        ),
+    )

@@ -128,15 +128,19 @@ class CpuPool:
         """`fn(body, *args, **kwargs)` awaited from the pool's process whatever the body's size,
         for work that costs more than its body says (a calibration's fit): a body in memory
         goes to it whole (at most `inline_bytes`), a file by its name."""
+        if body.data is not None:
+            return await self.call(fn, body.data, *args, **kwargs)
+        assert body.path is not None
+        found: R = await self.call(_call_on_file, fn, body.path, args, kwargs)
+        return found
+
+    async def call(self, fn: Callable[P, R], *args: P.args, **kwargs: P.kwargs) -> R:
+        """`fn(*args, **kwargs)` awaited from the pool's process, for work whose arguments and
+        result are small (they are pickled on the way) but whose computation is not."""
         executor = self._executor_now()
         loop = asyncio.get_running_loop()
-        call = (
-            functools.partial(fn, body.data, *args, **kwargs)
-            if body.data is not None
-            else functools.partial(_call_on_file, fn, body.path, args, kwargs)
-        )
         try:
-            return await loop.run_in_executor(executor, call)
+            return await loop.run_in_executor(executor, functools.partial(fn, *args, **kwargs))
         except BrokenProcessPool:
             if self._executor is executor:  # the next request gets a new process
                 self._executor = None

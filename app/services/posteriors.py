@@ -9,12 +9,19 @@ new vehicle) has the prior as its posterior.
 
 Results are memoised per (prior, vehicle, profile version, state space, densities, shares,
 overrides): prior ids are unique and profiles never change, so an entry is never stale.
+
+Their work is bounded (`models.MAX_RULE_POINTS`), but may still be a second: too much for the
+event loop. A caller on the loop says how much of it figures may take there (`loop_share`);
+figures that would take more raise `OffTheLoop` before their work, and the caller computes
+them again in a thread (where no share is set), whose figures the memo then has.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,7 +32,9 @@ from app.services.codec import p0_model_from, profile_counts, space_of
 from app.services.memo import Memo
 from app.services.priors import fleet_prior_of, per_state_strength_of, serves
 from models import (
+    BAND_DRAWS,
     PARTS,
+    TARGET_RELATIVE_ERROR,
     BetaPrior,
     Family,
     LogisticP0,
@@ -33,11 +42,42 @@ from models import (
     PosteriorBand,
     PosteriorFrequency,
     PricingPosterior,
+    QuadratureNodes,
     RowShrinkage,
     StateSpace,
     TransitionCounts,
     VehiclePosterior,
 )
+
+
+class OffTheLoop(Exception):  # noqa: N818 - a signal to its caller, not an error
+    """Posterior figures would take more of the event loop than its caller's `loop_share`
+    left: compute them in a thread."""
+
+
+#: What is left of the current loop share, in rule points (None: no share, as in a thread).
+_SHARE: ContextVar[list[int] | None] = ContextVar("riskpricing_loop_share", default=None)
+
+
+@contextlib.contextmanager
+def loop_share(points: int) -> Iterator[None]:
+    """Inside, the posterior figures computed (not found in the memo) on this thread may take
+    `points` of work in all: their rules' points (`PricingPosterior.rule_points`) and their
+    bands' draws per item. Figures that would go over, or whose rule would have to be
+    refined, raise `OffTheLoop` before they are computed."""
+    token = _SHARE.set([points])
+    try:
+        yield
+    finally:
+        _SHARE.reset(token)
+
+
+def _spend(points: int) -> None:
+    share = _SHARE.get()
+    if share is not None:
+        share[0] -= points
+        if share[0] < 0:
+            raise OffTheLoop
 
 
 def vehicle_posterior(profile: ProfileOut | None, prior: PriorOut) -> VehiclePosterior:
@@ -183,8 +223,17 @@ def _figures(
         alpha_scale=alpha_scale,
         rows=rows,
     )
-    frequency = pricing.frequency()
-    band = pricing.band(list(seed)) if seed is not None else None
+    if _SHARE.get() is None:
+        frequency = pricing.frequency()
+    else:  # the same figures, when they need no refinement
+        _spend(pricing.rule_points(QuadratureNodes()))
+        frequency = pricing.frequency(max_refinements=0)
+        if frequency.relative_error > TARGET_RELATIVE_ERROR:
+            raise OffTheLoop
+    band = None
+    if seed is not None:
+        _spend(BAND_DRAWS * (1 if logistic is None else len(shares)))
+        band = pricing.band(list(seed))
     p0 = point_p0(profile, posterior, densities)
     gamma, theta = posterior.gamma.mean, posterior.theta.mean
     return Figures(

@@ -16,6 +16,7 @@ a repeated quote costs no new integration.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from typing import Any, Literal
 import numpy as np
 
 from app.db.base import utc_now
-from app.errors import FieldIssue, InvalidInputError, NotPriceableError
+from app.errors import FieldIssue, InvalidInputError, NotPriceableError, ServiceError
 from app.schemas.calibrations import CalibrationOut
 from app.schemas.common import ModelFamily
 from app.schemas.priors import PriorOut
@@ -469,8 +470,11 @@ def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
 #: Priced quotes by everything they depend on: a quote is a pure function of its profile, its
 #: request and what the tenant has active, so the same request again (a retry, a quoting
 #: system's refresh) costs a lookup. The profile is named by vehicle, version and fitting
-#: time, the request by its JSON; errors are never cached. At most 16,384 are held.
-_QUOTES: Memo[tuple[Any, ...], QuotePreview] = Memo(maxsize=16_384)
+#: time, the request by its JSON. A refusal (a `ServiceError`: an override no point of the
+#: posterior meets, a vehicle that is not priceable) is as much a function of them and is
+#: held too, so that a quote priced in a thread (`posteriors.OffTheLoop`) leaves its outcome,
+#: whichever it is, for the event loop to answer with. At most 16,384 are held.
+_QUOTES: Memo[tuple[Any, ...], QuotePreview | ServiceError] = Memo(maxsize=16_384)
 
 
 def quote_key(
@@ -492,9 +496,17 @@ def compute_quote(
     profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
 ) -> QuotePreview:
     """The quote's figures from a profile (None: a new vehicle, priced at the prior), the
-    request and what the tenant has active (pure: nothing stored; memoised)."""
-    key = quote_key(profile, request, context)
-    found = _QUOTES.get(key, lambda: _compute_quote(profile, request, context))
+    request and what the tenant has active (pure: nothing stored; memoised, refusals too)."""
+
+    def outcome() -> QuotePreview | ServiceError:
+        try:
+            return _compute_quote(profile, request, context)
+        except ServiceError as exc:
+            return exc
+
+    found = _QUOTES.get(quote_key(profile, request, context), outcome)
+    if isinstance(found, ServiceError):
+        raise copy.copy(found)  # each request its own (and its own traceback)
     return found.model_copy(update={"created_at": utc_now()})
 
 

@@ -7,6 +7,7 @@ recomputing it from those gives the same figures (`quote_pricing` computes them)
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from dataclasses import dataclass
 from typing import Any, cast
@@ -17,13 +18,14 @@ from sqlalchemy.orm import Session
 from app.db import repositories, versioned
 from app.db.base import utc_now
 from app.db.engine import SerializedJSON, database_of
-from app.errors import FieldIssue, InvalidInputError, NotFoundError
+from app.errors import FieldIssue, InvalidInputError, NotFoundError, ServiceError
 from app.schemas.common import ModelFamily, Page
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import calibrations, priors
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
+from app.services.posteriors import OffTheLoop
 from app.services.quote_bodies import QuoteBody
 from app.services.quote_pricing import PricingContext, compute_quote, quote_key
 from app.services.resource_ids import id_pattern, new_id
@@ -133,11 +135,30 @@ def pricing_inputs(session: Session, tenant: TenantRef, request: QuoteRequest) -
     return PricingInputs(vehicle_pk, profile, context)
 
 
+class QuoteOffTheLoop(Exception):  # noqa: N818 - a signal to its caller, not an error
+    """A quote whose figures would take more of the event loop than its share
+    (`posteriors.loop_share`). `price()` computes them, or the refusal they come to, as the
+    transaction saw the vehicle and the tenant: run it in a thread, then price the quote on
+    the loop again, which finds them (`quote_pricing.compute_quote` memoises both)."""
+
+    def __init__(self, inputs: PricingInputs, request: QuoteRequest) -> None:
+        super().__init__("a quote to price off the event loop")
+        self.inputs = inputs
+        self.request = request
+
+    def price(self) -> None:
+        with contextlib.suppress(ServiceError):
+            compute_quote(self.inputs.profile, self.request, self.inputs.context)
+
+
 def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuotePreview:
     """Price the vehicle's latest profile (or, for `new_vehicle`, an unknown vehicle at the
     prior), storing nothing."""
     inputs = pricing_inputs(session, tenant, request)
-    return compute_quote(inputs.profile, request, inputs.context)
+    try:
+        return compute_quote(inputs.profile, request, inputs.context)
+    except OffTheLoop:
+        raise QuoteOffTheLoop(inputs, request) from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,10 +180,13 @@ def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> 
     `repositories.insert_queued_quotes` before committing."""
     inputs = pricing_inputs(session, tenant, request)
     profile, context = inputs.profile, inputs.context
-    template = _BODIES.get(
-        quote_key(profile, request, context),
-        lambda: QuoteBody.of(compute_quote(profile, request, context)),
-    )
+    try:
+        template = _BODIES.get(
+            quote_key(profile, request, context),
+            lambda: QuoteBody.of(compute_quote(profile, request, context)),
+        )
+    except OffTheLoop:
+        raise QuoteOffTheLoop(inputs, request) from None
     quote_id, created_at = new_id("q_"), utc_now()
     body = template.issue(quote_id, created_at)
     repositories.queue_quote(

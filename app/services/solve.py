@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import orjson
 
 from app.schemas.solve import SolveRequest, SolveResponse, StateOut
 from app.services.codec import fields_under, finite_or_none, resolved, space_from_config
@@ -81,3 +82,14 @@ def solve(request: SolveRequest, *, max_intervals: int) -> SolveResponse:
         risk_entropy_s=risk_entropy_s,
         shannon_entropy_bits=shannon,
     )
+
+
+#: The largest D whose answer is computed on the event loop (a few milliseconds); a larger
+#: one's dense (D + 3)^2 matrix took up to 100 ms to solve and write there, and is computed in
+#: the CPU pool's process (`solved_json`).
+INLINE_INTERVALS = 100
+
+
+def solved_json(request: SolveRequest, *, max_intervals: int) -> bytes:
+    """`solve`'s answer as the response's JSON (it may run in the CPU pool's process)."""
+    return orjson.dumps(solve(request, max_intervals=max_intervals).model_dump(mode="json"))

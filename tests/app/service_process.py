@@ -19,20 +19,15 @@ KILL_MARK = b"kill-the-worker"
 
 class ServiceProcess:
     """`uvicorn app.main:app` on a port of its own, with the batch worker and `settings`
-    (RISKPRICING_* names without the prefix), in one worker process or `workers`. Started,
-    killed and started again on the same port, database and batch directory."""
+    (RISKPRICING_* names without the prefix), in `workers` worker processes (one unless set
+    before it starts). Started, killed and started again on the same port, database and batch
+    directory."""
 
     def __init__(
-        self,
-        database_url: str,
-        batch_dir: Path,
-        asgi_app: str = "app.main:app",
-        *,
-        workers: int = 1,
-        **settings: str,
+        self, database_url: str, batch_dir: Path, asgi_app: str = "app.main:app", **settings: str
     ) -> None:
         self.asgi_app = asgi_app
-        self.workers = workers
+        self.workers = 1
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.batch_dir = batch_dir

@@ -121,11 +121,11 @@ def test_a_large_trip_does_not_hold_the_write_lock_from_the_other_workers(tmp_pa
     service = ServiceProcess(
         url,
         tmp_path / "batches",
-        workers=2,
         run_batch_worker="false",
         migrate_on_start="false",
         auth_cache_ttl_s="0",
     )
+    service.workers = 2
     service.start()
     try:
         large, small = new_tenant(url), [new_tenant(url) for _ in range(2)]

@@ -9,6 +9,9 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
+from app.api import quotes as quote_route
+from app.schemas.quotes import QuoteRequest
+from app.services import quotes
 from models import (
     BetaPrior,
     FleetPrior,
@@ -215,3 +218,38 @@ def test_the_what_ifs_on_alpha(
     )
     assert explanation["gross_premium_alpha_halved"] == str(expected.gross_premium)
     assert float(explanation["gross_premium_alpha_halved"]) < float(body["gross_premium"])
+
+
+@pytest.mark.parametrize("path", ["/v1/quotes", "/v1/quotes?dry_run=true"])
+def test_figures_over_the_loops_share_are_computed_in_a_thread_to_the_same_answer(
+    client: TestClient,
+    tenant: TenantKey,
+    counts: TransitionCounts,
+    monkeypatch: pytest.MonkeyPatch,
+    path: str,
+) -> None:
+    """With no share of the event loop, every quote's posterior figures are computed in a
+    thread first (`QuoteOffTheLoop.price`), then answered on the loop from the memo: the
+    figures the model gives, and a refusal as a refusal."""
+    monkeypatch.setattr(quote_route, "LOOP_SHARE_POINTS", 0)
+    rounds: list[QuoteRequest] = []
+    price = quotes.QuoteOffTheLoop.price
+
+    def counted(heavy: quotes.QuoteOffTheLoop) -> None:
+        rounds.append(heavy.request)
+        price(heavy)
+
+    monkeypatch.setattr(quotes.QuoteOffTheLoop, "price", counted)
+    exposure = {"trips_per_year": 1234}
+    body = {**QUOTE, "vehicle_id": "v-0", "exposure": exposure, "overrides": {"alpha": 0.0123}}
+    answer = client.post(path, json=body, headers=tenant.headers)
+    assert answer.status_code in (200, 201), answer.text
+    assert [request.vehicle_id for request in rounds] == ["v-0"]
+    expected = PricingPosterior(
+        space=SPACE, posterior=PRIOR.posterior(counts), shares=[1.0], alpha=0.0123
+    ).frequency()
+    assert answer.json()["accidents_per_trip"] == pytest.approx(expected.mean, rel=1e-12)
+    # No point of this posterior has alpha + beta <= 1 with beta at 0.99 and alpha at 0.5.
+    refused_body = {**body, "overrides": {"alpha": 0.5, "beta": 0.99}}
+    refused = client.post(path, json=refused_body, headers=tenant.headers)
+    assert refused.status_code == 422, refused.text

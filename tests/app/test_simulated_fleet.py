@@ -17,6 +17,7 @@ import pyarrow.csv as pa_csv
 import pytest
 
 from app.cli import main
+from app.schemas.calibrations import MAX_CLAIM_ROWS
 from app.services.claims_csv import read_claim_rows
 from app.simulated_fleet import TripLogFormat, simulate_fleet
 from models import RiskChain, StateSpace, Telemetry, count_trip, exit_analysis
@@ -94,7 +95,7 @@ def test_the_claims_follow_each_vehicles_true_h0_and_the_service_reads_them(
     tmp_path: Path,
 ) -> None:
     fleet = simulate_fleet(tmp_path, n_vehicles=40, trips_per_vehicle=1, seed=5)
-    claims = read_claim_rows(fleet.claims.read_bytes())
+    claims = read_claim_rows(fleet.claims.read_bytes(), max_rows=MAX_CLAIM_ROWS)
     with fleet.vehicles.open(encoding="utf-8") as file:
         truth = {row["vehicle_id"]: row for row in csv.DictReader(file)}
     assert [row.vehicle_id for row in claims] == list(truth) == list(fleet.counts)
