@@ -242,5 +242,6 @@ class ProfileCredibility(BaseModel):
     h0_prior: float = Field(description="E[h0] under the prior alone: a vehicle with no data.")
     h0_posterior_mean: float = Field(description="E[h0] under the posterior, the quote's basis.")
     h0_numerical_error: float = Field(
-        description="Relative numerical error of h0_posterior_mean (below 0.01)."
+        description="Relative numerical error of h0_posterior_mean: below 0.01 but where the "
+        "posterior is too extreme for its bounded rule (docs/model.md, section 10)."
     )

@@ -283,7 +283,10 @@ class QuoteCredibility(BaseModel):
     h0_mle: float | None = Field(description="h0 at the vehicle's MLE (null: not identified).")
     h0_prior: float = Field(description="E[h0] under the prior alone.")
     h0_posterior_mean: float = Field(description="E[h0] under the vehicle's posterior.")
-    h0_numerical_error: float = Field(description="Relative numerical error of E[h0] (< 0.01).")
+    h0_numerical_error: float = Field(
+        description="Relative numerical error of E[h0]: below 0.01 but where the posterior is "
+        "too extreme for its bounded rule (docs/model.md, section 10)."
+    )
 
 
 class Elasticities(BaseModel):

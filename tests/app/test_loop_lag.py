@@ -95,25 +95,30 @@ class Sizes:
     claim_rows: int
     fleet_vehicles: int
     padded_body_bytes: int
+    page_items: int
+    """Quotes and profile versions stored for a page of them."""
 
 
 #: Above each size that moves work off the loop (RISKPRICING_INLINE_BODY_BYTES: 1 MiB), and
-#: small enough for the suite.
+#: small enough for the suite (pages of fewer items: a page is read in a thread an item at a
+#: time, so that the loop's lateness does not grow with their number, only the time).
 SUITE = Sizes(
-    trip_frames=300_000,
-    state_count_entries=100_000,
-    claim_rows=100_000,
-    fleet_vehicles=300,
-    padded_body_bytes=4 * 1024 * 1024,
+    trip_frames=200_000,
+    state_count_entries=60_000,
+    claim_rows=30_000,
+    fleet_vehicles=100,
+    padded_body_bytes=2 * 1024 * 1024,
+    page_items=30,
 )
-#: The largest the limits accept (bodies of RISKPRICING_MAX_BODY_BYTES, 64 MiB, at most);
-#: the fleet as `SUITE`'s until a fleet prior over many vehicles is a job.
+#: The largest the limits accept (bodies of RISKPRICING_MAX_BODY_BYTES, 64 MiB, at most;
+#: pages of 200); a fleet of a few hundred vehicles until a fleet prior over many is a job.
 LARGEST = Sizes(
     trip_frames=2_000_000,
     state_count_entries=1_900_000,
     claim_rows=1_000_000,
     fleet_vehicles=300,
     padded_body_bytes=60 * 1024 * 1024,
+    page_items=200,
 )
 
 #: The tenant's state space: the largest D a tenant may have (RISKPRICING_MAX_INTERVALS).
@@ -254,7 +259,8 @@ def post_batch_and_wait(scenario: Scenario) -> httpx.Response:
 
 
 def copies_of_the_calibration(scenario: Scenario) -> None:
-    """The tenant's calibration stored 199 times more, as a page of 200 (the limit) holds."""
+    """The tenant's calibration stored 199 times more: a page of 200, the most a page holds
+    (stored as copies: 200 fits would take minutes)."""
     engine = make_write_engine(make_engine(scenario.database_url))
     try:
         with make_session_factory(engine).begin() as session:
@@ -303,8 +309,8 @@ def quote(scenario: Scenario, **changes: Any) -> httpx.Response:
 
 
 def more_quotes(scenario: Scenario) -> None:
-    """199 more quotes of the thin vehicle's 100 traffic items: a page of 200."""
-    for index in range(199):
+    """More quotes of the thin vehicle's 100 traffic items, to a page of `page_items`."""
+    for index in range(scenario.sizes.page_items - 1):
         made = quote(scenario, exposure={"trips_per_year": 1000 + index})
         assert made.status_code == 201, made.text
 
@@ -320,8 +326,8 @@ def new_version(scenario: Scenario, vehicle_id: str) -> None:
 
 
 def versions_of_the_thin_vehicle(scenario: Scenario) -> None:
-    """The thin vehicle's profile made 200 times: a page of 200 versions."""
-    for _ in range(200):
+    """The thin vehicle's profile made `page_items` times more: a page of them."""
+    for _ in range(scenario.sizes.page_items):
         new_version(scenario, "THIN")
 
 
@@ -502,8 +508,8 @@ LOOP_LAG_TABLE: dict[str, tuple[Heavy, ...] | Bounded] = {
     "read_quote": Bounded("one row: a quote of at most 100 traffic items"),
     "list_vehicle_quotes": (
         Heavy(
-            "a page of 200 quotes of 100 traffic items each",
-            lambda s: s.get("/v1/vehicles/THIN/quotes?limit=200"),
+            "a page of quotes of 100 traffic items each",
+            lambda s: s.get(f"/v1/vehicles/THIN/quotes?limit={s.sizes.page_items}"),
             200,
             setup=more_quotes,
         ),
@@ -518,8 +524,8 @@ LOOP_LAG_TABLE: dict[str, tuple[Heavy, ...] | Bounded] = {
     ),
     "list_profiles": (
         Heavy(
-            "a page of 200 versions of the thin vehicle's profile, each with its credibility",
-            lambda s: s.get("/v1/vehicles/THIN/profiles?limit=200"),
+            "a page of versions of the thin vehicle's profile, each with its credibility",
+            lambda s: s.get(f"/v1/vehicles/THIN/profiles?limit={s.sizes.page_items}"),
             200,
             setup=versions_of_the_thin_vehicle,
             fresh=another_extreme_prior,
@@ -557,10 +563,8 @@ class Watched:
     healthz_s: float
     attempts: int
     took_s: float
-
-    @property
-    def within(self) -> bool:
-        return self.lag_ms < LOOP_LAG_BOUND_MS and self.healthz_s < HEALTHZ_BOUND_S
+    within: bool
+    """The last attempt kept within both bounds."""
 
     def __str__(self) -> str:
         pending = f" [pending: {self.heavy.pending}]" if self.heavy.pending else ""
@@ -574,6 +578,7 @@ def watch(scenario: Scenario, operation: str, heavy: Heavy, *, attempts: int) ->
     """Send `heavy` while the loop is watched: again while a bound is missed, at most
     `attempts` times; the worst of what was seen."""
     worst_lag = worst_healthz = took = 0.0
+    within = False
     for attempt in range(attempts):
         scenario.attempt = attempt
         if heavy.fresh is not None:
@@ -586,9 +591,10 @@ def watch(scenario: Scenario, operation: str, heavy: Heavy, *, attempts: int) ->
         lag_ms = worst_loop_lag_ms(scenario.http)
         assert answer.status_code == heavy.status, (operation, answer.text[:2000])
         worst_lag, worst_healthz = max(worst_lag, lag_ms), max(worst_healthz, probe.slowest_s)
-        if lag_ms < LOOP_LAG_BOUND_MS and probe.slowest_s < HEALTHZ_BOUND_S:
+        within = lag_ms < LOOP_LAG_BOUND_MS and probe.slowest_s < HEALTHZ_BOUND_S
+        if within:
             break
-    return Watched(operation, heavy, worst_lag, worst_healthz, attempt + 1, took)
+    return Watched(operation, heavy, worst_lag, worst_healthz, attempt + 1, took, within)
 
 
 def run_table(database_url: str, tmp_path: Path, sizes: Sizes, *, attempts: int) -> list[Watched]:
