@@ -7,6 +7,8 @@ from functools import lru_cache
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from app.schemas.calibrations import MAX_CLAIM_ROWS
+
 DEFAULT_DATABASE_URL = "sqlite:///./riskpricing.db"
 
 
@@ -92,6 +94,13 @@ class Settings(BaseSettings):
         description="A fleet prior (POST /v1/priors, source fleet) of a tenant with at most "
         "this many vehicles is fitted during the request, in the worker's CPU process; one "
         "with more is a job of the batch queue (a 202 to poll).",
+    )
+    max_claim_rows: int = Field(
+        MAX_CLAIM_ROWS,
+        ge=1,
+        le=MAX_CLAIM_ROWS,
+        description="Most claim rows one calibration takes, JSON or CSV (at most the request "
+        "schema's 1,000,000): counted before any row is validated.",
     )
     batch_dir: str = Field(
         "./riskpricing-batches", description="Where uploaded trip logs are kept until ingested."

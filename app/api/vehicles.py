@@ -10,7 +10,7 @@ from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.responses import Response
 
-from app.api.bodies import json_body, json_request_body, require_json
+from app.api.bodies import json_body, json_request_body, require_json, streamed_body
 from app.api.deps import (
     IdempotencyKeyDep,
     PageDep,
@@ -18,8 +18,8 @@ from app.api.deps import (
     TenantDep,
 )
 from app.api.problems import PROBLEMS
-from app.api.unit_of_work import unit_of_work
-from app.config import Settings
+from app.api.unit_of_work import read_in_a_thread, unit_of_work
+from app.responses import json_response, page_response
 from app.schemas.common import (
     IDENTIFIER_MAX_LENGTH,
     IDENTIFIER_PATTERN,
@@ -33,7 +33,7 @@ from app.schemas.quotes import QuoteOut
 from app.schemas.trips import StateCountsRequest, StateCountsResponse, TripResponse
 from app.services import ingest, model_fit, profiles, quotes
 from app.services.cpu_pool import CpuPool
-from app.services.idempotency import Idempotency, request_digest
+from app.services.idempotency import Idempotency
 from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
@@ -106,7 +106,6 @@ async def post_trip(
         space = ingest.trip_space(session, tenant, vehicle_id, settings)
     trip, idempotency = await _counted(
         request,
-        settings,
         idempotency_key,
         ingest.count_trip_body,
         space,
@@ -142,7 +141,6 @@ async def post_state_counts(
     """Add aggregated transition counts to the vehicle and refit its profile."""
     upload, idempotency = await _counted(
         request,
-        settings,
         idempotency_key,
         decode_state_counts,
         request.headers.get("content-type"),
@@ -171,24 +169,17 @@ def decode_state_counts(
 
 async def _counted(
     request: Request,
-    settings: Settings,
     idempotency_key: str | None,
     count: Callable[Concatenate[bytes, P], R],
     *args: P.args,
     **kwargs: P.kwargs,
 ) -> tuple[R, Idempotency]:
-    """`count(body, ...)` of the request's body, and the request's Idempotency.
-
-    A large body is read to a file as it streams and counted in another process, so that
-    neither its bytes nor its parse hold the event loop (services.cpu_pool); with an
-    Idempotency-Key it is hashed as it streams.
-    """
+    """`count(body, ...)` of the request's body, and the request's Idempotency: a large body
+    is counted in the CPU pool's process, so that neither its bytes nor its parse hold the
+    event loop (`bodies.streamed_body`)."""
     pool: CpuPool = request.app.state.cpu_pool
-    digest = None if idempotency_key is None else request_digest(request)
-    async with pool.spooled(request.stream(), digest=digest) as body:
-        counted = await pool.run(count, body, *args, **kwargs)
-    sha256 = "" if digest is None else digest.hexdigest()
-    return counted, Idempotency(idempotency_key, sha256, settings.idempotency_ttl_s)
+    async with streamed_body(request, idempotency_key) as (body, idempotency):
+        return await pool.run(count, body, *args, **kwargs), idempotency
 
 
 @router.get(
@@ -199,10 +190,12 @@ async def _counted(
 )
 async def read_profile(
     vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep
-) -> ProfileOut:
+) -> Response:
     """The vehicle's latest risk profile."""
-    with unit_of_work(request) as session:
-        return profiles.read_latest_profile(session, tenant.id, vehicle_id)
+    return await read_in_a_thread(
+        request,
+        lambda session: json_response(profiles.read_latest_profile(session, tenant.id, vehicle_id)),
+    )
 
 
 @router.get(
@@ -213,12 +206,16 @@ async def read_profile(
 )
 async def list_profiles(
     vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep, page: PageDep
-) -> Page[ProfileOut]:
+) -> Response:
     """The vehicle's profile history, newest first."""
-    with unit_of_work(request) as session:
-        return profiles.list_profiles(
-            session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
-        )
+    return await read_in_a_thread(
+        request,
+        lambda session: page_response(
+            profiles.list_profiles(
+                session, tenant.id, vehicle_id, limit=page.limit, cursor=page.cursor
+            )
+        ),
+    )
 
 
 @router.get(
@@ -227,13 +224,16 @@ async def list_profiles(
     response_model=FitReport,
     responses=PROBLEMS,
 )
-async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep) -> FitReport:
+async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep) -> Response:
     """How well the chain describes the vehicle: the latest profile's G-test with
     every row, both model families' fits, and behaviour drift between the older and newer
     halves of its trips (computed now, from the trips as recorded)."""
-    with unit_of_work(request) as session:
+
+    def report(session: Session) -> Response:
         vehicle_pk, profile = profiles.latest_stored_profile(session, tenant.id, vehicle_id)
-        return model_fit.fit_report(session, vehicle_pk, profile)
+        return json_response(model_fit.fit_report(session, vehicle_pk, profile))
+
+    return await read_in_a_thread(request, report)
 
 
 @router.get(
@@ -244,7 +244,11 @@ async def read_fit(vehicle_id: StoredVehicleId, request: Request, tenant: Tenant
 )
 async def list_vehicle_quotes(
     vehicle_id: StoredVehicleId, request: Request, tenant: TenantDep, page: PageDep
-) -> Page[QuoteOut]:
+) -> Response:
     """The vehicle's quotes, newest first."""
-    with unit_of_work(request) as session:
-        return quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)
+    return await read_in_a_thread(
+        request,
+        lambda session: page_response(
+            quotes.list_quotes(session, tenant, vehicle_id, limit=page.limit, cursor=page.cursor)
+        ),
+    )
