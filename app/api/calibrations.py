@@ -1,5 +1,6 @@
-"""Calibrations to claims: fit one from JSON or CSV claim rows, list, read, activate
-(docs/model.md, section 11; docs/service.md, Priors, calibrations and the quote's basis)."""
+"""Calibrations to claims: fit one from JSON or CSV claim rows (decoded and fitted in the
+worker's CPU process, `fit_claims`), list, read, activate (docs/model.md, section 11;
+docs/service.md, Priors, calibrations and the quote's basis)."""
 
 from __future__ import annotations
 

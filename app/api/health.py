@@ -53,9 +53,11 @@ async def readyz(request: Request) -> Health | Response:
 
 
 class LoopLag(BaseModel):
-    """The worker's worst event-loop lateness since the last read (`app.loop_lag`)."""
+    """The worker's worst event-loop lateness since the last read, and the worst net of the
+    time its thread waited for a core (`app.loop_lag`)."""
 
     worst_lag_ms: float
+    worst_held_ms: float
 
 
 #: Mounted only where `RISKPRICING_EXPOSE_LOOP_LAG` is set (tests); not in the OpenAPI document.
@@ -65,4 +67,5 @@ loop_lag_router = APIRouter()
 @loop_lag_router.get("/_test/loop-lag", include_in_schema=False)
 async def read_loop_lag(request: Request) -> LoopLag:
     """The worst lateness since the last read, and start again."""
-    return LoopLag(worst_lag_ms=request.app.state.loop_lag.take_worst() * 1000.0)
+    worst = request.app.state.loop_lag.take_worst()
+    return LoopLag(worst_lag_ms=worst.late_s * 1000.0, worst_held_ms=worst.held_s * 1000.0)

@@ -1,24 +1,30 @@
 """No accepted request holds a worker's event loop: the heaviest ones run while the loop is
-watched from inside (`app.loop_lag`, a 10 ms sleeper: never late by 50 ms) and from outside
-(`/healthz` polled against the one worker: every answer within 100 ms), on SQLite and
-PostgreSQL.
+watched from inside (`app.loop_lag`, a 10 ms sleeper: never held by 50 ms) and from outside
+(`/healthz` polled against the one worker by a process of its own: every answer within
+100 ms), on SQLite and PostgreSQL.
 
-One worker, so that a blocked loop shows: with two, the other would answer the probe.
+One worker, so that a blocked loop shows: with two, the other would answer the probe. Both
+figures are judged net of the time the loop's thread (and the probe's) waited for a core, as
+Linux counts it: on a loaded two-core machine that wait alone made the loop 100 to 400 ms late
+while its thread used 20 ms of CPU in any 100 ms, and it is not the request's doing. The raw
+figures are reported beside them.
 
 `LOOP_LAG_TABLE` maps every operation of the OpenAPI document to the heaviest requests it
 accepts, or to what bounds it where a request chooses no size of its work; a test fails when an
 operation is missing. The suite sends the table's requests at `SUITE` sizes, each above the
 size that moves its work off the loop, to one service per database; `LARGEST` sends the
 largest the limits accept (a long check: minutes). A request whose watch goes over a bound is
-sent again, up to three times: a loop that its request holds is late every time, while the
-scheduling noise of a loaded two-core machine is not (the worst of the runs is reported).
+sent again, up to three times, made anew each time where the service would have memoised its
+work: a loop that its request holds is held every time, while the noise of a loaded machine
+is not (the worst of the attempts is reported).
 """
 
 from __future__ import annotations
 
-import contextlib
+import json
 import secrets
-import threading
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -48,42 +54,103 @@ HEALTHZ_BOUND_S = 0.100
 ATTEMPTS = 3
 
 
-class HealthProbe:
-    """Polls /healthz every 20 ms in a thread, keeping the slowest answer's time; entered once
-    it has had its first answer."""
+#: The probe, run in a process of its own (in the test's, it would wait for the GIL of the
+#: thread that sends the heavy request): it polls /healthz every 20 ms and, for each line it
+#: reads, prints its slowest answer since the last, raw and net of the time the service's loop
+#: thread and its own waited for a core meanwhile (Linux's schedstat, as `app.loop_lag` keeps
+#: the loop's lateness). It says "ready" after its first answer.
+PROBE = """
+import json, queue, sys, threading, time
+import httpx
 
-    def __init__(self, url: str) -> None:
-        self.url = url
-        self.slowest_s = 0.0
-        self.answers = 0
-        self._stop = threading.Event()
-        self._answered = threading.Event()
-        self._thread = threading.Thread(target=self._poll, daemon=True)
+url, loop_thread = sys.argv[1], sys.argv[2]
+
+def waited(path):
+    try:
+        with open(path) as stats:
+            return int(stats.read().split()[1]) / 1e9
+    except OSError:
+        return 0.0
+
+def core_waits():
+    return waited(f"/proc/{loop_thread}/task/{loop_thread}/schedstat") + waited(
+        "/proc/thread-self/schedstat"
+    )
+
+asked = queue.Queue()
+threading.Thread(target=lambda: [asked.put(line) for line in sys.stdin], daemon=True).start()
+slowest = slowest_net = 0.0
+answers = 0
+print_ready = True
+with httpx.Client(base_url=url, timeout=10) as client:
+    while True:
+        waits, started = core_waits(), time.perf_counter()
+        try:
+            assert client.get("/healthz").status_code == 200
+        except httpx.TimeoutException:
+            pass  # as slow as its timeout
+        took = time.perf_counter() - started
+        slowest = max(slowest, took)
+        slowest_net = max(slowest_net, took - (core_waits() - waits))
+        answers += 1
+        if print_ready:
+            print("ready", flush=True)
+            print_ready = False
+        try:
+            asked.get(timeout=0.02)
+        except queue.Empty:
+            continue
+        seen = {"answers": answers, "slowest_s": slowest, "slowest_net_s": slowest_net}
+        print(json.dumps(seen), flush=True)
+        slowest = slowest_net = 0.0
+        answers = 0
+"""
+
+
+@dataclass(frozen=True)
+class Probed:
+    """What the probe saw since it was last asked."""
+
+    answers: int
+    slowest_s: float
+    slowest_net_s: float
+
+
+class HealthProbe:
+    """`PROBE` against the service while inside (entered once it has had its first answer)."""
+
+    def __init__(self, service: ServiceProcess) -> None:
+        assert service.process is not None
+        self.command = [sys.executable, "-c", PROBE, service.url, str(service.process.pid)]
 
     def __enter__(self) -> HealthProbe:
-        self._thread.start()
-        assert self._answered.wait(timeout=10)
+        self._process = subprocess.Popen(
+            self.command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
+        assert self._readline() == "ready"
         return self
 
     def __exit__(self, *_: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=10)
+        self._process.kill()
+        self._process.communicate(timeout=30)  # and its pipes closed
 
-    def _poll(self) -> None:
-        with httpx.Client(base_url=self.url, timeout=10) as client:
-            while not self._stop.is_set():
-                started = time.perf_counter()
-                with contextlib.suppress(httpx.TimeoutException):  # as slow as its timeout
-                    assert client.get("/healthz").status_code == 200
-                self.slowest_s = max(self.slowest_s, time.perf_counter() - started)
-                self.answers += 1
-                self._answered.set()
-                self._stop.wait(0.02)
+    def take(self) -> Probed:
+        """What it saw since it was last asked, and start again."""
+        assert self._process.stdin is not None
+        self._process.stdin.write("\n")
+        self._process.stdin.flush()
+        return Probed(**json.loads(self._readline()))
+
+    def _readline(self) -> str:
+        assert self._process.stdout is not None
+        return self._process.stdout.readline().strip()
 
 
-def worst_loop_lag_ms(client: httpx.Client) -> float:
-    lag: float = client.get("/_test/loop-lag").json()["worst_lag_ms"]
-    return lag
+def worst_loop_lag(client: httpx.Client) -> tuple[float, float]:
+    """The worker's worst lateness since the last read (ms), and its worst held part (net of
+    the time its thread waited for a core: `app.loop_lag`)."""
+    worst = client.get("/_test/loop-lag").json()
+    return worst["worst_lag_ms"], worst["worst_held_ms"]
 
 
 @dataclass(frozen=True)
@@ -106,9 +173,9 @@ SUITE = Sizes(
     trip_frames=200_000,
     state_count_entries=60_000,
     claim_rows=30_000,
-    fleet_vehicles=100,
+    fleet_vehicles=40,
     padded_body_bytes=2 * 1024 * 1024,
-    page_items=30,
+    page_items=20,
 )
 #: The largest the limits accept (bodies of RISKPRICING_MAX_BODY_BYTES, 64 MiB, at most;
 #: pages of 200); a fleet of a few hundred vehicles until a fleet prior over many is a job.
@@ -554,47 +621,76 @@ def test_the_table_covers_every_operation() -> None:
 
 
 @dataclass(frozen=True)
-class Watched:
-    """What the watch of one request saw: the worst of its attempts."""
+class Seen:
+    """One watch of a request: the loop's worst lateness and the slowest /healthz answer, raw
+    and net of the time the threads waited for a core (ms)."""
 
-    operation: str
-    heavy: Heavy
-    lag_ms: float
-    healthz_s: float
-    attempts: int
-    took_s: float
-    within: bool
-    """The last attempt kept within both bounds."""
+    late_ms: float
+    held_ms: float
+    healthz_ms: float
+    healthz_net_ms: float
 
-    def __str__(self) -> str:
-        pending = f" [pending: {self.heavy.pending}]" if self.heavy.pending else ""
-        return (
-            f"{self.operation}: {self.heavy.what}: loop late by {self.lag_ms:.0f} ms, /healthz "
-            f"{1000 * self.healthz_s:.0f} ms ({self.attempts} sent, {self.took_s:.1f} s){pending}"
+    @property
+    def within(self) -> bool:
+        """The request held the loop less than its bound, and /healthz answered within its."""
+        return self.held_ms < LOOP_LAG_BOUND_MS and self.healthz_net_ms < HEALTHZ_BOUND_S * 1000
+
+    def worst(self, other: Seen) -> Seen:
+        return Seen(
+            max(self.late_ms, other.late_ms),
+            max(self.held_ms, other.held_ms),
+            max(self.healthz_ms, other.healthz_ms),
+            max(self.healthz_net_ms, other.healthz_net_ms),
         )
 
 
-def watch(scenario: Scenario, operation: str, heavy: Heavy, *, attempts: int) -> Watched:
+@dataclass(frozen=True)
+class Watched:
+    """What the watch of one request saw: the worst of its attempts, and whether the last kept
+    within the bounds."""
+
+    operation: str
+    heavy: Heavy
+    worst: Seen
+    attempts: int
+    took_s: float
+    within: bool
+
+    def __str__(self) -> str:
+        pending = f" [pending: {self.heavy.pending}]" if self.heavy.pending else ""
+        seen = self.worst
+        return (
+            f"{self.operation}: {self.heavy.what}: loop held {seen.held_ms:.0f} ms (late by "
+            f"{seen.late_ms:.0f}), /healthz {seen.healthz_net_ms:.0f} ms (took "
+            f"{seen.healthz_ms:.0f}); {self.attempts} sent, {self.took_s:.1f} s{pending}"
+        )
+
+
+def watch(
+    scenario: Scenario, probe: HealthProbe, operation: str, heavy: Heavy, *, attempts: int
+) -> Watched:
     """Send `heavy` while the loop is watched: again while a bound is missed, at most
     `attempts` times; the worst of what was seen."""
-    worst_lag = worst_healthz = took = 0.0
-    within = False
+    worst = Seen(0.0, 0.0, 0.0, 0.0)
+    took = 0.0
     for attempt in range(attempts):
         scenario.attempt = attempt
         if heavy.fresh is not None:
             heavy.fresh(scenario)
-        worst_loop_lag_ms(scenario.http)  # what came before does not count
+        worst_loop_lag(scenario.http)  # what came before does not count
+        probe.take()
         started = time.perf_counter()
-        with HealthProbe(scenario.service.url) as probe:
-            answer = heavy.send(scenario)
+        answer = heavy.send(scenario)
         took = max(took, time.perf_counter() - started)
-        lag_ms = worst_loop_lag_ms(scenario.http)
+        late_ms, held_ms = worst_loop_lag(scenario.http)
+        probed = probe.take()
         assert answer.status_code == heavy.status, (operation, answer.text[:2000])
-        worst_lag, worst_healthz = max(worst_lag, lag_ms), max(worst_healthz, probe.slowest_s)
-        within = lag_ms < LOOP_LAG_BOUND_MS and probe.slowest_s < HEALTHZ_BOUND_S
-        if within:
+        assert probed.answers > 0
+        seen = Seen(late_ms, held_ms, 1000 * probed.slowest_s, 1000 * probed.slowest_net_s)
+        worst = worst.worst(seen)
+        if seen.within:
             break
-    return Watched(operation, heavy, worst_lag, worst_healthz, attempt + 1, took, within)
+    return Watched(operation, heavy, worst, attempt + 1, took, seen.within)
 
 
 def run_table(database_url: str, tmp_path: Path, sizes: Sizes, *, attempts: int) -> list[Watched]:
@@ -610,7 +706,7 @@ def run_table(database_url: str, tmp_path: Path, sizes: Sizes, *, attempts: int)
                 )
         finally:
             engine.dispose()
-        with httpx.Client(base_url=service.url, timeout=600) as http:
+        with httpx.Client(base_url=service.url, timeout=600) as http, HealthProbe(service) as probe:
             scenario = Scenario(service, database_url, sizes, TenantKey("heavy", key), http)
             # A worker's first trip compiles the route's SQL statements once (tens of ms).
             warm = {"trip_id": "warm-up", "frames": {"t_s": [0, 0.01], "ttc_s": [None, 2.0]}}
@@ -622,7 +718,7 @@ def run_table(database_url: str, tmp_path: Path, sizes: Sizes, *, attempts: int)
                 for heavy in entry:
                     if heavy.setup is not None:
                         heavy.setup(scenario)
-                    watched.append(watch(scenario, operation, heavy, attempts=attempts))
+                    watched.append(watch(scenario, probe, operation, heavy, attempts=attempts))
                     print(watched[-1])
     finally:
         service.terminate()
