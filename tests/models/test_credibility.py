@@ -23,6 +23,7 @@ from models.credibility import (
     beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
+    logit_beta_jacobi,
     logit_beta_quadrature,
     product_median,
     truncated_beta_jacobi,
@@ -225,6 +226,48 @@ def test_the_truncated_rule_integrates_the_truncated_moments(
         part = special.betainc(a + k, b, high) - special.betainc(a + k, b, low)
         expected = math.exp(special.betaln(a + k, b) - special.betaln(a, b)) * part / mass
         assert float(w @ x**k) == pytest.approx(expected, rel=1e-10)
+
+
+@pytest.mark.parametrize(("a", "b"), [(0.1, 0.1), (0.1, 1e6), (1e6, 0.1), (0.1, 1.0), (1e6, 1e6)])
+def test_the_logit_rule_at_the_manual_priors_extreme_shapes(a: float, b: float) -> None:
+    """The shapes a manual prior may give run from 0.1 to 10^6: with 24 nodes (what a rule
+    refined once takes) the rule's first four central moments are still the polygamma
+    cumulants', to 1e-8 relative (Lanczos, whose products are einsum's, on grids of up to
+    15,000 points)."""
+    u, w = logit_beta_jacobi(BetaPrior(a, b), 24).rule()
+    k1 = special.digamma(a) - special.digamma(b)
+    k2, k3, k4 = (
+        special.polygamma(n - 1, a) + (-1) ** n * special.polygamma(n - 1, b) for n in (2, 3, 4)
+    )
+    centred = u - k1
+    assert float(w @ u) == pytest.approx(k1, abs=1e-8 * math.sqrt(k2))
+    assert float(w @ centred**2) == pytest.approx(k2, rel=1e-8)
+    assert float(w @ centred**3) == pytest.approx(k3, abs=1e-8 * k2**1.5)
+    assert float(w @ centred**4) == pytest.approx(k4 + 3 * k2 * k2, rel=1e-8)
+
+
+@pytest.mark.parametrize(
+    ("a", "b", "low", "high"),
+    [
+        (1e6, 0.1, 0.0, 1 - 1e-6),  # gamma below an override's kink: 2% of the mass
+        (1e6, 0.1, 1 - 1e-6, 1.0),  # and above it
+        (0.1, 0.1, 0.3, 1.0),  # a U-shaped theta above a gamma node's bound
+        (0.1, 1e6, 0.0, 1e-7),  # a theta near 0 cut in its bulk
+        (0.1, 1e6, 1e-7, 1.0),
+    ],
+)
+def test_the_truncated_rule_at_the_manual_priors_extreme_shapes(
+    a: float, b: float, low: float, high: float
+) -> None:
+    """As above, for the Gauss rules an override's cut takes at the extreme shapes, with 24
+    nodes: the first three moments to 1e-8 (scipy's incomplete Beta itself is good to about
+    1e-9 at these shapes)."""
+    x, w = truncated_beta_jacobi(BetaPrior(a, b), 24, low, high).rule()
+    mass = special.betainc(a, b, high) - special.betainc(a, b, low)
+    for k in (1, 2, 3):
+        part = special.betainc(a + k, b, high) - special.betainc(a + k, b, low)
+        expected = math.exp(special.betaln(a + k, b) - special.betaln(a, b)) * part / mass
+        assert float(w @ x**k) == pytest.approx(expected, rel=1e-8)
 
 
 def test_a_truncated_range_must_hold_mass() -> None:
