@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import (
@@ -38,6 +39,9 @@ class Tenant(Base):
     #: The model family its vehicles are priced with (docs/model.md, section 14): "paper" or
     #: "per_state".
     model_family: Mapped[str] = mapped_column(String(16), default="paper", server_default="paper")
+    #: When a batch worker last claimed one of its jobs: a worker claims for the tenant that has
+    #: waited longest since (one never served first), so tenants take turns (`job_queue`).
+    batch_claimed_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
 
@@ -71,7 +75,8 @@ class Vehicle(Base):
 
 
 class Trip(Base):
-    """One trip's telemetry summary; (vehicle, trip_id) is unique, so a trip counts once."""
+    """One trip's telemetry summary; (vehicle, trip_id) is unique, so a trip counts once.
+    Trips are recorded in the order of their primary keys, never changed."""
 
     __tablename__ = "trips"
     __table_args__ = (UniqueConstraint("vehicle_pk", "trip_id"),)
@@ -80,8 +85,44 @@ class Trip(Base):
     vehicle_pk: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"))
     trip_id: Mapped[str] = mapped_column(String(128))
     content_sha256: Mapped[str] = mapped_column(String(64))
+    #: `TripSummaryOut` in its JSON form but for `transition_counts`, which is `counts`.
     summary: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: The trip's (D+3) x (D+3) counts as a compact record (`codec.pack_counts`).
+    counts: Mapped[bytes] = mapped_column(LargeBinary)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class TripSums(Base):
+    """A vehicle's trips summed (`models.TripHistory`): their number, their transitions out of
+    rows 1..D, their counts and each part's between-trip moments. One row per vehicle with
+    trips, written in the transaction that records them, under the vehicle's lock."""
+
+    __tablename__ = "trip_sums"
+
+    vehicle_pk: Mapped[int] = mapped_column(
+        ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True
+    )
+    n_trips: Mapped[int] = mapped_column(BigInteger)
+    transitions: Mapped[int] = mapped_column(BigInteger)
+    #: The trips' summed counts (`codec.pack_counts`).
+    counts: Mapped[bytes] = mapped_column(LargeBinary)
+    #: Each part's sums of k, n, k^2, k n, n^2 and n^3 (`codec.moments_to_json`): JSON,
+    #: whose integers are exact past 64 bits.
+    moments: Mapped[dict[str, Any]] = mapped_column(JSON)
+
+
+class DriftCheckpoint(Base):
+    """The cumulative counts of a vehicle's first `n_trips` trips, kept where the drift test
+    may cut them (`models.trip_history`): a few dozen per vehicle, whatever its trips."""
+
+    __tablename__ = "drift_checkpoints"
+
+    vehicle_pk: Mapped[int] = mapped_column(
+        ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True
+    )
+    n_trips: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    transitions: Mapped[int] = mapped_column(BigInteger)
+    counts: Mapped[bytes] = mapped_column(LargeBinary)
 
 
 class CountUpload(Base):
@@ -186,6 +227,10 @@ class Quote(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
+#: The kinds of batch job (`BatchJob.kind`).
+TRIP_LOG, FLEET_PRIOR = "trip_log", "fleet_prior"
+
+
 class BatchJob(Base):
     """An uploaded trip log and the job that ingests it (status, progress, error report)."""
 
@@ -198,6 +243,11 @@ class BatchJob(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     job_id: Mapped[str] = mapped_column(String(40), unique=True)
     tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
+    #: "trip_log": an upload counted into its vehicles; "fleet_prior": a fleet prior fitted
+    #: (`services.prior_jobs`) as `request` asks. A fleet prior's job has no upload: its path
+    #: and format are empty, its size 0, its content_sha256 its request's.
+    kind: Mapped[str] = mapped_column(String(16), default=TRIP_LOG, server_default=TRIP_LOG)
+    request: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
     idempotency_key: Mapped[str | None] = mapped_column(String(255), default=None)
     status: Mapped[str] = mapped_column(String(16))
     file_format: Mapped[str] = mapped_column(String(16))
@@ -218,6 +268,11 @@ class BatchJob(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
+
+    @property
+    def upload(self) -> Path | None:
+        """The job's upload (None: a fleet prior's job has none)."""
+        return Path(self.path) if self.kind == TRIP_LOG else None
 
 
 class IdempotencyRecord(Base):

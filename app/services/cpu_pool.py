@@ -136,7 +136,8 @@ class CpuPool:
 
     async def call(self, fn: Callable[P, R], *args: P.args, **kwargs: P.kwargs) -> R:
         """`fn(*args, **kwargs)` awaited from the pool's process, for work whose arguments and
-        result are small (they are pickled on the way) but whose computation is not."""
+        result are small (they are pickled on the way, by the executor's own thread, not the
+        loop) but whose computation is not: a calibration's or a fleet prior's fit."""
         executor = self._executor_now()
         loop = asyncio.get_running_loop()
         try:

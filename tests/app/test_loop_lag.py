@@ -178,12 +178,13 @@ SUITE = Sizes(
     page_items=20,
 )
 #: The largest the limits accept (bodies of RISKPRICING_MAX_BODY_BYTES, 64 MiB, at most;
-#: pages of 200); a fleet of a few hundred vehicles until a fleet prior over many is a job.
+#: pages of 200; the most vehicles a fleet prior is fitted over during its request,
+#: RISKPRICING_PRIOR_SYNC_MAX_VEHICLES).
 LARGEST = Sizes(
     trip_frames=2_000_000,
     state_count_entries=1_900_000,
     claim_rows=1_000_000,
-    fleet_vehicles=300,
+    fleet_vehicles=2_000,
     padded_body_bytes=60 * 1024 * 1024,
     page_items=200,
 )
@@ -239,15 +240,13 @@ class Heavy:
     """The heaviest request of its kind an operation accepts, sent while the loop is watched.
     `setup` runs once before it, `fresh` before each time it is sent (neither watched): what
     the service memoises (a posterior's figures, a profile's credibility) is then new each
-    time, so that a request sent again is as heavy as the first. `pending` says why a request
-    is known to hold the loop still: it is reported, not failed."""
+    time, so that a request sent again is as heavy as the first."""
 
     what: str
     send: Send
     status: int
     setup: Callable[[Scenario], None] | None = None
     fresh: Callable[[Scenario], None] | None = None
-    pending: str | None = None
 
 
 @dataclass(frozen=True)
@@ -509,11 +508,10 @@ LOOP_LAG_TABLE: dict[str, tuple[Heavy, ...] | Bounded] = {
     "read_batch": Bounded("one job row; its error report holds at most 1,000 entries"),
     "create_prior": (
         Heavy(
-            "a fleet prior over the fleet's vehicles (a few hundred until the fleet fit is a job)",
+            "a fleet prior over the fleet's vehicles (fitted during the request up to "
+            "RISKPRICING_PRIOR_SYNC_MAX_VEHICLES, a job beyond)",
             made("prior_id", lambda s: s.post("/v1/priors", {"source": "fleet", "activate": True})),
             201,
-            pending="the fleet fit runs on the loop until a fleet prior over many vehicles is "
-            "a job",
         ),
         Heavy(
             "a manual prior at the extreme accepted shapes, padded to the body size",
@@ -524,6 +522,7 @@ LOOP_LAG_TABLE: dict[str, tuple[Heavy, ...] | Bounded] = {
             201,
         ),
     ),
+    "read_prior_job": Bounded("one row: a fleet prior job's status, and its prior once fitted"),
     "list_priors": Bounded(
         "a page of at most 200 priors, each of fixed size (four Betas, two strengths)"
     ),
@@ -657,12 +656,11 @@ class Watched:
     within: bool
 
     def __str__(self) -> str:
-        pending = f" [pending: {self.heavy.pending}]" if self.heavy.pending else ""
         seen = self.worst
         return (
             f"{self.operation}: {self.heavy.what}: loop held {seen.held_ms:.0f} ms (late by "
             f"{seen.late_ms:.0f}), /healthz {seen.healthz_net_ms:.0f} ms (took "
-            f"{seen.healthz_ms:.0f}); {self.attempts} sent, {self.took_s:.1f} s{pending}"
+            f"{seen.healthz_ms:.0f}); {self.attempts} sent, {self.took_s:.1f} s"
         )
 
 
@@ -726,8 +724,8 @@ def run_table(database_url: str, tmp_path: Path, sizes: Sizes, *, attempts: int)
 
 
 def over_the_bounds(watched: list[Watched]) -> list[str]:
-    """The requests that held the loop, but those known to (`Heavy.pending`)."""
-    return [str(seen) for seen in watched if not seen.within and seen.heavy.pending is None]
+    """The requests that held the loop."""
+    return [str(seen) for seen in watched if not seen.within]
 
 
 def test_no_route_holds_the_loop(database_url: str, tmp_path: Path) -> None:
