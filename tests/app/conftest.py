@@ -23,6 +23,7 @@ from pathlib import Path
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
 from app.db.engine import make_engine, make_session_factory, make_write_engine
@@ -109,6 +110,10 @@ def client(settings: Settings) -> Iterator[TestClient]:
         yield test_client
 
 
+#: Read and write session factories on one database (the `sessions` fixture).
+Sessions = tuple[sessionmaker[Session], sessionmaker[Session]]
+
+
 @dataclass(frozen=True)
 class TenantKey:
     name: str
@@ -128,6 +133,16 @@ def new_tenant(database_url: str) -> TenantKey:
     finally:
         engine.dispose()
     return TenantKey(name, key)
+
+
+@pytest.fixture
+def sessions(database_url: str, client: TestClient) -> Iterator[Sessions]:
+    """Read and write sessions on the suite's database (the client has migrated it)."""
+    engine = make_engine(database_url)
+    try:
+        yield make_session_factory(engine), make_session_factory(make_write_engine(engine))
+    finally:
+        engine.dispose()
 
 
 @pytest.fixture

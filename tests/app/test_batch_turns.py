@@ -12,7 +12,6 @@ from __future__ import annotations
 import gzip
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -22,13 +21,13 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
-from app.db.engine import make_engine, make_session_factory, make_write_engine
+from app.db.engine import make_engine
 from app.db.tables import BatchJob, Tenant
 from app.services import job_queue
 from app.services.batches import Parked, process_job
 from app.services.job_queue import JobRun, claim_job
 from app.services.uploads import delete_job_files
-from tests.app.conftest import TenantKey, new_tenant
+from tests.app.conftest import Sessions, TenantKey, new_tenant
 from tests.app.service_process import ServiceProcess
 from tests.app.test_batch_faults import (
     assert_counted_once,
@@ -38,18 +37,6 @@ from tests.app.test_batch_faults import (
     read_job,
     wait_done,
 )
-
-Sessions = tuple[sessionmaker[Session], sessionmaker[Session]]
-
-
-@pytest.fixture
-def sessions(database_url: str, client: TestClient) -> Iterator[Sessions]:
-    """Read and write sessions on the suite's database (the client has migrated it)."""
-    engine = make_engine(database_url)
-    try:
-        yield make_session_factory(engine), make_session_factory(make_write_engine(engine))
-    finally:
-        engine.dispose()
 
 
 @pytest.fixture

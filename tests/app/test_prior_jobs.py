@@ -5,34 +5,20 @@ the one the request would have made."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import Settings
-from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.main import create_app
 from app.services.batches import process_job
 from app.services.cpu_pool import CpuPool
 from app.services.job_queue import claim_job
 from models import fit_fleet_prior
-from tests.app.conftest import TenantKey
+from tests.app.conftest import Sessions, TenantKey
 from tests.app.test_batch_faults import fail_other_jobs
 from tests.app.test_priors import fleet_counts, post_fleet
-
-Sessions = tuple[sessionmaker[Session], sessionmaker[Session]]
-
-
-@pytest.fixture
-def sessions(database_url: str, client: TestClient) -> Iterator[Sessions]:
-    engine = make_engine(database_url)
-    try:
-        yield make_session_factory(engine), make_session_factory(make_write_engine(engine))
-    finally:
-        engine.dispose()
 
 
 @pytest.fixture
