@@ -189,6 +189,13 @@ class Settings(BaseSettings):
         description="How long the response to a request with an Idempotency-Key is replayed, "
         "in seconds; then the key is free again and its record is deleted.",
     )
+    cache_mb: float = Field(
+        128.0,
+        ge=0,
+        description="Memory each process gives its memos of parsed profiles, priors, "
+        "calibrations and priced quotes, all together, in MiB; the least recently used go "
+        "first. 0 keeps none.",
+    )
     batch_max_crashes: int = Field(
         3,
         ge=1,

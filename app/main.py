@@ -32,6 +32,7 @@ from app.schemas.quotes import QuoteRequest
 from app.schemas.solve import SolveRequest
 from app.schemas.tenants import TenantPatch
 from app.schemas.trips import StateCountsRequest, TripRequest
+from app.services import memo
 from app.services import quotes as quote_service
 from app.services.cpu_pool import CpuPool
 from app.services.group_commit import GroupCommit
@@ -112,6 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessions = make_session_factory(engine)
         app.state.write_sessions = make_session_factory(make_write_engine(engine))
         app.state.key_cache = KeyCache(settings.auth_cache_ttl_s)
+        memo.set_budget(int(settings.cache_mb * memo.MIB))
         app.state.batch_queued = asyncio.Event()
         app.state.loop_lag = LoopLagMonitor()
         app.state.loop_lag.start()

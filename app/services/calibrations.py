@@ -97,7 +97,7 @@ def activate_calibration(
 
 
 #: Parsed calibrations by (database, primary key), as stored (stale is set per read).
-_CALIBRATIONS: Memo[tuple[str, int], CalibrationOut] = Memo(maxsize=256)
+_CALIBRATIONS: Memo[tuple[str, int], CalibrationOut] = Memo("calibrations")
 
 
 def calibration_by_pk(

@@ -1,21 +1,19 @@
 """The chain at a point of its parameters, and the state spaces quotes price under: pure
-functions of their arguments, memoised with functools.lru_cache (bounded, least recently used
-first, thread-safe, in C)."""
+functions of their arguments, memoised in the process's byte-bounded store (`memo`)."""
 
 from __future__ import annotations
-
-from functools import lru_cache
 
 from app.schemas.common import ResolvedStateSpace
 from app.schemas.quotes import QuoteRequest
 from app.services.codec import fields_under
+from app.services.memo import memoised
 from models import RiskChain, StateSpace, exit_analysis
 
 #: A stored state space: frame period, Thrd_detect, Thrd_deadline, D and c.
 _ConfigKey = tuple[float, float, float, int, int]
 
 
-@lru_cache(maxsize=1024)
+@memoised
 def _state_space(
     config: _ConfigKey, conflict_state: int | None, conflict_threshold_s: float | None
 ) -> StateSpace:
@@ -55,7 +53,7 @@ def space_for(config: ResolvedStateSpace, request: QuoteRequest) -> StateSpace:
     return _state_space(key, None, None)
 
 
-@lru_cache(maxsize=16_384)
+@memoised
 def exit_figures(
     space: StateSpace, alpha: float, beta: float, p0: float, p3: float
 ) -> tuple[float, float]:

@@ -110,7 +110,7 @@ def fit_blocks(
 #: The blocks of profiles stored without them, by (vehicle, version, fitting time): a profile
 #: never changes, so an entry is never stale.
 _LEGACY_BLOCKS: Memo[tuple[str, int, str], tuple[GoodnessOfFitOut, FamiliesOut]] = Memo(
-    maxsize=4096
+    "legacy_fit_blocks"
 )
 
 

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 
 from app.errors import FieldIssue, InvalidInputError
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteRequest
 from app.services.codec import fields_under, p0_model_from, profile_counts
+from app.services.memo import memoised
 from app.services.posteriors import point_p0, posterior_figures, vehicle_posterior
 from app.services.priors import per_state_strength_of, serves
 from models import (
@@ -116,7 +116,7 @@ def per_state_point(
     )
 
 
-@lru_cache(maxsize=16_384)
+@memoised
 def per_state_figures(
     space: StateSpace, alpha: tuple[float, ...], beta: tuple[float, ...], p0: float, p3: float
 ) -> tuple[float, float]:

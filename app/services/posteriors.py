@@ -129,7 +129,7 @@ class Figures:
     """Per item, p0 at the point: the logistic's MLE at the density, or the Beta's mean."""
 
 
-_FIGURES: Memo[tuple[Any, ...], Figures] = Memo(maxsize=16_384)
+_FIGURES: Memo[tuple[Any, ...], Figures] = Memo("posterior_figures")
 
 
 def posterior_figures(
@@ -259,7 +259,9 @@ def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
     )
 
 
-_CREDIBILITY: Memo[tuple[str, tuple[str, int] | None], ProfileCredibility] = Memo(maxsize=16_384)
+_CREDIBILITY: Memo[tuple[str, tuple[str, int] | None], ProfileCredibility] = Memo(
+    "profile_credibility"
+)
 
 
 def profile_credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibility:

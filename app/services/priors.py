@@ -260,7 +260,7 @@ def deactivate_prior(session: Session, tenant: TenantRef) -> None:
 
 #: Parsed priors by (database, primary key): a prior's body never changes, and whether it is
 #: active is read from the database by each transaction that prices, not from here.
-_PRIORS: Memo[tuple[str, int], PriorOut] = Memo(maxsize=256)
+_PRIORS: Memo[tuple[str, int], PriorOut] = Memo("priors")
 
 
 def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:

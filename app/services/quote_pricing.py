@@ -20,7 +20,6 @@ import copy
 import hashlib
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -47,7 +46,7 @@ from app.schemas.quotes import (
 )
 from app.services.chain_figures import exit_figures, space_for
 from app.services.codec import fields_under, finite_or_none, p0_model_from
-from app.services.memo import Memo
+from app.services.memo import Memo, memoised
 from app.services.per_state_pricing import (
     PerStatePoint,
     per_state_figures,
@@ -473,8 +472,9 @@ def _overrides(request: QuoteRequest) -> tuple[float | None, float | None]:
 #: time, the request by its JSON. A refusal (a `ServiceError`: an override no point of the
 #: posterior meets, a vehicle that is not priceable) is as much a function of them and is
 #: held too, so that a quote priced in a thread (`posteriors.OffTheLoop`) leaves its outcome,
-#: whichever it is, for the event loop to answer with. At most 16,384 are held.
-_QUOTES: Memo[tuple[Any, ...], QuotePreview | ServiceError] = Memo(maxsize=16_384)
+#: whichever it is, for the event loop to answer with (without its traceback, whose frames
+#: would keep the request's objects alive).
+_QUOTES: Memo[tuple[Any, ...], QuotePreview | ServiceError] = Memo("quote_previews")
 
 
 def quote_key(
@@ -502,7 +502,7 @@ def compute_quote(
         try:
             return _compute_quote(profile, request, context)
         except ServiceError as exc:
-            return exc
+            return exc.with_traceback(None)
 
     found = _QUOTES.get(quote_key(profile, request, context), outcome)
     if isinstance(found, ServiceError):
@@ -661,7 +661,7 @@ def _shares_of_claims(shares: list[float], h: tuple[float, ...], b: float) -> li
     return [part / total if total > 0 else 0.0 for part in parts]
 
 
-@lru_cache(maxsize=16_384)
+@memoised
 def _point_elasticities(
     space: StateSpace, alpha: float, beta: float, p3: float, p0: tuple[float, ...]
 ) -> tuple[tuple[float, ...], ...]:
@@ -692,7 +692,7 @@ def _elasticities(
     return Elasticities(alpha=alpha, beta=beta, p0=p0, p3=p3)
 
 
-@lru_cache(maxsize=256)
+@memoised
 def _alpha_median(gamma: tuple[float, float], theta: tuple[float, float]) -> float:
     return product_median(BetaPrior(*gamma), BetaPrior(*theta))
 

@@ -8,11 +8,9 @@ recomputing it from those gives the same figures (`quote_pricing` computes them)
 from __future__ import annotations
 
 import contextlib
-import threading
 from dataclasses import dataclass
 from typing import Any, cast
 
-from cachetools import LRUCache
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
@@ -37,29 +35,27 @@ QUOTE_ID_PATTERN = id_pattern("q_")
 
 
 #: Parsed profiles by (database, vehicle, version): a profile never changes once written, so
-#: an entry is never stale. At most 4096 are held; the least recently used goes first. The
-#: order of use changes on every read, so reads take the lock too: quotes are priced on the
-#: event loop's thread today, and the lock (never contended there, 0.2 us) keeps the cache
-#: sound for any other thread that prices one.
-_PROFILES: LRUCache[tuple[str, int, int], ProfileOut] = LRUCache(maxsize=4096)
-_PROFILES_LOCK = threading.Lock()
+#: an entry is never stale.
+_PROFILES: Memo[tuple[str, int, int], ProfileOut] = Memo("profiles")
+
+
+class _NoProfileError(LookupError):
+    """No such profile stored (not memoised)."""
 
 
 def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | None:
     """The stored profile, read and parsed once per process (a missing one is not cached)."""
-    key = (database_of(session), vehicle_pk, version)
+
+    def read() -> ProfileOut:
+        row = repositories.get_profile(session, vehicle_pk, version)
+        if row is None:
+            raise _NoProfileError
+        return ProfileOut.model_validate(row.body)
+
     try:
-        with _PROFILES_LOCK:
-            return _PROFILES[key]
-    except KeyError:
-        pass
-    row = repositories.get_profile(session, vehicle_pk, version)
-    if row is None:
+        return _PROFILES.get((database_of(session), vehicle_pk, version), read)
+    except _NoProfileError:
         return None
-    profile = ProfileOut.model_validate(row.body)
-    with _PROFILES_LOCK:
-        _PROFILES[key] = profile
-    return profile
 
 
 _VEHICLES = "riskpricing.vehicle_versions"
@@ -170,9 +166,8 @@ class IssuedQuote:
 
 
 #: Issued quotes' bodies by what their figures depend on (`quote_pricing.quote_key`): a warm
-#: quote is then its figures' dump, once made, with its id and time added (`quote_bodies`). At
-#: most 16,384 are held, as many as the figures' own memo.
-_BODIES: Memo[tuple[Any, ...], QuoteBody] = Memo(maxsize=16_384)
+#: quote is then its figures' dump, once made, with its id and time added (`quote_bodies`).
+_BODIES: Memo[tuple[Any, ...], QuoteBody] = Memo("quote_bodies")
 
 
 def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> IssuedQuote:

@@ -161,6 +161,7 @@ class Sizes:
     state_count_entries: int
     claim_rows: int
     fleet_vehicles: int
+    """The tenant's vehicles when its fleet prior is fitted: the batch's and the named ones."""
     padded_body_bytes: int
     page_items: int
     """Quotes and profile versions stored for a page of them."""
@@ -279,6 +280,10 @@ def columns_trip(trip_id: str, n_frames: int) -> dict[str, Any]:
     }
 
 
+#: The vehicles the table's other requests make, beside the batch's.
+NAMED_VEHICLES = ("HEAVY", "THIN", "WARM")
+
+
 def fleet_log(n_vehicles: int) -> bytes:
     """A CSV trip log of two short trips for each of `n_vehicles` vehicles."""
     lines = ["vehicle_id,trip_id,t_s,ttc_s,density_veh_per_km"]
@@ -299,7 +304,7 @@ def fleet_log(n_vehicles: int) -> bytes:
 def claims_csv(scenario: Scenario) -> bytes:
     """Claim rows over the fleet's vehicles (and as many unknown ones), a year each."""
     lines = ["vehicle_id,period_start,period_end,exposure_trips,claim_count,claim_amounts"]
-    n_fleet = scenario.sizes.fleet_vehicles
+    n_fleet = scenario.sizes.fleet_vehicles - len(NAMED_VEHICLES)
     for index in range(scenario.sizes.claim_rows):
         vehicle = f"fleet-{index % n_fleet}" if index % 2 == 0 else f"unknown-{index}"
         claims = index % 3 == 0
@@ -311,7 +316,7 @@ def claims_csv(scenario: Scenario) -> bytes:
 def post_batch_and_wait(scenario: Scenario) -> httpx.Response:
     made = scenario.http.post(
         "/v1/batches",
-        content=fleet_log(scenario.sizes.fleet_vehicles),
+        content=fleet_log(scenario.sizes.fleet_vehicles - len(NAMED_VEHICLES)),
         headers={**scenario.tenant.headers, "Content-Type": "text/csv"},
     )
     assert made.status_code == 202, made.text
