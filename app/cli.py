@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -158,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     import uvicorn
 
     from app.http_protocol import UpgradeIgnoringProtocol
+
+    # The kernels compiled (or found in numba's cache) by a child first, so that every worker
+    # loads them from the cache: a process that compiles them keeps LLVM's memory, 60 MB
+    # (docs/service.md, "Memory"). Should the child fail, each worker compiles its own.
+    subprocess.run([sys.executable, "-m", "models.warmup"], check=False)
 
     uvicorn.run(
         "app.main:app",

@@ -4,9 +4,10 @@ The file is streamed, never read whole; progress is shown as `app.upload_progres
 on a terminal, plain lines elsewhere). What happens when something fails:
 
 - The upload (`POST /v1/batches`) and each poll (`GET /v1/batches/{id}`) are tried again after
-  a connection error, a timeout or a 5xx, `RetryPolicy.attempts` times in all, waiting longer
-  each time (`RetryPolicy.delay_s`). Any other answer is final: a 4xx is printed with the
-  server's problem detail and not tried again.
+  a connection error, a timeout, a 5xx or a 429 (the tenant's queue of uploads is full),
+  `RetryPolicy.attempts` times in all, waiting longer each time (`RetryPolicy.delay_s`), or
+  the answer's Retry-After where that is longer. Any other answer is final: a 4xx is printed
+  with the server's problem detail and not tried again.
 - Every attempt of the upload sends the same Idempotency-Key (`--idempotency-key`, or one made
   once per invocation) and re-opens the file, streaming it from its first byte. The server
   answers a key it knows with the job it made for it (same file, by SHA-256), so an upload
@@ -72,7 +73,7 @@ class ExitCode(IntEnum):
 
 @dataclass(frozen=True)
 class RetryPolicy:
-    """How a request that met a connection error or a 5xx is tried again.
+    """How a request that met a connection error, a 5xx or a 429 is tried again.
 
     Exponential backoff with equal jitter: before retry n (1, 2, ...) wait between half and
     all of `min(cap_s, base_s * 2**(n - 1))`, so that clients that failed together do not
@@ -118,8 +119,11 @@ class _Requests:
     progress: UploadProgress
 
     def send(self, what: str, build: Callable[[], httpx.Request]) -> httpx.Response:
-        """The first answer below 500 to a request that `build` makes anew for each attempt."""
+        """The first answer, other than a 5xx or a 429, to a request that `build` makes anew
+        for each attempt. A retry waits the backoff's delay, or the answer's Retry-After
+        (seconds) where that is longer: a 429 says when the tenant's queue has room."""
         for attempt in range(1, self.retry.attempts + 1):
+            retry_after_s = 0.0
             try:
                 response = self.client.send(build())
             except RETRIED as exc:
@@ -127,18 +131,26 @@ class _Requests:
             except httpx.TransportError as exc:  # no use trying again: a bad URL, say
                 raise _RequestFailedError(f"{what}: {type(exc).__name__}: {exc}") from exc
             else:
-                if response.status_code < 500:
+                if response.status_code < 500 and response.status_code != 429:
                     return response
                 reason = _status_line(response)
+                retry_after_s = _retry_after_s(response)
             if attempt == self.retry.attempts:
                 raise _RequestFailedError(f"{what}: {reason} ({attempt} attempts, giving up)")
-            delay_s = self.retry.delay_s(attempt, random.random())
+            delay_s = max(self.retry.delay_s(attempt, random.random()), retry_after_s)
             self.progress.note(
                 f"riskpricing upload: {what}: {reason}; retry {attempt} of "
                 f"{self.retry.attempts - 1} in {delay_s:.1f} s"
             )
             self.sleep(delay_s)
         raise AssertionError("unreachable: the last attempt returns or raises")
+
+
+def _retry_after_s(response: httpx.Response) -> float:
+    """The answer's Retry-After in seconds (0 without one, or with an HTTP date, which the
+    service never sends)."""
+    value = response.headers.get("Retry-After", "")
+    return float(value) if value.isdigit() else 0.0
 
 
 def _problem(response: httpx.Response) -> dict[str, object] | None:

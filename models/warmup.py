@@ -27,3 +27,7 @@ def warm_up() -> None:
     telemetry = Telemetry.from_columns(t_s, ttc_s=np.array([np.nan, 3.0, 2.0, np.nan]))
     count_trip(telemetry, space, density_veh_per_km=np.full(4, 20.0))
     exit_analysis(RiskChain.from_parameters(space, alpha=0.02, beta=0.3, p0=0.9, p3=0.01))
+
+
+if __name__ == "__main__":  # `python -m models.warmup`: compile (or load) the kernels, and end
+    warm_up()

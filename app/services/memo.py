@@ -35,9 +35,12 @@ MIB = 1024 * 1024
 #: Until the app sets it (`RISKPRICING_CACHE_MB`'s default).
 DEFAULT_BUDGET_BYTES = 128 * MIB
 
-#: Objects shared by every value (classes, functions, modules) and objects without references
-#: to follow: counted by `sys.getsizeof` alone (an array's own buffer included), never entered.
+#: Objects without references to follow: counted by `sys.getsizeof` alone (an array's own
+#: buffer included).
 _LEAVES = (str, bytes, bytearray, int, float, complex, bool, type(None), np.ndarray, np.generic)
+_LEAF_TYPES = frozenset(_LEAVES)
+_SEQUENCE_TYPES = frozenset((tuple, list, set, frozenset))
+#: Objects shared by every value: not counted.
 _SHARED = (
     type,
     types.FunctionType,
@@ -46,46 +49,68 @@ _SHARED = (
     types.ModuleType,
     enum.Enum,
 )
+#: Each class's slot names, its bases' included, found once.
+_SLOTS: dict[type, tuple[str, ...]] = {}
 
 
 def deep_size(value: object) -> int:
     """Bytes that `value` and what it refers to hold, each object counted once: containers,
     instances' `__dict__` and slots (pydantic models and dataclasses among them), arrays by
     their buffers. Classes, functions, modules and enum members are shared by every value
-    and not counted."""
+    and not counted. About a microsecond an object."""
     seen: set[int] = set()
-    stack: list[object] = [value]
+    stack: list[Any] = [value]
     total = 0
+    getsizeof = sys.getsizeof
     while stack:
         item = stack.pop()
-        if id(item) in seen or isinstance(item, _SHARED):
+        if id(item) in seen:
             continue
         seen.add(id(item))
-        total += sys.getsizeof(item)
-        if isinstance(item, _LEAVES):
-            continue
-        if isinstance(item, dict):
+        kind = type(item)
+        # The common objects first, by their exact type; then any other by what it is.
+        if kind in _LEAF_TYPES:
+            total += getsizeof(item)
+        elif kind is dict:
+            total += getsizeof(item)
             stack.extend(item.keys())
             stack.extend(item.values())
-        elif isinstance(item, (tuple, list, set, frozenset)):
+        elif kind in _SEQUENCE_TYPES:
+            total += getsizeof(item)
             stack.extend(item)
-        else:
-            stack.extend(_attributes(item))
+        elif not isinstance(item, _SHARED):
+            total += getsizeof(item)
+            stack.extend(_references(item))
     return total
 
 
-def _attributes(item: object) -> list[object]:
-    """An instance's attribute values: its `__dict__` (itself counted) and its slots."""
+def _references(item: object) -> list[object]:
+    """What an object that is not one of the exact types `deep_size` knows refers to: a
+    subclass of a leaf, none; of a container, its items; an instance, its `__dict__` (itself
+    counted) and its slots."""
+    if isinstance(item, _LEAVES):
+        return []
+    if isinstance(item, dict):
+        return [*item.keys(), *item.values()]
+    if isinstance(item, (tuple, list, set, frozenset)):
+        return list(item)
     found: list[object] = []
     instance_dict = getattr(item, "__dict__", None)
     if isinstance(instance_dict, dict):
         found.append(instance_dict)
-    for cls in type(item).__mro__:
-        for name in cls.__dict__.get("__slots__", ()):
-            if name not in ("__dict__", "__weakref__"):
-                slot = getattr(item, name, None)
-                if slot is not None:
-                    found.append(slot)
+    kind = type(item)
+    names = _SLOTS.get(kind)
+    if names is None:
+        names = _SLOTS[kind] = tuple(
+            name
+            for cls in kind.__mro__
+            for name in cls.__dict__.get("__slots__", ())
+            if name not in ("__dict__", "__weakref__")
+        )
+    for name in names:
+        slot = getattr(item, name, None)
+        if slot is not None:
+            found.append(slot)
     return found
 
 

@@ -53,6 +53,10 @@ SLOW_JOBS = {
     "batch_poll_s": "0.05",
 }
 KILLS = 20
+#: How long a restarted service may take to resume a job whose lease has run out or that was
+#: given back: a guard against a job left waiting, not a speed check (a lease not honoured
+#: leaves it waiting for ever), so far above the seconds a loaded machine takes.
+RESUMED_WITHIN_S = 120.0
 
 
 Expected = dict[str, tuple[list[list[int]], int]]
@@ -249,7 +253,10 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
             while (seen := read_job(service.url, tenant, job_id))["status"] == "running" and (
                 seen["attempts"] == attempts
             ):
-                time.sleep(0.02)  # the dead worker's lease running out
+                # The dead worker's 1 s lease running out: 0.1 to 2.5 s on a quiet machine,
+                # up to 31 s seen with other suites loading both cores.
+                assert time.monotonic() - back_at < RESUMED_WITHIN_S, (point, seen)
+                time.sleep(0.02)
             resumed_after_s.append(time.monotonic() - back_at)
             done = wait_done(service.url, tenant, job_id)
             assert (done["status"], done["failures"], done["crashes"]) == ("succeeded", 0, 0), (
@@ -260,10 +267,7 @@ def test_killed_at_random_points_every_job_ends_as_an_uninterrupted_run(
         assert leftovers(service.batch_dir) == []
     finally:
         service.kill()
-    # Resumed once the dead worker's 1 s lease ran out: typically 0.1 to 2.5 s after the
-    # restart, up to 6 s with other test suites loading both cores. The bound is a guard
-    # against a lease not honoured (a job left waiting), not a speed check, so it is generous.
-    assert max(resumed_after_s) < 15.0, resumed_after_s
+    print("resumed after (s):", sorted(round(seconds, 1) for seconds in resumed_after_s))
     # Where the kills fell, by the progress the database held: where they were placed.
     assert phases == {"upload": 5, "read": 5, "apply": 10}, phases
 
@@ -297,11 +301,11 @@ def _upload_ignoring_errors(url: str, tenant: TenantKey, body: Any, key: str) ->
 def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
     database_url: str, client: TestClient, tmp_path: Path
 ) -> None:
-    """A long lease (60 s), so that only a job given back is resumed at once, and a job that
-    outlasts the request in flight (about 3 s against 0.6 s)."""
+    """A lease longer than the test may wait (600 s), so that only a job given back is
+    resumed, and a job that outlasts the request in flight (about 3 s against 0.6 s)."""
     body, expected = fleet_log(parts=12)
     service = ServiceProcess(
-        database_url, tmp_path / "spool", **{**SLOW_JOBS, "batch_lease_s": "60"}
+        database_url, tmp_path / "spool", **{**SLOW_JOBS, "batch_lease_s": "600"}
     )
     service.start()
     tenant, other = new_tenant(database_url), new_tenant(database_url)
@@ -343,9 +347,9 @@ def test_sigterm_lets_requests_finish_and_gives_the_job_back_at_once(
         assert (status, lease) == ("queued", None)
         back_at = service.start()
         while read_job(service.url, tenant, job["job_id"])["attempts"] < 2:
+            # Resumed: given back, since its lease has far from run out.
+            assert time.monotonic() - back_at < RESUMED_WITHIN_S
             time.sleep(0.02)
-        # Resumed at once, not after the 60 s lease (a generous bound: see the kills' test).
-        assert time.monotonic() - back_at < 15.0
         for who, job_id in ((tenant, job["job_id"]), (other, answers[0].json()["job_id"])):
             done = wait_done(service.url, who, job_id)
             assert (done["status"], done["failures"]) == ("succeeded", 0), done

@@ -474,3 +474,30 @@ def test_the_command_passes_its_timeout(
         cli.main(["upload", "log.csv", "--timeout", "-1"])
     assert exit_info.value.code == 2
     assert "'-1' is not a number of seconds >= 0" in capsys.readouterr().err
+
+
+def test_a_full_queue_is_waited_for_as_its_retry_after_says(tmp_path: Path) -> None:
+    """A 429 (the tenant's queue of uploads at its limit) is tried again after its
+    Retry-After, which is longer than the backoff; the job it then makes is followed."""
+    full = httpx.Response(
+        429,
+        headers={"Retry-After": "60"},
+        content=json.dumps(
+            {
+                "type": "limit-exceeded",
+                "title": "Limit exceeded",
+                "status": 429,
+                "detail": "the tenant has 1000 uploads queued",
+                "errors": [],
+            }
+        ).encode(),
+    )
+    script = Scripted(
+        [full, full, httpx.Response(202, json=job_json("queued"))],
+        [httpx.Response(200, json=job_json("succeeded"))],
+    )
+    code, text, time = run_scripted(tmp_path, script)
+    assert code == ExitCode.SUCCEEDED, text
+    assert script.count("POST") == 3
+    assert time.sleeps_s[:2] == [60.0, 60.0]
+    assert "429 Limit exceeded: the tenant has 1000 uploads queued; retry 1" in text
