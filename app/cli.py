@@ -204,7 +204,7 @@ def _create_tenant(name: str, state_space: str | None, model_family: str) -> int
     from app.db.engine import make_engine, make_session_factory, make_write_engine
     from app.errors import ServiceError
     from app.schemas.common import MODEL_FAMILIES, StateSpaceConfig
-    from app.services.codec import space_from_config, space_to_json
+    from app.services.state_spaces import space_from_config, space_to_json
     from app.services.tenants import create_tenant
 
     settings = get_settings()

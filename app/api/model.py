@@ -9,9 +9,9 @@ from app.api.bodies import read_json
 from app.api.deps import SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.schemas.solve import SolveRequest, SolveResponse
-from app.services.codec import space_from_config
 from app.services.cpu_pool import CpuPool
 from app.services.solve import INLINE_INTERVALS, solved_json
+from app.services.state_spaces import space_from_config
 
 router = APIRouter(prefix="/v1/model", tags=["model"])
 

@@ -87,7 +87,7 @@ class Trip(Base):
     content_sha256: Mapped[str] = mapped_column(String(64))
     #: `TripSummaryOut` in its JSON form but for `transition_counts`, which is `counts`.
     summary: Mapped[dict[str, Any]] = mapped_column(JSON)
-    #: The trip's (D+3) x (D+3) counts as a compact record (`codec.pack_counts`).
+    #: The trip's (D+3) x (D+3) counts as a compact record (`count_records.pack_counts`).
     counts: Mapped[bytes] = mapped_column(LargeBinary)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
@@ -104,9 +104,9 @@ class TripSums(Base):
     )
     n_trips: Mapped[int] = mapped_column(BigInteger)
     transitions: Mapped[int] = mapped_column(BigInteger)
-    #: The trips' summed counts (`codec.pack_counts`).
+    #: The trips' summed counts (`count_records.pack_counts`).
     counts: Mapped[bytes] = mapped_column(LargeBinary)
-    #: Each part's sums of k, n, k^2, k n, n^2 and n^3 (`codec.moments_to_json`): JSON,
+    #: Each part's sums of k, n, k^2, k n, n^2 and n^3 (`stored_counts.moments_to_json`): JSON,
     #: whose integers are exact past 64 bits.
     moments: Mapped[dict[str, Any]] = mapped_column(JSON)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Annotated, Generic, TypeVar, get_args
 
@@ -63,6 +64,11 @@ ModelFamily = Family
 """A model family (`models.families`, docs/model.md, section 14): `paper`, alpha and beta shared by
 all conflict rows, or `per_state`, alpha_i and beta_i per row shrunk toward the shared estimate."""
 MODEL_FAMILIES: tuple[ModelFamily, ...] = get_args(Family)
+
+
+def finite_or_none(value: float) -> float | None:
+    """JSON has no inf or NaN: they become null (with a flag beside them in the contract)."""
+    return float(value) if math.isfinite(value) else None
 
 
 class Strict(BaseModel):

@@ -19,9 +19,10 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db import repositories
 from app.db.base import utc_now
 from app.services import trip_history
-from app.services.codec import pack_counts, space_from_json
+from app.services.count_records import pack_counts
 from app.services.ingest import add_counts, lock_vehicle, trip_summary_json
 from app.services.job_queue import JobRun
+from app.services.state_spaces import space_from_json
 from app.services.trip_store import TripStore
 from models import StateSpace, TransitionCounts, TripCounter, TripSummary
 

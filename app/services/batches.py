@@ -52,8 +52,8 @@ from app.db.tables import FLEET_PRIOR
 from app.lazy_imports import freeze_new_modules, import_then_freeze
 from app.services import job_queue, job_resume, prior_jobs
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
-from app.services.codec import space_to_json
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
+from app.services.state_spaces import space_to_json
 from app.services.tenants import TenantRef, default_space
 from app.services.trip_store import TripStore
 from app.services.uploads import delete_job_files, scratch_path

@@ -37,11 +37,11 @@ from app.schemas.calibrations import (
     ValidationGroup,
     ValidationOut,
 )
-from app.schemas.common import ModelFamily
+from app.schemas.common import ModelFamily, finite_or_none
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import Interval, ProfileOut
 from app.services import per_state_pricing, priors
-from app.services.codec import fields_under, finite_or_none
+from app.services.field_errors import fields_under
 from app.services.posteriors import reference_frequency
 from app.services.tenants import TenantRef
 from models import Calibration as ModelCalibration

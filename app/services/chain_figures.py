@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from app.schemas.common import ResolvedStateSpace
 from app.schemas.quotes import QuoteRequest
-from app.services.codec import fields_under
+from app.services.field_errors import fields_under
 from app.services.memo import memoised
 from models import RiskChain, StateSpace, exit_analysis
 

@@ -29,6 +29,7 @@ from app.errors import (
     LimitExceededError,
     unreadable_body,
 )
+from app.schemas.common import finite_or_none
 from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
     ColumnarFrames,
@@ -40,18 +41,10 @@ from app.schemas.trips import (
     TripSummaryOut,
 )
 from app.services import profiles, trip_history
-from app.services.codec import (
-    counts_from_json,
-    counts_to_json,
-    fields_under,
-    finite_or_none,
-    pack_counts,
-    resolved,
-    space_from_config,
-    space_from_json,
-    space_to_json,
-    unpack_counts,
-)
+from app.services.count_records import pack_counts, unpack_counts
+from app.services.field_errors import fields_under
+from app.services.state_spaces import resolved, space_from_config, space_from_json, space_to_json
+from app.services.stored_counts import counts_from_json, counts_to_json
 from app.services.tenants import TenantRef, default_space
 from models import (
     MAX_DENSITY_VEH_PER_KM,

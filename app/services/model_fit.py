@@ -16,6 +16,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import repositories
+from app.schemas.common import finite_or_none
 from app.schemas.fit import (
     DriftOut,
     FamiliesOut,
@@ -26,8 +27,8 @@ from app.schemas.fit import (
 )
 from app.schemas.profiles import ProfileOut
 from app.services import trip_history
-from app.services.codec import finite_or_none, profile_counts
 from app.services.memo import Memo
+from app.services.stored_profiles import profile_counts
 from models import (
     AlphaBetaFit,
     FamilyComparison,

@@ -24,10 +24,11 @@ from app.errors import FieldIssue, InvalidInputError
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteRequest
-from app.services.codec import fields_under, p0_model_from, profile_counts
+from app.services.field_errors import fields_under
 from app.services.memo import memoised
 from app.services.posteriors import point_p0, posterior_figures, vehicle_posterior
 from app.services.priors import per_state_strength_of, serves
+from app.services.stored_profiles import p0_model_from, profile_counts
 from models import (
     StateSpace,
     TransitionCounts,

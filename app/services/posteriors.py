@@ -28,9 +28,10 @@ from typing import Any
 from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
 from app.schemas.profiles import ProfileOut
 from app.services.chain_figures import exit_figures
-from app.services.codec import p0_model_from, profile_counts, space_of
 from app.services.memo import Memo
 from app.services.priors import fleet_prior_of, per_state_strength_of, serves
+from app.services.state_spaces import space_of
+from app.services.stored_profiles import p0_model_from, profile_counts
 from models import (
     BAND_DRAWS,
     PARTS,

@@ -34,10 +34,11 @@ from app.schemas.priors import (
     PriorRequest,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.codec import counts_from_json, resolved, space_from_json, space_to_json
 from app.services.memo import Memo
 from app.services.pagination import decode_cursor
 from app.services.resource_ids import id_pattern, new_id
+from app.services.state_spaces import resolved, space_from_json, space_to_json
+from app.services.stored_counts import counts_from_json
 from app.services.tenants import TenantRef, default_space
 from models import (
     PARTS,

@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+from operator import attrgetter
+
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
 from app.db.base import utc_now
 from app.db.tables import Prior, RiskProfile, Vehicle
 from app.errors import NotFoundError
-from app.schemas.common import Page
+from app.schemas.common import Page, finite_or_none
 from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
 from app.services import priors
-from app.services.codec import counts_from_json, finite_or_none, resolved, space_from_json
 from app.services.model_fit import fit_blocks, with_fit_blocks
-from app.services.pagination import decode_cursor
+from app.services.pagination import read_page
 from app.services.posteriors import profile_credibility
+from app.services.state_spaces import resolved, space_from_json
+from app.services.stored_counts import counts_from_json
 from models import (
     MODEL_VERSION,
     InvalidParameterError,
@@ -148,10 +151,15 @@ def list_profiles(
     vehicle = repositories.get_vehicle(session, tenant_id, vehicle_id)
     if vehicle is None:
         raise NotFoundError(f"vehicle {vehicle_id!r} not found")
-    before = decode_cursor(cursor)
-    rows = repositories.list_profiles(session, vehicle.id, before_version=before, limit=limit + 1)
-    items = [ProfileOut.model_validate(row.body) for row in rows[:limit]]
-    next_cursor = str(items[-1].version) if len(rows) > limit else None
+    rows, next_cursor = read_page(
+        lambda before, n: repositories.list_profiles(
+            session, vehicle.id, before_version=before, limit=n
+        ),
+        attrgetter("version"),
+        limit=limit,
+        cursor=cursor,
+    )
+    items = [ProfileOut.model_validate(row.body) for row in rows]
     return Page[ProfileOut](items=_as_read(session, tenant_id, items), next_cursor=next_cursor)
 
 

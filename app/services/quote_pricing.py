@@ -27,7 +27,7 @@ import numpy as np
 from app.db.base import utc_now
 from app.errors import FieldIssue, InvalidInputError, NotPriceableError, ServiceError
 from app.schemas.calibrations import CalibrationOut
-from app.schemas.common import ModelFamily
+from app.schemas.common import ModelFamily, finite_or_none
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import (
@@ -45,7 +45,7 @@ from app.schemas.quotes import (
     TrafficResult,
 )
 from app.services.chain_figures import exit_figures, space_for
-from app.services.codec import fields_under, finite_or_none, p0_model_from
+from app.services.field_errors import fields_under
 from app.services.memo import Memo, memoised
 from app.services.per_state_pricing import (
     PerStatePoint,
@@ -55,6 +55,7 @@ from app.services.per_state_pricing import (
 )
 from app.services.posteriors import posterior_figures, profile_credibility
 from app.services.priors import serves
+from app.services.stored_profiles import p0_model_from
 from models import (
     MODEL_VERSION,
     BetaPrior,

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import orjson
 
+from app.schemas.common import finite_or_none
 from app.schemas.solve import SolveRequest, SolveResponse, StateOut
-from app.services.codec import fields_under, finite_or_none, resolved, space_from_config
+from app.services.field_errors import fields_under
+from app.services.state_spaces import resolved, space_from_config
 from models import (
     InvalidParameterError,
     P0Model,

@@ -20,7 +20,7 @@ from app.db.tables import ApiKey, Tenant
 from app.errors import ConflictError, UnauthenticatedError
 from app.schemas.common import ModelFamily, StateSpaceConfig
 from app.schemas.tenants import TenantOut, TenantPatch
-from app.services.codec import resolved, space_from_config
+from app.services.state_spaces import resolved, space_from_config
 from models import StateSpace
 
 KEY_PREFIX = "rpk_"

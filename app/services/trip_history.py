@@ -23,7 +23,8 @@ from sqlalchemy.orm import Session
 
 from app.db import trip_history
 from app.db.trip_history import StoredCheckpoint, StoredSums
-from app.services.codec import moments_from_json, moments_to_json, pack_counts, unpack_counts
+from app.services.count_records import pack_counts, unpack_counts
+from app.services.stored_counts import moments_from_json, moments_to_json
 from models import (
     Checkpoint,
     StateSpace,

@@ -1,14 +1,15 @@
 """Per-trip storage, once: each trip's counts as a compact record, and each vehicle's trip history
 in bounded space (docs/model.md, sections 10 and 13).
 
-* `trips.counts`: the trip's (D+3) x (D+3) counts as a `codec.pack_counts` record; the stored
-  summary drops its dense `transition_counts` (the API shows them from the record, unchanged).
+* `trips.counts`: the trip's (D+3) x (D+3) counts as a `count_records.pack_counts` record; the
+  stored summary drops its dense `transition_counts` (the API shows them from the record,
+  unchanged).
 * `trip_sums`: per vehicle with trips, their number, transitions out of rows 1..D, summed
   counts and each part's between-trip moments.
 * `drift_checkpoints`: the cumulative counts the fit route's drift test cuts at.
 
 Existing trips are converted a vehicle at a time, in the order of their primary keys (the order
-they were recorded), with the service's own functions (`models.TripHistory`, `codec`,
+they were recorded), with the service's own functions (`models.TripHistory`, `count_records`,
 `services.trip_history`), so the rows are those the service would have written; a later change
 of the record's format (its first byte names it) comes with a migration of its own. The
 downgrade writes the dense counts back into each summary and drops the rest.
@@ -27,8 +28,9 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 from alembic import op
+from app.services.count_records import pack_counts, unpack_counts
+from app.services.state_spaces import space_from_json
 
-from app.services.codec import pack_counts, space_from_json, unpack_counts
 from app.services.trip_history import stored_checkpoints, stored_sums
 from models import Checkpoint, StateSpace, TripHistory, older_half_threshold
 

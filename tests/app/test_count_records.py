@@ -1,6 +1,6 @@
-"""Count records (`codec.pack_counts`, `unpack_counts`): every matrix of counts >= 0 comes back
-exactly, whatever its size and its counts (to 2^63 - 1), and a record of another size, or one cut
-short or damaged, is refused rather than read as other counts."""
+"""Count records (`count_records.pack_counts`, `unpack_counts`): every matrix of counts >= 0
+comes back exactly, whatever its size and its counts (to 2^63 - 1), and a record of another
+size, or one cut short or damaged, is refused rather than read as other counts."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from numpy.typing import NDArray
 
-from app.services.codec import pack_counts, unpack_counts
+from app.services.count_records import pack_counts, unpack_counts
 
 COUNTS = st.one_of(
     st.just(0), st.integers(1, 254), st.integers(255, 2**16), st.integers(0, 2**63 - 1)

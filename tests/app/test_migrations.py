@@ -18,7 +18,7 @@ from app.db.base import Base
 from app.db.engine import make_engine
 from app.db.migrate import alembic_config
 from app.main import create_app
-from app.services.codec import moments_from_json
+from app.services.stored_counts import moments_from_json
 from tests.app.conftest import TenantKey
 from tests.app.test_trip_history import stored
 from tests.app.trips import drift_cut, recorded_history, simulated_trips

@@ -25,7 +25,8 @@ from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.tables import DriftCheckpoint, Tenant, Trip, TripSums, Vehicle
 from app.main import create_app
 from app.services import trip_history
-from app.services.codec import moments_from_json, unpack_counts
+from app.services.count_records import unpack_counts
+from app.services.stored_counts import moments_from_json
 from models import (
     PARTS,
     PartCounts,
