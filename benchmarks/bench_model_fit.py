@@ -37,10 +37,10 @@ from app.main import create_app
 from app.services import trip_history
 from app.services.batch_apply import APPLY_GROUP_TRIPS
 from app.services.count_records import pack_counts
-from app.services.ingest import lock_vehicle
 from app.services.model_fit import fit_blocks
 from app.services.profiles import refit
 from app.services.stored_counts import counts_to_json
+from app.services.vehicle_counts import lock_vehicle
 from benchmarks.bench_service import trip_bodies
 from models import RiskChain, StateSpace, TransitionCounts, simulate_trips
 

@@ -212,7 +212,15 @@ from models.states import (
     DEFAULT_SIGMA_S,
     StateSpace,
 )
-from models.telemetry import Telemetry, TTCSource, time_to_accident, time_to_collision
+from models.telemetry import (
+    SOURCE_COLUMN,
+    SOURCE_COLUMNS,
+    TELEMETRY_COLUMNS,
+    Telemetry,
+    TTCSource,
+    time_to_accident,
+    time_to_collision,
+)
 from models.trip_counter import SEGMENT_GAP_PERIODS, TripCounter, TripSummary
 from models.trip_history import Checkpoint, PartMoments, TripHistory, grid_index, halves_at
 from models.warmup import warm_up
@@ -243,7 +251,10 @@ __all__ = [
     "SECONDS_PER_HOUR",
     "SEGMENT_GAP_PERIODS",
     "SHARE_TOLERANCE",
+    "SOURCE_COLUMN",
+    "SOURCE_COLUMNS",
     "TARGET_RELATIVE_ERROR",
+    "TELEMETRY_COLUMNS",
     "AlphaBetaFit",
     "BaselineFit",
     "BetaBinomialFit",

@@ -33,6 +33,25 @@ _SOURCE_CODES: dict[TTCSource, int] = {
     "gap": counting_pass.SOURCE_GAP,
     "ttc": counting_pass.SOURCE_TTC,
 }
+#: A trip's telemetry columns, as `Telemetry.from_columns` takes them (`t_s` first).
+TELEMETRY_COLUMNS = (
+    "t_s",
+    "x_follow_m",
+    "v_follow_mps",
+    "x_lead_m",
+    "v_lead_mps",
+    "length_m",
+    "gap_m",
+    "ttc_s",
+)
+#: The column whose presence picks each TTC source.
+SOURCE_COLUMN: dict[TTCSource, str] = {"positions": "x_lead_m", "gap": "gap_m", "ttc": "ttc_s"}
+#: The columns each TTC source needs.
+SOURCE_COLUMNS: dict[TTCSource, tuple[str, ...]] = {
+    "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
+    "gap": ("gap_m", "v_follow_mps", "v_lead_mps"),
+    "ttc": ("ttc_s",),
+}
 _EMPTY = np.empty(0, dtype=np.float64)
 _EMPTY.flags.writeable = False
 
@@ -96,25 +115,6 @@ class Telemetry:
         if t.ndim != 1:
             raise InvalidTelemetryError("t_s", None, "must be one-dimensional")
         n = t.shape[0]
-        given = [
-            name
-            for name, values in (("x_lead_m", x_lead_m), ("gap_m", gap_m), ("ttc_s", ttc_s))
-            if values is not None
-        ]
-        if len(given) != 1:
-            raise InvalidTelemetryError(
-                given[1] if len(given) > 1 else "x_lead_m",
-                None,
-                "give exactly one TTC source: positions (x_lead_m with x_follow_m, v_follow_mps, "
-                "v_lead_mps, length_m), gap_m (with v_follow_mps, v_lead_mps) or ttc_s"
-                + (f"; got {', '.join(given)}" if given else ""),
-            )
-        source: TTCSource = {"x_lead_m": "positions", "gap_m": "gap", "ttc_s": "ttc"}[given[0]]  # type: ignore[assignment]
-        required: dict[TTCSource, tuple[str, ...]] = {
-            "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
-            "gap": ("gap_m", "v_follow_mps", "v_lead_mps"),
-            "ttc": ("ttc_s",),
-        }
         supplied = {
             "x_follow_m": x_follow_m,
             "v_follow_mps": v_follow_mps,
@@ -124,10 +124,24 @@ class Telemetry:
             "gap_m": gap_m,
             "ttc_s": ttc_s,
         }
-        for name in required[source]:
+        given = [
+            (source, column)
+            for source, column in SOURCE_COLUMN.items()
+            if supplied[column] is not None
+        ]
+        if len(given) != 1:
+            raise InvalidTelemetryError(
+                given[1][1] if len(given) > 1 else "x_lead_m",
+                None,
+                "give exactly one TTC source: positions (x_lead_m with x_follow_m, v_follow_mps, "
+                "v_lead_mps, length_m), gap_m (with v_follow_mps, v_lead_mps) or ttc_s"
+                + (f"; got {', '.join(column for _, column in given)}" if given else ""),
+            )
+        source = given[0][0]
+        for name in SOURCE_COLUMNS[source]:
             if supplied[name] is None:
                 raise InvalidTelemetryError(name, None, f"is required with the {source} source")
-        used = {name: _column(name, supplied[name], n) for name in required[source]}
+        used = {name: _column(name, supplied[name], n) for name in SOURCE_COLUMNS[source]}
         return cls(
             source=source,
             t_s=_readonly(t),

@@ -18,6 +18,7 @@ from app.api.deps import (
     TenantDep,
 )
 from app.api.problems import PROBLEMS
+from app.api.trip_bodies import count_trip_body
 from app.api.unit_of_work import read_in_a_thread, unit_of_work
 from app.responses import json_response, page_response
 from app.schemas.common import (
@@ -107,7 +108,7 @@ async def post_trip(
     trip, idempotency = await _counted(
         request,
         idempotency_key,
-        ingest.count_trip_body,
+        count_trip_body,
         space,
         max_frames=settings.max_frames_per_trip,
         density_bin_veh_per_km=settings.density_bin_veh_per_km,

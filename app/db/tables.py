@@ -19,7 +19,7 @@ from sqlalchemy import (
     UniqueConstraint,
     text,
 )
-from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy.orm import Mapped, declared_attr, mapped_column
 
 from app.db.base import Base, UTCDateTime, utc_now
 
@@ -153,24 +153,26 @@ class RiskProfile(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
-class Prior(Base):
-    """A tenant's fleet prior (docs/model.md, section 10): fitted from its vehicles or set by hand,
-    numbered per tenant, never changed but for `active`; at most one per tenant is active."""
+class VersionedRecord:
+    """A tenant's record numbered per tenant, never changed but for `active`; at most one per
+    tenant is active (a partial unique index says so). Its queries: `app.db.versioned`."""
 
-    __tablename__ = "priors"
-    __table_args__ = (
-        UniqueConstraint("tenant_id", "version"),
-        Index(
-            "uq_priors_active_tenant_id",
-            "tenant_id",
-            unique=True,
-            sqlite_where=text("active"),
-            postgresql_where=text("active"),
-        ),
-    )
+    __tablename__: str
+
+    @declared_attr.directive
+    def __table_args__(cls) -> tuple[Any, ...]:  # noqa: N805 - a class attribute, made per class
+        return (
+            UniqueConstraint("tenant_id", "version"),
+            Index(
+                f"uq_{cls.__tablename__}_active_tenant_id",
+                "tenant_id",
+                unique=True,
+                sqlite_where=text("active"),
+                postgresql_where=text("active"),
+            ),
+        )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    prior_id: Mapped[str] = mapped_column(String(40), unique=True)
     tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
     version: Mapped[int] = mapped_column(Integer)
     active: Mapped[bool] = mapped_column(Boolean, default=False)
@@ -178,34 +180,26 @@ class Prior(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
-class Calibration(Base):
-    """A tenant's calibration to claims experience (docs/model.md, section 11), numbered per tenant,
-    never changed but for `active`; at most one per tenant is active."""
+class Prior(VersionedRecord, Base):
+    """A tenant's fleet prior (docs/model.md, section 10), fitted from its vehicles or set by
+    hand."""
+
+    __tablename__ = "priors"
+
+    prior_id: Mapped[str] = mapped_column(String(40), unique=True)
+
+
+class Calibration(VersionedRecord, Base):
+    """A tenant's calibration to claims experience (docs/model.md, section 11)."""
 
     __tablename__ = "calibrations"
-    __table_args__ = (
-        UniqueConstraint("tenant_id", "version"),
-        Index(
-            "uq_calibrations_active_tenant_id",
-            "tenant_id",
-            unique=True,
-            sqlite_where=text("active"),
-            postgresql_where=text("active"),
-        ),
-    )
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
     calibration_id: Mapped[str] = mapped_column(String(40), unique=True)
-    tenant_id: Mapped[int] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"))
-    version: Mapped[int] = mapped_column(Integer)
-    active: Mapped[bool] = mapped_column(Boolean, default=False)
     #: The prior the calibration's basis used (null: the MLE); another active prior makes it
     #: stale.
     prior_pk: Mapped[int | None] = mapped_column(
         ForeignKey("priors.id", ondelete="SET NULL"), default=None
     )
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
-    body: Mapped[dict[str, Any]] = mapped_column(JSON)
 
 
 class Quote(Base):

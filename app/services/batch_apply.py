@@ -20,10 +20,11 @@ from app.db import repositories
 from app.db.base import utc_now
 from app.services import trip_history
 from app.services.count_records import pack_counts
-from app.services.ingest import add_counts, lock_vehicle, trip_summary_json
 from app.services.job_queue import JobRun
 from app.services.state_spaces import space_from_json
 from app.services.trip_store import TripStore
+from app.services.trip_summaries import trip_summary_json
+from app.services.vehicle_counts import add_counts, lock_vehicle
 from models import StateSpace, TransitionCounts, TripCounter, TripSummary
 
 #: A vehicle's new trips are applied in transactions of at most this many (one refit each),

@@ -10,7 +10,7 @@ trips go on; in strict mode it fails the job.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,14 +23,22 @@ from app.schemas.common import IDENTIFIER_RULE, is_identifier
 from app.services.job_queue import JobRun
 from app.services.trip_logs import (
     FLOAT_COLUMNS,
-    KEY_COLUMNS,
     BadFileError,
     read_ahead,
     read_chunks,
+    require_log_columns,
     too_many_rows,
 )
 from app.services.trip_store import Key, TripStore
-from models import InvalidTelemetryError, StateSpace, Telemetry, TripCounter
+from models import (
+    SOURCE_COLUMN,
+    SOURCE_COLUMNS,
+    InvalidTelemetryError,
+    StateSpace,
+    Telemetry,
+    TripCounter,
+    TTCSource,
+)
 
 NOT_IDENTIFIERS = f"vehicle_id and trip_id must be identifiers: {IDENTIFIER_RULE}"
 
@@ -74,7 +82,7 @@ def count_file(
     trips = _OpenTrips(counter, store, run)
     line_offset = 2 if file_format == "csv" else 1  # the CSV header is line 1
     rows_before = 0
-    source: str | None = None
+    source: TTCSource | None = None
     chunks = read_chunks(
         path,
         file_format,
@@ -86,12 +94,9 @@ def count_file(
     )
     for batch, bytes_read in read_ahead(chunks, depth=2):
         names = set(batch.schema.names)
-        missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]
-        if missing:
-            raise BadFileError(f"the file has no column {', '.join(missing)}")
+        require_log_columns(names)
         if source is None:
-            # The TTC source is the file's: a ttc_s column, else a gap_m column, else positions.
-            source = "ttc_s" if "ttc_s" in names else "gap_m" if "gap_m" in names else "positions"
+            source = _ttc_source(names)
         if rows_before + batch.num_rows > settings.batch_max_rows:
             raise too_many_rows(settings.batch_max_rows)
         if rows_before + batch.num_rows <= counted_rows:
@@ -323,6 +328,14 @@ def _trip_rows(
     return trips
 
 
+def _ttc_source(names: Collection[str]) -> TTCSource:
+    """The TTC source of a log with these columns: its ttc_s, else its gap_m, else positions
+    (a log may hold every column: a row is counted from its source's alone)."""
+    return next(
+        (source for source in ("ttc", "gap") if SOURCE_COLUMN[source] in names), "positions"
+    )
+
+
 def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray[Any, np.dtype[np.float64]]:
     column = pc.cast(batch.column(name), pa.float64())
     return np.asarray(column.to_numpy(zero_copy_only=False), dtype=np.float64)
@@ -333,18 +346,14 @@ def _add_chunk(
     columns: dict[str, np.ndarray[Any, np.dtype[np.float64]]],
     rows: np.ndarray[Any, np.dtype[np.int64]],
     keep: np.ndarray[Any, np.dtype[np.bool_]],
-    source: str,
+    source: TTCSource,
     run: JobRun,
     strict: bool,
     first_line: int,
 ) -> None:
     """Add a chunk; a bad row fails its trip, whose rows are dropped before trying again."""
     lines = np.arange(rows.size) + first_line
-    wanted = {
-        "positions": ("x_follow_m", "v_follow_mps", "x_lead_m", "v_lead_mps", "length_m"),
-        "gap_m": ("gap_m", "v_follow_mps", "v_lead_mps"),
-        "ttc_s": ("ttc_s",),
-    }[source]
+    wanted = SOURCE_COLUMNS[source]
     while True:
         every = bool(keep.all())
         selected = columns if every else {name: values[keep] for name, values in columns.items()}

@@ -50,8 +50,8 @@ from models import InvalidParameterError, calibrate, split_claim_rows, trips_fro
 
 @dataclass(frozen=True, slots=True)
 class FittedCalibration:
-    """A calibration fitted, not yet stored: its id, version and time are placeholders that
-    `calibrations.store_calibration` sets."""
+    """A calibration fitted (`created_at` is when), not yet stored: its id and version are
+    placeholders that `calibrations.store_calibration` sets."""
 
     calibration: CalibrationOut
     prior_pk: int | None

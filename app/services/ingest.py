@@ -9,43 +9,33 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-import orjson
-from fastapi.exceptions import RequestValidationError
 from numpy.typing import NDArray
-from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.db import repositories
-from app.db.base import utc_now
-from app.db.tables import CountUpload, Trip, Vehicle
+from app.db.tables import CountUpload, Trip
 from app.errors import (
     ConflictError,
     FieldIssue,
     InvalidInputError,
-    LimitExceededError,
-    unreadable_body,
 )
-from app.schemas.common import finite_or_none
-from app.schemas.profiles import ProfileOut
 from app.schemas.trips import (
-    ColumnarFrames,
-    FrameRow,
     StateCountsRequest,
     StateCountsResponse,
     TripFields,
     TripResponse,
-    TripSummaryOut,
 )
-from app.services import profiles, trip_history
-from app.services.count_records import pack_counts, unpack_counts
+from app.services import trip_history
+from app.services.count_records import pack_counts
 from app.services.field_errors import fields_under
 from app.services.state_spaces import resolved, space_from_config, space_from_json, space_to_json
-from app.services.stored_counts import counts_from_json, counts_to_json
+from app.services.stored_counts import counts_to_json
 from app.services.tenants import TenantRef, default_space
+from app.services.trip_summaries import recorded_summary, trip_summary_out
+from app.services.vehicle_counts import MAX_TOTAL, add_counts, latest_profile, lock_vehicle
 from models import (
     MAX_DENSITY_VEH_PER_KM,
     StateSpace,
@@ -55,10 +45,6 @@ from models import (
     count_trip,
 )
 
-COLUMNS = tuple(ColumnarFrames.model_fields)
-
-#: A vehicle's summed counts stay below this (int64 holds 2**63 - 1).
-_MAX_TOTAL = 2**62
 _PER_FRAME_DENSITY = "density_veh_per_km"
 
 
@@ -70,116 +56,13 @@ class Posted:
     created: bool
 
 
-#: Columns that may hold null (no leader, not approaching, unknown density).
-NULLABLE = frozenset(COLUMNS) - {"t_s", "x_follow_m", "v_follow_mps"}
-_NUMBER_TYPES = frozenset({float, int})
-_NUMBER_OR_NULL_TYPES = frozenset({float, int, type(None)})
-
-
 @dataclass(frozen=True)
 class DecodedTrip:
-    """A trip request: its fields, and its frames as float64 columns (null -> NaN)."""
+    """A trip request: its fields, and its frames as float64 columns (null -> NaN; at least
+    one frame), as `api.trip_bodies` decodes it."""
 
     fields: TripFields
     columns: dict[str, NDArray[np.float64]]
-
-
-def decode_trip(body: bytes, *, max_frames: int) -> DecodedTrip:
-    """Parse and validate a trip body (the TripRequest schema) with orjson and numpy.
-
-    Columnar frames skip per-element pydantic validation, which took longer than the rest of
-    the request: each column is type-checked in one pass and converted to float64 in another.
-    Row frames are validated row by row. The number of frames is checked against `max_frames`
-    first, before any frame is validated.
-    """
-    try:
-        document = orjson.loads(body)
-    except orjson.JSONDecodeError as exc:
-        raise unreadable_body(f"Invalid JSON: {exc}") from exc
-    if not isinstance(document, dict):
-        raise RequestValidationError(
-            [{"type": "dict_type", "loc": ("body",), "msg": "Input should be an object"}]
-        )
-    if "frames" not in document:
-        raise InvalidInputError("frames: required", [FieldIssue("frames", "required")])
-    frames = document.pop("frames")
-    _require_frames_within(frames, max_frames)
-    try:
-        fields = TripFields.model_validate(document)
-    except ValidationError as exc:
-        raise RequestValidationError(exc.errors(include_url=False)) from exc
-    if isinstance(frames, dict):
-        return DecodedTrip(fields, _decode_columns(frames))
-    if isinstance(frames, list):
-        return DecodedTrip(fields, _decode_rows(frames))
-    raise InvalidInputError(
-        "frames: must be an object of columns or a list of rows",
-        [FieldIssue("frames", "must be an object of columns or a list of rows")],
-    )
-
-
-def _require_frames_within(frames: object, max_frames: int) -> None:
-    """A trip of more than `max_frames` frames (by its rows, or its longest column) is refused
-    before any of them is validated."""
-    if isinstance(frames, list):
-        n_frames = len(frames)
-    elif isinstance(frames, dict):
-        n_frames = max((len(v) for v in frames.values() if isinstance(v, list)), default=0)
-    else:
-        return
-    if n_frames > max_frames:
-        raise LimitExceededError(
-            "frames",
-            max_frames,
-            f"frames: the trip has {n_frames} frames; the service takes at most {max_frames}",
-        )
-
-
-def _decode_columns(frames: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
-    columns = {}
-    for name, values in frames.items():
-        field = f"frames.{name}"
-        if name not in COLUMNS:
-            raise InvalidInputError(
-                f"{field}: unknown column", [FieldIssue(field, f"unknown column; known: {COLUMNS}")]
-            )
-        if values is None:
-            continue
-        if not isinstance(values, list):
-            raise InvalidInputError(
-                f"{field}: must be a list", [FieldIssue(field, "must be a list")]
-            )
-        allowed = _NUMBER_OR_NULL_TYPES if name in NULLABLE else _NUMBER_TYPES
-        if not set(map(type, values)) <= allowed:
-            index = next(i for i, v in enumerate(values) if type(v) not in allowed)
-            what = "a number or null" if name in NULLABLE else "a number"
-            raise InvalidInputError(
-                f"{field}[{index}]: must be {what}", [FieldIssue(field, f"must be {what}", index)]
-            )
-        columns[name] = np.array(values, dtype=np.float64)
-    if "t_s" not in columns:
-        raise InvalidInputError("frames.t_s: required", [FieldIssue("frames.t_s", "required")])
-    return columns
-
-
-def _decode_rows(rows: list[Any]) -> dict[str, NDArray[np.float64]]:
-    parsed = []
-    for index, row in enumerate(rows):
-        try:
-            parsed.append(FrameRow.model_validate(row))
-        except ValidationError as exc:
-            error = exc.errors(include_url=False)[0]
-            field = ".".join(str(p) for p in error["loc"])
-            raise InvalidInputError(
-                f"frames[{index}].{field}: {error['msg']}",
-                [FieldIssue(f"frames[{index}].{field}", error["msg"])],
-            ) from exc
-    present = set().union(*(row.model_fields_set for row in parsed)) if parsed else {"t_s"}
-    return {
-        name: np.array([getattr(row, name) for row in parsed], dtype=np.float64)
-        for name in COLUMNS
-        if name in present
-    }
 
 
 def _content_sha256(fields: TripFields, columns: dict[str, NDArray[np.float64]]) -> str:
@@ -242,20 +125,13 @@ def trip_space(
     return space_from_json(stored) if stored is not None else default_space(tenant, settings)
 
 
-def count_trip_body(
-    body: bytes, space: StateSpace, *, max_frames: int, density_bin_veh_per_km: float
+def count_decoded(
+    decoded: DecodedTrip, space: StateSpace, *, density_bin_veh_per_km: float
 ) -> CountedTrip:
-    """Decode a trip body and count it under `space`, its densities binned to
-    `density_bin_veh_per_km`. It touches no database, so that a large trip can be counted in
-    another process (`services.cpu_pool`)."""
-    decoded = decode_trip(body, max_frames=max_frames)
+    """Count a decoded trip under `space`, its densities binned to `density_bin_veh_per_km`
+    (no database: it may run in the CPU pool's process)."""
     request, prefix = decoded.fields, "frames"
     columns = dict(decoded.columns)
-    if columns["t_s"].size == 0:
-        raise InvalidInputError(
-            f"{prefix}.t_s: a trip needs at least one frame",
-            [FieldIssue(f"{prefix}.t_s", f"needs 1 to {max_frames} frames")],
-        )
     content = _content_sha256(request, columns)
     per_frame = columns.pop(_PER_FRAME_DENSITY, None)
     density = _trip_density(request, columns)
@@ -295,7 +171,7 @@ def post_trip(
             )
         summary = recorded_summary(existing, space_from_json(vehicle.state_space))
         return Posted(
-            TripResponse(trip=summary, duplicate=True, profile=_latest(session, vehicle)),
+            TripResponse(trip=summary, duplicate=True, profile=latest_profile(session, vehicle)),
             created=False,
         )
     space = space_from_json(vehicle.state_space)
@@ -323,39 +199,6 @@ def post_trip(
     return Posted(TripResponse(trip=summary, duplicate=False, profile=profile), created=True)
 
 
-def trip_summary_out(trip_id: str, trip: TripSummary, density: float | None) -> TripSummaryOut:
-    """A counted trip as the API shows it."""
-    stored = trip_summary_json(trip_id, trip, density)
-    return TripSummaryOut.model_validate(
-        {**stored, "transition_counts": trip.counts.matrix.tolist()}
-    )
-
-
-def recorded_summary(trip: Trip, space: StateSpace) -> TripSummaryOut:
-    """A recorded trip as the API shows it (what its first post answered): its stored
-    summary with the counts of its record."""
-    counts = unpack_counts(trip.counts, space.n_states)
-    return TripSummaryOut.model_validate({**trip.summary, "transition_counts": counts.tolist()})
-
-
-def trip_summary_json(trip_id: str, trip: TripSummary, density: float | None) -> dict[str, Any]:
-    """A counted trip as it is stored: `TripSummaryOut` in its JSON form but for its counts,
-    which are stored as a compact record (`Trip.counts`)."""
-    return {
-        "trip_id": trip_id,
-        "n_frames": trip.n_frames,
-        "n_segments": trip.n_segments,
-        "n_transitions": trip.counts.n_transitions,
-        "n_crashes": trip.n_crashes,
-        "truncated": trip.truncated,
-        "n_truncated_segments": trip.n_truncated_segments,
-        "n_skipped_frames": trip.n_skipped_frames,
-        "min_ttc_s": finite_or_none(trip.min_ttc_s),
-        "state_frames": trip.state_frames.tolist(),
-        "density_veh_per_km": density,
-    }
-
-
 def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int64]:
     n = space.n_states
     if request.transition_counts is not None:
@@ -379,7 +222,7 @@ def _matrix_of(request: StateCountsRequest, space: StateSpace) -> NDArray[np.int
                 )
         cell = (item.from_state, item.to_state)
         total = totals.get(cell, 0) + item.count
-        if total > _MAX_TOTAL:
+        if total > MAX_TOTAL:
             raise InvalidInputError(
                 f"transitions[{index}].count: the entries for {cell[0]} -> {cell[1]} sum to "
                 f"{total} by this one, over a vehicle's largest total, 2**62",
@@ -446,7 +289,7 @@ def post_state_counts(
                 )
             return Posted(
                 StateCountsResponse(
-                    duplicate=True, config=resolved(space), profile=_latest(session, vehicle)
+                    duplicate=True, config=resolved(space), profile=latest_profile(session, vehicle)
                 ),
                 created=False,
             )
@@ -462,35 +305,3 @@ def post_state_counts(
     return Posted(
         StateCountsResponse(duplicate=False, config=resolved(space), profile=profile), created=True
     )
-
-
-def lock_vehicle(session: Session, tenant_id: int, vehicle_id: str, space: StateSpace) -> Vehicle:
-    """The vehicle row, locked for the transaction; a new vehicle gets `space` and no counts."""
-    return repositories.lock_or_create_vehicle(
-        session,
-        tenant_id,
-        vehicle_id,
-        state_space=space_to_json(space),
-        counts=counts_to_json(TransitionCounts.zeros(space)),
-    )
-
-
-def add_counts(session: Session, vehicle: Vehicle, counts: TransitionCounts) -> ProfileOut:
-    """Add counts to the (locked) vehicle's and refit: its next profile version."""
-    stored = counts_from_json(counts.space, vehicle.counts)
-    largest = int(stored.matrix.max()) + int(counts.matrix.max())
-    if largest > _MAX_TOTAL or stored.n_frames + counts.n_frames > _MAX_TOTAL:
-        raise InvalidInputError(
-            "transition_counts: the vehicle's totals would exceed 2**62",
-            [FieldIssue("transition_counts", "the vehicle's totals would overflow")],
-        )
-    total = stored + counts
-    vehicle.counts = counts_to_json(total)
-    vehicle.updated_at = utc_now()
-    return profiles.refit(session, vehicle)
-
-
-def _latest(session: Session, vehicle: Vehicle) -> ProfileOut:
-    row = repositories.get_profile(session, vehicle.id, vehicle.profile_version)
-    assert row is not None
-    return ProfileOut.model_validate(row.body)

@@ -1,10 +1,7 @@
-"""Fleet priors (docs/model.md, section 10): fit one from the tenant's vehicles or set one by hand,
-keep every version, and activate at most one (a vehicle's posterior under one:
-`services.posteriors`).
+"""Fleet priors (docs/model.md, section 10): fit one from the tenant's vehicles or set one by hand.
 
-A prior never changes once made, but for its `active` flag, so its parsed form is cached by
-primary key. Making, activating and deactivating a prior lock the tenant's row first: two
-such writes of one tenant never interleave (its numbering and its one active prior).
+They are versioned records (`services.versioned_records`); a vehicle's posterior under one is
+`services.posteriors`'.
 """
 
 from __future__ import annotations
@@ -20,7 +17,6 @@ from app.config import Settings
 from app.db import priors as queries
 from app.db import versioned
 from app.db.base import utc_now
-from app.db.engine import database_of
 from app.db.tables import Prior
 from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.common import Page
@@ -34,12 +30,10 @@ from app.schemas.priors import (
     PriorRequest,
 )
 from app.schemas.profiles import ProfileOut
-from app.services.memo import Memo
-from app.services.pagination import decode_cursor
-from app.services.resource_ids import id_pattern, new_id
 from app.services.state_spaces import resolved, space_from_json, space_to_json
 from app.services.stored_counts import counts_from_json
 from app.services.tenants import TenantRef, default_space
+from app.services.versioned_records import VersionedRecords
 from models import (
     PARTS,
     BetaPrior,
@@ -52,12 +46,16 @@ from models import (
 )
 from models import PerStateStrength as ModelPerStateStrength
 
-#: What a prior id is: "pr_" and 32 lowercase hex digits.
-PRIOR_ID_PATTERN = id_pattern("pr_")
-
 
 def _out(row: Prior) -> PriorOut:
     return PriorOut.model_validate({**row.body, "active": row.active})
+
+
+#: The tenant's priors; parsed by primary key once per process, `active` as when first read
+#: (whether a prior is active is read from the database by each transaction that prices).
+PRIORS = VersionedRecords(Prior, "prior", "pr_", _out)
+#: What a prior id is: "pr_" and 32 lowercase hex digits.
+PRIOR_ID_PATTERN = PRIORS.id_pattern
 
 
 def fleet_prior_of(prior: PriorOut) -> FleetPrior:
@@ -137,7 +135,7 @@ def create_prior(
     `fitted`, from `fit_fleet`) or taken (source "manual"), as the tenant's next version, and
     activate it if asked."""
     space = default_space(tenant, settings)
-    versioned.lock_tenant(session, tenant.id)
+    prior_id, version = PRIORS.next_record(session, tenant.id, active=request.activate)
     n_vehicles: PartVehicles | None = None
     capped: PartCapped | None = None
     per_state_fit: PerStateFit | None = None
@@ -151,11 +149,8 @@ def create_prior(
             for name in PARTS
         }
         per_state = request.per_state
-    version = versioned.next_version(session, Prior, tenant.id)
-    if request.activate:
-        versioned.deactivate(session, Prior, tenant.id)
     prior = PriorOut(
-        prior_id=new_id("pr_"),
+        prior_id=prior_id,
         version=version,
         active=request.activate,
         source=request.source,
@@ -167,7 +162,8 @@ def create_prior(
         per_state_fit=per_state_fit,
         **parts,
     )
-    session.add(
+    PRIORS.add(
+        session,
         Prior(
             prior_id=prior.prior_id,
             tenant_id=tenant.id,
@@ -175,9 +171,8 @@ def create_prior(
             active=prior.active,
             created_at=prior.created_at,
             body=prior.model_dump(mode="json", exclude={"active"}),
-        )
+        ),
     )
-    session.flush()
     return prior
 
 
@@ -213,16 +208,9 @@ def per_state_strength_of(prior: PriorOut) -> ModelPerStateStrength | None:
     )
 
 
-def _found(session: Session, tenant: TenantRef, prior_id: str) -> Prior:
-    row = versioned.get(session, Prior, tenant.id, prior_id)
-    if row is None:
-        raise NotFoundError(f"prior {prior_id!r} not found")
-    return row
-
-
 def read_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorOut:
     """A stored prior."""
-    return _out(_found(session, tenant, prior_id))
+    return _out(PRIORS.found(session, tenant.id, prior_id))
 
 
 def read_active_prior(session: Session, tenant: TenantRef) -> PriorOut:
@@ -236,44 +224,24 @@ def read_active_prior(session: Session, tenant: TenantRef) -> PriorOut:
 def list_priors(
     session: Session, tenant: TenantRef, *, limit: int, cursor: str | None
 ) -> Page[PriorOut]:
-    """The tenant's priors, newest first; the cursor is the last version seen."""
-    rows = versioned.list_versions(
-        session, Prior, tenant.id, before_version=decode_cursor(cursor), limit=limit + 1
-    )
-    items = [_out(row) for row in rows[:limit]]
-    next_cursor = str(items[-1].version) if len(rows) > limit else None
-    return Page[PriorOut](items=items, next_cursor=next_cursor)
+    """The tenant's priors, newest first."""
+    rows, next_cursor = PRIORS.page(session, tenant.id, limit=limit, cursor=cursor)
+    return Page[PriorOut](items=[_out(row) for row in rows], next_cursor=next_cursor)
 
 
 def activate_prior(session: Session, tenant: TenantRef, prior_id: str) -> PriorOut:
     """Make the prior the tenant's active one (the one active before is no longer)."""
-    versioned.lock_tenant(session, tenant.id)
-    row = _found(session, tenant, prior_id)
-    versioned.activate(session, row)
-    return _out(row)
+    return _out(PRIORS.activate(session, tenant.id, prior_id))
 
 
 def deactivate_prior(session: Session, tenant: TenantRef) -> None:
     """No prior is active: quotes go back to the MLE."""
-    versioned.lock_tenant(session, tenant.id)
-    versioned.deactivate(session, Prior, tenant.id)
-
-
-#: Parsed priors by (database, primary key): a prior's body never changes, and whether it is
-#: active is read from the database by each transaction that prices, not from here.
-_PRIORS: Memo[tuple[str, int], PriorOut] = Memo("priors")
+    PRIORS.deactivate(session, tenant.id)
 
 
 def prior_by_pk(session: Session, prior_pk: int) -> PriorOut:
     """A prior read and parsed once per process (its `active` as it was when first read)."""
-
-    def read() -> PriorOut:
-        row = versioned.get_by_pk(session, Prior, prior_pk)
-        if row is None:  # the caller read the key in this transaction
-            raise LookupError(f"no prior with primary key {prior_pk}")
-        return _out(row)
-
-    return _PRIORS.get((database_of(session), prior_pk), read)
+    return PRIORS.by_pk(session, prior_pk)
 
 
 def serves(prior: PriorOut, profile: ProfileOut) -> bool:

@@ -14,7 +14,7 @@ import io
 import queue
 import sys
 import threading
-from collections.abc import Generator, Iterator
+from collections.abc import Collection, Generator, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -23,19 +23,12 @@ import pyarrow.csv as pa_csv
 import pyarrow.json as pa_json
 import pyarrow.parquet as pq
 
+from models import TELEMETRY_COLUMNS
+
 T = TypeVar("T")
 
-FLOAT_COLUMNS = (
-    "t_s",
-    "x_follow_m",
-    "v_follow_mps",
-    "x_lead_m",
-    "v_lead_mps",
-    "length_m",
-    "gap_m",
-    "ttc_s",
-    "density_veh_per_km",
-)
+#: A log's number columns: the telemetry and each frame's traffic density.
+FLOAT_COLUMNS = (*TELEMETRY_COLUMNS, "density_veh_per_km")
 KEY_COLUMNS = ("vehicle_id", "trip_id")
 
 
@@ -250,12 +243,18 @@ class _Positions(io.RawIOBase):
         return self._ends[0][1] if self._ends else 0
 
 
-def known_columns(names: list[str]) -> list[str]:
-    """The columns of a log that are read: the known ones it has. Without its key columns and
-    t_s it is not a trip log (and pyarrow, given no column to include, would read them all)."""
+def require_log_columns(names: Collection[str]) -> None:
+    """Without its key columns and t_s a file is not a trip log."""
     missing = [name for name in (*KEY_COLUMNS, "t_s") if name not in names]
     if missing:
         raise BadFileError(f"the file has no column {', '.join(missing)}")
+
+
+def known_columns(names: list[str]) -> list[str]:
+    """The columns of a log that are read: the known ones it has (a file without those of
+    `require_log_columns` is refused: pyarrow, given no column to include, would read them
+    all)."""
+    require_log_columns(names)
     return [name for name in (*KEY_COLUMNS, *FLOAT_COLUMNS) if name in names]
 
 

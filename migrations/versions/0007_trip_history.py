@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 from alembic import op
+
 from app.services.count_records import pack_counts, unpack_counts
 from app.services.state_spaces import space_from_json
-
 from app.services.trip_history import stored_checkpoints, stored_sums
 from models import Checkpoint, StateSpace, TripHistory, older_half_threshold
 

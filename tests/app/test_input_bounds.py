@@ -102,7 +102,8 @@ def test_one_upload_cannot_brick_a_vehicle(client: TestClient, tenant: TenantKey
 def test_a_vehicle_whose_totals_would_pass_2_62_is_refused_and_unchanged(
     client: TestClient, tenant: TenantKey
 ) -> None:
-    """The guard in `ingest.add_counts`: totals stay at most 2**62, far from int64's wrap."""
+    """The guard in `vehicle_counts.add_counts`: totals stay at most 2**62, far from int64's
+    wrap."""
     full = client.post(
         "/v1/vehicles/rv-full/state-counts",
         json={"transitions": [{"from": 0, "to": 0, "count": MAX_COUNT}] * 512},  # 2**62

@@ -7,7 +7,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.schemas.trips import TripSummaryOut
-from app.services.ingest import trip_summary_json, trip_summary_out
+from app.services.trip_summaries import trip_summary_json, trip_summary_out
 from models import StateSpace, Telemetry, count_trip, fit_risk_model
 from tests.app.conftest import TenantKey
 from tests.app.trips import SPACE, simulated_trips
