@@ -44,9 +44,9 @@ NOT_IDENTIFIERS = f"vehicle_id and trip_id must be identifiers: {IDENTIFIER_RULE
 
 
 def trips_in_memory(space: StateSpace, settings: Settings) -> int:
-    """How many trips a job holds open: its memory budget over a trip's footprint, as
-    measured (about 5 KB at D = 10: the counter's (D+3)^2 counts and a few words, twice over
-    since its arrays grow by doubling, and the bookkeeping here)."""
+    """How many trips a job holds open: its memory budget over a trip's footprint, the
+    counter's (D+3)^2 counts twice over (its arrays grow by doubling) and the bookkeeping here
+    (measured: docs/service.md, Batch uploads)."""
     footprint = 16 * space.n_states * (space.n_states + 2) + 2048
     return max(1, int(settings.batch_trip_memory_mb * 2**20) // footprint)
 
@@ -69,7 +69,7 @@ def count_file(
     brings (a chunk with rows of more trips is counted in parts of at most that many): after
     each part, the trips that have gone longest without a row are suspended to the store,
     and resumed when a row of theirs comes. At the end every trip is in the store, counted
-    to its last row (and not finished: `_apply` does that, a group at a time).
+    to its last row (and not finished: `batch_apply.apply_trips` does that, a group at a time).
 
     It yields after each chunk, where the job may be saved and given back: what it yields,
     called, suspends every open trip, so that the store holds every row counted so far. The

@@ -212,7 +212,7 @@ def _give_back(
 
 def _process(sessions: sessionmaker[Session], attempt: _Attempt, settings: Settings) -> Steps:
     """Count the job's file, apply it and record the outcome: the upload's path. At each save
-    the job may be given back (`_Saves`), its point kept (`_give_back_at`)."""
+    the job may be given back (`_Saves`), its point kept (`_GivingBack.give_back_at`)."""
     # pyarrow, which reads the file, and pandas, which pyarrow imports at its first conversion:
     # imported by a process's first job, and frozen (app.lazy_imports)
     import_then_freeze("app.services.batch_counting", "pyarrow.pandas_compat")

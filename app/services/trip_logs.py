@@ -3,7 +3,7 @@ rows, decoded by pyarrow in a thread of their own while the caller counts the la
 
 A log has the key columns `KEY_COLUMNS`, `t_s` and the telemetry of `FLOAT_COLUMNS` that its
 TTC source needs; its rows are read in chunks of a fixed number of rows whatever the format,
-with only a few MiB of pyarrow's buffers held (measured in the comments below).
+with only a few MiB of pyarrow's buffers held (measured: docs/service.md, Batch uploads).
 """
 
 from __future__ import annotations
@@ -62,8 +62,8 @@ def too_many_bytes(limit: int) -> FileLimitError:
 
 #: The text readers' block, in bytes of the (decompressed) file. A line must fit in a block
 #: and the next (pyarrow joins the two): a line of up to 1 MiB always does, one of 2 MiB
-#: never, and fails the job. Small blocks keep the reader's memory small (1 MiB blocks: 38 MB
-#: of Arrow memory on a 10M-row CSV, 16 MiB blocks: 610 MB); they are gathered into chunks.
+#: never, and fails the job. Small blocks keep the reader's memory small; they are gathered
+#: into chunks.
 BLOCK_BYTES = 1 << 20
 TOO_LONG = "a line is longer than the reader's 1 MiB blocks allow (up to 2 MiB)"
 
@@ -127,9 +127,8 @@ def _chunks(
                 "gzip-compressed Parquet is not supported (Parquet compresses "
                 "its own pages): upload the file as it is"
             )
-        # Without pre-buffering, and with a small read buffer, a row group is not held whole:
-        # measured 18 MB instead of 353 MB of Arrow memory on a 10M-row log, and faster. Key
-        # columns stored as strings are read as the dictionaries Parquet keeps them in.
+        # Without pre-buffering, and with a small read buffer, a row group is not held whole.
+        # Key columns stored as strings are read as the dictionaries Parquet keeps them in.
         names = known_columns(pq.read_schema(path).names)
         parquet = pq.ParquetFile(
             path,
@@ -157,7 +156,7 @@ def _chunks(
     stream = pa.PythonFile(positions, mode="r")
     read_options = {"block_size": BLOCK_BYTES}
     if file_format == "csv":
-        # Only the known columns are converted (a header of 100,000 unknown ones took 4.7 GB).
+        # Only the known columns are converted (a header of many unknown ones costs nothing).
         reader = pa_csv.open_csv(
             stream,
             read_options=pa_csv.ReadOptions(**read_options),
@@ -171,8 +170,8 @@ def _chunks(
             ),
         )
     else:
-        # Only the known fields are read: an unknown one is skipped unparsed. Left to pyarrow's
-        # inference, a field nested 20,000 deep in a 40 KB line overflowed its stack (SIGSEGV).
+        # Only the known fields are read: an unknown one is skipped unparsed (left to pyarrow's
+        # inference, a deeply nested one overflowed its stack).
         reader = pa_json.open_json(
             stream,
             read_options=pa_json.ReadOptions(**read_options),
