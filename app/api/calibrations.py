@@ -14,6 +14,7 @@ from pydantic import BaseModel
 from starlette.responses import Response
 
 from app.api.bodies import json_body, json_request_body, media_type, require_json, streamed_body
+from app.api.claims_csv import read_claim_rows, too_many_claim_rows
 from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import read_in_a_thread, unit_of_work
@@ -23,7 +24,6 @@ from app.schemas.common import Page
 from app.schemas.quotes import CurrencyCode
 from app.services import calibrations
 from app.services.calibration_fit import FittedCalibration, fit_calibration
-from app.services.claims_csv import read_claim_rows, too_many_claim_rows
 from app.services.cpu_pool import CpuPool, database_sessions
 from app.services.tenants import TenantRef
 

@@ -16,9 +16,9 @@ import numpy as np
 import pyarrow.csv as pa_csv
 import pytest
 
+from app.api.claims_csv import read_claim_rows
 from app.cli import main
 from app.schemas.calibrations import MAX_CLAIM_ROWS
-from app.services.claims_csv import read_claim_rows
 from app.simulated_fleet import TripLogFormat, simulate_fleet
 from models import RiskChain, StateSpace, Telemetry, count_trip, exit_analysis
 
