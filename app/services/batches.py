@@ -52,8 +52,8 @@ from app.db.tables import FLEET_PRIOR
 from app.lazy_imports import freeze_new_modules, import_then_freeze
 from app.services import job_queue, job_resume, prior_jobs
 from app.services.batch_apply import APPLY_GROUP_TRIPS, apply_trips
-from app.services.codec import space_to_json
 from app.services.job_queue import Claim, Heartbeat, JobRun, SupersededError
+from app.services.state_spaces import space_to_json
 from app.services.tenants import TenantRef, default_space
 from app.services.trip_store import TripStore
 from app.services.uploads import delete_job_files, scratch_path
@@ -212,7 +212,7 @@ def _give_back(
 
 def _process(sessions: sessionmaker[Session], attempt: _Attempt, settings: Settings) -> Steps:
     """Count the job's file, apply it and record the outcome: the upload's path. At each save
-    the job may be given back (`_Saves`), its point kept (`_give_back_at`)."""
+    the job may be given back (`_Saves`), its point kept (`_GivingBack.give_back_at`)."""
     # pyarrow, which reads the file, and pandas, which pyarrow imports at its first conversion:
     # imported by a process's first job, and frozen (app.lazy_imports)
     import_then_freeze("app.services.batch_counting", "pyarrow.pandas_compat")
