@@ -34,33 +34,7 @@ concept per module, re-exported here:
 The compiled inner loops they call live in `_kernels`.
 """
 
-from models.calibration import (
-    DEFAULT_FOLD_SEED,
-    DEFAULT_FOLDS,
-    BaselineFit,
-    Calibration,
-    CalibrationModel,
-    CrossValidation,
-    ElasticFit,
-    ExclusionReason,
-    ProportionalFit,
-    RowSplit,
-    SeverityFit,
-    Validation,
-    ValidationGroup,
-    calibrate,
-    calibrated_claim_frequency,
-    claims_validation,
-    cross_validate,
-    cross_validation_folds,
-    fit_baseline,
-    fit_elastic,
-    fit_proportional,
-    fit_severity,
-    ordered_lorenz_gini,
-    poisson_deviance,
-    split_claim_rows,
-)
+from models.calibration import Calibration, CalibrationModel, calibrate
 from models.chain import (
     ROW_SUM_TOLERANCE,
     RiskChain,
@@ -68,6 +42,22 @@ from models.chain import (
     chain_log_ratios,
     row0_probabilities,
     validate_transition_matrix,
+)
+from models.claim_models import (
+    BaselineFit,
+    ElasticFit,
+    ProportionalFit,
+    fit_baseline,
+    fit_elastic,
+    fit_proportional,
+    poisson_deviance,
+)
+from models.claim_rows import ExclusionReason, RowSplit, split_claim_rows
+from models.claims_validation import (
+    Validation,
+    ValidationGroup,
+    claims_validation,
+    ordered_lorenz_gini,
 )
 from models.counting import count_trip, count_trips
 from models.counts import (
@@ -98,6 +88,13 @@ from models.credibility import (
     product_median,
     trip_part_counts,
     truncated_beta_jacobi,
+)
+from models.cross_validation import (
+    DEFAULT_FOLD_SEED,
+    DEFAULT_FOLDS,
+    CrossValidation,
+    cross_validate,
+    cross_validation_folds,
 )
 from models.entropy import (
     RiskEntropy,
@@ -190,6 +187,7 @@ from models.premium import (
     PremiumBreakdown,
     PremiumPrinciple,
     TrafficExposure,
+    calibrated_claim_frequency,
     claim_frequency,
     compound_poisson_moments,
     price,
@@ -203,6 +201,7 @@ from models.sensitivity import (
     h0_elasticities,
     h0_elasticities_over_p0,
 )
+from models.severity import SeverityFit, fit_severity
 from models.simulate import SimulatedTrips, simulate_band_trips, simulate_trips
 from models.states import (
     DEFAULT_CONFLICT_THRESHOLD_S,

@@ -45,6 +45,8 @@ from models.states import StateSpace
 
 #: The chi-square(1) 95% point: the profile-likelihood interval's cut-off.
 CHI2_95 = float(2.0 * special.gammaincinv(0.5, 0.95))  # chi2.ppf(0.95, df=1)
+#: The two-sided 95% point of the standard normal: a Wald interval's multiplier.
+Z95 = float(special.ndtri(0.975))  # norm.ppf(0.975)
 #: Deviances are capped so that root finding never sees an infinite endpoint.
 _DEVIANCE_CAP = 1e12
 

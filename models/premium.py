@@ -5,7 +5,8 @@ Frequency. Over a traffic profile of items j with shares s_j (fractions of trips
 
     lambda = kappa * trips_per_year * sum_j s_j h_j(0),
 
-with kappa the claims per crash (calibration, default 1). An exposure in driving hours becomes
+with kappa the claims per crash (calibration, default 1); a calibration's elastic fit
+(docs/model.md, section 11) raises each h_j(0) to its b. An exposure in driving hours becomes
 trips through the share-weighted expected trip length: trips = hours * 3600 / sum_j s_j L_j.
 
 Aggregate loss. Compound Poisson with claim severity of mean mu and coefficient of variation cv:
@@ -26,6 +27,7 @@ unrounded value.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -110,6 +112,46 @@ def claim_frequency(
         accidents_per_trip=per_trip,
         claims_per_crash=kappa,
         expected_claims_per_year=kappa * trips * per_trip,
+    )
+
+
+def calibrated_claim_frequency(
+    traffic: Sequence[TrafficExposure],
+    *,
+    kappa: float,
+    b: float = 1.0,
+    trips_per_year: float | None = None,
+    driving_hours_per_year: float | None = None,
+) -> ClaimFrequency:
+    """The expected claims of a quote under a calibration (docs/model.md, section 11):
+
+        lambda = kappa x trips x sum_j s_j h_j^b,
+
+    b = 1 under the proportional model (then exactly `claim_frequency` with
+    claims_per_crash = kappa), the elastic fit's b under the elastic one, with h_j the same
+    point estimate the calibration regressed on. Inputs are checked as `claim_frequency` checks
+    them. With b != 1 the result's `accidents_per_trip` is sum_j s_j h_j^b, the elastic
+    model's exposure index rather than a probability. b < 0 would price the safer vehicles
+    higher and is refused."""
+    if not (math.isfinite(b) and b >= 0.0):
+        raise InvalidParameterError("b", b, "must be a finite number >= 0")
+    frequency = claim_frequency(
+        traffic,
+        trips_per_year=trips_per_year,
+        driving_hours_per_year=driving_hours_per_year,
+        claims_per_crash=kappa,
+    )
+    if b == 1.0:
+        return frequency
+    elastic = [
+        dataclasses.replace(item, accident_probability=item.accident_probability**b)
+        for item in traffic
+    ]
+    return claim_frequency(
+        elastic,
+        trips_per_year=trips_per_year,
+        driving_hours_per_year=driving_hours_per_year,
+        claims_per_crash=kappa,
     )
 
 

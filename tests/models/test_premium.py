@@ -22,6 +22,7 @@ from models import (
     RiskChain,
     StateSpace,
     TrafficExposure,
+    calibrated_claim_frequency,
     claim_frequency,
     compound_poisson_moments,
     exit_analysis,
@@ -136,6 +137,22 @@ def test_driving_hours_need_a_finite_trip_length() -> None:
         claim_frequency(never_ending, driving_hours_per_year=100.0)
     # The item whose trip never ends is the one to name.
     assert raised.value.field == "traffic[0].expected_trip_s"
+
+
+def test_the_frequency_rule_of_either_model() -> None:
+    proportional = calibrated_claim_frequency(TRAFFIC, kappa=0.6, trips_per_year=1000.0)
+    assert proportional == claim_frequency(TRAFFIC, trips_per_year=1000.0, claims_per_crash=0.6)
+    elastic = calibrated_claim_frequency(TRAFFIC, kappa=0.02, b=0.5, driving_hours_per_year=200.0)
+    # 200 h over a mean trip of 450 s is 1600 trips; a few roundings: 1e-14.
+    by_hand = 0.02 * 1600 * (0.25 * 1e-4**0.5 + 0.75 * 4e-4**0.5)
+    assert elastic.expected_claims_per_year == pytest.approx(by_hand, rel=1e-14)
+    assert elastic.trips_per_year == pytest.approx(1600.0, rel=1e-14)
+    with pytest.raises(InvalidParameterError) as caught:
+        calibrated_claim_frequency(TRAFFIC, kappa=0.6, b=-0.5, trips_per_year=1000.0)
+    assert caught.value.field == "b"
+    with pytest.raises(InvalidParameterError) as caught:
+        calibrated_claim_frequency(TRAFFIC, kappa=-1.0, b=0.5, trips_per_year=1000.0)
+    assert caught.value.field == "claims_per_crash"
 
 
 # --- aggregate loss ---------------------------------------------------------------------------
