@@ -75,19 +75,13 @@ from models.credibility import (
     BetaPrior,
     FleetPrior,
     FleetPriorFit,
-    JacobiMatrix,
     PartCounts,
     VehiclePosterior,
     beta_binomial_log_likelihood,
-    beta_jacobi,
-    beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
-    logit_beta_jacobi,
-    logit_beta_quadrature,
     product_median,
     trip_part_counts,
-    truncated_beta_jacobi,
 )
 from models.cross_validation import (
     DEFAULT_FOLD_SEED,
@@ -194,6 +188,14 @@ from models.premium import (
     risk_premium,
     to_money,
     trips_from_hours,
+)
+from models.quadrature import (
+    JacobiMatrix,
+    beta_jacobi,
+    beta_quadrature,
+    logit_beta_jacobi,
+    logit_beta_quadrature,
+    truncated_beta_jacobi,
 )
 from models.sensitivity import (
     H0Elasticities,

@@ -79,21 +79,20 @@ from numpy.typing import NDArray
 from scipy import special
 
 from models.chain import ROW_SUM_TOLERANCE, chain_log_ratios
-from models.credibility import (
-    BetaPrior,
+from models.credibility import BetaPrior, VehiclePosterior
+from models.errors import InvalidParameterError
+from models.exit import log_ruin_sum
+from models.families import RowShrinkage, per_state_log_ratios
+from models.fitting import P0Model
+from models.premium import SHARE_TOLERANCE
+from models.quadrature import (
     JacobiMatrix,
-    VehiclePosterior,
     beta_jacobi,
     beta_quadrature,
     discretised_points,
     logit_beta_jacobi,
     truncated_beta_jacobi,
 )
-from models.errors import InvalidParameterError
-from models.exit import log_ruin_sum
-from models.families import RowShrinkage, per_state_log_ratios
-from models.fitting import P0Model
-from models.premium import SHARE_TOLERANCE
 from models.states import StateSpace
 
 #: The relative numerical error of E[X] a quote aims at (docs/model.md, section 10).
