@@ -168,10 +168,8 @@ from models.posterior import (
     LogisticP0,
     PosteriorBand,
     PosteriorFrequency,
-    PosteriorMeanH0,
     PricingPosterior,
     QuadratureNodes,
-    posterior_mean_h0,
 )
 from models.premium import (
     SECONDS_PER_HOUR,
@@ -282,7 +280,6 @@ __all__ = [
     "PerStateStrength",
     "PosteriorBand",
     "PosteriorFrequency",
-    "PosteriorMeanH0",
     "PremiumBreakdown",
     "PremiumPrinciple",
     "PricingPosterior",
@@ -369,7 +366,6 @@ __all__ = [
     "per_state_exit",
     "per_state_log_ratios",
     "poisson_deviance",
-    "posterior_mean_h0",
     "price",
     "product_median",
     "risk_premium",

@@ -79,7 +79,7 @@ from numpy.typing import NDArray
 from scipy import special
 
 from models.chain import ROW_SUM_TOLERANCE, chain_log_ratios
-from models.credibility import BetaPrior, VehiclePosterior
+from models.credibility import VehiclePosterior
 from models.errors import InvalidParameterError
 from models.exit import log_ruin_sum
 from models.families import RowShrinkage, per_state_log_ratios
@@ -88,7 +88,6 @@ from models.premium import SHARE_TOLERANCE
 from models.quadrature import (
     JacobiMatrix,
     beta_jacobi,
-    beta_quadrature,
     discretised_points,
     logit_beta_jacobi,
     truncated_beta_jacobi,
@@ -742,53 +741,3 @@ def _entropy(seed: int | Sequence[int]) -> list[int]:
     ):
         raise InvalidParameterError("seed", seed, "must be one or more integers >= 0")
     return [int(value) for value in values]  # type: ignore[call-overload]
-
-
-@dataclass(frozen=True, slots=True)
-class PosteriorMeanH0:
-    """E[h0] over a posterior of (gamma, theta), and how exactly it was computed."""
-
-    #: E[h0], the accident probability per trip averaged over the parameters' posterior.
-    value: float
-    #: |Q(n) - Q(n/2)| / Q(n): the change from the rule with half the nodes, an upper bound
-    #: on the relative error of `value` (Gauss rules converge fast in n).
-    relative_error: float
-    #: Nodes per dimension of the tensor rule.
-    nodes: int
-
-
-def posterior_mean_h0(
-    space: StateSpace,
-    gamma: BetaPrior,
-    theta: BetaPrior,
-    *,
-    p0: float,
-    p3: float,
-    nodes: int = 48,
-) -> PosteriorMeanH0:
-    """E[h0] = E[h0(alpha = gamma theta, beta = gamma (1 - theta))] for independent Beta
-    posteriors of gamma and theta, p0 and p3 fixed (known, not integrated), by the tensor
-    Gauss-Jacobi rule of `PricingPosterior.frequency` over (gamma, theta) alone: h0 is smooth
-    in (gamma, theta) (a ratio of polynomials of degree about D), so the rule converges fast
-    even where h0's posterior is heavy-tailed (it grows like alpha^(D-c)), where plain Monte
-    Carlo wanders."""
-    if nodes < 2:
-        raise InvalidParameterError("nodes", nodes, "must be >= 2")
-    for name, value in (("p0", p0), ("p3", p3)):
-        if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-            raise InvalidParameterError(name, value, "must be a probability in [0, 1]")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        row0 = float(np.log(p3) - np.log((1.0 - p3) * (1.0 - p0)))
-    if math.isnan(row0):  # p3 = 0 and p0 = 1: state 0 is never left, nothing is reached
-        row0 = math.inf
-
-    def rule(n: int) -> float:
-        g, wg = beta_quadrature(gamma, n)
-        t, wt = beta_quadrature(theta, n)
-        log_odds = _log_s(space, np.multiply.outer(g, t), np.multiply.outer(g, 1 - t)) + row0
-        h0 = _accidents_per_trip(log_odds[..., None], np.ones(1))
-        return float((wg[:, None] * h0 * wt[None, :]).sum())
-
-    value = rule(nodes)
-    coarse = rule(nodes // 2)
-    return PosteriorMeanH0(value=value, relative_error=_relative_change(value, coarse), nodes=nodes)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -29,10 +30,10 @@ from models import (
     TransitionCounts,
     VehiclePosterior,
     exit_analysis,
-    posterior_mean_h0,
 )
-from models.chain import chain_bands
-from models.exit import exit_probabilities_from_zero
+from models.chain import chain_bands, chain_log_ratios
+from models.exit import exit_probabilities_from_zero, log_ruin_sum
+from models.quadrature import beta_quadrature
 
 SPACE = StateSpace.from_config()
 
@@ -735,6 +736,59 @@ def test_a_narrow_posteriors_median_and_mean_are_h0_at_the_mean(
 
 
 # --- E[h0] with p0 and p3 known (moved here from test_credibility) ---------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class PosteriorMeanH0:
+    """E[h0] over a posterior of (gamma, theta), and how exactly it was computed."""
+
+    #: E[h0], the accident probability per trip averaged over the parameters' posterior.
+    value: float
+    #: |Q(n) - Q(n/2)| / Q(n): the change from the rule with half the nodes, an upper bound
+    #: on the relative error of `value` (Gauss rules converge fast in n).
+    relative_error: float
+    #: Nodes per dimension of the tensor rule.
+    nodes: int
+
+
+def posterior_mean_h0(
+    space: StateSpace,
+    gamma: BetaPrior,
+    theta: BetaPrior,
+    *,
+    p0: float,
+    p3: float,
+    nodes: int = 48,
+) -> PosteriorMeanH0:
+    """The tests' reference (docs/model.md, section 10): E[h0] = E[h0(alpha = gamma theta,
+    beta = gamma (1 - theta))] for independent Beta posteriors of gamma and theta, p0 and p3
+    fixed (known, not integrated), by the tensor Gauss-Jacobi rule of
+    `PricingPosterior.frequency` over (gamma, theta) alone: h0 is smooth in (gamma, theta) (a
+    ratio of polynomials of degree about D), so the rule converges fast even where h0's
+    posterior is heavy-tailed (it grows like alpha^(D-c)), where plain Monte Carlo wanders."""
+    if nodes < 2:
+        raise InvalidParameterError("nodes", nodes, "must be >= 2")
+    for name, value in (("p0", p0), ("p3", p3)):
+        if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+            raise InvalidParameterError(name, value, "must be a probability in [0, 1]")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        row0 = float(np.log(p3) - np.log((1.0 - p3) * (1.0 - p0)))
+    if math.isnan(row0):  # p3 = 0 and p0 = 1: state 0 is never left, nothing is reached
+        row0 = math.inf
+
+    def rule(n: int) -> float:
+        g, wg = beta_quadrature(gamma, n)
+        t, wt = beta_quadrature(theta, n)
+        alpha, beta = np.multiply.outer(g, t), np.multiply.outer(g, 1 - t)
+        log_odds = log_ruin_sum(chain_log_ratios(space, alpha, beta)) + row0
+        # inf + (-inf) only where the accident is unreachable and p3 = 0: h0 = 0 there.
+        h0 = special.expit(-np.where(np.isnan(log_odds), np.inf, log_odds))
+        return float((wg[:, None] * h0 * wt[None, :]).sum())
+
+    value = rule(nodes)
+    coarse = rule(nodes // 2)
+    relative_error = abs(value - coarse) / abs(value) if value != 0.0 else 0.0
+    return PosteriorMeanH0(value=value, relative_error=relative_error, nodes=nodes)
 
 
 @pytest.mark.parametrize(
