@@ -41,6 +41,8 @@ from models.fitting import classify_trips
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (docs/model.md, section 10).
 MAX_CONCENTRATION = 1e6
+#: The smallest concentration an empirical-Bayes fit considers.
+MIN_CONCENTRATION = 1e-6
 #: The fewest units with data an empirical-Bayes fit of a part accepts (docs/model.md,
 #: section 10).
 MIN_UNITS = 20
@@ -104,19 +106,24 @@ class BetaBinomialFit:
 
 
 def beta_binomial_log_likelihood(
-    successes: ArrayLike, trials: ArrayLike, a: float, b: float
+    successes: ArrayLike,
+    trials: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    *,
+    coefficients: bool = True,
 ) -> float:
-    """sum_i log P(k_i | n_i, a, b) of the beta-binomial (binomial coefficients included)."""
+    """sum_i log P(k_i | n_i, a_i, b_i) of the beta-binomial: one Beta(a, b) for all units, or
+    one per unit (as `models.families` holds each unit's mean m_u fixed: a_u = s m_u,
+    b_u = s (1 - m_u)). Without `coefficients` the binomial coefficients, a constant of the
+    data, are left out."""
     k, n = _units(successes, trials)
-    return float(
-        np.sum(
-            special.gammaln(n + 1)
-            - special.gammaln(k + 1)
-            - special.gammaln(n - k + 1)
-            + special.betaln(k + a, n - k + b)
-            - special.betaln(a, b)
-        )
+    log_coefficients = (
+        special.gammaln(n + 1) - special.gammaln(k + 1) - special.gammaln(n - k + 1)
+        if coefficients
+        else 0.0
     )
+    return float(np.sum(log_coefficients + special.betaln(k + a, n - k + b) - special.betaln(a, b)))
 
 
 def _units(
@@ -142,9 +149,12 @@ def fit_beta_binomial(
 ) -> BetaBinomialFit:
     """The Beta(a, b) maximising the beta-binomial marginal likelihood of the units' counts.
 
-    Units with no trials carry no information and are left out; fewer than `min_units` left
-    is an InvalidParameterError. The search runs over (logit mu, log s), started from the
-    method of moments, with the closed-form score."""
+    One Beta for all units: its mean and its concentration are fitted together, a search over
+    (logit mu, log s) started from the method of moments, with the closed-form score.
+    (`models.families.fit_per_state_strength` holds each unit's mean fixed and fits the
+    concentration alone, a 1-D search of its own on the same likelihood.) Units with no trials
+    carry no information and are left out; fewer than `min_units` left is an
+    InvalidParameterError."""
     k, n = _units(successes, trials)
     seen = n > 0
     k, n = k[seen], n[seen]
@@ -171,7 +181,7 @@ def fit_beta_binomial(
         start,
         jac=True,
         method="L-BFGS-B",
-        bounds=[(-_LOGIT_BOUND, _LOGIT_BOUND), (math.log(1e-6), log_cap)],
+        bounds=[(-_LOGIT_BOUND, _LOGIT_BOUND), (math.log(MIN_CONCENTRATION), log_cap)],
     )
     mu, s = float(special.expit(result.x[0])), float(math.exp(result.x[1]))
     prior = BetaPrior(mu * s, (1 - mu) * s)

@@ -42,8 +42,10 @@ limit of the posterior mean as the centre moves to the end). Without strengths (
 available) a row gets its MLE where it identifies it and the centre where it does not.
 
 The strengths (`fit_per_state_strength`) are fitted across a tenant's fleet by empirical Bayes
-(as the fleet prior is, docs/model.md, section 10): for each part, one concentration s
-maximises the beta-binomial marginal likelihood
+(as the fleet prior is, docs/model.md, section 10, on the same likelihood,
+`models.credibility.beta_binomial_log_likelihood`; but where the fleet prior fits one mean for
+all units together with s, here each unit's mean is held fixed): for each part, one
+concentration s maximises the beta-binomial marginal likelihood
 
     log L(s) = sum_units  ln B(k_u + s m_u, n_u - k_u + s (1 - m_u)) - ln B(s m_u, s (1 - m_u))
 
@@ -83,7 +85,12 @@ from scipy import optimize, special
 
 from models.chain import ROW_SUM_TOLERANCE, chain_bands, require_probability, row_log_ratios
 from models.counts import TransitionCounts
-from models.credibility import MAX_CONCENTRATION, MIN_UNITS
+from models.credibility import (
+    MAX_CONCENTRATION,
+    MIN_CONCENTRATION,
+    MIN_UNITS,
+    beta_binomial_log_likelihood,
+)
 from models.errors import ConfigMismatchError, InvalidParameterError
 from models.exit import ExitAnalysis, birth_death_exit_analysis
 from models.fitting import RowCounts, classify_rows
@@ -91,8 +98,6 @@ from models.states import StateSpace
 
 #: The model families a tenant may choose.
 Family = Literal["paper", "per_state"]
-#: The smallest concentration a strength fit considers (as `models.credibility`'s).
-MIN_CONCENTRATION = 1e-6
 _LOG_2 = math.log(2.0)
 
 
@@ -462,19 +467,6 @@ def _part_units(successes: NDArray[np.int64], trials: NDArray[np.int64]) -> _Uni
     )
 
 
-def beta_binomial_mean_fixed_log_likelihood(
-    successes: ArrayLike, trials: ArrayLike, means: ArrayLike, concentration: float
-) -> float:
-    """sum_u ln B(k_u + s m_u, n_u - k_u + s (1 - m_u)) - ln B(s m_u, s (1 - m_u)): the
-    beta-binomial marginal log-likelihood of units with fixed means m_u and one
-    concentration s, binomial coefficients left out."""
-    k = np.asarray(successes, dtype=np.float64)
-    n = np.asarray(trials, dtype=np.float64)
-    m = np.asarray(means, dtype=np.float64)
-    a, b = concentration * m, concentration * (1.0 - m)
-    return float(np.sum(special.betaln(k + a, n - k + b) - special.betaln(a, b)))
-
-
 def _fit_strength(
     name: str, units: _Units, *, min_units: int, max_concentration: float
 ) -> StrengthFit:
@@ -487,8 +479,13 @@ def _fit_strength(
         )
 
     def negative(log_s: float) -> float:
-        return -beta_binomial_mean_fixed_log_likelihood(
-            units.successes, units.trials, units.means, math.exp(log_s)
+        s = math.exp(log_s)
+        return -beta_binomial_log_likelihood(
+            units.successes,
+            units.trials,
+            s * units.means,
+            s * (1.0 - units.means),
+            coefficients=False,
         )
 
     low, high = math.log(MIN_CONCENTRATION), math.log(max_concentration)
@@ -519,10 +516,12 @@ def fit_per_state_strength(
 ) -> PerStateStrength:
     """The empirical-Bayes strengths (s_g, s_t) of a fleet: each maximises the
     beta-binomial marginal likelihood of the (vehicle, row) units with data, each unit's mean
-    at its vehicle's pooled MLE (gamma: k_i of n_i over rows 1..D; theta: A_i of A_i + B_i
-    over rows other than c). Fewer than `min_units` units for a part is an
-    InvalidParameterError naming it ("gamma" or "theta"); vehicles under different state
-    spaces, a ConfigMismatchError."""
+    held fixed at its vehicle's pooled MLE (gamma: k_i of n_i over rows 1..D; theta: A_i of
+    A_i + B_i over rows other than c). Not `models.credibility.fit_beta_binomial`, which fits
+    one mean for all units together with the concentration: here the concentration alone is
+    fitted, a 1-D bounded search on the same likelihood. Fewer than `min_units` units for a
+    part is an InvalidParameterError naming it ("gamma" or "theta"); vehicles under different
+    state spaces, a ConfigMismatchError."""
     for counts in fleet[1:]:
         if counts.space != fleet[0].space:
             raise ConfigMismatchError(

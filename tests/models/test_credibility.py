@@ -79,6 +79,31 @@ def test_the_marginal_likelihood_is_scipys_beta_binomial() -> None:
     assert beta_binomial_log_likelihood(k, n, 2.5, 15.0) == pytest.approx(reference, rel=1e-12)
 
 
+def test_one_likelihood_serves_the_fleet_prior_and_the_per_state_strength() -> None:
+    """`beta_binomial_log_likelihood` replaced the per_state strength's own likelihood (each
+    unit's mean m_u fixed, binomial coefficients left out): both formulas as they were written
+    are reproduced to 1e-12."""
+    k, n = fleet(4, 300, 2.0, 18.0, 40)
+    with_coefficients = float(
+        np.sum(
+            special.gammaln(n + 1)
+            - special.gammaln(k + 1)
+            - special.gammaln(n - k + 1)
+            + special.betaln(k + 2.5, n - k + 15.0)
+            - special.betaln(2.5, 15.0)
+        )
+    )
+    assert beta_binomial_log_likelihood(k, n, 2.5, 15.0) == pytest.approx(
+        with_coefficients, rel=1e-12
+    )
+    means = np.random.default_rng(5).uniform(0.05, 0.6, k.size)
+    for s in (1e-6, 0.3, 40.0, 1e6):
+        a, b = s * means, s * (1.0 - means)
+        mean_fixed = float(np.sum(special.betaln(k + a, n - k + b) - special.betaln(a, b)))
+        got = beta_binomial_log_likelihood(k, n, a, b, coefficients=False)
+        assert got == pytest.approx(mean_fixed, rel=1e-12)
+
+
 @pytest.mark.parametrize(("seed", "a", "b", "trials"), [(2, 2.0, 18.0, 40), (3, 0.5, 0.5, 10)])
 def test_the_fit_is_the_maximum_a_direct_search_finds(
     seed: int, a: float, b: float, trials: int
