@@ -4,34 +4,8 @@ Driving Risk Modeling", with every open point decided as docs/model.md records.
 Pure numpy/scipy (numba for two inner loops, statsmodels for calibration's Poisson GLM); no
 web or database code. Not scipy.stats, whose import costs a service 20 MB: its chi-square and
 normal functions are scipy.special's (`chdtrc`, `gammaincinv`, `ndtri`), which it calls. One
-concept per module, re-exported here:
-
-* `states`        the TTA state space (eq. 6-7)
-* `telemetry`     frames and their time-to-collision (eq. 1)
-* `counts`        transition counts, the sufficient statistic (docs/model.md, section 3)
-* `trip_counter`  counting trips whose frames come in chunks, interleaved
-* `trip_records`  the records of suspended trips (`TripCounter.suspend` and `resume`)
-* `counting`      counting whole trips
-* `chain`         the transition matrix (eq. 10-11)
-* `exit`          exit distribution h and exit time g (eq. 12-15)
-* `sensitivity`   elasticities of h(0) in alpha, beta, p0, p3
-* `fitting`       MLE of alpha, beta, p0(k), p3
-* `families`      the `paper` and `per_state` families of rows 1..D: per-row fit, shrinkage,
-                  its empirical-Bayes strength, LR test and BIC
-* `goodness_of_fit` the G-test of the paper's chain against the saturated rows, and the
-                  drift test between a vehicle's older and newer trips
-* `trip_history`  a vehicle's trips in bounded space: totals, between-trip moments of each
-                  part, and the drift test's checkpoints
-* `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior
-* `calibration`   kappa (and b) from claims, validation, cross-validation, severity
-* `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
-                  its accidents per trip over a traffic profile, overrides applied
-* `entropy`       risk entropy (eq. 5)
-* `premium`       frequency, compound Poisson moments, premium principles
-* `simulate`      Monte Carlo trips of the chain
-* `warmup`        loading the compiled kernels ahead of use
-
-The compiled inner loops they call live in `_kernels`.
+concept per module, named for it, the first line of its docstring saying its job; what they
+define is re-exported here. The compiled inner loops they call live in `_kernels`.
 """
 
 from models.calibration import Calibration, CalibrationModel, calibrate

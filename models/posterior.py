@@ -31,14 +31,14 @@ of the logistic's (a, b). Default nodes 12 x 12 x 8 x 6 (x 4 x 4 for the logisti
 relative error is estimated by the change from the rule with half the nodes in every
 dimension (from the same Jacobi matrices); above `target_relative_error` (1%) the
 nodes are doubled, at most `max_refinements` times. Against a rule with four times the nodes
-the stated error is above the actual one on every posterior the tests try (the actual errors
-of E[X] are 4e-14 to 3e-6, the stated ones 4e-13 to 6e-4).
+the stated error is above the actual one on every posterior the tests try (docs/model.md,
+section 10, gives both).
 
 Why p0 and p3 are integrated rather than set at their posterior means: for small h0,
 h0 ~ (1 - p0)(1 - p3) / (p3 S), and E[(1 - p3) / p3] = b / (a - 1) against b / a at the mean,
-so the plug-in is low by about 1 / a: a thin vehicle in a fleet whose trip lengths vary has a
-of a few (p3 ~ Beta(5, 330): 20% low); a logistic p0 with a thin vehicle's standard errors is
-low by more than 1% at its MLE too. tests/models/test_posterior.py measures both.
+so the plug-in is low by about 1 / a, and a thin vehicle in a fleet whose trip lengths vary has
+a of a few; a logistic p0 with a thin vehicle's standard errors is low at its MLE too
+(docs/model.md, section 10; tests/models/test_posterior.py measures both).
 
 Overrides. alpha given: alpha is fixed and beta keeps its posterior marginal, beta =
 gamma (1 - theta) under the joint posterior; beta given: alpha = gamma theta; both: a point.
@@ -49,8 +49,9 @@ below which every theta is feasible, each side with its own Gauss rule
 (`truncated_beta_jacobi`), and above K each gamma node bounds theta, whose nodes are then those
 of its Gauss rule on the feasible range, weighted by theta's Beta CDF there; so no rule
 integrates an indicator (dropping the infeasible nodes of the plain rule and renormalising
-was 1% off where a tenth of the posterior is cut). The band's draws there are rejected and
-counted. With no data the posterior is the prior, and all of this works the same.
+does, and is far off where the posterior is cut: docs/model.md, section 10). The band's draws
+there are rejected and counted. With no data the posterior is the prior, and all of this works
+the same.
 
 The band: seeded draws (numpy's PCG64 from a SeedSequence of the caller's integers), drawn in
 a fixed order (gamma, theta, p3, then p0's Beta or the logistic's two standard normals, the
@@ -58,11 +59,9 @@ same with or without overrides), X for every draw at once, and its 5%, 50% and 9
 (numpy's default linear definition) over the accepted draws. The same seed material gives
 bit-identical quantiles on the same numpy; a stored quote keeps its figures anyway.
 
-Cost (benchmarks/bench_posterior.py, D = 8, two items, on the project's two-vCPU VM): about
-1.1 ms for the moments (both rules) and 1.6 ms for a 4000-draw band, more than half of which
-is numpy drawing the 16,000 Betas; nothing is cached between quotes here (the service caches
-per profile version, prior version and densities). An override that cuts the posterior costs
-a Gauss rule per gamma node above the cut, about 15 ms.
+Nothing is cached between quotes here (the service caches per profile version, prior version
+and densities); what a quote costs is in docs/model.md, section 10
+(benchmarks/bench_posterior.py).
 """
 
 from __future__ import annotations
@@ -97,10 +96,11 @@ from models.states import StateSpace
 #: The relative numerical error of E[X] a quote aims at (docs/model.md, section 10).
 TARGET_RELATIVE_ERROR = 0.01
 #: The most work a refinement may take, in points of the rule's tensor
-#: (`PricingPosterior.rule_points`): about 0.1 s and 100 MB here. A rule twice as fine in every
-#: dimension has 32 times the points (128 with a logistic p0), so without a bound 100 traffic
-#: items refined twice took 19 s and 4 GB; with it, a posterior whose rule does not meet the
-#: target within the bound keeps the last rule that fits and states its larger error.
+#: (`PricingPosterior.rule_points`; its time and memory are in docs/model.md, section 10). A
+#: rule twice as fine in every dimension has 32 times the points (128 with a logistic p0), so
+#: without a bound a quote of many traffic items refined twice ran to seconds and gigabytes;
+#: with it, a posterior whose rule does not meet the target within the bound keeps the last
+#: rule that fits and states its larger error.
 MAX_RULE_POINTS = 2**21
 #: A Lanczos step per node and discretisation point of a Jacobi matrix, in tensor points
 #: (measured: about 3 ns against about 30 ns for a point of the tensor).
