@@ -108,8 +108,8 @@ class BetaBinomialFit:
 def beta_binomial_log_likelihood(
     successes: ArrayLike,
     trials: ArrayLike,
-    a: ArrayLike,
-    b: ArrayLike,
+    a: float | NDArray[np.float64],
+    b: float | NDArray[np.float64],
     *,
     coefficients: bool = True,
 ) -> float:
