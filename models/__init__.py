@@ -4,63 +4,11 @@ Driving Risk Modeling", with every open point decided as docs/model.md records.
 Pure numpy/scipy (numba for two inner loops, statsmodels for calibration's Poisson GLM); no
 web or database code. Not scipy.stats, whose import costs a service 20 MB: its chi-square and
 normal functions are scipy.special's (`chdtrc`, `gammaincinv`, `ndtri`), which it calls. One
-concept per module, re-exported here:
-
-* `states`        the TTA state space (eq. 6-7)
-* `telemetry`     frames and their time-to-collision (eq. 1)
-* `counts`        transition counts, the sufficient statistic (docs/model.md, section 3)
-* `trip_counter`  counting trips whose frames come in chunks, interleaved
-* `trip_records`  the records of suspended trips (`TripCounter.suspend` and `resume`)
-* `counting`      counting whole trips
-* `chain`         the transition matrix (eq. 10-11)
-* `exit`          exit distribution h and exit time g (eq. 12-15)
-* `sensitivity`   elasticities of h(0) in alpha, beta, p0, p3
-* `fitting`       MLE of alpha, beta, p0(k), p3
-* `families`      the `paper` and `per_state` families of rows 1..D: per-row fit, shrinkage,
-                  its empirical-Bayes strength, LR test and BIC
-* `goodness_of_fit` the G-test of the paper's chain against the saturated rows, and the
-                  drift test between a vehicle's older and newer trips
-* `trip_history`  a vehicle's trips in bounded space: totals, between-trip moments of each
-                  part, and the drift test's checkpoints
-* `credibility`   Beta priors, conjugate posteriors, the empirical-Bayes fleet prior
-* `calibration`   kappa (and b) from claims, validation, cross-validation, severity
-* `posterior`     what a quote needs from a vehicle's posterior: E[X], Var(X) and the band of
-                  its accidents per trip over a traffic profile, overrides applied
-* `entropy`       risk entropy (eq. 5)
-* `premium`       frequency, compound Poisson moments, premium principles
-* `simulate`      Monte Carlo trips of the chain
-* `warmup`        loading the compiled kernels ahead of use
-
-The compiled inner loops they call live in `_kernels`.
+concept per module, named for it, the first line of its docstring saying its job; what they
+define is re-exported here. The compiled inner loops they call live in `_kernels`.
 """
 
-from models.calibration import (
-    DEFAULT_FOLD_SEED,
-    DEFAULT_FOLDS,
-    BaselineFit,
-    Calibration,
-    CalibrationModel,
-    CrossValidation,
-    ElasticFit,
-    ExclusionReason,
-    ProportionalFit,
-    RowSplit,
-    SeverityFit,
-    Validation,
-    ValidationGroup,
-    calibrate,
-    calibrated_claim_frequency,
-    claims_validation,
-    cross_validate,
-    cross_validation_folds,
-    fit_baseline,
-    fit_elastic,
-    fit_proportional,
-    fit_severity,
-    ordered_lorenz_gini,
-    poisson_deviance,
-    split_claim_rows,
-)
+from models.calibration import Calibration, CalibrationModel, calibrate
 from models.chain import (
     ROW_SUM_TOLERANCE,
     RiskChain,
@@ -68,6 +16,22 @@ from models.chain import (
     chain_log_ratios,
     row0_probabilities,
     validate_transition_matrix,
+)
+from models.claim_models import (
+    BaselineFit,
+    ElasticFit,
+    ProportionalFit,
+    fit_baseline,
+    fit_elastic,
+    fit_proportional,
+    poisson_deviance,
+)
+from models.claim_rows import ExclusionReason, RowSplit, split_claim_rows
+from models.claims_validation import (
+    Validation,
+    ValidationGroup,
+    claims_validation,
+    ordered_lorenz_gini,
 )
 from models.counting import count_trip, count_trips
 from models.counts import (
@@ -85,19 +49,20 @@ from models.credibility import (
     BetaPrior,
     FleetPrior,
     FleetPriorFit,
-    JacobiMatrix,
     PartCounts,
     VehiclePosterior,
     beta_binomial_log_likelihood,
-    beta_jacobi,
-    beta_quadrature,
     fit_beta_binomial,
     fit_fleet_prior,
-    logit_beta_jacobi,
-    logit_beta_quadrature,
     product_median,
     trip_part_counts,
-    truncated_beta_jacobi,
+)
+from models.cross_validation import (
+    DEFAULT_FOLD_SEED,
+    DEFAULT_FOLDS,
+    CrossValidation,
+    cross_validate,
+    cross_validation_folds,
 )
 from models.entropy import (
     RiskEntropy,
@@ -128,7 +93,6 @@ from models.families import (
     PerStateStrength,
     RowShrinkage,
     StrengthFit,
-    beta_binomial_mean_fixed_log_likelihood,
     compare_families,
     fit_per_state,
     fit_per_state_strength,
@@ -177,10 +141,8 @@ from models.posterior import (
     LogisticP0,
     PosteriorBand,
     PosteriorFrequency,
-    PosteriorMeanH0,
     PricingPosterior,
     QuadratureNodes,
-    posterior_mean_h0,
 )
 from models.premium import (
     SECONDS_PER_HOUR,
@@ -190,6 +152,7 @@ from models.premium import (
     PremiumBreakdown,
     PremiumPrinciple,
     TrafficExposure,
+    calibrated_claim_frequency,
     claim_frequency,
     compound_poisson_moments,
     price,
@@ -197,12 +160,21 @@ from models.premium import (
     to_money,
     trips_from_hours,
 )
+from models.quadrature import (
+    JacobiMatrix,
+    beta_jacobi,
+    beta_quadrature,
+    logit_beta_jacobi,
+    logit_beta_quadrature,
+    truncated_beta_jacobi,
+)
 from models.sensitivity import (
     H0Elasticities,
     H0ElasticitiesOverP0,
     h0_elasticities,
     h0_elasticities_over_p0,
 )
+from models.severity import SeverityFit, fit_severity
 from models.simulate import SimulatedTrips, simulate_band_trips, simulate_trips
 from models.states import (
     DEFAULT_CONFLICT_THRESHOLD_S,
@@ -292,7 +264,6 @@ __all__ = [
     "PerStateStrength",
     "PosteriorBand",
     "PosteriorFrequency",
-    "PosteriorMeanH0",
     "PremiumBreakdown",
     "PremiumPrinciple",
     "PricingPosterior",
@@ -323,7 +294,6 @@ __all__ = [
     "ValidationGroup",
     "VehiclePosterior",
     "beta_binomial_log_likelihood",
-    "beta_binomial_mean_fixed_log_likelihood",
     "beta_jacobi",
     "beta_quadrature",
     "birth_death_exit_analysis",
@@ -379,7 +349,6 @@ __all__ = [
     "per_state_exit",
     "per_state_log_ratios",
     "poisson_deviance",
-    "posterior_mean_h0",
     "price",
     "product_median",
     "risk_premium",
