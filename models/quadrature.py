@@ -154,7 +154,10 @@ def truncated_beta_jacobi(prior: BetaPrior, nodes: int, low: float, high: float)
     edges = np.linspace(start, stop, panels + 1)
     half = (edges[1:] - edges[:-1])[:, None] / 2
     u = ((edges[1:] + edges[:-1])[:, None] / 2 + half * x).ravel()
-    weights = (half * w).ravel() * np.exp(grid.log_density(u))
+    log_density = grid.log_density(u)
+    if not np.max(log_density) > -_TAIL_LOG:  # inside the grid, but all of it in a tail
+        raise InvalidParameterError("low", (low, high), "holds no mass of the distribution")
+    weights = (half * w).ravel() * np.exp(log_density)
     points = special.expit(u)
     centre = float(np.sum(weights * points) / np.sum(weights))
     spread = math.sqrt(float(np.sum(weights * (points - centre) ** 2) / np.sum(weights)))
@@ -230,6 +233,11 @@ def _softplus(u: float) -> float:
     return u + math.log1p(math.exp(-u)) if u > 0.0 else math.log1p(math.exp(u))
 
 
+#: Lanczos's breakdown: a residual below this share of the largest |x| is rounding, not a
+#: further orthogonal direction of the measure.
+_BREAKDOWN = 1e-12
+
+
 def _lanczos(
     x: NDArray[np.float64], w: NDArray[np.float64], nodes: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -237,10 +245,16 @@ def _lanczos(
     (normalised) up to `nodes`: Lanczos on diag(x) from sqrt(w / sum w), with full
     reorthogonalisation (Gram-Schmidt twice), which keeps it stable for nodes << points. The
     products are einsum's, not BLAS's: on these shapes OpenBLAS's threads cost more than the
-    work (docs/model.md, section 10)."""
+    work (docs/model.md, section 10).
+
+    A measure with fewer points of weight than `nodes` (a truncated range at the far tail of
+    its density, where the weights underflow to 0 but for a few) has no more orthogonal
+    polynomials than it has points: the recurrence breaks down (its next off-diagonal is 0 to
+    rounding), and the matrix ends there, its Gauss rule exact for the measure."""
     basis = np.zeros((nodes, x.size))
     basis[0] = np.sqrt(w / w.sum())
     diagonal, off = np.empty(nodes), np.empty(nodes - 1)
+    breakdown = _BREAKDOWN * float(np.max(np.abs(x)))
     for k in range(nodes):
         vector = x * basis[k]
         diagonal[k] = np.einsum("p,p->", vector, basis[k])
@@ -250,6 +264,8 @@ def _lanczos(
         for _ in range(2):
             vector -= np.einsum("k,kp->p", np.einsum("kp,p->k", made, vector), made)
         off[k] = math.sqrt(np.einsum("p,p->", vector, vector))
+        if not off[k] > breakdown:
+            return diagonal[: k + 1], off[:k]
         basis[k + 1] = vector / off[k]
     return diagonal, off
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy import integrate, special, stats
@@ -660,6 +660,16 @@ _part = st.tuples(_beta_parameter, _beta_parameter)
     override=st.sampled_from(["none", "alpha", "beta", "both"]),
     value=st.floats(0.0, 0.5),
     seed=st.integers(0, 2**63),
+)
+# Found by Hypothesis: theta's posterior cut by the override so far into its tail that all but
+# a few of its discretised weights underflowed, and Lanczos divided 0 by 0 (NaN, a 500).
+@example(
+    parts=((8276.0, 2124.0), (5646.0, 2.0), (2.0, 5.0), (1.0, 1.0)),
+    first_share=0.0,
+    logistic=False,
+    override="beta",
+    value=0.3125,
+    seed=0,
 )
 def test_the_moments_and_band_are_probabilities_in_order(
     parts: tuple[tuple[float, float], ...],

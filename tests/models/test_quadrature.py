@@ -12,6 +12,8 @@ from scipy import integrate, special, stats
 from models import InvalidParameterError
 from models.credibility import BetaPrior
 from models.quadrature import (
+    JacobiMatrix,
+    _lanczos,
     beta_jacobi,
     beta_quadrature,
     logit_beta_jacobi,
@@ -142,6 +144,11 @@ def test_the_truncated_rule_at_the_manual_priors_extreme_shapes(
 def test_a_truncated_range_must_hold_mass() -> None:
     with pytest.raises(InvalidParameterError, match="no mass"):
         truncated_beta_jacobi(BetaPrior(2000.0, 3000.0), 6, 0.9, 1.0)  # 60 sd above the mean
+    # Inside the logit grid, but every point of the range beyond the e^-40 tails (the weights
+    # underflowed to 0, and the rule's centre was 0 / 0: found by Hypothesis through a quote
+    # whose beta override cut theta's posterior there).
+    with pytest.raises(InvalidParameterError, match="no mass"):
+        truncated_beta_jacobi(BetaPrior(5646.0, 2.0), 6, 0.0, 0.8347246651298244)
     with pytest.raises(InvalidParameterError, match="low"):
         truncated_beta_jacobi(BetaPrior(2.0, 3.0), 6, 0.5, 0.5)
 
@@ -182,3 +189,16 @@ def test_beta_jacobi_of_extreme_shapes_reproduces_the_beta_moments(a: float, b: 
     for n in range(4):
         moment = math.prod((a + i) / (a + b + i) for i in range(n))
         assert float(weights @ nodes**n) == pytest.approx(moment, rel=1e-9, abs=1e-300)
+
+
+def test_lanczos_ends_where_the_measure_has_fewer_points_than_nodes() -> None:
+    """A discrete measure on three points has three orthogonal polynomials: asked for six
+    nodes, the recurrence breaks down after three, and the three-node rule is the measure
+    itself (its points and weights, to rounding), not 0 / 0."""
+    points = np.array([-1.0, 0.25, 2.0, 5.0, 7.0])
+    weights = np.array([0.2, 0.5, 0.3, 0.0, 0.0])
+    diagonal, off = _lanczos(points, weights, 6)
+    assert (diagonal.size, off.size) == (3, 2)
+    x, w = JacobiMatrix(diagonal=diagonal, off=off, shift=0.0, scale=1.0).rule()
+    assert x == pytest.approx(points[:3], abs=1e-12)
+    assert w == pytest.approx(weights[:3], abs=1e-12)
