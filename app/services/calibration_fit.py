@@ -40,9 +40,9 @@ from app.schemas.calibrations import (
 from app.schemas.common import ModelFamily
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import Interval, ProfileOut
-from app.services import per_state_pricing, priors
+from app.services import priors
 from app.services.codec import fields_under, finite_or_none
-from app.services.posteriors import reference_frequency
+from app.services.frequency_basis import reference_frequency
 from app.services.tenants import TenantRef
 from models import Calibration as ModelCalibration
 from models import InvalidParameterError, calibrate, split_claim_rows, trips_from_hours
@@ -75,15 +75,12 @@ def fit_calibration(
     prior_row = versioned.get_active(session, Prior, tenant.id)
     prior = priors.prior_by_pk(session, prior_row.id) if prior_row is not None else None
     family = cast(ModelFamily, repositories.model_family(session.connection(), tenant.id))
-    frequency_of = (
-        per_state_pricing.reference_frequency if family == "per_state" else reference_frequency
-    )
     by_vehicle = _rows_by_vehicle(request.rows)
     # Each known vehicle's h0 and trip length (or why it has none), its profile read and
     # dropped a chunk of vehicles at a time.
     basis: dict[str, tuple[float | None, float]] = {}
     for vehicle_id, stored in repositories.latest_profiles(session, tenant.id, list(by_vehicle)):
-        basis[vehicle_id] = frequency_of(ProfileOut.model_validate(stored), prior)
+        basis[vehicle_id] = reference_frequency(ProfileOut.model_validate(stored), prior, family)
     excluded: list[ExcludedVehicle] = []
     kept: list[int] = []
     h0 = np.zeros(len(request.rows))

@@ -3,9 +3,12 @@ functions of their arguments, memoised in the process's byte-bounded store (`mem
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from app.schemas.common import ResolvedStateSpace
+from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuoteRequest
-from app.services.codec import fields_under
+from app.services.codec import fields_under, p0_model_from
 from app.services.memo import memoised
 from models import RiskChain, StateSpace, exit_analysis
 
@@ -62,3 +65,15 @@ def exit_figures(
     chain = RiskChain.from_parameters(space, alpha=alpha, beta=beta, p0=p0, p3=p3)
     analysis = exit_analysis(chain)
     return analysis.h0, analysis.expected_trip_s
+
+
+def mle_p0(profile: ProfileOut, densities: Sequence[float | None]) -> tuple[float, ...]:
+    """p0 per traffic item from the profile's density model at its MLE (None: the reference
+    density); a density it refuses is an error under that item."""
+    assert profile.p0_model is not None  # a profile whose MLE prices has one
+    model = p0_model_from(profile.p0_model)
+    p0s = []
+    for index, density in enumerate(densities):
+        with fields_under(f"traffic[{index}]" if density is not None else ""):
+            p0s.append(model.p0(density))
+    return tuple(p0s)

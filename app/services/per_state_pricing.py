@@ -1,18 +1,13 @@
-"""The per_state family's rows in a quote (docs/model.md, section 14): each conflict row's alpha_i,
-beta_i and the chain they make, per traffic item.
+"""The per_state family's point in a quote (docs/model.md, section 14): each conflict row's
+alpha_i and beta_i, and the chain they make per traffic item.
 
-On `posterior_mean` the frequency is E[h0] over the vehicle's shared posterior (gamma, theta,
-p3, p0 under the active prior), each row its conjugate update about the shared point with the
-prior's strengths (`posteriors.posterior_figures` with the family; without strengths, each row
-at its own MLE and a row its data do not identify at the shared point): the same integral,
-band and mixed-Poisson loadings as the paper family's. The rows' own spread about their
-conditional means is left out (a row with little data sits near the shared point, which is
-integrated; one with much data has little spread). On `mle` no prior is used: each row at its
-own MLE, a row without the data for it at the paper MLE's, and h0 at that point.
-
-Here: the point either basis states (`row_parameters`: the rows at the posterior means, or
-at the MLE) and its h0 and trip length. The family takes no override: its rows each have their
-own alpha and beta, and were fitted under the profile's conflict state.
+On the posterior each row is its conjugate update about the shared point with the prior's
+strengths (without strengths, each row at its own MLE and a row its data do not identify at the
+shared point); on the MLE no prior is used: each row at its own MLE, a row without the data for
+it at the paper MLE's. The rows' own spread about their conditional means is left out of the
+posterior's integral (a row with little data sits near the shared point, which is integrated;
+one with much data has little spread). The family takes no override: its rows each have their
+own alpha and beta, fitted under the profile's conflict state.
 """
 
 from __future__ import annotations
@@ -23,11 +18,12 @@ from dataclasses import dataclass
 from app.errors import FieldIssue, InvalidInputError
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
-from app.schemas.quotes import QuoteRequest
-from app.services.codec import fields_under, p0_model_from, profile_counts
+from app.schemas.quotes import QuoteRequest, RowParameters
+from app.services.chain_figures import mle_p0
+from app.services.codec import profile_counts
 from app.services.memo import memoised
-from app.services.posteriors import point_p0, posterior_figures, vehicle_posterior
-from app.services.priors import per_state_strength_of, serves
+from app.services.posteriors import point_p0, vehicle_posterior
+from app.services.priors import per_state_strength_of
 from models import (
     StateSpace,
     TransitionCounts,
@@ -50,6 +46,17 @@ class PerStatePoint:
     """p0 per traffic item."""
     shrunk: bool
     """Whether the rows were shrunk (the prior had strengths) or are their own MLEs."""
+
+    def chain(self, space: StateSpace, p0: float) -> tuple[float, float]:
+        """h(0) and the expected trip length (s) of the rows' chain at this p0."""
+        return per_state_figures(space, self.alpha, self.beta, p0, self.p3)
+
+    def elasticities(self, space: StateSpace) -> tuple[tuple[float, ...], ...] | None:
+        """None: the elasticities of h0 (`models.sensitivity`) are the paper chain's."""
+        return None
+
+    def row_parameters(self) -> RowParameters:
+        return RowParameters(alpha=list(self.alpha), beta=list(self.beta), shrunk=self.shrunk)
 
 
 def refuse_overrides(request: QuoteRequest) -> None:
@@ -92,16 +99,10 @@ def per_state_point(
         assert profile.alpha is not None
         assert profile.beta is not None
         assert profile.p3 is not None
-        assert profile.p0_model is not None
         centre_gamma = profile.alpha + profile.beta
         centre_theta = profile.alpha / centre_gamma if centre_gamma > 0 else 0.0
         p3 = profile.p3
-        model = p0_model_from(profile.p0_model)
-        p0s = []
-        for index, density in enumerate(densities):
-            with fields_under(f"traffic[{index}]" if density is not None else ""):
-                p0s.append(model.p0(density))
-        p0 = tuple(p0s)
+        p0 = mle_p0(profile, densities)
         strength = None
     counts = TransitionCounts.zeros(space) if profile is None else profile_counts(profile)
     rows = shrink_per_state(
@@ -125,20 +126,3 @@ def per_state_figures(
     p1, p2 = row0_probabilities(p0, p3)
     analysis = per_state_exit(space, alpha, beta, p1, p2, p3)
     return analysis.h0, analysis.expected_trip_s
-
-
-def reference_frequency(profile: ProfileOut, prior: PriorOut | None) -> tuple[float | None, float]:
-    """The per_state h0 quotes use at the profile's reference density and the expected trip
-    length there (s), as `posteriors.reference_frequency` gives the paper family's: E[h0] on
-    the posterior where the prior serves the vehicle, else h0 at the MLE (None where the data
-    do not determine it)."""
-    space = profile_counts(profile).space
-    serving = prior if prior is not None and serves(prior, profile) else None
-    if serving is None and profile.unidentifiable_parameters:
-        return None, float("inf")
-    point = per_state_point(profile, serving, space, [None])
-    h0, trip_s = per_state_figures(space, point.alpha, point.beta, point.p0[0], point.p3)
-    if serving is None:
-        return h0, trip_s
-    figures = posterior_figures(profile, serving, space, [None], [1.0], family="per_state")
-    return float(figures.frequency.mean), trip_s

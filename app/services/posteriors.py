@@ -19,7 +19,6 @@ them again in a thread (where no share is set), whose figures the memo then has.
 from __future__ import annotations
 
 import contextlib
-import math
 from collections.abc import Iterator, Sequence
 from contextvars import ContextVar
 from dataclasses import dataclass
@@ -27,10 +26,9 @@ from typing import Any
 
 from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
 from app.schemas.profiles import ProfileOut
-from app.services.chain_figures import exit_figures
 from app.services.codec import p0_model_from, profile_counts, space_of
 from app.services.memo import Memo
-from app.services.priors import fleet_prior_of, per_state_strength_of, serves
+from app.services.priors import fleet_prior_of, per_state_strength_of
 from models import (
     BAND_DRAWS,
     PARTS,
@@ -289,16 +287,3 @@ def _credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibil
         h0_posterior_mean=posterior.mean,
         h0_numerical_error=max(posterior.relative_error, at_prior.relative_error),
     )
-
-
-def reference_frequency(profile: ProfileOut, prior: PriorOut | None) -> tuple[float | None, float]:
-    """The h0 quotes use at the profile's reference density, and the expected trip length
-    there (s): E[h0] under the posterior where the prior serves the vehicle, else the MLE
-    (None where the data do not determine it)."""
-    if prior is not None and serves(prior, profile):
-        figures = posterior_figures(profile, prior, space_of(profile.config), [None], [1.0])
-        space = space_of(profile.config)
-        at_point = exit_figures(space, figures.alpha, figures.beta, figures.p0[0], figures.p3)
-        return float(figures.frequency.mean), at_point[1]
-    stored = profile.expected_trip_s
-    return profile.h0, math.inf if stored is None else stored

@@ -152,9 +152,10 @@ def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> Q
     prior), storing nothing."""
     inputs = pricing_inputs(session, tenant, request)
     try:
-        return compute_quote(inputs.profile, request, inputs.context)
+        preview = compute_quote(inputs.profile, request, inputs.context)
     except OffTheLoop:
         raise QuoteOffTheLoop(inputs, request) from None
+    return preview.model_copy(update={"created_at": utc_now()})
 
 
 @dataclass(frozen=True, slots=True)
