@@ -19,7 +19,6 @@ from app.api import batches, calibrations, health, model, priors, quotes, tenant
 from app.api.docs import install_docs
 from app.body_limits import BodyLimits
 from app.config import Settings, get_settings
-from app.db import repositories
 from app.db.engine import make_engine, make_session_factory, make_write_engine
 from app.db.migrate import upgrade_to_head
 from app.db.wal_checkpoints import WalCheckpointer
@@ -33,10 +32,9 @@ from app.schemas.solve import SolveRequest
 from app.schemas.tenants import TenantPatch
 from app.schemas.trips import StateCountsRequest, TripRequest
 from app.services import memo
-from app.services import quotes as quote_service
 from app.services.cpu_pool import CpuPool
-from app.services.group_commit import GroupCommit
 from app.services.idempotency import prune_expired_forever
+from app.services.quote_commits import QuoteCommits
 from app.services.tenants import KeyCache, bootstrap_first_tenant
 from app.version import SERVICE_VERSION
 from app.worker import run_batch_worker
@@ -120,11 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.cpu_pool = CpuPool(
             processes=settings.cpu_processes, inline_bytes=settings.inline_body_bytes
         )
-        app.state.quote_commits = GroupCommit(
-            app.state.write_sessions,
-            prepare=quote_service.read_vehicles,
-            before_commit=repositories.insert_queued_quotes,
-        )
+        app.state.quote_commits = QuoteCommits(app.state.write_sessions)
         configured = settings.bootstrap_api_key
         with app.state.write_sessions.begin() as session:
             # Every process of the service runs this; one creates the tenant (see there).

@@ -1,8 +1,9 @@
-"""JSON responses, written once: by the routes, and by the idempotency service that stores and
-replays them."""
+"""JSON responses, written once: the bytes of a model, and the HTTP response of a model, a page
+or an answer a service gave."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import orjson
@@ -12,15 +13,37 @@ from starlette.responses import Response
 from app.schemas.common import Page
 
 
+def json_bytes(model: BaseModel) -> bytes:
+    """A model's JSON (orjson), as every response writes it."""
+    return orjson.dumps(model.model_dump(mode="json"))
+
+
 def json_response(
     model: BaseModel, status_code: int = 200, headers: dict[str, str] | None = None
 ) -> Response:
-    """A model as a JSON response (orjson); the route's response_model documents the schema."""
+    """A model as a JSON response; the route's response_model documents the schema."""
     return Response(
-        orjson.dumps(model.model_dump(mode="json")),
-        status_code=status_code,
+        json_bytes(model), status_code=status_code, media_type="application/json", headers=headers
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Answer:
+    """A JSON response as a value: what a service that stores or replays responses returns
+    (`services.idempotency`), and the route sends (`answer_response`)."""
+
+    status: int
+    body: bytes
+    headers: dict[str, str]
+
+
+def answer_response(answer: Answer) -> Response:
+    """The answer as the HTTP response."""
+    return Response(
+        answer.body,
+        status_code=answer.status,
         media_type="application/json",
-        headers=headers,
+        headers=answer.headers,
     )
 
 

@@ -10,7 +10,7 @@ from starlette.datastructures import UploadFile
 from starlette.responses import Response
 from starlette.types import Message, Receive
 
-from app.api.deps import SettingsDep, TenantDep
+from app.api.deps import IdempotencyKeyDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
 from app.config import Settings
@@ -24,7 +24,6 @@ from app.errors import (
 from app.responses import json_response
 from app.schemas.batches import FORMATS, SUFFIXES, BatchJobOut
 from app.services import job_queue, uploads
-from app.services.idempotency import IDEMPOTENCY_KEY_MAX_LENGTH, IDEMPOTENCY_KEY_PATTERN
 from app.services.tenants import TenantRef
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
@@ -80,16 +79,7 @@ async def create_batch(
         str, Header(description="text/csv, application/x-ndjson or application/vnd.apache.parquet.")
     ],
     content_encoding: Annotated[str | None, Header(description="gzip, or none.")] = None,
-    idempotency_key: Annotated[
-        str | None,
-        Header(
-            alias="Idempotency-Key",
-            max_length=IDEMPOTENCY_KEY_MAX_LENGTH,
-            pattern=IDEMPOTENCY_KEY_PATTERN,
-            description="The same key and file return the same job (1 to 255 printable ASCII "
-            "characters).",
-        ),
-    ] = None,
+    idempotency_key: IdempotencyKeyDep = None,
     strict: Annotated[bool, Query(description="Fail the whole file on one bad row.")] = False,
 ) -> Response:
     """Store a trip log durably and queue it for ingestion; poll the job for progress."""

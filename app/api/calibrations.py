@@ -17,7 +17,7 @@ from app.api.bodies import json_body, json_request_body, media_type, require_jso
 from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import read_in_a_thread, unit_of_work
-from app.responses import page_response
+from app.responses import answer_response, page_response
 from app.schemas.calibrations import CalibrationOut, CalibrationRequest
 from app.schemas.common import Page
 from app.schemas.quotes import CurrencyCode
@@ -122,7 +122,7 @@ async def create_calibration(
             made = calibrations.store_calibration(session, tenant, fitted)
             return 201, made, {"Location": f"/v1/calibrations/{made.calibration_id}"}
 
-        return idempotency.respond(session, tenant, produce)
+        return answer_response(idempotency.respond(session, tenant, produce))
 
 
 @dataclass(frozen=True, slots=True)

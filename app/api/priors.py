@@ -14,6 +14,7 @@ from app.api.bodies import json_request_body, read_json
 from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
+from app.responses import answer_response
 from app.schemas.common import Page
 from app.schemas.priors import PriorJobOut, PriorOut, PriorRequest
 from app.services import prior_jobs, priors
@@ -73,7 +74,7 @@ async def create_prior(
             prior = priors.create_prior(session, tenant, parsed, settings, fitted)
             return 201, prior, {"Location": f"/v1/priors/{prior.prior_id}"}
 
-        return idempotency.respond(session, tenant, produce)
+        return answer_response(idempotency.respond(session, tenant, produce))
 
 
 def _queue_job(
@@ -90,7 +91,7 @@ def _queue_job(
             job = prior_jobs.queue_job(session, tenant, parsed, vehicles)
             return 202, job, {"Location": f"/v1/priors/jobs/{job.job_id}"}
 
-        response = idempotency.respond(session, tenant, produce)
+        response = answer_response(idempotency.respond(session, tenant, produce))
     request.app.state.batch_queued.set()  # this process's worker takes it up at once
     return response
 

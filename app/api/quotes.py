@@ -1,51 +1,39 @@
 """Quotes: the fast path of POST /v1/quotes, and reading them back.
 
-`create_quote` is the service's hot route, so all of it is here: it reads its key, its
-Idempotency-Key and its body by hand (FastAPI's dependency and body machinery cost a quote
-more than pricing it), authenticates with `auth.tenant_of` (a cached key costs no session) and
-hands the quote to the app's group commit (`services.group_commit`).
+`create_quote` is the service's hot route: it reads its key, its Idempotency-Key and its body
+by hand, because FastAPI's dependency and body machinery cost a quote more than pricing it
+(docs/service.md, The event loop); it authenticates with `auth.tenant_of` (a cached key costs
+no session) and hands the quote to the app's group commit of quotes (`services.quote_commits`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 from collections.abc import Awaitable, Callable
-from typing import Annotated, TypeVar
+from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
-from fastapi.exceptions import RequestValidationError
-from pydantic import StringConstraints, TypeAdapter, ValidationError
-from sqlalchemy.orm import Session
+from pydantic import TypeAdapter
 from starlette.responses import Response
 
 from app.api.auth import bearer_key, tenant_of
 from app.api.bodies import json_body, read_json
-from app.api.deps import TenantDep
+from app.api.deps import IdempotencyKey, TenantDep, checked
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
-from app.db import repositories
-from app.errors import ServiceError
-from app.responses import json_response
+from app.responses import answer_response, json_response
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import posteriors, quotes
 from app.services.cpu_pool import CpuPool
-from app.services.group_commit import GroupCommit, Refused
-from app.services.idempotency import (
-    IDEMPOTENCY_KEY_DESCRIPTION,
-    IDEMPOTENCY_KEY_MAX_LENGTH,
-    IDEMPOTENCY_KEY_PATTERN,
-    Idempotency,
-)
+from app.services.idempotency import Idempotency
+from app.services.quote_commits import QuoteCommits
 
 router = APIRouter(prefix="/v1/quotes", tags=["quotes"])
 
 
-#: What the signature would declare: the key, the Idempotency-Key header and the body. The
-#: handler reads them itself, because FastAPI's dependency and body machinery cost a quote more
-#: than pricing it (measured: a handler declaring them that does nothing answers at 56% of the
-#: no-op rate; one reading them by hand at 95%).
+#: What the signature would declare: the key, the Idempotency-Key header and the body (read by
+#: hand: see the module docstring).
 CREATE_QUOTE_OPENAPI = {
     "parameters": [
         {
@@ -56,24 +44,7 @@ CREATE_QUOTE_OPENAPI = {
             "with the quote's figures and no quote_id (an Idempotency-Key is then ignored).",
             "schema": {"type": "boolean", "default": False, "title": "Dry Run"},
         },
-        {
-            "name": "Idempotency-Key",
-            "in": "header",
-            "required": False,
-            "description": IDEMPOTENCY_KEY_DESCRIPTION,
-            "schema": {
-                "anyOf": [
-                    {
-                        "type": "string",
-                        "maxLength": IDEMPOTENCY_KEY_MAX_LENGTH,
-                        "pattern": IDEMPOTENCY_KEY_PATTERN,
-                    },
-                    {"type": "null"},
-                ],
-                "title": "Idempotency-Key",
-                "description": IDEMPOTENCY_KEY_DESCRIPTION,
-            },
-        },
+        IdempotencyKey.openapi(),
     ],
     "requestBody": {
         "required": True,
@@ -83,40 +54,13 @@ CREATE_QUOTE_OPENAPI = {
 }
 
 
-_IDEMPOTENCY_KEY = TypeAdapter(
-    Annotated[
-        str,
-        StringConstraints(max_length=IDEMPOTENCY_KEY_MAX_LENGTH, pattern=IDEMPOTENCY_KEY_PATTERN),
-    ]
-)
-
-
 _BOOLEAN = TypeAdapter(bool)
-
-T = TypeVar("T")
-
-
-def _checked(adapter: TypeAdapter[T], value: str, loc: tuple[str, str]) -> T:
-    """A parameter read by hand, checked as a declared one is (a 422 naming `loc`)."""
-    try:
-        return adapter.validate_python(value)
-    except ValidationError as exc:
-        errors = [{**error, "loc": loc} for error in exc.errors(include_url=False)]
-        raise RequestValidationError(errors) from exc
 
 
 def _dry_run(request: Request) -> bool:
     """The dry_run query parameter, read as FastAPI reads a bool."""
     value = request.query_params.get("dry_run")
-    return False if value is None else _checked(_BOOLEAN, value, ("query", "dry_run"))
-
-
-def _idempotency_key(request: Request) -> str | None:
-    """The Idempotency-Key header, checked as the other routes' declared Header is."""
-    key = request.headers.get("idempotency-key")
-    if key is not None:
-        _checked(_IDEMPOTENCY_KEY, key, ("header", "Idempotency-Key"))
-    return key
+    return False if value is None else checked(_BOOLEAN, value, ("query", "dry_run"))
 
 
 @router.post(
@@ -144,33 +88,11 @@ async def create_quote(request: Request) -> Response:
 
         return await _priced(preview)
 
-    def unit(session: Session, on_the_loop: bool) -> Response | Refused:
-        def produce() -> tuple[int, bytes, dict[str, str]]:
-            quote = quotes.create_quote(session, tenant, body)
-            return 201, quote.body, {"Location": f"/v1/quotes/{quote.quote_id}"}
-
-        queued = repositories.queued_quotes(session)
-        try:
-            with _share(on_the_loop):
-                return idempotency.respond(session, tenant, produce)
-        except (ServiceError, quotes.QuoteOffTheLoop) as exc:
-            # A quote is queued, and its idempotency record added, only once it is priced:
-            # an error before that (unknown vehicle, not priceable, a reused key, figures to
-            # compute off the loop) wrote nothing, and its neighbours need not be rerun.
-            if repositories.queued_quotes(session) == queued and not session.new:
-                return Refused(exc)
-            raise
-
-    # Quotes that arrive together are stored in one transaction (services.group_commit), in
-    # the order of their idempotency records' keys, the only rows a quote locks.
-    commits: GroupCommit = request.app.state.quote_commits
+    commits: QuoteCommits = request.app.state.quote_commits
 
     async def issue(on_the_loop: bool) -> Response:
-        return await commits.submit(
-            functools.partial(unit, on_the_loop=on_the_loop),
-            needs=(tenant.id, body.vehicle_id),
-            order=f"{tenant.id}:{idempotency.key or ''}",
-        )
+        share = LOOP_SHARE_POINTS if on_the_loop else None
+        return answer_response(await commits.issue(tenant, body, idempotency, loop_share=share))
 
     return await _priced(issue)
 
@@ -208,13 +130,11 @@ async def _quote_request(request: Request, *, dry_run: bool) -> tuple[QuoteReque
     content_type = request.headers.get("content-type")
     length = request.headers.get("content-length")
     pool: CpuPool = request.app.state.cpu_pool
+    key = None if dry_run else IdempotencyKey.read(request)
     if length is None or not length.isdigit() or int(length) > pool.inline_bytes:
-        return await read_json(
-            request, QuoteRequest, None if dry_run else _idempotency_key(request)
-        )
+        return await read_json(request, QuoteRequest, key)
     raw = await request.body()
-    idempotency = Idempotency.of(None if dry_run else _idempotency_key(request), request, raw)
-    return json_body(QuoteRequest, raw, content_type), idempotency
+    return json_body(QuoteRequest, raw, content_type), Idempotency.of(key, request, raw)
 
 
 @router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)

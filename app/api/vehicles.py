@@ -19,7 +19,7 @@ from app.api.deps import (
 )
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import read_in_a_thread, unit_of_work
-from app.responses import json_response, page_response
+from app.responses import answer_response, json_response, page_response
 from app.schemas.common import (
     IDENTIFIER_MAX_LENGTH,
     IDENTIFIER_PATTERN,
@@ -78,7 +78,7 @@ def _post(
             posted = use_case(session)
             return (201 if posted.created else 200), posted.body, {}
 
-        return idempotency.respond(session, tenant, produce)
+        return answer_response(idempotency.respond(session, tenant, produce))
 
 
 TRIP_BODY = json_request_body("TripRequest")

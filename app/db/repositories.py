@@ -244,23 +244,9 @@ def list_profiles(
     return list(session.scalars(query.order_by(RiskProfile.version.desc()).limit(limit)))
 
 
-_QUEUED_QUOTES = "riskpricing.queued_quotes"
-
-
-def queue_quote(session: Session, **values: Any) -> None:
-    """Queue a quote's INSERT in the session; `insert_queued_quotes` sends the queue, before
-    the commit, as one executemany (quotes are never updated: they need no unit of work)."""
-    session.info.setdefault(_QUEUED_QUOTES, []).append(values)
-
-
-def queued_quotes(session: Session) -> int:
-    """How many quote INSERTs the session holds."""
-    return len(session.info.get(_QUEUED_QUOTES, ()))
-
-
-def insert_queued_quotes(session: Session) -> None:
-    """Insert the quotes queued in this session."""
-    rows = session.info.pop(_QUEUED_QUOTES, None)
+def insert_quotes(session: Session, rows: list[dict[str, Any]]) -> None:
+    """Insert quotes with one executemany (quotes are never updated: they need no unit of
+    work)."""
     if rows:
         session.connection().execute(_INSERT_QUOTE, rows)
 

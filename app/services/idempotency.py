@@ -2,10 +2,10 @@
 
 A request with a key is identified by a SHA-256 of its method, path, query (its pairs sorted,
 so that their order does not matter but every one does: `?activate=true` is another request)
-and body. Inside the request's unit of work, `Idempotency.respond` returns the stored response
-of an earlier request with the same key and the same hash (marked `Idempotent-Replayed:
-true`), refuses the key with another request (422), or produces the response and stores it
-with the unit's other writes: both commit or neither does. Two requests racing with one key:
+and body. Inside the request's unit of work, `Idempotency.respond` answers with the stored
+response of an earlier request with the same key and the same hash (marked `Idempotent-Replayed:
+true`), refuses the key with another request (422), or produces the answer and stores it with
+the unit's other writes: both commit or neither does. Two requests racing with one key:
 the second insert fails on the unique (tenant, key) and is a 409 ("being processed; retry
 it"), whose retry is a replay. Keys are scoped to the tenant.
 
@@ -27,26 +27,15 @@ from urllib.parse import quote
 from pydantic import BaseModel
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import Request
-from starlette.responses import Response
 
 from app.db import idempotency as records
 from app.db.base import utc_now
 from app.db.tables import IdempotencyRecord
 from app.errors import ConflictError, FieldIssue, InvalidInputError
-from app.responses import json_response
+from app.responses import Answer, json_bytes
 from app.services.tenants import TenantRef
 
 log = logging.getLogger("riskpricing")
-
-IDEMPOTENCY_KEY_MAX_LENGTH = 255
-#: An Idempotency-Key is 1 to 255 printable ASCII characters (a structured-field string, as
-#: the IETF draft has it): no control characters (PostgreSQL refuses a NUL in text), and no
-#: bytes past ASCII, which the server hands over as Latin-1 whatever the client meant.
-IDEMPOTENCY_KEY_PATTERN = r"^[\x20-\x7E]+$"
-IDEMPOTENCY_KEY_DESCRIPTION = (
-    "Makes a retried POST safe: the same key and body return the stored response; the same "
-    "key with another body is a 422. 1 to 255 printable ASCII characters."
-)
 
 
 def request_digest(request: Request) -> hashlib._Hash:
@@ -75,7 +64,7 @@ class Idempotency:
     @classmethod
     def of(cls, key: str | None, request: Request, body: bytes) -> Idempotency:
         """The request's: its method, path, sorted query pairs and body hashed, if it has a key
-        (else nothing is hashed, and its URL not even built: that costs a quote 10 us)."""
+        (else nothing is hashed, and its URL not even built: docs/service.md, Caches)."""
         lifetime_s = request.app.state.settings.idempotency_ttl_s
         if key is None:
             return cls(None, "", lifetime_s)
@@ -92,51 +81,59 @@ class Idempotency:
         session: Session,
         tenant: TenantRef,
         produce: Callable[[], tuple[int, BaseModel | bytes, dict[str, str]]],
-    ) -> Response:
-        """The stored response of an earlier identical request, or a new one, stored.
+    ) -> Answer:
+        """The stored answer of an earlier identical request, or a new one, stored.
 
-        Same key and same request: the stored response. Same key, another request: 422.
+        Same key and same request: the stored answer. Same key, another request: 422.
         `produce` gives the status, the body (a model, or its JSON written already) and the
         headers.
         """
-        if self.key is not None:
-            record = records.get_record(session, tenant.id, self.key)
-            if record is not None and record.created_at < utc_now() - self._lifetime:
-                records.delete_record(session, record)  # expired: the key is new again
-                record = None
-            if record is not None:
-                if record.request_sha256 != self.request_sha256:
-                    raise InvalidInputError(
-                        "Idempotency-Key was used before with a different request",
-                        [FieldIssue("Idempotency-Key", "reused with a different request")],
-                    )
-                return Response(
-                    record.body,
-                    status_code=record.status_code,
-                    media_type="application/json",
-                    headers={**record.headers, "Idempotent-Replayed": "true"},
-                )
+        replayed = self.replay(session, tenant)
+        if replayed is not None:
+            return replayed
         status, content, headers = produce()
-        response = (
-            json_response(content, status, headers)
-            if isinstance(content, BaseModel)
-            else Response(content, status, headers, media_type="application/json")
+        body = json_bytes(content) if isinstance(content, BaseModel) else content
+        return self.store(session, tenant, Answer(status, body, headers))
+
+    def replay(self, session: Session, tenant: TenantRef) -> Answer | None:
+        """The stored answer of an earlier request with this key and hash, marked replayed;
+        None for a new key (or one whose record expired, deleted now); a 422 for a key used
+        with another request."""
+        if self.key is None:
+            return None
+        record = records.get_record(session, tenant.id, self.key)
+        if record is not None and record.created_at < utc_now() - self._lifetime:
+            records.delete_record(session, record)  # expired: the key is new again
+            return None
+        if record is None:
+            return None
+        if record.request_sha256 != self.request_sha256:
+            raise InvalidInputError(
+                "Idempotency-Key was used before with a different request",
+                [FieldIssue("Idempotency-Key", "reused with a different request")],
+            )
+        return Answer(
+            record.status_code, record.body, {**record.headers, "Idempotent-Replayed": "true"}
         )
+
+    def store(self, session: Session, tenant: TenantRef, answer: Answer) -> Answer:
+        """Store the answer under the key, with the unit's other writes (a 409 if a concurrent
+        request with the key stored its own first); the answer."""
         if self.key is not None:
             stored = IdempotencyRecord(
                 tenant_id=tenant.id,
                 key=self.key,
                 request_sha256=self.request_sha256,
-                status_code=status,
-                headers=headers,
-                body=bytes(response.body),
+                status_code=answer.status,
+                headers=answer.headers,
+                body=answer.body,
             )
             if not records.add_record(session, stored):
                 raise ConflictError(
                     "a request with this Idempotency-Key is being processed; retry it",
                     [FieldIssue("Idempotency-Key", "in use by a concurrent request")],
                 )
-        return response
+        return answer
 
 
 def prune_expired(session: Session, lifetime_s: float, *, limit: int = 10_000) -> int:

@@ -1,5 +1,5 @@
-"""Quotes: a premium from a vehicle's latest profile, stored as issued (docs/model.md,
-sections 8, 10 and 11).
+"""Quotes: a premium priced from what the database holds for a vehicle and its tenant, issued
+as a row to store, and read back (docs/model.md, sections 8, 10 and 11).
 
 A quote keeps its inputs, the profile, prior and calibration it used and the model version;
 recomputing it from those gives the same figures (`quote_pricing` computes them).
@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from app.db import repositories, versioned
 from app.db.base import utc_now
 from app.db.engine import SerializedJSON, database_of
+from app.db.versioned import Active
 from app.errors import FieldIssue, InvalidInputError, NotFoundError, ServiceError
 from app.schemas.common import ModelFamily, Page
 from app.schemas.profiles import ProfileOut
@@ -58,27 +59,36 @@ def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | No
         return None
 
 
-_VEHICLES = "riskpricing.vehicle_versions"
-_ACTIVE = "riskpricing.active_priors_and_calibrations"
+@dataclass(frozen=True, slots=True)
+class ReadAhead:
+    """What a transaction's quotes will price, read for all of them with one query each: their
+    (tenant id, vehicle id) vehicles' rows and latest profile versions, and what their tenants
+    have active. Anything not in it is read when a quote needs it."""
 
+    vehicles: dict[tuple[int, str], tuple[int, int]]
+    active: dict[int, Active]
 
-def read_vehicles(session: Session, keys: list[tuple[int, str]]) -> None:
-    """Read the (tenant id, vehicle id) vehicles that this transaction's quotes will price, and
-    what their tenants have active, with one query each (a group commit's `prepare`);
-    `create_quote` takes them from the session."""
-    if keys:
+    @classmethod
+    def of(cls, session: Session, keys: list[tuple[int, str]]) -> ReadAhead:
+        if not keys:
+            return cls({}, {})
         connection = session.connection()
-        session.info[_VEHICLES] = repositories.get_vehicle_versions(connection, keys)
-        session.info[_ACTIVE] = versioned.active_for(
-            connection, {tenant_id for tenant_id, _ in keys}
+        return cls(
+            repositories.get_vehicle_versions(connection, keys),
+            versioned.active_for(connection, {tenant_id for tenant_id, _ in keys}),
         )
 
 
-def pricing_context(session: Session, tenant: TenantRef) -> PricingContext:
+NOTHING_READ = ReadAhead({}, {})
+
+
+def pricing_context(
+    session: Session, tenant: TenantRef, ahead: ReadAhead = NOTHING_READ
+) -> PricingContext:
     """The tenant's active prior and calibration and its model family, as this transaction
     sees them."""
-    active = session.info.get(_ACTIVE, {}).get(tenant.id)
-    if active is None:  # not read ahead
+    active = ahead.active.get(tenant.id)
+    if active is None:
         active = versioned.active_for(session.connection(), {tenant.id})[tenant.id]
     prior = priors.prior_by_pk(session, active.prior_pk) if active.prior_pk is not None else None
     calibration = (
@@ -101,16 +111,18 @@ class PricingInputs:
     context: PricingContext
 
 
-def pricing_inputs(session: Session, tenant: TenantRef, request: QuoteRequest) -> PricingInputs:
+def pricing_inputs(
+    session: Session, tenant: TenantRef, request: QuoteRequest, ahead: ReadAhead = NOTHING_READ
+) -> PricingInputs:
     """The vehicle the request prices, its latest profile and the tenant's pricing context (a
     404 for an unknown vehicle or one without a profile, a 422 for a new vehicle without a
     prior)."""
-    found = session.info.get(_VEHICLES, {}).get((tenant.id, request.vehicle_id))
+    found = ahead.vehicles.get((tenant.id, request.vehicle_id))
     if found is None:  # not read ahead (or unknown: then this says so)
         found = repositories.get_vehicle_version(
             session.connection(), tenant.id, request.vehicle_id
         )
-    context = pricing_context(session, tenant)
+    context = pricing_context(session, tenant, ahead)
     if found is None:
         if not request.new_vehicle:
             raise NotFoundError(
@@ -160,10 +172,12 @@ def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> Q
 
 @dataclass(frozen=True, slots=True)
 class IssuedQuote:
-    """A quote issued (its row queued): its id and its JSON, a `QuoteOut`."""
+    """A quote issued, not yet stored: its id, its JSON (a `QuoteOut`) and its row."""
 
     quote_id: str
     body: bytes
+    row: dict[str, Any]
+    """Its row's values, for `repositories.insert_quotes`."""
 
 
 #: Issued quotes' bodies by what their figures depend on (`quote_pricing.quote_key`): a warm
@@ -171,10 +185,12 @@ class IssuedQuote:
 _BODIES: Memo[tuple[Any, ...], QuoteBody] = Memo("quote_bodies")
 
 
-def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> IssuedQuote:
-    """Price the quote and queue its INSERT; the transaction sends it with
-    `repositories.insert_queued_quotes` before committing."""
-    inputs = pricing_inputs(session, tenant, request)
+def issue_quote(
+    session: Session, tenant: TenantRef, request: QuoteRequest, ahead: ReadAhead = NOTHING_READ
+) -> IssuedQuote:
+    """Price the quote and issue it: an id, the time, and the row to store (nothing is
+    written)."""
+    inputs = pricing_inputs(session, tenant, request, ahead)
     profile, context = inputs.profile, inputs.context
     try:
         template = _BODIES.get(
@@ -185,17 +201,16 @@ def create_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> 
         raise QuoteOffTheLoop(inputs, request) from None
     quote_id, created_at = new_id("q_"), utc_now()
     body = template.issue(quote_id, created_at)
-    repositories.queue_quote(
-        session,
-        quote_id=quote_id,
-        tenant_id=tenant.id,
-        vehicle_pk=inputs.vehicle_pk,
-        profile_version=template.profile_version,
-        model_version=template.model_version,
-        created_at=created_at,
-        body=SerializedJSON(body.decode()),
-    )
-    return IssuedQuote(quote_id, body)
+    row = {
+        "quote_id": quote_id,
+        "tenant_id": tenant.id,
+        "vehicle_pk": inputs.vehicle_pk,
+        "profile_version": template.profile_version,
+        "model_version": template.model_version,
+        "created_at": created_at,
+        "body": SerializedJSON(body.decode()),
+    }
+    return IssuedQuote(quote_id, body, row)
 
 
 def read_quote(session: Session, tenant: TenantRef, quote_id: str) -> QuoteOut:
