@@ -2,8 +2,9 @@
 
 `create_quote` is the service's hot route: it reads its key, its Idempotency-Key and its body
 by hand, because FastAPI's dependency and body machinery cost a quote more than pricing it
-(docs/service.md, The event loop); it authenticates with `auth.tenant_of` (a cached key costs
-no session) and hands the quote to the app's group commit of quotes (`services.quote_commits`).
+(docs/service.md, Concurrency and performance); it authenticates with `auth.tenant_of` (a
+cached key costs no session) and hands the quote to the app's group commit of quotes
+(`services.quote_commits`).
 """
 
 from __future__ import annotations

@@ -1,13 +1,12 @@
 """The JSON of issued quotes, serialised once per priced quote.
 
 An issued quote is its priced figures (`quote_pricing.compute_quote`, memoised) and what each
-issue has of its own: its id and its time. Building a `QuoteOut` per issue, dumping it for the
-response and again for the row, and writing the row's JSON with the standard library cost a
-warm quote some 180 us, more than the rest of its unit of work. `QuoteBody.of` dumps the figures
-once; `issue` adds an issue's id and time to that dump and writes it with orjson (about 10 us).
-Those bytes are the response, the Idempotency-Key record's body and the stored row
-(`db.engine.SerializedJSON`), and they are byte for byte what `json_response` writes for the
-`QuoteOut` (tests/app/test_quote_bodies.py checks it).
+issue has of its own: its id and its time. `QuoteBody.of` dumps the figures once; `issue` adds
+an issue's id and time to that dump and writes it with orjson, which costs a warm quote far less
+than a `QuoteOut` per issue would (docs/service.md, Caches). Those bytes are the response, the
+Idempotency-Key record's body and the stored row (`db.engine.SerializedJSON`), and they are
+byte for byte what `json_response` writes for the `QuoteOut` (tests/app/test_quote_bodies.py
+checks it).
 
 The dump is checked for NaN and infinity when it is made, as JSON columns check what they store
 (`db.engine.strict_json`); what an issue adds is two strings.
