@@ -41,14 +41,24 @@ def _state_space(
     )
 
 
-def space_for(config: ResolvedStateSpace, request: QuoteRequest) -> StateSpace:
-    key = (
+def _config_key(config: ResolvedStateSpace) -> _ConfigKey:
+    return (
         config.frame_period_s,
         config.detect_s,
         config.deadline_s,
         config.n_intervals,
         config.conflict_state,
     )
+
+
+def stored_space(config: ResolvedStateSpace) -> StateSpace:
+    """The state space a profile or a prior was made under."""
+    return _state_space(_config_key(config), None, None)
+
+
+def space_for(config: ResolvedStateSpace, request: QuoteRequest) -> StateSpace:
+    """The state space a quote prices under: the stored one, or its overrides'."""
+    key = _config_key(config)
     overrides = request.overrides
     if overrides and (overrides.conflict_state or overrides.conflict_threshold_s):
         with fields_under("overrides"):

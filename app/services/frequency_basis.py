@@ -22,8 +22,8 @@ from app.schemas.common import ModelFamily
 from app.schemas.priors import PriorOut
 from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import Overrides, QuoteCredibility, QuoteRequest, RowParameters
-from app.services.chain_figures import exit_figures, mle_p0, space_for
-from app.services.codec import fields_under, space_of
+from app.services.chain_figures import exit_figures, mle_p0, space_for, stored_space
+from app.services.codec import fields_under
 from app.services.memo import memoised
 from app.services.per_state_pricing import per_state_point, refuse_overrides
 from app.services.posteriors import Figures, posterior_figures, profile_credibility
@@ -190,7 +190,7 @@ class _PerState:
     def mle_reference(self, profile: ProfileOut) -> tuple[float | None, float]:
         if profile.unidentifiable_parameters:
             return None, math.inf
-        space = space_of(profile.config)
+        space = stored_space(profile.config)
         point = per_state_point(profile, None, space, [None])
         return point.chain(space, point.p0[0])
 
@@ -342,7 +342,7 @@ class Posterior:
     ) -> tuple[StateSpace, Figures]:
         """The posterior's figures at the profile's reference density, under its own state
         space (no profile: the prior's)."""
-        space = space_of(self.prior.config if profile is None else profile.config)
+        space = stored_space(self.prior.config if profile is None else profile.config)
         return space, posterior_figures(
             profile, self.prior, space, [None], [1.0], family=family.name
         )

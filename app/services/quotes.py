@@ -71,7 +71,7 @@ class ReadAhead:
     @classmethod
     def of(cls, session: Session, keys: list[tuple[int, str]]) -> ReadAhead:
         if not keys:
-            return cls({}, {})
+            return NOTHING_READ
         connection = session.connection()
         return cls(
             repositories.get_vehicle_versions(connection, keys),
