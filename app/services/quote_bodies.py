@@ -1,9 +1,10 @@
 """The JSON of issued quotes, serialised once per priced quote.
 
 An issued quote is its priced figures (`quote_pricing.compute_quote`, memoised) and what each
-issue has of its own: its id and its time. `QuoteBody.of` dumps the figures once; `issue` adds
-an issue's id and time to that dump and writes it with orjson, which costs a warm quote far less
-than a `QuoteOut` per issue would (docs/service.md, Caches). Those bytes are the response, the
+issue has of its own: its id and its time. `QuoteBody.of` dumps the figures once, as bytes on
+either side of the time; `issue` joins them with an issue's time and id, which costs a warm quote
+far less than a `QuoteOut` per issue would (docs/service.md, Caches), and the memo holds a few
+kilobytes of bytes rather than a tree of the figures' objects. Those bytes are the response, the
 Idempotency-Key record's body and the stored row (`db.engine.SerializedJSON`), and they are
 byte for byte what `json_response` writes for the `QuoteOut` (tests/app/test_quote_bodies.py
 checks it).
@@ -14,9 +15,9 @@ The dump is checked for NaN and infinity when it is made, as JSON columns check 
 
 from __future__ import annotations
 
+import uuid
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
 
 import orjson
 from pydantic import TypeAdapter
@@ -28,13 +29,20 @@ from app.schemas.quotes import QuotePreview
 _CREATED_AT: TypeAdapter[datetime] = TypeAdapter(datetime)
 
 
+#: What stands for created_at while the figures are dumped: a string no figure holds (it is
+#: made anew per process), so the dump splits around it exactly once.
+_CREATED_AT_MARK = orjson.dumps(f"created-at-{uuid.uuid4().hex}")
+
+
 @dataclass(frozen=True, slots=True)
 class QuoteBody:
-    """A priced quote's figures, dumped for JSON, and the two of them a quote row keeps in
-    columns of their own."""
+    """A priced quote's figures, dumped to JSON around its time, and the two of them a quote
+    row keeps in columns of their own."""
 
-    figures: dict[str, Any]
-    """`QuotePreview.model_dump(mode="json")`, shared by every issue: never changed."""
+    before_created_at: bytes
+    """The dump of `QuotePreview.model_dump(mode="json")` up to created_at's value."""
+    after_created_at: bytes
+    """The rest of it, without its closing brace (quote_id follows)."""
     profile_version: int | None
     model_version: str
 
@@ -43,10 +51,21 @@ class QuoteBody:
         """The preview's body (a ValueError if a figure is NaN or infinite)."""
         figures = preview.model_dump(mode="json")
         strict_json(figures)
-        return cls(figures, preview.profile_version, preview.model_version)
+        figures["created_at"] = orjson.Fragment(_CREATED_AT_MARK)
+        before, after = orjson.dumps(figures).split(_CREATED_AT_MARK)
+        return cls(before, after[:-1], preview.profile_version, preview.model_version)
 
     def issue(self, quote_id: str, created_at: datetime) -> bytes:
         """The JSON of the `QuoteOut` issued as `quote_id` at `created_at` (its fields are
-        the preview's, in order, then quote_id)."""
-        created = _CREATED_AT.dump_python(created_at, mode="json")
-        return orjson.dumps({**self.figures, "created_at": created, "quote_id": quote_id})
+        the preview's, in order, then quote_id), as orjson writes that object."""
+        created = orjson.dumps(_CREATED_AT.dump_python(created_at, mode="json"))
+        return b"".join(
+            (
+                self.before_created_at,
+                created,
+                self.after_created_at,
+                b',"quote_id":',
+                orjson.dumps(quote_id),
+                b"}",
+            )
+        )
