@@ -11,6 +11,7 @@ integrates across a kink.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -196,7 +197,13 @@ class _LogitGrid:
 
     @classmethod
     def of(cls, prior: BetaPrior) -> _LogitGrid:
-        a, b = prior.a, prior.b
+        """The grid of `prior` (memoised: a quote asks for each posterior's several times, to
+        bound its work and to make its rules, and its characteristic function costs tens of
+        microseconds; 4,096 grids of seven floats at most)."""
+        return _logit_grid(prior.a, prior.b)
+
+    @classmethod
+    def _made(cls, a: float, b: float) -> _LogitGrid:
         mode = math.log(a / b)
         scale = math.sqrt(1 / a + 1 / b)
         softplus_mode = _softplus(mode)
@@ -226,6 +233,11 @@ class _LogitGrid:
             np.logaddexp(0.0, u) - np.logaddexp(0.0, self.mode)
         )
         return relative
+
+
+@functools.lru_cache(maxsize=4096)
+def _logit_grid(a: float, b: float) -> _LogitGrid:
+    return _LogitGrid._made(a, b)
 
 
 def _softplus(u: float) -> float:
