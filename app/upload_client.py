@@ -148,9 +148,10 @@ class _Requests:
 
 def _retry_after_s(response: httpx.Response) -> float:
     """The answer's Retry-After in seconds (0 without one, or with an HTTP date, which the
-    service never sends)."""
+    service never sends). ASCII digits only: `str.isdigit` also takes '¹', which float()
+    refuses."""
     value = response.headers.get("Retry-After", "")
-    return float(value) if value.isdigit() else 0.0
+    return float(value) if value.isascii() and value.isdigit() else 0.0
 
 
 def _problem(response: httpx.Response) -> dict[str, object] | None:
