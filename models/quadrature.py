@@ -196,14 +196,12 @@ class _LogitGrid:
     step: float
 
     @classmethod
+    @functools.lru_cache(maxsize=4096)
     def of(cls, prior: BetaPrior) -> _LogitGrid:
         """The grid of `prior` (memoised: a quote asks for each posterior's several times, to
         bound its work and to make its rules, and its characteristic function costs tens of
         microseconds; 4,096 grids of seven floats at most)."""
-        return _logit_grid(prior.a, prior.b)
-
-    @classmethod
-    def _made(cls, a: float, b: float) -> _LogitGrid:
+        a, b = prior.a, prior.b
         mode = math.log(a / b)
         scale = math.sqrt(1 / a + 1 / b)
         softplus_mode = _softplus(mode)
@@ -233,11 +231,6 @@ class _LogitGrid:
             np.logaddexp(0.0, u) - np.logaddexp(0.0, self.mode)
         )
         return relative
-
-
-@functools.lru_cache(maxsize=4096)
-def _logit_grid(a: float, b: float) -> _LogitGrid:
-    return _LogitGrid._made(a, b)
 
 
 def _softplus(u: float) -> float:

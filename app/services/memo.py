@@ -26,14 +26,16 @@ from typing import Any, Generic, ParamSpec, TypeVar
 import numpy as np
 from cachetools import LRUCache
 
+from app.config import Settings
+
 K = TypeVar("K", bound=Hashable)
 V = TypeVar("V")
 P = ParamSpec("P")
 R = TypeVar("R")
 
 MIB = 1024 * 1024
-#: Until the app sets it (`RISKPRICING_CACHE_MB`'s default).
-DEFAULT_BUDGET_BYTES = 128 * MIB
+#: Until the app sets it: `RISKPRICING_CACHE_MB`'s default.
+DEFAULT_BUDGET_BYTES = int(Settings.model_fields["cache_mb"].default * MIB)
 
 #: Objects without references to follow: counted by `sys.getsizeof` alone (an array's own
 #: buffer included).

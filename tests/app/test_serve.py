@@ -18,7 +18,7 @@ from sqlalchemy import func, select
 
 from app.db.engine import make_engine
 from app.db.tables import ApiKey, Tenant
-from tests.app.conftest import _free_port
+from tests.app.conftest import _free_port, wait_until_healthy
 
 WORKERS = 4
 
@@ -80,16 +80,7 @@ def _idle_resident_mb(command: list[str], tmp_path: Path, name: str) -> float:
         [*command, str(port)], cwd=tmp_path, env=env, stderr=subprocess.DEVNULL
     )
     try:
-        deadline = time.monotonic() + 300
-        while True:
-            assert server.poll() is None, "the service stopped while starting"
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline
-            time.sleep(0.2)
+        wait_until_healthy(f"http://127.0.0.1:{port}", server, timeout_s=300)
         time.sleep(2)
         status = Path(f"/proc/{server.pid}/status").read_text()
         kib = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS"))
