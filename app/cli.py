@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     # The kernels compiled (or found in numba's cache) by a child first, so that every worker
     # loads them from the cache: a process that compiles them keeps LLVM's memory, 60 MB
     # (docs/service.md, "Memory"). Should the child fail, each worker compiles its own.
-    subprocess.run([sys.executable, "-m", "models.warmup"], check=False)
+    subprocess.run([sys.executable, "-c", "import models; models.warm_up()"], check=False)
 
     uvicorn.run(
         "app.main:app",

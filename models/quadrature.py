@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from scipy import special
 from scipy.linalg import lapack
 
+from models._kernels.lanczos import lanczos
 from models.credibility import BetaPrior
 from models.errors import InvalidParameterError
 
@@ -248,31 +249,23 @@ def _lanczos(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The Jacobi matrix (diagonal, off-diagonal) of the discrete measure sum_i w_i delta(x_i)
     (normalised) up to `nodes`: Lanczos on diag(x) from sqrt(w / sum w), with full
-    reorthogonalisation (Gram-Schmidt twice), which keeps it stable for nodes << points. The
-    products are einsum's, not BLAS's: on these shapes OpenBLAS's threads cost more than the
-    work (docs/model.md, section 10).
+    reorthogonalisation (Gram-Schmidt twice), which keeps it stable for nodes << points
+    (compiled: `models._kernels.lanczos`).
 
     A measure with fewer points of weight than `nodes` (a truncated range at the far tail of
     its density, where the weights underflow to 0 but for a few) has no more orthogonal
     polynomials than it has points: the recurrence breaks down (its next off-diagonal is 0 to
     rounding), and the matrix ends there, its Gauss rule exact for the measure."""
-    basis = np.zeros((nodes, x.size))
-    basis[0] = np.sqrt(w / w.sum())
-    diagonal, off = np.empty(nodes), np.empty(nodes - 1)
+    diagonal, off = np.empty(nodes), np.empty(max(nodes - 1, 0))
     breakdown = _BREAKDOWN * float(np.max(np.abs(x)))
-    for k in range(nodes):
-        vector = x * basis[k]
-        diagonal[k] = np.einsum("p,p->", vector, basis[k])
-        if k == nodes - 1:
-            break
-        made = basis[: k + 1]
-        for _ in range(2):
-            vector -= np.einsum("k,kp->p", np.einsum("kp,p->k", made, vector), made)
-        off[k] = math.sqrt(np.einsum("p,p->", vector, vector))
-        if not off[k] > breakdown:
-            return diagonal[: k + 1], off[:k]
-        basis[k + 1] = vector / off[k]
-    return diagonal, off
+    made = lanczos(
+        np.ascontiguousarray(x, dtype=np.float64),
+        np.ascontiguousarray(w, dtype=np.float64),
+        breakdown,
+        diagonal,
+        off,
+    )
+    return diagonal[:made], off[: made - 1]
 
 
 def logit_beta_quadrature(

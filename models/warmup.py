@@ -15,7 +15,9 @@ import numpy as np
 
 from models.chain import RiskChain
 from models.counting import count_trip
+from models.credibility import BetaPrior
 from models.exit import exit_analysis
+from models.quadrature import logit_beta_quadrature
 from models.states import StateSpace
 from models.telemetry import Telemetry
 
@@ -27,7 +29,5 @@ def warm_up() -> None:
     telemetry = Telemetry.from_columns(t_s, ttc_s=np.array([np.nan, 3.0, 2.0, np.nan]))
     count_trip(telemetry, space, density_veh_per_km=np.full(4, 20.0))
     exit_analysis(RiskChain.from_parameters(space, alpha=0.02, beta=0.3, p0=0.9, p3=0.01))
+    logit_beta_quadrature(BetaPrior(2.0, 50.0), 4)
 
-
-if __name__ == "__main__":  # `python -m models.warmup`: compile (or load) the kernels, and end
-    warm_up()

@@ -4,6 +4,8 @@
                      (docs/model.md, sections 1 and 3), with the frame-error codes and what
                      each reports
 * `exit_solver`      `solve_exits`: the O(D) exit quantities of the birth-death chain (eq. 12-15)
+* `lanczos`          `lanczos`: the Jacobi matrix of a discrete measure, for the Gauss rules
+                     of the posterior (docs/model.md, section 10)
 * `path_simulation`  `simulate_paths`: Monte Carlo trips of the chain
 
 Each kernel is a plain, typed Python function compiled with numba and called through a typed

@@ -103,8 +103,7 @@ def test_the_truncated_rule_integrates_the_truncated_moments(
 def test_the_logit_rule_at_the_manual_priors_extreme_shapes(a: float, b: float) -> None:
     """The shapes a manual prior may give run from 0.1 to 10^6: with 24 nodes (what a rule
     refined once takes) the rule's first four central moments are still the polygamma
-    cumulants', to 1e-8 relative (Lanczos, whose products are einsum's, on grids of up to
-    15,000 points)."""
+    cumulants', to 1e-8 relative (the compiled Lanczos, on grids of up to 15,000 points)."""
     u, w = logit_beta_jacobi(BetaPrior(a, b), 24).rule()
     k1 = special.digamma(a) - special.digamma(b)
     k2, k3, k4 = (

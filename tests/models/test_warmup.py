@@ -19,11 +19,16 @@ CHECK = textwrap.dedent(
     import json
     import numpy as np
     from models import (
-        RiskChain, StateSpace, Telemetry, TripCounter, count_trip, exit_analysis, warm_up,
+        BetaPrior, RiskChain, StateSpace, Telemetry, TripCounter, count_trip, exit_analysis,
+        logit_beta_quadrature, warm_up,
     )
-    from models._kernels import counting_pass, exit_solver
+    from models._kernels import counting_pass, exit_solver, lanczos
+    from models.quadrature import truncated_beta_jacobi
 
-    kernels = (counting_pass.count_rows, counting_pass.close_trips, exit_solver.solve_exits)
+    kernels = (
+        counting_pass.count_rows, counting_pass.close_trips, exit_solver.solve_exits,
+        lanczos.lanczos,
+    )
 
     def variants():
         return [len(kernel.signatures) for kernel in kernels]
@@ -56,6 +61,8 @@ CHECK = textwrap.dedent(
     for trip in trips:
         counter.finish(trip)
     exit_analysis(RiskChain.from_parameters(space, alpha=0.05, beta=0.2, p0=0.7, p3=0.02))
+    logit_beta_quadrature(BetaPrior(3.5, 900.0), 12)
+    truncated_beta_jacobi(BetaPrior(40.0, 60.0), 8, 0.2, 0.5)
     print(json.dumps([cold, warm, variants()]))
     """
 )
@@ -66,7 +73,7 @@ def test_real_calls_after_warm_up_need_no_other_compiled_variant() -> None:
         [sys.executable, "-c", CHECK], capture_output=True, text=True, cwd=ROOT, check=True
     )
     cold, warm, used = json.loads(result.stdout.strip().splitlines()[-1])
-    assert cold == [0, 0, 0]
+    assert cold == [0, 0, 0, 0]
     assert all(count >= 1 for count in warm)
     assert used == warm
 
