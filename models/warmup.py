@@ -30,4 +30,3 @@ def warm_up() -> None:
     count_trip(telemetry, space, density_veh_per_km=np.full(4, 20.0))
     exit_analysis(RiskChain.from_parameters(space, alpha=0.02, beta=0.3, p0=0.9, p3=0.01))
     logit_beta_quadrature(BetaPrior(2.0, 50.0), 4)
-

@@ -12,6 +12,7 @@ the event loop.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 from collections.abc import AsyncIterator
 from typing import Any, TypeVar
 
@@ -33,11 +34,29 @@ async def streamed_body(
     """The request's body as it was read (`CpuPool.spooled`: removed at the end), and the
     request's Idempotency, its body hashed as it streamed (nothing is hashed without a key)."""
     pool: CpuPool = request.app.state.cpu_pool
-    digest = None if idempotency_key is None else request_digest(request)
+    digest = None if idempotency_key is None else _digest(request)
     async with pool.spooled(request.stream(), digest=digest) as body:
         sha256 = "" if digest is None else digest.hexdigest()
-        lifetime_s = request.app.state.settings.idempotency_ttl_s
-        yield body, Idempotency(idempotency_key, sha256, lifetime_s)
+        yield body, Idempotency(idempotency_key, sha256, _lifetime_s(request))
+
+
+def idempotency_of(request: Request, idempotency_key: str | None, body: bytes) -> Idempotency:
+    """The Idempotency of a request whose body was read whole: its method, path, sorted query
+    pairs and body hashed, if it has a key (else nothing is hashed, and its URL not even
+    built: docs/service.md, Caches)."""
+    if idempotency_key is None:
+        return Idempotency(None, "", _lifetime_s(request))
+    digest = _digest(request)
+    digest.update(body)
+    return Idempotency(idempotency_key, digest.hexdigest(), _lifetime_s(request))
+
+
+def _digest(request: Request) -> hashlib._Hash:
+    return request_digest(request.method, request.url.path, request.query_params.multi_items())
+
+
+def _lifetime_s(request: Request) -> float:
+    return float(request.app.state.settings.idempotency_ttl_s)
 
 
 def media_type(content_type: str | None) -> str:

@@ -13,8 +13,8 @@ from starlette.responses import Response
 from app.api.bodies import json_request_body, read_json
 from app.api.deps import IdempotencyKeyDep, PageDep, SettingsDep, TenantDep
 from app.api.problems import PROBLEMS
-from app.api.unit_of_work import unit_of_work
-from app.responses import answer_response
+from app.api.unit_of_work import read_in_a_thread, unit_of_work
+from app.responses import answer_response, page_response
 from app.schemas.common import Page
 from app.schemas.priors import PriorJobOut, PriorOut, PriorRequest
 from app.services import prior_jobs, priors
@@ -112,10 +112,14 @@ async def read_prior_job(
 
 
 @router.get("", operation_id="list_priors", response_model=Page[PriorOut], responses=PROBLEMS)
-async def list_priors(request: Request, tenant: TenantDep, page: PageDep) -> Page[PriorOut]:
+async def list_priors(request: Request, tenant: TenantDep, page: PageDep) -> Response:
     """The tenant's priors, newest first."""
-    with unit_of_work(request) as session:
-        return priors.list_priors(session, tenant, limit=page.limit, cursor=page.cursor)
+    return await read_in_a_thread(
+        request,
+        lambda session: page_response(
+            priors.list_priors(session, tenant, limit=page.limit, cursor=page.cursor)
+        ),
+    )
 
 
 @router.get(

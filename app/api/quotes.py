@@ -19,11 +19,11 @@ from pydantic import TypeAdapter
 from starlette.responses import Response
 
 from app.api.auth import bearer_key, tenant_of
-from app.api.bodies import json_body, read_json
+from app.api.bodies import idempotency_of, json_body, read_json
 from app.api.deps import IdempotencyKey, TenantDep, checked
 from app.api.problems import PROBLEMS
 from app.api.unit_of_work import unit_of_work
-from app.responses import answer_response, json_response
+from app.responses import Answer, answer_response
 from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
 from app.services import posteriors, quotes
 from app.services.cpu_pool import CpuPool
@@ -85,7 +85,7 @@ async def create_quote(request: Request) -> Response:
 
         async def preview(on_the_loop: bool) -> Response:
             with unit_of_work(request) as session, _share(on_the_loop):
-                return json_response(quotes.price_quote(session, tenant, body))
+                return answer_response(Answer(200, quotes.price_quote(session, tenant, body), {}))
 
         return await _priced(preview)
 
@@ -135,7 +135,7 @@ async def _quote_request(request: Request, *, dry_run: bool) -> tuple[QuoteReque
     if length is None or not length.isdigit() or int(length) > pool.inline_bytes:
         return await read_json(request, QuoteRequest, key)
     raw = await request.body()
-    return json_body(QuoteRequest, raw, content_type), Idempotency.of(key, request, raw)
+    return json_body(QuoteRequest, raw, content_type), idempotency_of(request, key, raw)
 
 
 @router.get("/{quote_id}", operation_id="read_quote", response_model=QuoteOut, responses=PROBLEMS)

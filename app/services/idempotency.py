@@ -19,14 +19,13 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import timedelta
 from urllib.parse import quote
 
 from pydantic import BaseModel
 from sqlalchemy.orm import Session, sessionmaker
-from starlette.requests import Request
 
 from app.db import idempotency as records
 from app.db.base import utc_now
@@ -38,17 +37,16 @@ from app.services.tenants import TenantRef
 log = logging.getLogger("riskpricing")
 
 
-def request_digest(request: Request) -> hashlib._Hash:
-    """A SHA-256 of the request's method, path and sorted query pairs, for its body to be added
+def request_digest(method: str, path: str, query: Iterable[tuple[str, str]]) -> hashlib._Hash:
+    """A SHA-256 of a request's method, path and sorted query pairs, for its body to be added
     to (at once, or chunk by chunk as it streams)."""
-    query = "&".join(
-        f"{quote(name, safe='')}={quote(value, safe='')}"
-        for name, value in sorted(request.query_params.multi_items())
+    pairs = "&".join(
+        f"{quote(name, safe='')}={quote(value, safe='')}" for name, value in sorted(query)
     )
     # Without a query the identity is the one stored before queries counted, so that a record
     # written then still replays.
-    target = f"{request.url.path}?{query}" if query else request.url.path
-    return hashlib.sha256(f"{request.method} {target}\n".encode())
+    target = f"{path}?{pairs}" if pairs else path
+    return hashlib.sha256(f"{method} {target}\n".encode())
 
 
 @dataclass(frozen=True)
@@ -60,17 +58,6 @@ class Idempotency:
     #: How long a stored response is replayed (RISKPRICING_IDEMPOTENCY_TTL_S); after it the
     #: key is free again, as if never used.
     lifetime_s: float
-
-    @classmethod
-    def of(cls, key: str | None, request: Request, body: bytes) -> Idempotency:
-        """The request's: its method, path, sorted query pairs and body hashed, if it has a key
-        (else nothing is hashed, and its URL not even built: docs/service.md, Caches)."""
-        lifetime_s = request.app.state.settings.idempotency_ttl_s
-        if key is None:
-            return cls(None, "", lifetime_s)
-        digest = request_digest(request)
-        digest.update(body)
-        return cls(key, digest.hexdigest(), lifetime_s)
 
     @property
     def _lifetime(self) -> timedelta:

@@ -181,6 +181,17 @@ class Memo(Generic[K, V]):
         _STORE.put((self._name, key), value)
         return value
 
+    def found(self, key: K, read: Callable[[], V | None]) -> V | None:
+        """The value of `key` as `get` gives it, for a value that may not exist: `read()`
+        returns None for one that does not, and None is never kept (it may exist later)."""
+        found, value = _STORE.get((self._name, key))
+        if found:
+            return value  # type: ignore[no-any-return]
+        value = read()
+        if value is not None:
+            _STORE.put((self._name, key), value)
+        return value
+
 
 def memoised(function: Callable[P, R]) -> Callable[P, R]:
     """`function` of hashable positional arguments, memoised in the process's store under its

@@ -1,13 +1,13 @@
 """The JSON of issued quotes, serialised once per priced quote.
 
-An issued quote is its priced figures (`quote_pricing.compute_quote`, memoised) and what each
-issue has of its own: its id and its time. `QuoteBody.of` dumps the figures once, as bytes on
-either side of the time; `issue` joins them with an issue's time and id, which costs a warm quote
-far less than a `QuoteOut` per issue would (docs/service.md, Caches), and the memo holds a few
-kilobytes of bytes rather than a tree of the figures' objects. Those bytes are the response, the
-Idempotency-Key record's body and the stored row (`db.engine.SerializedJSON`), and they are
-byte for byte what `json_response` writes for the `QuoteOut` (tests/app/test_quote_bodies.py
-checks it).
+An issued quote is its priced figures (`quote_pricing.compute_quote`, memoised as this body) and
+what each issue has of its own: its id and its time. `QuoteBody.of` dumps the figures once, as
+bytes on either side of the time; `issue` joins them with an issue's time and id (`preview`, a
+dry run's, with its time alone), which costs a warm quote far less than a `QuoteOut` per issue
+would (docs/service.md, Caches), and the memo holds a few kilobytes of bytes rather than a tree
+of the figures' objects. Those bytes are the response, the Idempotency-Key record's body and the
+stored row (`db.engine.SerializedJSON`), and they are byte for byte what `json_response` writes
+for the `QuoteOut` or the `QuotePreview` (tests/app/test_quote_bodies.py checks it).
 
 The dump is checked for NaN and infinity when it is made, as JSON columns check what they store
 (`db.engine.strict_json`); what an issue adds is two strings.
@@ -55,17 +55,25 @@ class QuoteBody:
         before, after = orjson.dumps(figures).split(_CREATED_AT_MARK)
         return cls(before, after[:-1], preview.profile_version, preview.model_version)
 
+    def preview(self, created_at: datetime) -> bytes:
+        """The JSON of the `QuotePreview` priced at `created_at` (a dry run's answer), as
+        orjson writes that object."""
+        return b"".join((self.before_created_at, _created(created_at), self.after_created_at, b"}"))
+
     def issue(self, quote_id: str, created_at: datetime) -> bytes:
         """The JSON of the `QuoteOut` issued as `quote_id` at `created_at` (its fields are
         the preview's, in order, then quote_id), as orjson writes that object."""
-        created = orjson.dumps(_CREATED_AT.dump_python(created_at, mode="json"))
         return b"".join(
             (
                 self.before_created_at,
-                created,
+                _created(created_at),
                 self.after_created_at,
                 b',"quote_id":',
                 orjson.dumps(quote_id),
                 b"}",
             )
         )
+
+
+def _created(created_at: datetime) -> bytes:
+    return orjson.dumps(_CREATED_AT.dump_python(created_at, mode="json"))

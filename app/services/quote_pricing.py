@@ -16,6 +16,7 @@ from app.schemas.profiles import ProfileOut
 from app.schemas.quotes import QuotePreview, QuoteRequest, TrafficItem, TrafficResult
 from app.services.frequency_basis import Frequency, FrequencyBasis, choose_basis
 from app.services.memo import Memo
+from app.services.quote_bodies import QuoteBody
 from app.services.quote_explanation import explanation
 from app.services.quote_terms import claims_band, priced, quote_terms
 from models import MODEL_VERSION
@@ -34,12 +35,13 @@ class PricingContext:
 #: Priced quotes by everything they depend on: a quote is a pure function of its profile, its
 #: request and what the tenant has active, so the same request again (a retry, a quoting
 #: system's refresh) costs a lookup. The profile is named by vehicle, version and fitting
-#: time, the request by its JSON. A refusal (a `ServiceError`: an override no point of the
-#: posterior meets, a vehicle that is not priceable) is as much a function of them and is
-#: held too, so that a quote priced in a thread (`posteriors.OffTheLoop`) leaves its outcome,
-#: whichever it is, for the event loop to answer with (without its traceback, whose frames
-#: would keep the request's objects alive).
-_QUOTES: Memo[tuple[Any, ...], QuotePreview | ServiceError] = Memo("quote_previews")
+#: time, the request by its JSON. Each is held as its body (`QuoteBody`: the figures' JSON,
+#: which an answer completes with its own time and id), not as the figures' objects. A refusal
+#: (a `ServiceError`: an override no point of the posterior meets, a vehicle that is not
+#: priceable) is as much a function of them and is held too, so that a quote priced in a
+#: thread (`posteriors.OffTheLoop`) leaves its outcome, whichever it is, for the event loop to
+#: answer with (without its traceback, whose frames would keep the request's objects alive).
+_QUOTES: Memo[tuple[Any, ...], QuoteBody | ServiceError] = Memo("quote_bodies")
 
 
 def quote_key(
@@ -59,13 +61,12 @@ def quote_key(
 
 def compute_quote(
     profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
-) -> QuotePreview:
+) -> QuoteBody:
     """The quote's figures from a profile (None: a new vehicle, priced at the prior), the
-    request and what the tenant has active (pure: nothing stored; memoised, refusals too).
-    Their created_at is when they were computed: each answer made of them has its own
-    (`quotes`)."""
+    request and what the tenant has active, as the body each answer of them completes with
+    its own time (pure: nothing stored; memoised, refusals too)."""
 
-    def outcome() -> QuotePreview | ServiceError:
+    def outcome() -> QuoteBody | ServiceError:
         try:
             return _compute_quote(profile, request, context)
         except ServiceError as exc:
@@ -79,7 +80,7 @@ def compute_quote(
 
 def _compute_quote(
     profile: ProfileOut | None, request: QuoteRequest, context: PricingContext
-) -> QuotePreview:
+) -> QuoteBody:
     basis = choose_basis(
         profile,
         request,
@@ -91,7 +92,9 @@ def _compute_quote(
     frequency = basis.frequency(quoted=True)
     money = priced(frequency, basis.shares, request, terms)
     source, calibration = basis.source, context.calibration
-    return QuotePreview(
+    # Validated as the preview it is, then dumped: the body leaves its time out (each answer
+    # has its own), so the one given here is only the time these figures were priced.
+    preview = QuotePreview(
         vehicle_id=request.vehicle_id,
         profile_version=profile.version if profile is not None else None,
         model_version=MODEL_VERSION,
@@ -124,6 +127,7 @@ def _compute_quote(
         row_parameters=frequency.point.row_parameters(),
         explanation=explanation(basis, frequency, request, terms, context.prior),
     )
+    return QuoteBody.of(preview)
 
 
 def _traffic_results(

@@ -21,13 +21,12 @@ from app.db.versioned import Active
 from app.errors import FieldIssue, InvalidInputError, NotFoundError, ServiceError
 from app.schemas.common import ModelFamily, Page
 from app.schemas.profiles import ProfileOut
-from app.schemas.quotes import QuoteOut, QuotePreview, QuoteRequest
+from app.schemas.quotes import QuoteOut, QuoteRequest
 from app.services import calibrations, priors
 from app.services.memo import Memo
 from app.services.pagination import read_page
 from app.services.posteriors import OffTheLoop
-from app.services.quote_bodies import QuoteBody
-from app.services.quote_pricing import PricingContext, compute_quote, quote_key
+from app.services.quote_pricing import PricingContext, compute_quote
 from app.services.resource_ids import id_pattern, new_id
 from app.services.tenants import TenantRef
 
@@ -41,23 +40,14 @@ QUOTE_ID_PATTERN = id_pattern("q_")
 _PROFILES: Memo[tuple[str, int, int], ProfileOut] = Memo("profiles")
 
 
-class _NoProfileError(LookupError):
-    """No such profile stored (not memoised)."""
-
-
 def _profile(session: Session, vehicle_pk: int, version: int) -> ProfileOut | None:
-    """The stored profile, read and parsed once per process (a missing one is not cached)."""
+    """The stored profile, read and parsed once per process (None: there is none)."""
 
-    def read() -> ProfileOut:
+    def read() -> ProfileOut | None:
         row = repositories.get_profile(session, vehicle_pk, version)
-        if row is None:
-            raise _NoProfileError
-        return ProfileOut.model_validate(row.body)
+        return None if row is None else ProfileOut.model_validate(row.body)
 
-    try:
-        return _PROFILES.get((database_of(session), vehicle_pk, version), read)
-    except _NoProfileError:
-        return None
+    return _PROFILES.found((database_of(session), vehicle_pk, version), read)
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,15 +150,15 @@ class QuoteOffTheLoop(Exception):  # noqa: N818 - a signal to its caller, not an
             compute_quote(self.inputs.profile, self.request, self.inputs.context)
 
 
-def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> QuotePreview:
+def price_quote(session: Session, tenant: TenantRef, request: QuoteRequest) -> bytes:
     """Price the vehicle's latest profile (or, for `new_vehicle`, an unknown vehicle at the
-    prior), storing nothing."""
+    prior), storing nothing: the JSON of its `QuotePreview`, priced now."""
     inputs = pricing_inputs(session, tenant, request)
     try:
-        preview = compute_quote(inputs.profile, request, inputs.context)
+        body = compute_quote(inputs.profile, request, inputs.context)
     except OffTheLoop:
         raise QuoteOffTheLoop(inputs, request) from None
-    return preview.model_copy(update={"created_at": utc_now()})
+    return body.preview(utc_now())
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,11 +171,6 @@ class IssuedQuote:
     """Its row's values, for `repositories.insert_quotes`."""
 
 
-#: Issued quotes' bodies by what their figures depend on (`quote_pricing.quote_key`): a warm
-#: quote is then its figures' dump, once made, with its id and time added (`quote_bodies`).
-_BODIES: Memo[tuple[Any, ...], QuoteBody] = Memo("quote_bodies")
-
-
 def issue_quote(
     session: Session, tenant: TenantRef, request: QuoteRequest, ahead: ReadAhead = NOTHING_READ
 ) -> IssuedQuote:
@@ -194,10 +179,7 @@ def issue_quote(
     inputs = pricing_inputs(session, tenant, request, ahead)
     profile, context = inputs.profile, inputs.context
     try:
-        template = _BODIES.get(
-            quote_key(profile, request, context),
-            lambda: QuoteBody.of(compute_quote(profile, request, context)),
-        )
+        template = compute_quote(profile, request, context)
     except OffTheLoop:
         raise QuoteOffTheLoop(inputs, request) from None
     quote_id, created_at = new_id("q_"), utc_now()

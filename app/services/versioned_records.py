@@ -91,10 +91,11 @@ class VersionedRecords(Generic[Record, Parsed]):
         """The record with this primary key, read and parsed once per process (the caller read
         the key in this transaction)."""
 
-        def read() -> Parsed:
+        def read() -> Parsed | None:
             row = versioned.get_by_pk(session, self.table, pk)
-            if row is None:
-                raise LookupError(f"no {self.kind} with primary key {pk}")
-            return self._parse(row)
+            return None if row is None else self._parse(row)
 
-        return self._parsed.get((database_of(session), pk), read)
+        parsed = self._parsed.found((database_of(session), pk), read)
+        if parsed is None:
+            raise LookupError(f"no {self.kind} with primary key {pk}")
+        return parsed

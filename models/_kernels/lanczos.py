@@ -30,7 +30,7 @@ def _lanczos_py(
     vector reorthogonalised against all before it by classical Gram-Schmidt, twice. Returns
     how many nodes the matrix has: fewer than asked where the recurrence breaks down (a next
     off-diagonal at most `breakdown`), the measure having no more orthogonal polynomials."""
-    nodes = diagonal.shape[0]
+    nodes: int = diagonal.shape[0]
     points = x.shape[0]
     basis = np.zeros((nodes, points))
     vector = np.empty(points)

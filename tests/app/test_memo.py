@@ -51,6 +51,25 @@ def test_a_value_is_computed_once_and_an_error_is_not_stored(budget: None) -> No
     assert calls == ["abc", "x"]
 
 
+def test_a_value_not_found_is_not_stored_and_one_found_later_is(budget: None) -> None:
+    memo.set_budget(64 * KIB)
+    rows: Memo[int, str] = Memo("rows")
+    stored: dict[int, str] = {}
+    reads: list[int] = []
+
+    def read(pk: int) -> str | None:
+        reads.append(pk)
+        return stored.get(pk)
+
+    assert rows.found(7, lambda: read(7)) is None
+    assert memo.usage()[0] == 0
+    stored[7] = "seven"
+    assert rows.found(7, lambda: read(7)) == "seven"
+    assert rows.found(7, lambda: read(7)) == "seven"
+    assert reads == [7, 7]
+    assert memo.usage()[0] == 1
+
+
 def test_memos_share_the_budget_and_the_least_recently_used_entry_of_any_goes_first(
     budget: None,
 ) -> None:

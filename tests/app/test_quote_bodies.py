@@ -1,5 +1,6 @@
 """An issued quote is serialised once (services.quote_bodies): the response, the idempotency
-record and the stored row are byte for byte what `json_response(QuoteOut(...))` writes."""
+record and the stored row are byte for byte what `json_response(QuoteOut(...))` writes, and a
+dry run's answer what `json_response(QuotePreview(...))` writes."""
 
 from __future__ import annotations
 
@@ -62,7 +63,7 @@ def old_body(preview: QuotePreview, quote_id: str, created_at: datetime) -> byte
 
 
 @pytest.mark.parametrize("request_body", REQUESTS, ids=["posterior", "mle", "two-items", "new"])
-def test_an_issued_body_is_the_quote_outs_json(
+def test_a_body_issued_or_previewed_is_the_models_json(
     client: TestClient, priced: TenantKey, request_body: dict[str, Any]
 ) -> None:
     answer = client.post("/v1/quotes?dry_run=true", json=request_body, headers=priced.headers)
@@ -73,8 +74,10 @@ def test_an_issued_body_is_the_quote_outs_json(
         datetime(2026, 12, 18, 14, 0, 0, 123456, tzinfo=UTC),
         datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC),  # no microseconds
     ):
-        issued = QuoteBody.of(preview).issue(quote_id, created_at)
-        assert issued == old_body(preview, quote_id, created_at)
+        body = QuoteBody.of(preview)
+        assert body.issue(quote_id, created_at) == old_body(preview, quote_id, created_at)
+        at = preview.model_copy(update={"created_at": created_at})
+        assert body.preview(created_at) == bytes(json_response(at).body)
 
 
 def test_the_response_the_replay_and_the_row_are_the_same_bytes(
