@@ -155,8 +155,9 @@ def test_an_object_shared_within_a_value_is_counted_once() -> None:
 def test_priced_quotes_hold_no_more_memory_than_the_budget(
     client: TestClient, tenant: TenantKey, budget: None
 ) -> None:
-    """Quotes with a hundred traffic items each keep a quarter MiB of figures in the memos; the
-    memos were bounded by entries (16,384 of them), so 20,000 such quotes took gigabytes."""
+    """Quotes with a hundred traffic items each keep about 54 KB in the memos (a quarter MiB
+    while their figures were kept as objects); the memos were bounded by entries (16,384 of
+    them), so 20,000 such quotes took gigabytes."""
     for body in simulated_trips(3, seed=5, p3=0.05):
         posted = client.post(
             "/v1/vehicles/busy/trips",
