@@ -1,0 +1,177 @@
+"""Balance: what a fleet prior prices a new vehicle at, against what the fleet's vehicles cost in
+the long run (docs/model.md, section 10, "Balance").
+
+The fleet's long-run mean h0 is estimated from its own vehicles without the prior (with it, at
+a prior fitted to the fleet, the comparison would come out 1 by construction): the vehicles are
+selected by exposure (trips driven), not by the errors they showed; each gives its own h0,
+nearly unbiased (`h0_estimate`); every selected vehicle weighs the same. h0 is far from
+symmetric over a fleet (it grows like alpha^(D - c)), so the interval is a bootstrap-t over the
+vehicles rather than the mean plus or minus 1.96 standard errors, which falls short on the side
+of the few costly vehicles.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from models.chain import chain_bands
+from models.credibility import PARTS, PartCounts
+from models.errors import InvalidParameterError
+from models.exit import exit_probabilities_from_zero
+from models.states import StateSpace
+
+#: Trips a vehicle needs to count towards the fleet's long-run mean by default: enough that
+#: its h0 is estimated from its own data.
+MIN_TRIPS = 20
+#: The least vehicles a long-run mean is given for.
+MIN_VEHICLES = 10
+#: Parametric bootstrap draws per vehicle for the bias of its h0 (`h0_estimate`).
+BIAS_DRAWS = 400
+#: Bootstrap resamples of the vehicles for the interval of the fleet's mean.
+INTERVAL_RESAMPLES = 2000
+#: The interval's level.
+LEVEL = 0.95
+#: Where p3 sits in `PARTS`: its count of successes is fixed by the trips, not drawn.
+_P3 = PARTS.index("p3")
+
+
+@dataclass(frozen=True, slots=True)
+class FleetMeanH0:
+    """The fleet's long-run mean h0, each selected vehicle weighing the same: the mean, its
+    standard error, its bootstrap-t interval at `LEVEL`, and how the vehicles were chosen."""
+
+    mean: float
+    standard_error: float
+    low: float
+    high: float
+    n_vehicles: int
+    """The vehicles selected."""
+    min_trips: int
+    """The trips a vehicle needed to be selected."""
+
+
+@dataclass(frozen=True, slots=True)
+class Balance:
+    """A prior's predictive mean of h0 (what it prices a new vehicle at) against the fleet's
+    long-run mean."""
+
+    predictive_mean: float
+    fleet: FleetMeanH0
+
+    @property
+    def ratio(self) -> float:
+        """Predictive mean over the fleet's long-run mean: 1 for a prior in balance."""
+        return self.predictive_mean / self.fleet.mean
+
+    @property
+    def ratio_interval(self) -> tuple[float, float]:
+        """The ratio at the ends of the fleet mean's interval (the ratio's interval, the
+        predictive mean being exact)."""
+        return self.predictive_mean / self.fleet.high, self.predictive_mean / self.fleet.low
+
+
+def h0_of_parts(
+    space: StateSpace,
+    gamma: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    p3: NDArray[np.float64],
+    p0: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """h0 of the paper's chain at each point of part probabilities (broadcast together):
+    alpha = gamma theta, beta = gamma (1 - theta), p0 the state-0 stay of frames that do not
+    end the trip."""
+    alpha, beta = gamma * theta, gamma * (1.0 - theta)
+    p1, p2 = (1.0 - p3) * p0, (1.0 - p3) * (1.0 - p0)  # as models.chain.row0_probabilities
+    up, down, _ = chain_bands(space, alpha, beta, p1, p2, p3)
+    return exit_probabilities_from_zero(up, down)
+
+
+def h0_estimate(
+    space: StateSpace, parts: PartCounts, rng: np.random.Generator, *, draws: int = BIAS_DRAWS
+) -> float:
+    """A vehicle's h0 from its own counts, its bias taken off by a parametric bootstrap:
+    2 f(q) - mean f(q*), f = `h0_of_parts`, q the parts' estimates and q* redrawn from them.
+    gamma, theta and p0 are binomial proportions of their trials. p3 is not: its successes
+    (trips ended from free driving) are fixed by the trips driven and its trials (moves out
+    of free driving) are what varies, inverse binomial sampling, so its estimate is Haldane's
+    unbiased (k - 1) / (n - 1) and its redraws negative binomial. The MLE's bias is about
+    +10% at 20 trips (docs/model.md); the estimate can be below 0 for a vehicle with a very
+    wide likelihood, which its fleet mean keeps as it is (clipping would bias it). A part
+    without trials, or with fewer than two trip ends, is an InvalidParameterError."""
+    k = np.array([parts.part(name)[0] for name in PARTS], dtype=np.float64)
+    n = np.array([parts.part(name)[1] for name in PARTS], dtype=np.float64)
+    for index, name in enumerate(PARTS):
+        if n[index] == 0 or (index == _P3 and k[index] < 2):
+            raise InvalidParameterError(name, parts.part(name), "has too few counts to estimate")
+    q = k / n
+    q[_P3] = (k[_P3] - 1.0) / (n[_P3] - 1.0)
+    redrawn = rng.binomial(n.astype(np.int64), q, size=(draws, len(PARTS))) / n
+    moves = k[_P3] + rng.negative_binomial(int(k[_P3]), q[_P3], size=draws)
+    redrawn[:, _P3] = (k[_P3] - 1.0) / (moves - 1.0)
+    at_estimate = float(h0_of_parts(space, *(np.asarray(value) for value in q)))
+    return 2.0 * at_estimate - float(np.mean(h0_of_parts(space, *redrawn.T)))
+
+
+def fleet_mean_h0(
+    space: StateSpace,
+    fleet: Sequence[tuple[PartCounts, int]],
+    *,
+    seed: int,
+    min_trips: int = MIN_TRIPS,
+    min_vehicles: int = MIN_VEHICLES,
+) -> FleetMeanH0:
+    """The long-run mean h0 of a fleet given as (counts, trips) per vehicle: the mean of
+    `h0_estimate` over the vehicles of at least `min_trips` trips that can be estimated, its
+    standard error and its bootstrap-t interval, all from `seed`. Fewer than `min_vehicles`
+    such vehicles is an InvalidParameterError."""
+    if min_trips < 1:
+        raise InvalidParameterError("min_trips", min_trips, "must be >= 1")
+    selected = [
+        parts
+        for parts, trips in fleet
+        if trips >= min_trips
+        and all(parts.part(name)[1] > 0 for name in PARTS)
+        and parts.p3[0] >= 2
+    ]
+    if len(selected) < max(min_vehicles, 2):
+        raise InvalidParameterError(
+            "fleet",
+            len(selected),
+            f"has fewer than {max(min_vehicles, 2)} vehicles of {min_trips} or more trips",
+        )
+    streams = [np.random.default_rng(child) for child in np.random.SeedSequence(seed).spawn(2)]
+    values = np.array([h0_estimate(space, parts, streams[0]) for parts in selected])
+    mean, standard_error = _mean_and_error(values)
+    low, high = _bootstrap_t(values, streams[1])
+    return FleetMeanH0(
+        mean=mean,
+        standard_error=standard_error,
+        low=low,
+        high=high,
+        n_vehicles=int(values.size),
+        min_trips=min_trips,
+    )
+
+
+def _mean_and_error(values: NDArray[np.float64]) -> tuple[float, float]:
+    return float(values.mean()), float(values.std(ddof=1) / math.sqrt(values.size))
+
+
+def _bootstrap_t(values: NDArray[np.float64], rng: np.random.Generator) -> tuple[float, float]:
+    """The bootstrap-t interval of the mean at `LEVEL`: the mean less the resampled
+    studentised means' quantiles times its standard error (Efron and Tibshirani 1993,
+    section 12.5), which follows a skewed sample where the normal interval does not."""
+    mean, standard_error = _mean_and_error(values)
+    resampled = values[rng.integers(0, values.size, size=(INTERVAL_RESAMPLES, values.size))]
+    errors = resampled.std(axis=1, ddof=1) / math.sqrt(values.size)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        studentised = (resampled.mean(axis=1) - mean) / errors
+    studentised = studentised[np.isfinite(studentised)]
+    tail = (1.0 - LEVEL) / 2.0
+    lower, upper = np.quantile(studentised, [tail, 1.0 - tail])
+    return mean - float(upper) * standard_error, mean - float(lower) * standard_error

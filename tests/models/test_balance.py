@@ -1,0 +1,174 @@
+"""The fleet's long-run mean h0 and a prior's balance (models.balance): each vehicle's h0 against
+the exit solver and against simulation truth, the selection by trips, the interval by hand, and
+(long) the interval's coverage of a generator's population mean over 200 simulated fleets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.polynomial import legendre
+
+from models import RiskChain, StateSpace, exit_analysis, simulate_trips
+from models.balance import (
+    Balance,
+    FleetMeanH0,
+    fleet_mean_h0,
+    h0_estimate,
+    h0_of_parts,
+)
+from models.credibility import PARTS, PartCounts
+from models.errors import InvalidParameterError
+
+SPACE = StateSpace.from_config()
+P0, P3 = 0.9, 0.02
+
+
+def vehicle(alpha: float, beta: float, trips: int, seed: int) -> PartCounts:
+    chain = RiskChain.from_parameters(SPACE, alpha=alpha, beta=beta, p0=P0, p3=P3)
+    return PartCounts.of(simulate_trips(chain, trips, seed=seed).counts())
+
+
+def true_h0(alpha: float, beta: float) -> float:
+    return exit_analysis(RiskChain.from_parameters(SPACE, alpha=alpha, beta=beta, p0=P0, p3=P3)).h0
+
+
+@pytest.mark.parametrize(
+    ("alpha", "beta", "p0", "p3"),
+    [
+        (0.03, 0.15, 0.9, 0.02),
+        (0.12, 0.40, 0.5, 0.3),
+        (0.07, 0.0, 0.99, 0.001),
+        (0.2, 0.7, 0.0, 0.5),
+    ],
+)
+def test_h0_of_parts_is_the_exit_solvers_h0(
+    alpha: float, beta: float, p0: float, p3: float
+) -> None:
+    chain = RiskChain.from_parameters(SPACE, alpha=alpha, beta=beta, p0=p0, p3=p3)
+    gamma = alpha + beta
+    got = h0_of_parts(SPACE, np.array(gamma), np.array(alpha / gamma), np.array(p3), np.array(p0))
+    assert float(got) == pytest.approx(exit_analysis(chain).h0, rel=1e-12)
+
+
+def test_a_vehicles_estimate_takes_off_the_mles_bias_at_twenty_trips() -> None:
+    """Over 300 vehicles of 20 trips at one truth: the plug-in of the parts' proportions sits
+    about 6% above the truth, the bias-corrected estimate within 4% of it (its own Monte Carlo
+    error about 2%)."""
+    alpha, beta = 0.06, 0.25
+    truth = true_h0(alpha, beta)
+    rng = np.random.default_rng(11)
+    plug_in, corrected = [], []
+    for seed in range(300):
+        parts = vehicle(alpha, beta, 20, seed)
+        q = [np.array(parts.part(name)[0] / parts.part(name)[1]) for name in PARTS]
+        plug_in.append(float(h0_of_parts(SPACE, *q)))
+        corrected.append(h0_estimate(SPACE, parts, rng))
+    assert np.mean(plug_in) / truth > 1.04
+    assert np.mean(corrected) / truth == pytest.approx(1.0, abs=0.04)
+
+
+def test_with_counts_that_pin_every_part_the_estimate_is_h0_at_them() -> None:
+    parts = PartCounts(
+        gamma=(31_000_000, 100_000_000),
+        theta=(19_000_000, 97_000_000),
+        p3=(200_000, 10_000_000),
+        p0=(8_000_000, 9_800_000),
+    )
+    gamma, theta = 0.31, 19 / 97
+    p3 = (200_000 - 1) / (10_000_000 - 1)
+    expected = float(
+        h0_of_parts(SPACE, np.array(gamma), np.array(theta), np.array(p3), np.array(8 / 9.8))
+    )
+    got = h0_estimate(SPACE, parts, np.random.default_rng(0))
+    assert got == pytest.approx(expected, rel=1e-3)
+
+
+def test_a_vehicle_with_too_few_counts_is_refused_naming_the_part() -> None:
+    parts = PartCounts(gamma=(3, 40), theta=(1, 3), p3=(1, 50), p0=(40, 49))
+    with pytest.raises(InvalidParameterError, match="p3"):
+        h0_estimate(SPACE, parts, np.random.default_rng(0))
+
+
+def small_fleet(seed: int, n_thick: int = 24) -> list[tuple[PartCounts, int]]:
+    rng = np.random.default_rng(seed)
+    fleet = []
+    for _ in range(n_thick):
+        trips = int(rng.integers(20, 41))
+        alpha, beta = rng.uniform(0.03, 0.12), rng.uniform(0.15, 0.40)
+        fleet.append((vehicle(alpha, beta, trips, int(rng.integers(2**32))), trips))
+    return fleet
+
+
+def test_the_fleet_mean_is_the_mean_of_the_selected_vehicles_estimates() -> None:
+    """Vehicles of fewer than `min_trips` trips are left out whatever their counts; the mean
+    and its standard error are the selected vehicles' own, reproduced by hand."""
+    fleet = small_fleet(3)
+    thin = [(vehicle(0.3, 0.2, 2, seed), 2) for seed in range(5)]  # costly, and left out
+    got = fleet_mean_h0(SPACE, [*thin, *fleet], seed=9)
+    assert got == fleet_mean_h0(SPACE, fleet, seed=9)
+    stream = np.random.default_rng(np.random.SeedSequence(9).spawn(2)[0])
+    values = np.array([h0_estimate(SPACE, parts, stream) for parts, _ in fleet])
+    assert got.n_vehicles == len(fleet)
+    assert got.mean == pytest.approx(float(values.mean()), rel=1e-12)
+    assert got.standard_error == pytest.approx(
+        float(values.std(ddof=1)) / math.sqrt(values.size), rel=1e-12
+    )
+    assert got.low < got.mean < got.high
+
+
+def test_a_fleet_with_too_few_vehicles_of_enough_trips_is_refused() -> None:
+    fleet = small_fleet(4, n_thick=12)
+    with pytest.raises(InvalidParameterError, match="fleet"):
+        fleet_mean_h0(SPACE, fleet, seed=1, min_vehicles=13)
+    with pytest.raises(InvalidParameterError, match="fleet"):
+        fleet_mean_h0(SPACE, fleet, seed=1, min_trips=100)
+
+
+def test_the_interval_reaches_further_towards_the_few_costly_vehicles() -> None:
+    """h0 over a fleet is skewed to the right, so the bootstrap-t interval's upper side is the
+    longer one, where a normal interval would be symmetric."""
+    got = fleet_mean_h0(SPACE, small_fleet(5, n_thick=40), seed=2)
+    assert got.high - got.mean > got.mean - got.low
+
+
+def test_balance_is_the_predictive_mean_over_the_fleets() -> None:
+    fleet = FleetMeanH0(
+        mean=2e-4, standard_error=3e-5, low=1.5e-4, high=2.8e-4, n_vehicles=50, min_trips=20
+    )
+    balance = Balance(predictive_mean=6e-4, fleet=fleet)
+    assert balance.ratio == pytest.approx(3.0)
+    assert balance.ratio_interval == pytest.approx((6e-4 / 2.8e-4, 6e-4 / 1.5e-4))
+
+
+def population_mean_h0() -> float:
+    """E[h0] over alpha ~ U(0.03, 0.12), beta ~ U(0.15, 0.40) independent, by a 64 x 64
+    Gauss-Legendre rule."""
+    x, w = legendre.leggauss(64)
+    alpha = np.add.outer(0.03 + (x + 1) / 2 * 0.09, np.zeros(64))
+    beta = np.add.outer(np.zeros(64), 0.15 + (x + 1) / 2 * 0.25)
+    h0 = h0_of_parts(
+        SPACE, alpha + beta, alpha / (alpha + beta), np.full((64, 64), P3), np.full((64, 64), P0)
+    )
+    return float(np.sum(np.outer(w, w) / 4 * h0))
+
+
+@pytest.mark.long
+def test_the_interval_covers_the_generators_mean_in_about_95_of_200_fleets() -> None:
+    """200 fleets of 60 to 120 vehicles of 20 to 80 trips, alpha and beta uniform (the issue's
+    first fleet): the 95% interval covers the population mean in 181 to 197 of them (the
+    binomial's 99.9% range at 0.95). The normal interval, mean plus or minus 1.96 standard
+    errors, covered 179 (and 175 on the vehicles' exact h0s: the skew, not the estimates)."""
+    population = population_mean_h0()
+    covered = 0
+    for fleet_seed in range(1, 201):
+        rng = np.random.default_rng(fleet_seed)
+        fleet = []
+        for _ in range(int(rng.integers(60, 121))):
+            alpha, beta = rng.uniform(0.03, 0.12), rng.uniform(0.15, 0.40)
+            trips = int(rng.integers(20, 81))
+            fleet.append((vehicle(alpha, beta, trips, int(rng.integers(2**32))), trips))
+        mean = fleet_mean_h0(SPACE, fleet, seed=fleet_seed)
+        covered += mean.low <= population <= mean.high
+    assert 181 <= covered <= 197, covered
