@@ -122,9 +122,7 @@ def main() -> None:
             figures = {prior: compare(fleet, prior, mle) for prior in PRIORS}
             beta_gain = figures["beta"].mle_thin_mse - figures["beta"].thin_mse
             for prior, f in figures.items():
-                kept = (
-                    f"{(f.mle_thin_mse - f.thin_mse) / beta_gain:.3f}" if law == "beta" else ""
-                )
+                kept = f"{(f.mle_thin_mse - f.thin_mse) / beta_gain:.3f}" if law == "beta" else ""
                 print(
                     f"| {law} | {seed} | {prior} | {f.thin_balance:.3f} | {f.new_balance:.3f} "
                     f"| {f.thin_coverage:.3f} | {f.thick_coverage:.3f} "

@@ -76,7 +76,12 @@ def draw_alpha_beta(
 
 
 def check_fleet(
-    law: FleetLaw, seed: int, *, thin: int = THIN, thick: int = THICK, space: StateSpace | None = None
+    law: FleetLaw,
+    seed: int,
+    *,
+    thin: int = THIN,
+    thick: int = THICK,
+    space: StateSpace | None = None,
 ) -> CheckFleet:
     """The fleet of `law` drawn with `seed` (the same seed, the same fleet)."""
     space = StateSpace.from_config() if space is None else space

@@ -94,7 +94,9 @@ def vehicle_h0(
     vehicle, priced at the prior), the refined grid `refinement` times finer per axis."""
     if not (isinstance(refinement, int) and refinement >= 2):
         raise InvalidParameterError("refinement", refinement, "must be an integer >= 2")
-    data = data if data is not None else PartCounts(gamma=(0, 0), theta=(0, 0), p3=(0, 0), p0=(0, 0))
+    data = (
+        data if data is not None else PartCounts(gamma=(0, 0), theta=(0, 0), p3=(0, 0), p0=(0, 0))
+    )
     p3, p0 = prior.p3.posterior(*data.p3), prior.p0.posterior(*data.p0)
     values, weights = row0_nodes(p3, p0)
     grid = prior.grid
@@ -187,9 +189,7 @@ def _band(
 ) -> tuple[float, float]:
     """The 5% and 95% quantiles of h0 over seeded draws of the point, p3 and p0."""
     points = rng.choice(posterior.size, size=n_draws, p=posterior)
-    row0 = special.logit(rng.beta(p3.a, p3.b, n_draws)) - np.log1p(
-        -rng.beta(p0.a, p0.b, n_draws)
-    )
+    row0 = special.logit(rng.beta(p3.a, p3.b, n_draws)) - np.log1p(-rng.beta(p0.a, p0.b, n_draws))
     h0 = special.expit(-(log_s[points] + row0))
     q05, q95 = np.quantile(h0, (0.05, 0.95))
     return float(q05), float(q95)

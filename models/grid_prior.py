@@ -172,18 +172,21 @@ def fit_grid_prior(
     log_lik = grid.log_likelihoods(data)
     flat = log_lik.reshape(log_lik.shape[0], -1)
     likelihoods = np.exp(flat - flat.max(axis=1, keepdims=True))
-    betas = {}
-    for name in ("p3", "p0"):
-        pairs = np.array([d.part(name) for d in data], dtype=np.int64).reshape(-1, 2)
-        betas[name] = fit_beta_binomial(pairs[:, 0], pairs[:, 1]).prior
+    p3, p0 = (
+        fit_beta_binomial(pairs[:, 0], pairs[:, 1]).prior
+        for pairs in (
+            np.array([d.part(name) for d in data], dtype=np.int64).reshape(-1, 2)
+            for name in ("p3", "p0")
+        )
+    )
     shape = grid.log_s.shape
     if kind == "npmle":
         fit = fit_npmle(likelihoods, gap=gap)
         return GridPrior(
-            grid=grid, weights=fit.weights.reshape(shape), kind=kind, gap=fit.gap, **betas
+            grid=grid, weights=fit.weights.reshape(shape), kind=kind, gap=fit.gap, p3=p3, p0=p0
         )
-    spline = fit_log_spline(
-        grid.logit_gamma, grid.logit_theta, likelihoods.reshape(-1, *shape)
-    )
+    spline = fit_log_spline(grid.logit_gamma, grid.logit_theta, likelihoods.reshape(-1, *shape))
     weights = special.softmax(spline.log_density(grid.logit_gamma, grid.logit_theta).ravel())
-    return GridPrior(grid=grid, weights=weights.reshape(shape), kind=kind, spline=spline, **betas)
+    return GridPrior(
+        grid=grid, weights=weights.reshape(shape), kind=kind, spline=spline, p3=p3, p0=p0
+    )

@@ -131,7 +131,10 @@ def _fit(
         return value, gradient.ravel()
 
     result = optimize.minimize(
-        negative, np.zeros(shape[0] * shape[1]), jac=True, method="L-BFGS-B",
+        negative,
+        np.zeros(shape[0] * shape[1]),
+        jac=True,
+        method="L-BFGS-B",
         options={"maxiter": 2000, "gtol": 1e-8},
     )
     coefficients: NDArray[np.float64] = result.x.reshape(shape)

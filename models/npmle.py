@@ -76,12 +76,14 @@ def fit_npmle(
         raise InvalidParameterError("gap", gap, "must be > 0")
     n, m = lik.shape
     x = np.full(m, 1.0 / m)
-    for iteration in range(1, max_iterations + 1):
+    steps = 0
+    for _ in range(max_iterations + 1):
         marginal = lik @ x
         scaled = lik / marginal[:, None]  # the rows of (1/sqrt n) A, A = diag(1/Lx) L
         gradient = 1.0 - scaled.sum(axis=0) / n
         if -float(gradient.min()) <= gap:
             break
+        steps += 1
         target = _nonnegative_qp(scaled / np.sqrt(n), gradient, x)
         x = _line_search(lik, x, target - x, gradient)
         x /= x.sum()
@@ -94,7 +96,7 @@ def fit_npmle(
         weights=weights,
         gap=optimality_gap(lik, weights),
         log_likelihood=float(np.sum(np.log(lik @ weights))),
-        iterations=iteration,
+        iterations=steps,
     )
 
 
