@@ -119,8 +119,8 @@ def test_homogeneous_fleet_is_recovered(kind: str) -> None:
     assert prior.buhlmann_k("theta") > 100
 
 
-def test_smooth_prior_meets_the_issue_checks_on_the_first_fleet() -> None:
-    # The uniform fleet, seed 1, of full size: the issue's targets for the smooth prior.
+def test_smooth_prior_balances_covers_and_beats_the_mle_on_the_uniform_fleet() -> None:
+    # The uniform fleet, seed 1, of full size: the targets set for the smooth prior.
     fleet = check_fleet("uniform", 1)
     figures = compare(fleet, "smooth", mle_h0(fleet))
     assert 0.8 <= figures.thin_balance <= 1.25
