@@ -8,6 +8,7 @@ concept per module, named for it, the first line of its docstring saying its job
 define is re-exported here. The compiled inner loops they call live in `_kernels`.
 """
 
+from models.balance import Balance, FleetMeanH0, fleet_balance, fleet_mean_h0, predictive_mean_h0
 from models.calibration import Calibration, CalibrationModel, calibrate
 from models.chain import (
     ROW_SUM_TOLERANCE,
@@ -63,6 +64,13 @@ from models.cross_validation import (
     CrossValidation,
     cross_validate,
     cross_validation_folds,
+)
+from models.dispersion import (
+    DISPERSION_PARTS,
+    Dispersion,
+    effective_trials,
+    fleet_dispersion,
+    vehicle_dispersion,
 )
 from models.entropy import (
     RiskEntropy,
@@ -213,6 +221,7 @@ __all__ = [
     "DEFAULT_FRAME_PERIOD_S",
     "DEFAULT_SIGMA_S",
     "DENSITY_SCALE",
+    "DISPERSION_PARTS",
     "MAX_CONCENTRATION",
     "MAX_DENSITY_VEH_PER_KM",
     "MAX_RULE_POINTS",
@@ -228,6 +237,7 @@ __all__ = [
     "TARGET_RELATIVE_ERROR",
     "TELEMETRY_COLUMNS",
     "AlphaBetaFit",
+    "Balance",
     "BaselineFit",
     "BetaBinomialFit",
     "BetaPrior",
@@ -238,12 +248,14 @@ __all__ = [
     "ConfigMismatchError",
     "CrossValidation",
     "DirectionCounts",
+    "Dispersion",
     "ElasticFit",
     "ExclusionReason",
     "ExitAnalysis",
     "Family",
     "FamilyComparison",
     "FamilyFit",
+    "FleetMeanH0",
     "FleetPrior",
     "FleetPriorFit",
     "GoodnessOfFit",
@@ -315,6 +327,7 @@ __all__ = [
     "cross_validation_folds",
     "density_key",
     "direction_cells",
+    "effective_trials",
     "empirical_risk_entropy",
     "exit_analysis",
     "exit_log_odds_from_zero",
@@ -331,6 +344,9 @@ __all__ = [
     "fit_proportional",
     "fit_risk_model",
     "fit_severity",
+    "fleet_balance",
+    "fleet_dispersion",
+    "fleet_mean_h0",
     "gamma_share_mle",
     "goodness_of_fit",
     "grid_index",
@@ -349,6 +365,7 @@ __all__ = [
     "per_state_exit",
     "per_state_log_ratios",
     "poisson_deviance",
+    "predictive_mean_h0",
     "price",
     "product_median",
     "risk_premium",
@@ -367,5 +384,6 @@ __all__ = [
     "trips_from_hours",
     "truncated_beta_jacobi",
     "validate_transition_matrix",
+    "vehicle_dispersion",
     "warm_up",
 ]

@@ -20,9 +20,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import chain_bands
-from models.credibility import PARTS, PartCounts
+from models.counts import TransitionCounts
+from models.credibility import PARTS, FleetPrior, PartCounts
 from models.errors import InvalidParameterError
 from models.exit import exit_probabilities_from_zero
+from models.posterior import PricingPosterior
 from models.states import StateSpace
 
 #: Trips a vehicle needs to count towards the fleet's long-run mean by default: enough that
@@ -73,6 +75,38 @@ class Balance:
         """The ratio at the ends of the fleet mean's interval (the ratio's interval, the
         predictive mean being exact)."""
         return self.predictive_mean / self.fleet.high, self.predictive_mean / self.fleet.low
+
+
+def predictive_mean_h0(prior: FleetPrior, space: StateSpace) -> float:
+    """E[h0] of a vehicle with no data under `prior`, by the quote's quadrature (p0 from its
+    Beta, as for any vehicle without a density model): what the prior prices a new vehicle
+    at."""
+    posterior = prior.posterior(TransitionCounts.zeros(space))
+    return PricingPosterior(space, posterior, shares=[1.0]).frequency().mean
+
+
+def fleet_balance(
+    prior: FleetPrior,
+    space: StateSpace,
+    fleet: Sequence[TransitionCounts],
+    *,
+    seed: int = 0,
+    min_trips: int = MIN_TRIPS,
+    min_vehicles: int = MIN_VEHICLES,
+) -> Balance | None:
+    """The prior's balance against `fleet` (`fleet_mean_h0` of its vehicles, from `seed`);
+    None when the fleet has fewer than `min_vehicles` vehicles of `min_trips` trips or more
+    to measure it on."""
+    vehicles = [(PartCounts.of(counts), counts.n_trips) for counts in fleet]
+    try:
+        mean = fleet_mean_h0(
+            space, vehicles, seed=seed, min_trips=min_trips, min_vehicles=min_vehicles
+        )
+    except InvalidParameterError as exc:
+        if exc.field != "fleet":
+            raise
+        return None
+    return Balance(predictive_mean=predictive_mean_h0(prior, space), fleet=mean)
 
 
 def h0_of_parts(

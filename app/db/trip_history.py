@@ -2,7 +2,8 @@
 `services.trip_history` says what they hold). Written only by transactions that hold the
 vehicle's lock; never commits.
 
-The fit route reads the sums and the checkpoint its drift cuts at in one statement: under
+The fit route reads the sums (with their moments) and the checkpoint its drift cuts at in one
+statement: under
 PostgreSQL's READ COMMITTED two statements could see two commits, and a batch committing
 between them can drop the checkpoint the first one's totals call for.
 """
@@ -72,6 +73,7 @@ _SUMS_AND_OLDER = (
         TripSums.n_trips,
         TripSums.transitions,
         TripSums.counts,
+        TripSums.moments,
         DriftCheckpoint.n_trips,
         DriftCheckpoint.transitions,
         DriftCheckpoint.counts,
@@ -106,12 +108,13 @@ class StoredCheckpoint:
 
 @dataclass(frozen=True, slots=True)
 class SumsAndOlder:
-    """A vehicle's trip totals and the checkpoint its drift test cuts at (None when no
-    checkpoint reaches half: no trip has a transition out of rows 1..D)."""
+    """A vehicle's trip totals and moments and the checkpoint its drift test cuts at (None
+    when no checkpoint reaches half: no trip has a transition out of rows 1..D)."""
 
     n_trips: int
     transitions: int
     counts: bytes
+    moments: dict[str, Any]
     older: StoredCheckpoint | None
 
 
@@ -151,10 +154,10 @@ def sums_and_older(session: Session, vehicle_pk: int) -> SumsAndOlder | None:
     row = session.connection().execute(_SUMS_AND_OLDER, {"vehicle_pk": vehicle_pk}).first()
     if row is None:
         return None
-    n_trips, transitions, counts, older_trips, older_transitions, older_counts = row
+    n_trips, transitions, counts, moments, older_trips, older_transitions, older_counts = row
     older = (
         None
         if older_trips is None
         else StoredCheckpoint(older_trips, older_transitions, older_counts)
     )
-    return SumsAndOlder(n_trips, transitions, counts, older)
+    return SumsAndOlder(n_trips, transitions, counts, moments, older)

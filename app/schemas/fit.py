@@ -85,6 +85,35 @@ class DriftOut(BaseModel):
     )
 
 
+class DispersionOut(BaseModel):
+    """A part's between-trip dispersion: whether its probability varies from trip to trip
+    beyond the chain's binomial counts (docs/model.md, section 10, "Between-trip
+    dispersion")."""
+
+    statistic: float = Field(
+        description="Q = sum over trips of (k_t - n_t p)^2 on the chi-square scale of df "
+        "(Satterthwaite); Pearson's X^2 over trips for trips of equal size."
+    )
+    df: float = Field(description="Satterthwaite's degrees of freedom (m - 1 for m equal trips).")
+    p_value: float = Field(description="P(chi-square(df) >= statistic) without dispersion.")
+    ratio: float = Field(description="Q over its mean without dispersion: about 1 without it.")
+    rho: float = Field(
+        description="The correlation of two trials of one trip, by the method of moments "
+        "(clipped to [0, 1]): a trip of n trials is worth n / (1 + (n - 1) rho) of them."
+    )
+
+
+class BetweenTripsOut(BaseModel):
+    """Per part, the between-trip dispersion of the vehicle's recorded trips (null where its
+    trips say nothing of it: every trial alike, or all in one trip). p3 has none: each trip
+    ends once."""
+
+    trips: int = Field(description="The trips recorded (state-count uploads are not trips).")
+    gamma: DispersionOut | None = Field(description="gamma = alpha + beta's.")
+    theta: DispersionOut | None = Field(description="theta = alpha / gamma's.")
+    p0: DispersionOut | None = Field(description="p0's (free driving kept).")
+
+
 _ROW_EXAMPLE: dict[str, JsonValue] = {
     "row": 3,
     "kind": "relaxation",
@@ -95,7 +124,8 @@ _ROW_EXAMPLE: dict[str, JsonValue] = {
 
 
 class FitReport(BaseModel):
-    """A vehicle's full goodness of fit: every row, the families and drift."""
+    """A vehicle's full goodness of fit: every row, the families, drift and the between-trip
+    dispersion."""
 
     model_config = ConfigDict(
         json_schema_extra={
@@ -135,6 +165,24 @@ class FitReport(BaseModel):
                         "count_uploads_left_out": 0,
                     },
                     "drift_unavailable": None,
+                    "between_trips": {
+                        "trips": 42,
+                        "gamma": {
+                            "statistic": 48.2,
+                            "df": 40.6,
+                            "p_value": 0.19,
+                            "ratio": 1.19,
+                            "rho": 0.0004,
+                        },
+                        "theta": {
+                            "statistic": 37.9,
+                            "df": 40.1,
+                            "p_value": 0.57,
+                            "ratio": 0.95,
+                            "rho": 0.0,
+                        },
+                        "p0": None,
+                    },
                 }
             ]
         }
@@ -151,4 +199,9 @@ class FitReport(BaseModel):
     drift_unavailable: str | None = Field(
         description="Why there is no drift test (e.g. the vehicle was fed by state counts "
         "only, or fewer than two trips); null when there is one."
+    )
+    between_trips: BetweenTripsOut | None = Field(
+        None,
+        description="The between-trip dispersion of the vehicle's trips; null with fewer than "
+        "two recorded trips.",
     )

@@ -154,6 +154,34 @@ class PartCapped(BaseModel):
     p0: bool = Field(description="p0's fit is at the cap.")
 
 
+class PriorBalance(BaseModel):
+    """What a fleet prior prices a new vehicle at against what the fleet's vehicles cost in the
+    long run, measured without the prior (docs/model.md, section 10, "Balance")."""
+
+    predictive_mean_h0: float = Field(
+        description="E[h0] of a vehicle with no data under the prior: what a new vehicle is "
+        "priced at (accidents per trip)."
+    )
+    fleet_mean_h0: float = Field(
+        description="The fleet's long-run mean h0: over its vehicles of at least min_trips "
+        "trips, each vehicle's own estimate (bias-corrected), one vehicle one weight."
+    )
+    fleet_mean_standard_error: float = Field(description="The standard error of fleet_mean_h0.")
+    fleet_mean_low: float = Field(
+        description="The lower end of fleet_mean_h0's 95% interval (a bootstrap-t over the "
+        "vehicles: h0 is skewed across a fleet, so the interval is too)."
+    )
+    fleet_mean_high: float = Field(description="The upper end of that interval.")
+    ratio: float = Field(
+        description="predictive_mean_h0 / fleet_mean_h0: 1 for a prior that prices a new "
+        "vehicle at what the fleet costs; above 1, new vehicles are overcharged."
+    )
+    ratio_low: float = Field(description="The ratio at the interval's upper end.")
+    ratio_high: float = Field(description="The ratio at the interval's lower end.")
+    vehicles: int = Field(description="The vehicles fleet_mean_h0 was measured on.")
+    min_trips: int = Field(description="The trips a vehicle needed to be measured on.")
+
+
 class PriorOut(PriorParts):
     """A stored prior."""
 
@@ -179,6 +207,12 @@ class PriorOut(PriorParts):
     )
     per_state_fit: PerStateFit | None = Field(
         None, description="How the fleet's strengths were fitted (null: manual or none)."
+    )
+    balance: PriorBalance | None = Field(
+        None,
+        description="A fleet prior's balance (null for a manual prior, for a fleet with "
+        "fewer than 10 vehicles of 20 or more trips, and for a prior made before balance "
+        "was reported).",
     )
 
     model_config = ConfigDict(

@@ -1,10 +1,12 @@
 """How well the chain describes a vehicle (docs/model.md, sections 13 and 14): the goodness-of-fit
-and family blocks a profile carries, and the fit route's full report with behaviour drift.
+and family blocks a profile carries, and the fit route's full report with behaviour drift and
+the between-trip dispersion.
 
 The blocks are pure functions of a profile's counts, computed when the profile is fitted and
 stored with it; the bootstrap behind a small-sample p-value is seeded from the counts
-themselves, so the same counts always give the same p-value. Drift is computed on demand, from
-the vehicle's trip totals and one drift checkpoint (`services.trip_history`), never at a refit.
+themselves, so the same counts always give the same p-value. Drift and the dispersion are
+computed on demand, from the vehicle's trip totals, their moments and one drift checkpoint
+(`services.trip_history`), never at a refit.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from sqlalchemy.orm import Session
 from app.db import repositories
 from app.schemas.common import finite_or_none
 from app.schemas.fit import (
+    BetweenTripsOut,
+    DispersionOut,
     DriftOut,
     FamiliesOut,
     FamilyFitOut,
@@ -30,6 +34,7 @@ from app.services import trip_history
 from app.services.memo import Memo
 from app.services.stored_profiles import profile_counts
 from models import (
+    PARTS,
     AlphaBetaFit,
     FamilyComparison,
     FamilyFit,
@@ -39,6 +44,7 @@ from models import (
     compare_families,
     goodness_of_fit,
     homogeneity_test,
+    vehicle_dispersion,
 )
 
 #: The rows a profile's block lists; the fit route lists them all.
@@ -126,17 +132,17 @@ def with_fit_blocks(profile: ProfileOut) -> ProfileOut:
     return profile.model_copy(update={"fit": fit, "families": families})
 
 
-def _drift(session: Session, vehicle_pk: int, n_states: int) -> tuple[DriftOut | None, str | None]:
-    drift = trip_history.drift_halves(session, vehicle_pk, n_states)
-    uploads = repositories.count_uploads(session, vehicle_pk)
-    if drift.n_trips < 2:
+def _drift(
+    recorded: trip_history.RecordedTrips, uploads: int
+) -> tuple[DriftOut | None, str | None]:
+    if recorded.n_trips < 2:
         reason = (
             "the vehicle was fed by state counts only: aggregated counts have no trip order"
-            if not drift.n_trips and uploads
+            if not recorded.n_trips and uploads
             else "drift compares two halves of the vehicle's trips: it needs at least two"
         )
         return None, reason
-    halves = drift.halves
+    halves = recorded.halves
     if halves is None or halves.n_newer_trips == 0:
         return None, "no trip has a transition out of states 1..D: there is nothing to compare"
     test = homogeneity_test(halves.older, halves.newer)
@@ -153,12 +159,35 @@ def _drift(session: Session, vehicle_pk: int, n_states: int) -> tuple[DriftOut |
     )
 
 
+def _between_trips(recorded: trip_history.RecordedTrips) -> BetweenTripsOut | None:
+    if recorded.moments is None or recorded.n_trips < 2:
+        return None
+    by_part = dict(zip(PARTS, recorded.moments, strict=True))
+
+    def part(name: str) -> DispersionOut | None:
+        found = vehicle_dispersion(by_part[name])
+        if found is None:
+            return None
+        return DispersionOut(
+            statistic=found.statistic,
+            df=found.degrees_of_freedom,
+            p_value=found.p_value,
+            ratio=found.ratio,
+            rho=found.rho,
+        )
+
+    return BetweenTripsOut(
+        trips=recorded.n_trips, gamma=part("gamma"), theta=part("theta"), p0=part("p0")
+    )
+
+
 def fit_report(session: Session, vehicle_pk: int, profile: ProfileOut) -> FitReport:
     """The profile's full goodness of fit (every row), its families, and the vehicle's
     drift."""
     counts = profile_counts(profile)
     fit = goodness_of_fit(counts, seed=_seed(counts))
-    drift, unavailable = _drift(session, vehicle_pk, counts.space.n_states)
+    recorded = trip_history.recorded_trips(session, vehicle_pk, counts.space.n_states)
+    drift, unavailable = _drift(recorded, repositories.count_uploads(session, vehicle_pk))
     return FitReport(
         vehicle_id=profile.vehicle_id,
         profile_version=profile.version,
@@ -167,4 +196,5 @@ def fit_report(session: Session, vehicle_pk: int, profile: ProfileOut) -> FitRep
         families=_families_out(compare_families(counts)),
         drift=drift,
         drift_unavailable=unavailable,
+        between_trips=_between_trips(recorded),
     )

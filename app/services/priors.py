@@ -26,6 +26,7 @@ from app.schemas.priors import (
     PartVehicles,
     PerStateFit,
     PerStateStrength,
+    PriorBalance,
     PriorOut,
     PriorRequest,
 )
@@ -36,6 +37,7 @@ from app.services.tenants import TenantRef, default_space
 from app.services.versioned_records import VersionedRecords
 from models import (
     PARTS,
+    Balance,
     BetaPrior,
     FleetPrior,
     InvalidParameterError,
@@ -43,6 +45,7 @@ from models import (
     TransitionCounts,
     fit_fleet_prior,
     fit_per_state_strength,
+    fleet_balance,
 )
 from models import PerStateStrength as ModelPerStateStrength
 
@@ -73,6 +76,7 @@ class FleetFit:
     capped: PartCapped
     per_state: PerStateStrength | None
     per_state_fit: PerStateFit | None
+    balance: PriorBalance | None
 
 
 def fleet_for_request(
@@ -112,6 +116,7 @@ def fit_fleet(rows: list[tuple[str, str]], space: dict[str, Any], min_vehicles: 
             [FieldIssue("source", f"too few vehicles with data for {exc.field}")],
         ) from exc
     per_state, per_state_fit = _per_state_strength(fleet, min_units=min_vehicles)
+    balance = fleet_balance(fitted.prior, state_space, fleet)
     return FleetFit(
         parts={
             name: BetaParameters(a=fitted.prior.part(name).a, b=fitted.prior.part(name).b)
@@ -121,6 +126,24 @@ def fit_fleet(rows: list[tuple[str, str]], space: dict[str, Any], min_vehicles: 
         capped=PartCapped(**{name: fitted.fits[name].capped for name in PARTS}),
         per_state=per_state,
         per_state_fit=per_state_fit,
+        balance=None if balance is None else _balance_out(balance),
+    )
+
+
+def _balance_out(balance: Balance) -> PriorBalance:
+    fleet = balance.fleet
+    ratio_low, ratio_high = balance.ratio_interval
+    return PriorBalance(
+        predictive_mean_h0=balance.predictive_mean,
+        fleet_mean_h0=fleet.mean,
+        fleet_mean_standard_error=fleet.standard_error,
+        fleet_mean_low=fleet.low,
+        fleet_mean_high=fleet.high,
+        ratio=balance.ratio,
+        ratio_low=ratio_low,
+        ratio_high=ratio_high,
+        vehicles=fleet.n_vehicles,
+        min_trips=fleet.min_trips,
     )
 
 
@@ -139,10 +162,12 @@ def create_prior(
     n_vehicles: PartVehicles | None = None
     capped: PartCapped | None = None
     per_state_fit: PerStateFit | None = None
+    balance: PriorBalance | None = None
     if fitted is not None:
         parts = fitted.parts
         n_vehicles, capped = fitted.n_vehicles, fitted.capped
         per_state, per_state_fit = fitted.per_state, fitted.per_state_fit
+        balance = fitted.balance
     else:
         parts = {  # all four: the schema says
             name: BetaParameters(a=getattr(request, name).a, b=getattr(request, name).b)
@@ -160,6 +185,7 @@ def create_prior(
         capped=capped,
         per_state=per_state,
         per_state_fit=per_state_fit,
+        balance=balance,
         **parts,
     )
     PRIORS.add(

@@ -9,8 +9,8 @@ leaves none of it. A transaction reads and writes the vehicle's `trip_sums` row,
 checkpoints `TripHistory.advance` hands out (none or two for most trips) and deletes those the
 older half has passed, so a vehicle holds a few dozen checkpoints whatever its trips.
 
-The fit route reads the totals and the one checkpoint it cuts at (`drift_halves`): two rows
-and (D+3)^2 counts each, however many trips the vehicle has.
+The fit route reads the totals, their moments and the one checkpoint it cuts at
+(`recorded_trips`): two rows and (D+3)^2 counts each, however many trips the vehicle has.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from app.services.count_records import pack_counts, unpack_counts
 from app.services.stored_counts import moments_from_json, moments_to_json
 from models import (
     Checkpoint,
+    PartMoments,
     StateSpace,
     TripHalves,
     TripHistory,
@@ -84,26 +85,29 @@ def record_trips(
 
 
 @dataclass(frozen=True, slots=True)
-class Drift:
-    """What the drift test has of a vehicle's trips."""
+class RecordedTrips:
+    """What the fit route has of a vehicle's recorded trips."""
 
     n_trips: int
     """The trips recorded."""
     halves: TripHalves | None
-    """Their halves, cut at the first checkpoint at or past the half point; None when no
-    trip has a transition out of rows 1..D."""
+    """Their halves for the drift test, cut at the first checkpoint at or past the half
+    point; None when no trip has a transition out of rows 1..D."""
+    moments: tuple[PartMoments, ...] | None
+    """Each part's between-trip moments (`PARTS` order); None without trips."""
 
 
-def drift_halves(session: Session, vehicle_pk: int, n_states: int) -> Drift:
+def recorded_trips(session: Session, vehicle_pk: int, n_states: int) -> RecordedTrips:
     """The vehicle's trips cut into the drift test's halves, from its sums and one
-    checkpoint."""
+    checkpoint, and their between-trip moments."""
     stored = trip_history.sums_and_older(session, vehicle_pk)
     if stored is None:
-        return Drift(n_trips=0, halves=None)
+        return RecordedTrips(n_trips=0, halves=None, moments=None)
+    moments = moments_from_json(stored.moments)
     if stored.older is None:
-        return Drift(n_trips=stored.n_trips, halves=None)
+        return RecordedTrips(n_trips=stored.n_trips, halves=None, moments=moments)
     latest = Checkpoint(stored.n_trips, stored.transitions, unpack_counts(stored.counts, n_states))
     older = Checkpoint(
         stored.older.n_trips, stored.older.transitions, unpack_counts(stored.older.counts, n_states)
     )
-    return Drift(n_trips=stored.n_trips, halves=halves_at(older, latest))
+    return RecordedTrips(n_trips=stored.n_trips, halves=halves_at(older, latest), moments=moments)

@@ -14,6 +14,7 @@ from sqlalchemy import event, select, update
 from app.db.engine import make_engine
 from app.db.tables import RiskProfile, Tenant, Vehicle
 from models import (
+    PARTS,
     RiskChain,
     StateSpace,
     TransitionCounts,
@@ -22,6 +23,7 @@ from models import (
     homogeneity_test,
     simulate_trips,
     split_halves,
+    vehicle_dispersion,
 )
 from tests.app.conftest import TenantKey
 from tests.app.trips import drift_cut, recorded_history, simulated_trips
@@ -115,6 +117,7 @@ def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
         "families",
         "drift",
         "drift_unavailable",
+        "between_trips",
     ]
     assert [row["row"] for row in body["rows"]] == list(range(1, 9))
     assert body["profile_version"] == 80
@@ -140,6 +143,17 @@ def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
     assert drift["p_value"] < 0.01
     assert drift["count_uploads_left_out"] == 0
     assert body["drift_unavailable"] is None
+    # theta = alpha / gamma moved between the halves: its trips differ beyond binomial counts.
+    moments = dict(zip(PARTS, recorded_history(matrices)[0].moments, strict=True))
+    between = body["between_trips"]
+    assert between["trips"] == 80
+    for part in ("gamma", "theta", "p0"):
+        found = vehicle_dispersion(moments[part])
+        assert found is not None
+        assert between[part]["statistic"] == pytest.approx(found.statistic, rel=1e-12)
+        assert between[part]["df"] == pytest.approx(found.degrees_of_freedom, rel=1e-12)
+        assert between[part]["rho"] == pytest.approx(found.rho, rel=1e-12, abs=1e-15)
+    assert between["theta"]["p_value"] < 0.01
     # Aggregated counts have no trip order: left out of the halves, and counted.
     client.post(
         "/v1/vehicles/drifter/state-counts",
@@ -149,6 +163,32 @@ def test_the_fit_route_lists_every_row_and_finds_a_doubled_alpha(
     again = client.get("/v1/vehicles/drifter/fit", headers=tenant.headers).json()
     assert again["drift"]["count_uploads_left_out"] == 1
     assert again["drift"]["g_statistic"] == pytest.approx(drift["g_statistic"], rel=1e-12)
+
+
+def test_trips_of_one_chain_show_no_dispersion_and_one_trip_none(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    """The paper's chain draws every trip alike: its trips differ by binomial noise alone, so
+    the test does not reject (seeded); a vehicle with one trip, or fed by state counts only,
+    has nothing to measure."""
+    for body in simulated_trips(30, seed=21, alpha=0.08, beta=0.3, p3=0.01):
+        answer = client.post("/v1/vehicles/steady/trips", json=body, headers=tenant.headers)
+        assert answer.status_code == 201, answer.text
+    between = client.get("/v1/vehicles/steady/fit", headers=tenant.headers).json()["between_trips"]
+    assert between["trips"] == 30
+    for part in ("gamma", "theta", "p0"):
+        assert between[part]["p_value"] > 0.01, (part, between[part])
+    (single,) = simulated_trips(1, seed=22)
+    client.post("/v1/vehicles/single/trips", json=single, headers=tenant.headers)
+    assert (
+        client.get("/v1/vehicles/single/fit", headers=tenant.headers).json()["between_trips"]
+        is None
+    )
+    post_counts(client, tenant, "counted", thick_counts(seed=4).matrix)
+    assert (
+        client.get("/v1/vehicles/counted/fit", headers=tenant.headers).json()["between_trips"]
+        is None
+    )
 
 
 def test_the_fit_route_reads_no_trip(client: TestClient, tenant: TenantKey) -> None:

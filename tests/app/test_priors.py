@@ -18,6 +18,7 @@ from models import (
     TransitionCounts,
     fit_fleet_prior,
     fit_per_state_strength,
+    fleet_balance,
     simulate_trips,
 )
 from tests.app.conftest import TenantKey
@@ -85,6 +86,73 @@ def test_a_fleet_prior_is_the_empirical_bayes_fit_of_the_tenants_vehicles(
     assert body["active"] is False
     assert body["source"] == "fleet"
     assert client.get("/v1/priors/active", headers=tenant.headers).status_code == 404
+
+
+def driven_fleet(thick: int, thin: int, *, seed: int) -> list[tuple[TransitionCounts, int]]:
+    """`thick` vehicles of 20 to 30 trips and `thin` of 2, alpha and beta spread as in
+    `fleet_counts`, each with its trips."""
+    space = StateSpace.from_config()
+    rng = np.random.default_rng(seed)
+    fleet = []
+    for index in range(thick + thin):
+        trips = int(rng.integers(20, 31)) if index < thick else 2
+        gamma, theta = rng.beta(6, 14), rng.beta(4, 6)
+        chain = RiskChain.from_parameters(
+            space, alpha=gamma * theta, beta=gamma * (1 - theta), p0=0.9, p3=0.02
+        )
+        fleet.append((simulate_trips(chain, trips, seed=seed * 1000 + index).counts(), trips))
+    return fleet
+
+
+def post_driven_fleet(
+    client: TestClient, tenant: TenantKey, fleet: list[tuple[TransitionCounts, int]]
+) -> None:
+    for index, (counts, trips) in enumerate(fleet):
+        answer = client.post(
+            f"/v1/vehicles/d-{index}/state-counts",
+            json={"config": {}, "transition_counts": counts.matrix.tolist(), "n_trips": trips},
+            headers=tenant.headers,
+        )
+        assert answer.status_code == 201, answer.text
+
+
+def test_a_fleet_prior_reports_its_balance_on_the_vehicles_of_twenty_trips_or_more(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    """The balance is the model's (`models.fleet_balance`) over the same counts: the prior's
+    E[h0] for a new vehicle against the long-run mean of the 12 vehicles of 20+ trips (the
+    thin ones are not measured on)."""
+    fleet = driven_fleet(12, 12, seed=4)
+    post_driven_fleet(client, tenant, fleet)
+    made = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
+    assert made.status_code == 201, made.text
+    balance = made.json()["balance"]
+    counts = [stored for stored, _ in fleet]
+    expected = fleet_balance(fit_fleet_prior(counts).prior, StateSpace.from_config(), counts)
+    assert expected is not None
+    assert balance["vehicles"] == 12
+    assert balance["min_trips"] == 20
+    assert balance["predictive_mean_h0"] == pytest.approx(expected.predictive_mean, rel=1e-9)
+    assert balance["fleet_mean_h0"] == pytest.approx(expected.fleet.mean, rel=1e-9)
+    assert balance["fleet_mean_low"] < balance["fleet_mean_h0"] < balance["fleet_mean_high"]
+    assert balance["ratio"] == pytest.approx(expected.ratio, rel=1e-9)
+    assert balance["ratio_low"] < balance["ratio"] < balance["ratio_high"]
+    prior_id = made.json()["prior_id"]
+    assert client.get(f"/v1/priors/{prior_id}", headers=tenant.headers).json()["balance"] == (
+        balance
+    )
+
+
+def test_a_fleet_with_too_few_driven_vehicles_and_a_manual_prior_have_no_balance(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    post_driven_fleet(client, tenant, driven_fleet(9, 15, seed=5))
+    made = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
+    assert made.status_code == 201, made.text
+    assert made.json()["balance"] is None
+    manual = client.post("/v1/priors", json=MANUAL, headers=tenant.headers)
+    assert manual.status_code == 201, manual.text
+    assert manual.json()["balance"] is None
 
 
 def test_a_manual_prior_may_give_per_state_strengths_and_a_fleet_prior_may_not(
