@@ -1,5 +1,5 @@
 """Cross-validation of the three claim models by vehicle (docs/model.md, section 11): each
-model's held-out Poisson deviance over K folds.
+model's held-out Poisson deviance and actual over expected over K folds.
 
 Vehicles (never rows) are dealt into K folds (default 5) by a seeded PCG64 permutation of the
 sorted vehicle ids, position mod K, so the folds differ in size by at most one vehicle and do
@@ -42,6 +42,15 @@ class CrossValidation:
     """The same for the elastic model; NaN when some fold's training rows have no elastic MLE
     (see `models.claim_models.fit_elastic`), which only a small fleet meets."""
     baseline: float
+    """The same for the exposure-only model."""
+    proportional_balance: float
+    """Out of fold, actual over expected: the claims of all rows over their predictions by
+    the fits without their folds. In sample a Poisson fit with an intercept makes it 1 by
+    construction; out of fold it says whether the model prices vehicles it was not fitted to
+    at what they claim."""
+    elastic_balance: float
+    """The same for the elastic model (NaN where its deviance is)."""
+    baseline_balance: float
     """The same for the exposure-only model."""
 
 
@@ -112,12 +121,13 @@ def held_out_deviance(
         return (float(np.sum(values)) - sum_by(fold, values, folds))[fold]
 
     claims = counts.astype(np.float64)
+    total = float(np.sum(claims))
     trained_claims = without_own_fold(claims)
-    proportional = deviance_sum(counts, trained_claims / without_own_fold(mu) * mu)
-    baseline = deviance_sum(counts, trained_claims / without_own_fold(exposure) * exposure)
+    proportional_expected = trained_claims / without_own_fold(mu) * mu
+    baseline_expected = trained_claims / without_own_fold(exposure) * exposure
     x = np.log(h)
     expected = np.empty_like(exposure)
-    elastic = math.nan
+    elastic = elastic_balance = math.nan
     for k in range(folds):
         held_out = fold == k
         train = ~held_out
@@ -127,6 +137,14 @@ def held_out_deviance(
         expected[held_out] = exposure[held_out] * np.exp(log_kappa + b * x[held_out])
     else:
         elastic = deviance_sum(counts, expected)
+        elastic_balance = total / float(np.sum(expected))
     return CrossValidation(
-        folds=folds, seed=int(seed), proportional=proportional, elastic=elastic, baseline=baseline
+        folds=folds,
+        seed=int(seed),
+        proportional=deviance_sum(counts, proportional_expected),
+        elastic=elastic,
+        baseline=deviance_sum(counts, baseline_expected),
+        proportional_balance=total / float(np.sum(proportional_expected)),
+        elastic_balance=elastic_balance,
+        baseline_balance=total / float(np.sum(baseline_expected)),
     )

@@ -122,6 +122,13 @@ class ProportionalOut(BaseModel):
     cv_deviance: float | None = Field(
         description="5-fold cross-validated deviance, folds by vehicle (null: too few)."
     )
+    cv_actual_over_expected: float | None = Field(
+        None,
+        description="Out of fold, the claims over their predictions by the fits without "
+        "each vehicle's fold: whether the model prices vehicles it was not fitted to at what "
+        "they claim (in sample it is 1 by construction); null for calibrations made before "
+        "it was reported.",
+    )
 
 
 class ElasticOut(BaseModel):
@@ -135,6 +142,9 @@ class ElasticOut(BaseModel):
     deviance: float = Field(description="Poisson deviance.")
     aic: float = Field(description="Akaike's information criterion.")
     cv_deviance: float | None = Field(description="Cross-validated deviance (null: too few).")
+    cv_actual_over_expected: float | None = Field(
+        None, description="Out-of-fold claims over predictions (null: too few, or older)."
+    )
 
 
 class BaselineOut(BaseModel):
@@ -144,6 +154,9 @@ class BaselineOut(BaseModel):
     deviance: float = Field(description="Poisson deviance.")
     aic: float = Field(description="Akaike's information criterion.")
     cv_deviance: float | None = Field(description="Cross-validated deviance (null: too few).")
+    cv_actual_over_expected: float | None = Field(
+        None, description="Out-of-fold claims over predictions (null: too few, or older)."
+    )
 
 
 class ValidationGroup(BaseModel):

@@ -188,6 +188,7 @@ def _calibration_out(
             deviance=proportional.deviance,
             aic=proportional.aic,
             cv_deviance=finite_or_none(cv.proportional),
+            cv_actual_over_expected=finite_or_none(cv.proportional_balance),
         ),
         elastic=ElasticOut(
             kappa=elastic.kappa,
@@ -198,12 +199,14 @@ def _calibration_out(
             deviance=elastic.deviance,
             aic=elastic.aic,
             cv_deviance=finite_or_none(cv.elastic),
+            cv_actual_over_expected=finite_or_none(cv.elastic_balance),
         ),
         baseline=BaselineOut(
             rate_per_trip=baseline.claims_per_trip,
             deviance=baseline.deviance,
             aic=baseline.aic,
             cv_deviance=finite_or_none(cv.baseline),
+            cv_actual_over_expected=finite_or_none(cv.baseline_balance),
         ),
         validation=ValidationOut(
             groups=[

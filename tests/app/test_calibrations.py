@@ -92,6 +92,13 @@ def test_a_calibration_is_models_calibrate_on_the_mle_basis(
     assert body["proportional"]["cv_deviance"] == pytest.approx(
         reference.cross_validation.proportional, rel=1e-9
     )
+    cv = reference.cross_validation
+    for model, balance in (
+        ("proportional", cv.proportional_balance),
+        ("elastic", cv.elastic_balance),
+        ("baseline", cv.baseline_balance),
+    ):
+        assert body[model]["cv_actual_over_expected"] == pytest.approx(balance, rel=1e-9)
     assert body["validation"]["gini"] == pytest.approx(reference.validation.gini, rel=1e-9)
     assert body["severity"]["mean"] == pytest.approx(reference.severity.mean, rel=1e-9)
     assert len(body["validation"]["groups"]) == 5  # below 50 vehicles

@@ -69,15 +69,28 @@ def test_the_cross_validated_deviance_is_a_loop_over_the_folds() -> None:
     result = cross_validate(vehicle, trips, claims, h0, seed=3)
     folds = cross_validation_folds(vehicle, seed=3)
     totals = {"proportional": 0.0, "elastic": 0.0, "baseline": 0.0}
+    expected = {"proportional": 0.0, "elastic": 0.0, "baseline": 0.0}
     for k in range(5):
         test, train = folds == k, folds != k
         kappa = claims[train].sum() / np.sum(trips[train] * h0[train])
         rate = claims[train].sum() / trips[train].sum()
         kappa_e, b, _ = newton_elastic(trips[train], claims[train], h0[train])
-        totals["proportional"] += deviance_by_hand(claims[test], kappa * trips[test] * h0[test])
-        totals["baseline"] += deviance_by_hand(claims[test], rate * trips[test])
-        totals["elastic"] += deviance_by_hand(claims[test], kappa_e * trips[test] * h0[test] ** b)
+        predicted = {
+            "proportional": kappa * trips[test] * h0[test],
+            "baseline": rate * trips[test],
+            "elastic": kappa_e * trips[test] * h0[test] ** b,
+        }
+        for name, prediction in predicted.items():
+            totals[name] += deviance_by_hand(claims[test], prediction)
+            expected[name] += float(prediction.sum())
     assert (result.folds, result.seed) == (5, 3)
+    # Out of fold, actual over expected: each fold's claims over the other folds' predictions.
+    actual = float(claims.sum())
+    assert result.proportional_balance == pytest.approx(
+        actual / expected["proportional"], rel=1e-10
+    )
+    assert result.baseline_balance == pytest.approx(actual / expected["baseline"], rel=1e-10)
+    assert result.elastic_balance == pytest.approx(actual / expected["elastic"], rel=1e-8)
     # Sums in another order (closed forms), and the elastic fits' 1e-8: 1e-10 and 1e-8.
     assert result.proportional == pytest.approx(totals["proportional"], rel=1e-10)
     assert result.baseline == pytest.approx(totals["baseline"], rel=1e-10)
@@ -94,4 +107,6 @@ def test_a_fold_without_an_elastic_mle_gives_nan() -> None:
     fit_elastic(trips, claims, h0)  # exists
     result = cross_validate(vehicle, trips, claims, h0)
     assert math.isnan(result.elastic)
+    assert math.isnan(result.elastic_balance)
     assert math.isfinite(result.proportional)
+    assert math.isfinite(result.proportional_balance)
