@@ -4,7 +4,7 @@ the long run (docs/model.md, section 10, "Balance").
 The fleet's long-run mean h0 is estimated from its own vehicles without the prior (with it, at
 a prior fitted to the fleet, the comparison would come out 1 by construction): the vehicles are
 selected by exposure (trips driven), not by the errors they showed; each gives its own h0,
-nearly unbiased (`h0_estimate`); every selected vehicle weighs the same. h0 is far from
+nearly unbiased (`h0_estimates`); every selected vehicle weighs the same. h0 is far from
 symmetric over a fleet (it grows like alpha^(D - c)), so the interval is a bootstrap-t over the
 vehicles rather than the mean plus or minus 1.96 standard errors, which falls short on the side
 of the few costly vehicles.
@@ -32,12 +32,16 @@ from models.states import StateSpace
 MIN_TRIPS = 20
 #: The least vehicles a long-run mean is given for.
 MIN_VEHICLES = 10
-#: Parametric bootstrap draws per vehicle for the bias of its h0 (`h0_estimate`).
-BIAS_DRAWS = 400
+#: Parametric bootstrap draws per vehicle for the bias of its h0 (`h0_estimates`).
+BIAS_DRAWS = 200
 #: Bootstrap resamples of the vehicles for the interval of the fleet's mean.
 INTERVAL_RESAMPLES = 2000
 #: The interval's level.
 LEVEL = 0.95
+#: The most resampled values `_bootstrap_t` holds at once (8 MB of them).
+_RESAMPLED_VALUES = 1_000_000
+#: The most redrawn points `h0_estimates` solves at once (their bands and sums about 30 MB at D = 8).
+_REDRAWN_POINTS = 50_000
 #: Where p3 sits in `PARTS`: its count of successes is fixed by the trips, not drawn.
 _P3 = PARTS.index("p3")
 
@@ -125,30 +129,50 @@ def h0_of_parts(
     return exit_probabilities_from_zero(up, down)
 
 
-def h0_estimate(
-    space: StateSpace, parts: PartCounts, rng: np.random.Generator, *, draws: int = BIAS_DRAWS
-) -> float:
-    """A vehicle's h0 from its own counts, its bias taken off by a parametric bootstrap:
+def h0_estimates(
+    space: StateSpace,
+    vehicles: Sequence[PartCounts],
+    rng: np.random.Generator,
+    *,
+    draws: int = BIAS_DRAWS,
+) -> NDArray[np.float64]:
+    """Each vehicle's h0 from its own counts, its bias taken off by a parametric bootstrap:
     2 f(q) - mean f(q*), f = `h0_of_parts`, q the parts' estimates and q* redrawn from them.
     gamma, theta and p0 are binomial proportions of their trials. p3 is not: its successes
     (trips ended from free driving) are fixed by the trips driven and its trials (moves out
     of free driving) are what varies, inverse binomial sampling, so its estimate is Haldane's
-    unbiased (k - 1) / (n - 1) and its redraws negative binomial. The MLE's bias is about
-    +10% at 20 trips (docs/model.md); the estimate can be below 0 for a vehicle with a very
-    wide likelihood, which its fleet mean keeps as it is (clipping would bias it). A part
-    without trials, or with fewer than two trip ends, is an InvalidParameterError."""
-    k = np.array([parts.part(name)[0] for name in PARTS], dtype=np.float64)
-    n = np.array([parts.part(name)[1] for name in PARTS], dtype=np.float64)
-    for index, name in enumerate(PARTS):
-        if n[index] == 0 or (index == _P3 and k[index] < 2):
-            raise InvalidParameterError(name, parts.part(name), "has too few counts to estimate")
+    unbiased (k - 1) / (n - 1) and its redraws negative binomial. An estimate can be below 0
+    for a vehicle with a very wide likelihood, which a fleet's mean keeps as it is (clipping
+    would bias it). The vehicles are redrawn a block at a time, all of a block's draws in one
+    array step. A part without trials, or with fewer than two trip ends, is an
+    InvalidParameterError naming it and the vehicle."""
+    k = np.array([[parts.part(name)[0] for name in PARTS] for parts in vehicles], dtype=float)
+    n = np.array([[parts.part(name)[1] for name in PARTS] for parts in vehicles], dtype=float)
+    k, n = k.reshape(-1, len(PARTS)), n.reshape(-1, len(PARTS))
+    short = (n == 0) | ((np.arange(len(PARTS)) == _P3) & (k < 2))
+    if short.any():
+        vehicle, part = (int(index) for index in np.argwhere(short)[0])
+        raise InvalidParameterError(
+            f"vehicles[{vehicle}].{PARTS[part]}",
+            vehicles[vehicle].part(PARTS[part]),
+            "has too few counts to estimate",
+        )
     q = k / n
-    q[_P3] = (k[_P3] - 1.0) / (n[_P3] - 1.0)
-    redrawn = rng.binomial(n.astype(np.int64), q, size=(draws, len(PARTS))) / n
-    moves = k[_P3] + rng.negative_binomial(int(k[_P3]), q[_P3], size=draws)
-    redrawn[:, _P3] = (k[_P3] - 1.0) / (moves - 1.0)
-    at_estimate = float(h0_of_parts(space, *(np.asarray(value) for value in q)))
-    return 2.0 * at_estimate - float(np.mean(h0_of_parts(space, *redrawn.T)))
+    q[:, _P3] = (k[:, _P3] - 1.0) / (n[:, _P3] - 1.0)
+    estimates = np.empty(q.shape[0])
+    block = max(1, _REDRAWN_POINTS // draws)
+    for start in range(0, q.shape[0], block):
+        rows = slice(start, start + block)
+        trials, successes, shares = n[rows, None, :], k[rows, None, :], q[rows, None, :]
+        size = (shares.shape[0], draws, len(PARTS))
+        redrawn = rng.binomial(trials.astype(np.int64), shares, size=size) / trials
+        ends = successes[..., _P3]
+        moves = ends + rng.negative_binomial(ends.astype(np.int64), shares[..., _P3], size=size[:2])
+        redrawn[..., _P3] = (ends - 1.0) / (moves - 1.0)
+        at_estimates = h0_of_parts(space, *q[rows].T)
+        redrawn_mean = h0_of_parts(space, *np.moveaxis(redrawn, -1, 0)).mean(axis=1)
+        estimates[rows] = 2.0 * at_estimates - redrawn_mean
+    return estimates
 
 
 def fleet_mean_h0(
@@ -160,7 +184,7 @@ def fleet_mean_h0(
     min_vehicles: int = MIN_VEHICLES,
 ) -> FleetMeanH0:
     """The long-run mean h0 of a fleet given as (counts, trips) per vehicle: the mean of
-    `h0_estimate` over the vehicles of at least `min_trips` trips that can be estimated, its
+    `h0_estimates` over the vehicles of at least `min_trips` trips that can be estimated, its
     standard error and its bootstrap-t interval, all from `seed`. Fewer than `min_vehicles`
     such vehicles is an InvalidParameterError."""
     if min_trips < 1:
@@ -179,7 +203,7 @@ def fleet_mean_h0(
             f"has fewer than {max(min_vehicles, 2)} vehicles of {min_trips} or more trips",
         )
     streams = [np.random.default_rng(child) for child in np.random.SeedSequence(seed).spawn(2)]
-    values = np.array([h0_estimate(space, parts, streams[0]) for parts in selected])
+    values = h0_estimates(space, selected, streams[0])
     mean, standard_error = _mean_and_error(values)
     low, high = _bootstrap_t(values, streams[1])
     return FleetMeanH0(
@@ -201,10 +225,16 @@ def _bootstrap_t(values: NDArray[np.float64], rng: np.random.Generator) -> tuple
     studentised means' quantiles times its standard error (Efron and Tibshirani 1993,
     section 12.5), which follows a skewed sample where the normal interval does not."""
     mean, standard_error = _mean_and_error(values)
-    resampled = values[rng.integers(0, values.size, size=(INTERVAL_RESAMPLES, values.size))]
-    errors = resampled.std(axis=1, ddof=1) / math.sqrt(values.size)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        studentised = (resampled.mean(axis=1) - mean) / errors
+    # Resampled a block at a time, so that a fleet of many vehicles holds at most about
+    # _RESAMPLED_VALUES of them at once, not INTERVAL_RESAMPLES times its size.
+    block = max(1, _RESAMPLED_VALUES // values.size)
+    studentised = np.empty(INTERVAL_RESAMPLES)
+    for start in range(0, INTERVAL_RESAMPLES, block):
+        count = min(block, INTERVAL_RESAMPLES - start)
+        resampled = values[rng.integers(0, values.size, size=(count, values.size))]
+        errors = resampled.std(axis=1, ddof=1) / math.sqrt(values.size)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            studentised[start : start + count] = (resampled.mean(axis=1) - mean) / errors
     studentised = studentised[np.isfinite(studentised)]
     tail = (1.0 - LEVEL) / 2.0
     lower, upper = np.quantile(studentised, [tail, 1.0 - tail])

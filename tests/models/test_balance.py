@@ -15,7 +15,7 @@ from models.balance import (
     Balance,
     FleetMeanH0,
     fleet_mean_h0,
-    h0_estimate,
+    h0_estimates,
     h0_of_parts,
 )
 from models.credibility import PARTS, PartCounts
@@ -58,13 +58,12 @@ def test_a_vehicles_estimate_takes_off_the_mles_bias_at_twenty_trips() -> None:
     error about 2%)."""
     alpha, beta = 0.06, 0.25
     truth = true_h0(alpha, beta)
-    rng = np.random.default_rng(11)
-    plug_in, corrected = [], []
-    for seed in range(300):
-        parts = vehicle(alpha, beta, 20, seed)
+    vehicles = [vehicle(alpha, beta, 20, seed) for seed in range(300)]
+    plug_in = []
+    for parts in vehicles:
         q = [np.array(parts.part(name)[0] / parts.part(name)[1]) for name in PARTS]
         plug_in.append(float(h0_of_parts(SPACE, *q)))
-        corrected.append(h0_estimate(SPACE, parts, rng))
+    corrected = h0_estimates(SPACE, vehicles, np.random.default_rng(11))
     assert np.mean(plug_in) / truth > 1.04
     assert np.mean(corrected) / truth == pytest.approx(1.0, abs=0.04)
 
@@ -81,14 +80,28 @@ def test_with_counts_that_pin_every_part_the_estimate_is_h0_at_them() -> None:
     expected = float(
         h0_of_parts(SPACE, np.array(gamma), np.array(theta), np.array(p3), np.array(8 / 9.8))
     )
-    got = h0_estimate(SPACE, parts, np.random.default_rng(0))
+    (got,) = h0_estimates(SPACE, [parts], np.random.default_rng(0))
     assert got == pytest.approx(expected, rel=1e-3)
 
 
-def test_a_vehicle_with_too_few_counts_is_refused_naming_the_part() -> None:
-    parts = PartCounts(gamma=(3, 40), theta=(1, 3), p3=(1, 50), p0=(40, 49))
-    with pytest.raises(InvalidParameterError, match="p3"):
-        h0_estimate(SPACE, parts, np.random.default_rng(0))
+def test_a_vehicle_with_too_few_counts_is_refused_naming_it_and_the_part() -> None:
+    enough = PartCounts(gamma=(3, 40), theta=(1, 3), p3=(2, 50), p0=(40, 49))
+    short = PartCounts(gamma=(3, 40), theta=(1, 3), p3=(1, 50), p0=(40, 49))
+    with pytest.raises(InvalidParameterError, match=r"vehicles\[1\]\.p3"):
+        h0_estimates(SPACE, [enough, short], np.random.default_rng(0))
+
+
+def test_estimates_made_in_blocks_are_each_vehicles_own() -> None:
+    """A vehicle's estimate does not depend on which others share its block: the blocks
+    only bound memory (here one vehicle a block against all in one)."""
+    vehicles = [vehicle(0.05, 0.3, 20, seed) for seed in range(6)]
+    together = h0_estimates(SPACE, vehicles, np.random.default_rng(4), draws=50_000)
+    apart = [
+        float(h0_estimates(SPACE, [one], np.random.default_rng(4 + i), draws=50_000)[0])
+        for i, one in enumerate(vehicles)
+    ]
+    # Different streams, so not equal: each within its own Monte Carlo error of the other.
+    assert np.allclose(together, apart, rtol=0.02)
 
 
 def small_fleet(seed: int, n_thick: int = 24) -> list[tuple[PartCounts, int]]:
@@ -109,7 +122,7 @@ def test_the_fleet_mean_is_the_mean_of_the_selected_vehicles_estimates() -> None
     got = fleet_mean_h0(SPACE, [*thin, *fleet], seed=9)
     assert got == fleet_mean_h0(SPACE, fleet, seed=9)
     stream = np.random.default_rng(np.random.SeedSequence(9).spawn(2)[0])
-    values = np.array([h0_estimate(SPACE, parts, stream) for parts, _ in fleet])
+    values = h0_estimates(SPACE, [parts for parts, _ in fleet], stream)
     assert got.n_vehicles == len(fleet)
     assert got.mean == pytest.approx(float(values.mean()), rel=1e-12)
     assert got.standard_error == pytest.approx(
