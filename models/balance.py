@@ -40,7 +40,7 @@ INTERVAL_RESAMPLES = 2000
 LEVEL = 0.95
 #: The most resampled values `_bootstrap_t` holds at once (8 MB of them).
 _RESAMPLED_VALUES = 1_000_000
-#: The most redrawn points `h0_estimates` solves at once (their bands and sums about 30 MB at D = 8).
+#: The most redrawn points `h0_estimates` solves at once (about 30 MB of bands at D = 8).
 _REDRAWN_POINTS = 50_000
 #: Where p3 sits in `PARTS`: its count of successes is fixed by the trips, not drawn.
 _P3 = PARTS.index("p3")

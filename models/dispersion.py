@@ -48,6 +48,8 @@ class Dispersion:
     """Q / E[Q]: 1 without between-trip variation, about 1 + (n - 1) rho with it."""
     rho: float
     """The method-of-moments correlation of two trials of one trip, clipped to [0, 1]."""
+    vehicles: int
+    """The vehicles whose trips it was measured on (1 for a vehicle's own)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +99,7 @@ def _dispersion(parts: Sequence[_Moments]) -> Dispersion:
         p_value=float(special.chdtrc(degrees_of_freedom, statistic)),
         ratio=q / mean,
         rho=min(max(rho, 0.0), 1.0),
+        vehicles=len(parts),
     )
 
 

@@ -56,7 +56,7 @@ async def create_prior(
     fitted = None
     if parsed.source == "fleet":
 
-        def read_fleet() -> tuple[int, list[tuple[str, str]] | None]:
+        def read_fleet() -> tuple[int, list[tuple[str, str, str | None]] | None]:
             with unit_of_work(request) as session:
                 return priors.fleet_for_request(session, tenant, settings)
 

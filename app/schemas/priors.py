@@ -182,6 +182,30 @@ class PriorBalance(BaseModel):
     min_trips: int = Field(description="The trips a vehicle needed to be measured on.")
 
 
+class FleetDispersion(BaseModel):
+    """A part's between-trip dispersion pooled over the fleet's vehicles, each about its own
+    rate (docs/model.md, section 10, "Between-trip dispersion")."""
+
+    statistic: float = Field(description="The pooled Q on the chi-square scale of df.")
+    df: float = Field(description="Satterthwaite's degrees of freedom.")
+    p_value: float = Field(description="P(chi-square(df) >= statistic) without dispersion.")
+    ratio: float = Field(description="Q over its mean without dispersion: about 1 without it.")
+    rho: float = Field(
+        description="The fleet's correlation of two trials of one trip (method of moments, "
+        "clipped to [0, 1])."
+    )
+    vehicles: int = Field(description="The vehicles with two or more trips it was measured on.")
+
+
+class PriorBetweenTrips(BaseModel):
+    """Per part, the fleet's between-trip dispersion (null where no vehicle's trips say
+    anything of it). Reported only: quotes and the fit do not use it yet."""
+
+    gamma: FleetDispersion | None = Field(description="gamma = alpha + beta's.")
+    theta: FleetDispersion | None = Field(description="theta = alpha / gamma's.")
+    p0: FleetDispersion | None = Field(description="p0's.")
+
+
 class PriorOut(PriorParts):
     """A stored prior."""
 
@@ -207,6 +231,11 @@ class PriorOut(PriorParts):
     )
     per_state_fit: PerStateFit | None = Field(
         None, description="How the fleet's strengths were fitted (null: manual or none)."
+    )
+    between_trips: PriorBetweenTrips | None = Field(
+        None,
+        description="A fleet prior's between-trip dispersion of its vehicles' recorded trips "
+        "(null for a manual prior, a fleet without two-trip vehicles, and older priors).",
     )
     balance: PriorBalance | None = Field(
         None,

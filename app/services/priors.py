@@ -22,30 +22,35 @@ from app.errors import FieldIssue, InvalidInputError, NotFoundError
 from app.schemas.common import Page
 from app.schemas.priors import (
     BetaParameters,
+    FleetDispersion,
     PartCapped,
     PartVehicles,
     PerStateFit,
     PerStateStrength,
     PriorBalance,
+    PriorBetweenTrips,
     PriorOut,
     PriorRequest,
 )
 from app.schemas.profiles import ProfileOut
 from app.services.state_spaces import resolved, space_from_json, space_to_json
-from app.services.stored_counts import counts_from_json
+from app.services.stored_counts import counts_from_json, moments_from_json
 from app.services.tenants import TenantRef, default_space
 from app.services.versioned_records import VersionedRecords
 from models import (
+    DISPERSION_PARTS,
     PARTS,
     Balance,
     BetaPrior,
     FleetPrior,
     InvalidParameterError,
+    PartMoments,
     StrengthFit,
     TransitionCounts,
     fit_fleet_prior,
     fit_per_state_strength,
     fleet_balance,
+    fleet_dispersion,
 )
 from models import PerStateStrength as ModelPerStateStrength
 
@@ -76,15 +81,16 @@ class FleetFit:
     capped: PartCapped
     per_state: PerStateStrength | None
     per_state_fit: PerStateFit | None
+    between_trips: PriorBetweenTrips | None
     balance: PriorBalance | None
 
 
 def fleet_for_request(
     session: Session, tenant: TenantRef, settings: Settings
-) -> tuple[int, list[tuple[str, str]] | None]:
+) -> tuple[int, list[tuple[str, str, str | None]] | None]:
     """How many vehicles the tenant has, and, if a request fits them (at most
-    `prior_sync_max_vehicles`), their state spaces and counts as stored, for `fit_fleet`.
-    None: a job fits them (`services.prior_jobs`)."""
+    `prior_sync_max_vehicles`), their state spaces, counts and trip moments as stored, for
+    `fit_fleet`. None: a job fits them (`services.prior_jobs`)."""
     vehicles = queries.fleet_size(session, tenant.id)
     if vehicles > settings.prior_sync_max_vehicles:
         return vehicles, None
@@ -96,17 +102,21 @@ def fleet_space(tenant: TenantRef, settings: Settings) -> dict[str, Any]:
     return space_to_json(default_space(tenant, settings))
 
 
-def fit_fleet(rows: list[tuple[str, str]], space: dict[str, Any], min_vehicles: int) -> FleetFit:
+def fit_fleet(
+    rows: list[tuple[str, str, str | None]], space: dict[str, Any], min_vehicles: int
+) -> FleetFit:
     """The prior of the vehicles under `space` (its stored form) among `rows`, their state
-    spaces and counts as stored (`db.priors.fleet_texts`). Pure, so that a request runs it in
-    its worker's CPU process and a job in its batch worker's thread. A fleet with too few
-    vehicles with data for a part is a 422 naming `source`."""
+    spaces, counts and trip moments as stored (`db.priors.fleet_texts`). Pure, so that a
+    request runs it in its worker's CPU process and a job in its batch worker's thread. A
+    fleet with too few vehicles with data for a part is a 422 naming `source`."""
     state_space = space_from_json(space)
-    fleet = [
-        counts_from_json(state_space, orjson.loads(counts))
-        for stored_space, counts in rows
+    under = [
+        (counts, moments)
+        for stored_space, counts, moments in rows
         if orjson.loads(stored_space) == space
     ]
+    fleet = [counts_from_json(state_space, orjson.loads(counts)) for counts, _ in under]
+    moments = [moments_from_json(orjson.loads(text)) for _, text in under if text is not None]
     try:
         fitted = fit_fleet_prior(fleet, min_units=min_vehicles)
     except InvalidParameterError as exc:
@@ -118,6 +128,7 @@ def fit_fleet(rows: list[tuple[str, str]], space: dict[str, Any], min_vehicles: 
     per_state, per_state_fit = _per_state_strength(fleet, min_units=min_vehicles)
     balance = fleet_balance(fitted.prior, state_space, fleet)
     return FleetFit(
+        between_trips=_between_trips(moments),
         parts={
             name: BetaParameters(a=fitted.prior.part(name).a, b=fitted.prior.part(name).b)
             for name in PARTS
@@ -128,6 +139,30 @@ def fit_fleet(rows: list[tuple[str, str]], space: dict[str, Any], min_vehicles: 
         per_state_fit=per_state_fit,
         balance=None if balance is None else _balance_out(balance),
     )
+
+
+def _between_trips(vehicles: list[tuple[PartMoments, ...]]) -> PriorBetweenTrips | None:
+    """Each part's dispersion over the vehicles' trips (None: no vehicle has two trips)."""
+    if not vehicles:
+        return None
+
+    def part(name: str) -> FleetDispersion | None:
+        found = fleet_dispersion([moments[PARTS.index(name)] for moments in vehicles])
+        if found is None:
+            return None
+        return FleetDispersion(
+            statistic=found.statistic,
+            df=found.degrees_of_freedom,
+            p_value=found.p_value,
+            ratio=found.ratio,
+            rho=found.rho,
+            vehicles=found.vehicles,
+        )
+
+    parts = {name: part(name) for name in DISPERSION_PARTS}
+    if all(value is None for value in parts.values()):
+        return None
+    return PriorBetweenTrips(**parts)
 
 
 def _balance_out(balance: Balance) -> PriorBalance:
@@ -163,11 +198,12 @@ def create_prior(
     capped: PartCapped | None = None
     per_state_fit: PerStateFit | None = None
     balance: PriorBalance | None = None
+    between_trips: PriorBetweenTrips | None = None
     if fitted is not None:
         parts = fitted.parts
         n_vehicles, capped = fitted.n_vehicles, fitted.capped
         per_state, per_state_fit = fitted.per_state, fitted.per_state_fit
-        balance = fitted.balance
+        balance, between_trips = fitted.balance, fitted.between_trips
     else:
         parts = {  # all four: the schema says
             name: BetaParameters(a=getattr(request, name).a, b=getattr(request, name).b)
@@ -185,6 +221,7 @@ def create_prior(
         capped=capped,
         per_state=per_state,
         per_state_fit=per_state_fit,
+        between_trips=between_trips,
         balance=balance,
         **parts,
     )

@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from models import (
+    PARTS,
     BetaPrior,
     FleetPrior,
     PartCounts,
@@ -19,9 +20,11 @@ from models import (
     fit_fleet_prior,
     fit_per_state_strength,
     fleet_balance,
+    fleet_dispersion,
     simulate_trips,
 )
 from tests.app.conftest import TenantKey
+from tests.app.trips import recorded_history, simulated_trips
 
 MANUAL: dict[str, Any] = {
     "source": "manual",
@@ -141,6 +144,34 @@ def test_a_fleet_prior_reports_its_balance_on_the_vehicles_of_twenty_trips_or_mo
     assert client.get(f"/v1/priors/{prior_id}", headers=tenant.headers).json()["balance"] == (
         balance
     )
+    assert made.json()["between_trips"] is None  # state counts: no trips recorded
+
+
+def test_a_fleet_prior_reports_the_between_trip_dispersion_of_its_vehicles_trips(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    """Pooled over the vehicles' recorded trips (each about its own rate), as the model pools
+    the same trips' moments; trips of the paper's chain, so the test does not reject."""
+    moments = []
+    for index in range(20):
+        bodies = simulated_trips(3, seed=300 + index, alpha=0.05 + 0.004 * index)
+        matrices = []
+        for body in bodies:
+            answer = client.post(f"/v1/vehicles/t-{index}/trips", json=body, headers=tenant.headers)
+            assert answer.status_code == 201, answer.text
+            matrices.append(answer.json()["trip"]["transition_counts"])
+        moments.append(recorded_history(matrices)[0].moments)
+    made = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
+    assert made.status_code == 201, made.text
+    between = made.json()["between_trips"]
+    for name in ("gamma", "theta", "p0"):
+        expected = fleet_dispersion([vehicle[PARTS.index(name)] for vehicle in moments])
+        assert expected is not None
+        # A vehicle whose trips say nothing of a part (its trials all in one trip) is left out.
+        assert between[name]["vehicles"] == expected.vehicles >= 15
+        assert between[name]["statistic"] == pytest.approx(expected.statistic, rel=1e-9)
+        assert between[name]["rho"] == pytest.approx(expected.rho, rel=1e-9, abs=1e-15)
+        assert between[name]["p_value"] > 0.01, (name, between[name])
 
 
 def test_a_fleet_with_too_few_driven_vehicles_and_a_manual_prior_have_no_balance(
