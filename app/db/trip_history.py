@@ -3,9 +3,8 @@
 vehicle's lock; never commits.
 
 The fit route reads the sums (with their moments) and the checkpoint its drift cuts at in one
-statement: under
-PostgreSQL's READ COMMITTED two statements could see two commits, and a batch committing
-between them can drop the checkpoint the first one's totals call for.
+statement: under PostgreSQL's READ COMMITTED two statements could see two commits, and a batch
+committing between them can drop the checkpoint the first one's totals call for.
 """
 
 from __future__ import annotations

@@ -183,7 +183,7 @@ def _between_trips(recorded: trip_history.RecordedTrips) -> BetweenTripsOut | No
 
 def fit_report(session: Session, vehicle_pk: int, profile: ProfileOut) -> FitReport:
     """The profile's full goodness of fit (every row), its families, and the vehicle's
-    drift."""
+    drift and between-trip dispersion."""
     counts = profile_counts(profile)
     fit = goodness_of_fit(counts, seed=_seed(counts))
     recorded = trip_history.recorded_trips(session, vehicle_pk, counts.space.n_states)
