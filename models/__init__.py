@@ -1,7 +1,7 @@
 """The risk model: the TTA Markov chain of Yu, "Risk Measurement, Risk Entropy, and Autonomous
 Driving Risk Modeling", with every open point decided as docs/model.md records.
 
-Pure numpy/scipy (numba for two inner loops, statsmodels for calibration's Poisson GLM); no
+Pure numpy/scipy (numba for its inner loops, statsmodels for calibration's Poisson GLM); no
 web or database code. Not scipy.stats, whose import costs a service 20 MB: its chi-square and
 normal functions are scipy.special's (`chdtrc`, `gammaincinv`, `ndtri`), which it calls. One
 concept per module, named for it, the first line of its docstring saying its job; what they
