@@ -3,7 +3,8 @@ the long run (docs/model.md, section 10, "Balance").
 
 The fleet's long-run mean h0 is estimated from its own vehicles without the prior (with it, at
 a prior fitted to the fleet, the comparison would come out 1 by construction): the vehicles are
-selected by exposure (trips driven), not by the errors they showed; each gives its own h0,
+selected by exposure (trips driven, and counts to estimate from: trials of every part and two
+trip ends), not by the errors they showed; each gives its own h0,
 nearly unbiased (`h0_estimates`); every selected vehicle weighs the same. h0 is far from
 symmetric over a fleet (it grows like alpha^(D - c)), so the interval is a bootstrap-t over the
 vehicles rather than the mean plus or minus 1.96 standard errors, which falls short on the side
@@ -30,15 +31,16 @@ from models.states import StateSpace
 #: Trips a vehicle needs to count towards the fleet's long-run mean by default: enough that
 #: its h0 is estimated from its own data.
 MIN_TRIPS = 20
-#: The least vehicles a long-run mean is given for.
-MIN_VEHICLES = 10
+#: The least vehicles a long-run mean is given for: below about 30 a bootstrap over them says
+#: little (one costly vehicle among ten made the interval's top 10^6 times its mean).
+MIN_VEHICLES = 30
 #: Parametric bootstrap draws per vehicle for the bias of its h0 (`h0_estimates`).
 BIAS_DRAWS = 200
 #: Bootstrap resamples of the vehicles for the interval of the fleet's mean.
 INTERVAL_RESAMPLES = 2000
 #: The interval's level.
 LEVEL = 0.95
-#: The most resampled values `_bootstrap_t` holds at once (8 MB of them).
+#: The most resampled values `_bootstrap_t` holds at once (about 24 MB at its peak).
 _RESAMPLED_VALUES = 1_000_000
 #: The most redrawn points `h0_estimates` solves at once (about 30 MB of bands at D = 8).
 _REDRAWN_POINTS = 50_000
@@ -75,10 +77,11 @@ class Balance:
         return self.predictive_mean / self.fleet.mean
 
     @property
-    def ratio_interval(self) -> tuple[float, float]:
+    def ratio_interval(self) -> tuple[float, float | None]:
         """The ratio at the ends of the fleet mean's interval (the ratio's interval, the
-        predictive mean being exact)."""
-        return self.predictive_mean / self.fleet.high, self.predictive_mean / self.fleet.low
+        predictive mean being exact); its upper end None where the interval reaches 0."""
+        high = self.predictive_mean / self.fleet.low if self.fleet.low > 0.0 else None
+        return self.predictive_mean / self.fleet.high, high
 
 
 def predictive_mean_h0(prior: FleetPrior, space: StateSpace) -> float:
@@ -143,9 +146,11 @@ def h0_estimates(
     of free driving) are what varies, inverse binomial sampling, so its estimate is Haldane's
     unbiased (k - 1) / (n - 1) and its redraws negative binomial. An estimate can be below 0
     for a vehicle with a very wide likelihood, which a fleet's mean keeps as it is (clipping
-    would bias it). The vehicles are redrawn a block at a time, all of a block's draws in one
-    array step. A part without trials, or with fewer than two trip ends, is an
-    InvalidParameterError naming it and the vehicle."""
+    would bias it). p3's trials are redrawn with the other parts' trials held as observed (a
+    conditional approximation: p0's trials are p3's less its successes). The vehicles are
+    redrawn a block at a time, all of a block's draws in one array step. A part without
+    trials, or with fewer than two trip ends, is an InvalidParameterError naming it and the
+    vehicle."""
     k = np.array([[parts.part(name)[0] for name in PARTS] for parts in vehicles], dtype=float)
     n = np.array([[parts.part(name)[1] for name in PARTS] for parts in vehicles], dtype=float)
     k, n = k.reshape(-1, len(PARTS)), n.reshape(-1, len(PARTS))
@@ -186,7 +191,8 @@ def fleet_mean_h0(
     """The long-run mean h0 of a fleet given as (counts, trips) per vehicle: the mean of
     `h0_estimates` over the vehicles of at least `min_trips` trips that can be estimated, its
     standard error and its bootstrap-t interval, all from `seed`. Fewer than `min_vehicles`
-    such vehicles is an InvalidParameterError."""
+    (and than 2) such vehicles, or estimates without spread or with a mean not above 0, is
+    an InvalidParameterError naming `fleet`."""
     if min_trips < 1:
         raise InvalidParameterError("min_trips", min_trips, "must be >= 1")
     selected = [
@@ -205,6 +211,12 @@ def fleet_mean_h0(
     streams = [np.random.default_rng(child) for child in np.random.SeedSequence(seed).spawn(2)]
     values = h0_estimates(space, selected, streams[0])
     mean, standard_error = _mean_and_error(values)
+    if not (mean > 0.0 and standard_error > 0.0):
+        # Every estimate alike (vehicles that never erred estimate 0 exactly), or a mean the
+        # bias correction took to 0 or below: nothing to measure a price against.
+        raise InvalidParameterError(
+            "fleet", (mean, standard_error), "has no spread or no positive mean h0 to measure"
+        )
     low, high = _bootstrap_t(values, streams[1])
     return FleetMeanH0(
         mean=mean,
@@ -235,7 +247,13 @@ def _bootstrap_t(values: NDArray[np.float64], rng: np.random.Generator) -> tuple
         errors = resampled.std(axis=1, ddof=1) / math.sqrt(values.size)
         with np.errstate(divide="ignore", invalid="ignore"):
             studentised[start : start + count] = (resampled.mean(axis=1) - mean) / errors
-    studentised = studentised[np.isfinite(studentised)]
+    # A resample of identical values has no spread: its t is infinite, a true extreme of its
+    # tail, and kept (the quantiles take sample values, no interpolation with infinity); only
+    # 0 / 0 (such a resample at the mean itself) says nothing and is left out.
+    studentised = studentised[~np.isnan(studentised)]
     tail = (1.0 - LEVEL) / 2.0
-    lower, upper = np.quantile(studentised, [tail, 1.0 - tail])
-    return mean - float(upper) * standard_error, mean - float(lower) * standard_error
+    lower, upper = np.quantile(studentised, [tail, 1.0 - tail], method="inverted_cdf")
+    # h0 is a probability: an end that a thin or lopsided fleet puts outside [0, 1] is cut.
+    low = min(max(mean - float(upper) * standard_error, 0.0), mean)
+    high = max(min(mean - float(lower) * standard_error, 1.0), mean)
+    return low, high

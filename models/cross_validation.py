@@ -137,14 +137,19 @@ def held_out_deviance(
         expected[held_out] = exposure[held_out] * np.exp(log_kappa + b * x[held_out])
     else:
         elastic = deviance_sum(counts, expected)
-        elastic_balance = total / float(np.sum(expected))
+        elastic_balance = _ratio(total, float(np.sum(expected)))
     return CrossValidation(
         folds=folds,
         seed=int(seed),
         proportional=deviance_sum(counts, proportional_expected),
         elastic=elastic,
         baseline=deviance_sum(counts, baseline_expected),
-        proportional_balance=total / float(np.sum(proportional_expected)),
+        proportional_balance=_ratio(total, float(np.sum(proportional_expected))),
         elastic_balance=elastic_balance,
-        baseline_balance=total / float(np.sum(baseline_expected)),
+        baseline_balance=_ratio(total, float(np.sum(baseline_expected))),
     )
+
+
+def _ratio(actual: float, expected: float) -> float:
+    """Actual over expected; NaN where nothing was expected (no training claims at all)."""
+    return actual / expected if expected > 0.0 else math.nan

@@ -177,7 +177,9 @@ class PriorBalance(BaseModel):
         "vehicle at what the fleet costs; above 1, new vehicles are overcharged."
     )
     ratio_low: float = Field(description="The ratio at the interval's upper end.")
-    ratio_high: float = Field(description="The ratio at the interval's lower end.")
+    ratio_high: float | None = Field(
+        description="The ratio at the interval's lower end; null where that end is 0."
+    )
     vehicles: int = Field(description="The vehicles fleet_mean_h0 was measured on.")
     min_trips: int = Field(description="The trips a vehicle needed to be measured on.")
 
@@ -194,7 +196,10 @@ class FleetDispersion(BaseModel):
         description="The fleet's correlation of two trials of one trip (method of moments, "
         "clipped to [0, 1])."
     )
-    vehicles: int = Field(description="The vehicles with two or more trips it was measured on.")
+    vehicles: int = Field(
+        description="The vehicles it was measured on: those whose part has trials in two or "
+        "more trips and a rate strictly between 0 and 1."
+    )
 
 
 class PriorBetweenTrips(BaseModel):
@@ -235,13 +240,14 @@ class PriorOut(PriorParts):
     between_trips: PriorBetweenTrips | None = Field(
         None,
         description="A fleet prior's between-trip dispersion of its vehicles' recorded trips "
-        "(null for a manual prior, a fleet without two-trip vehicles, and older priors).",
+        "(null for a manual prior, a fleet whose trips say nothing of it, e.g. one fed by "
+        "state counts only, and older priors).",
     )
     balance: PriorBalance | None = Field(
         None,
         description="A fleet prior's balance (null for a manual prior, for a fleet with "
-        "fewer than 10 vehicles of 20 or more trips, and for a prior made before balance "
-        "was reported).",
+        "fewer than 30 vehicles of 20 or more trips or whose estimates do not spread, and "
+        "for a prior made before balance was reported).",
     )
 
     model_config = ConfigDict(

@@ -123,9 +123,9 @@ def test_a_fleet_prior_reports_its_balance_on_the_vehicles_of_twenty_trips_or_mo
     client: TestClient, tenant: TenantKey
 ) -> None:
     """The balance is the model's (`models.fleet_balance`) over the same counts: the prior's
-    E[h0] for a new vehicle against the long-run mean of the 12 vehicles of 20+ trips (the
+    E[h0] for a new vehicle against the long-run mean of the 30 vehicles of 20+ trips (the
     thin ones are not measured on)."""
-    fleet = driven_fleet(12, 12, seed=4)
+    fleet = driven_fleet(30, 8, seed=4)
     post_driven_fleet(client, tenant, fleet)
     made = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
     assert made.status_code == 201, made.text
@@ -133,7 +133,7 @@ def test_a_fleet_prior_reports_its_balance_on_the_vehicles_of_twenty_trips_or_mo
     counts = [stored for stored, _ in fleet]
     expected = fleet_balance(fit_fleet_prior(counts).prior, StateSpace.from_config(), counts)
     assert expected is not None
-    assert balance["vehicles"] == 12
+    assert balance["vehicles"] == 30
     assert balance["min_trips"] == 20
     assert balance["predictive_mean_h0"] == pytest.approx(expected.predictive_mean, rel=1e-9)
     assert balance["fleet_mean_h0"] == pytest.approx(expected.fleet.mean, rel=1e-9)
@@ -177,7 +177,7 @@ def test_a_fleet_prior_reports_the_between_trip_dispersion_of_its_vehicles_trips
 def test_a_fleet_with_too_few_driven_vehicles_and_a_manual_prior_have_no_balance(
     client: TestClient, tenant: TenantKey
 ) -> None:
-    post_driven_fleet(client, tenant, driven_fleet(9, 15, seed=5))
+    post_driven_fleet(client, tenant, driven_fleet(29, 8, seed=5))
     made = client.post("/v1/priors", json={"source": "fleet"}, headers=tenant.headers)
     assert made.status_code == 201, made.text
     assert made.json()["balance"] is None

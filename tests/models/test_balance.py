@@ -5,12 +5,13 @@ the exit solver and against simulation truth, the selection by trips, the interv
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from numpy.polynomial import legendre
 
-from models import RiskChain, StateSpace, exit_analysis, simulate_trips
+from models import RiskChain, StateSpace, balance, exit_analysis, simulate_trips
 from models.balance import (
     Balance,
     FleetMeanH0,
@@ -91,20 +92,43 @@ def test_a_vehicle_with_too_few_counts_is_refused_naming_it_and_the_part() -> No
         h0_estimates(SPACE, [enough, short], np.random.default_rng(0))
 
 
-def test_estimates_made_in_blocks_are_each_vehicles_own() -> None:
-    """A vehicle's estimate does not depend on which others share its block: the blocks
-    only bound memory (here one vehicle a block against all in one)."""
+def test_estimates_made_in_blocks_are_each_vehicles_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A vehicle's estimate does not depend on which others share its block: all six in one
+    block, in blocks of four and two, and one at a time agree within their Monte Carlo error
+    (different streams, so not exactly)."""
+    draws = 20_000
     vehicles = [vehicle(0.05, 0.3, 20, seed) for seed in range(6)]
-    together = h0_estimates(SPACE, vehicles, np.random.default_rng(4), draws=50_000)
-    apart = [
-        float(h0_estimates(SPACE, [one], np.random.default_rng(4 + i), draws=50_000)[0])
-        for i, one in enumerate(vehicles)
-    ]
-    # Different streams, so not equal: each within its own Monte Carlo error of the other.
-    assert np.allclose(together, apart, rtol=0.02)
+    runs = []
+    for per_block in (6, 4, 1):
+        monkeypatch.setattr(balance, "_REDRAWN_POINTS", per_block * draws)
+        runs.append(h0_estimates(SPACE, vehicles, np.random.default_rng(per_block), draws=draws))
+    for run in runs[1:]:
+        assert np.allclose(run, runs[0], rtol=0.02)
 
 
-def small_fleet(seed: int, n_thick: int = 24) -> list[tuple[PartCounts, int]]:
+def test_a_fleet_whose_estimates_do_not_spread_is_refused() -> None:
+    """Vehicles that never erred (alpha = 0) all estimate h0 = 0 exactly: there is no mean to
+    measure a price against, and no interval (its t would be 0 / 0)."""
+    never_erred = PartCounts(gamma=(300, 1000), theta=(0, 300), p3=(20, 400), p0=(300, 380))
+    fleet = [(never_erred, 20)] * 30
+    with pytest.raises(InvalidParameterError, match="no spread"):
+        fleet_mean_h0(SPACE, fleet, seed=0)
+
+
+def test_the_interval_of_a_lopsided_fleet_stays_within_zero_and_one() -> None:
+    """29 careful vehicles and one reckless one: the bootstrap-t's ends fall outside what a
+    probability can be, and are cut to [0, 1]; the ratio's upper end is then unknown."""
+    fleet = [(vehicle(0.01, 0.3, 20, seed), 20) for seed in range(29)]
+    fleet.append((vehicle(0.15, 0.3, 20, 99), 20))
+    got = fleet_mean_h0(SPACE, fleet, seed=3)
+    assert 0.0 <= got.low <= got.mean <= got.high <= 1.0
+    balance_figure = Balance(predictive_mean=got.mean, fleet=got)
+    low, high = balance_figure.ratio_interval
+    assert low <= 1.0
+    assert high is None or high >= 1.0
+
+
+def small_fleet(seed: int, n_thick: int = 32) -> list[tuple[PartCounts, int]]:
     rng = np.random.default_rng(seed)
     fleet = []
     for _ in range(n_thick):
@@ -150,9 +174,11 @@ def test_balance_is_the_predictive_mean_over_the_fleets() -> None:
     fleet = FleetMeanH0(
         mean=2e-4, standard_error=3e-5, low=1.5e-4, high=2.8e-4, n_vehicles=50, min_trips=20
     )
-    balance = Balance(predictive_mean=6e-4, fleet=fleet)
-    assert balance.ratio == pytest.approx(3.0)
-    assert balance.ratio_interval == pytest.approx((6e-4 / 2.8e-4, 6e-4 / 1.5e-4))
+    figures = Balance(predictive_mean=6e-4, fleet=fleet)
+    assert figures.ratio == pytest.approx(3.0)
+    assert figures.ratio_interval == pytest.approx((6e-4 / 2.8e-4, 6e-4 / 1.5e-4))
+    at_zero = Balance(predictive_mean=6e-4, fleet=replace(fleet, low=0.0))
+    assert at_zero.ratio_interval == (6e-4 / 2.8e-4, None)
 
 
 def population_mean_h0() -> float:

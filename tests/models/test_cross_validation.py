@@ -110,3 +110,10 @@ def test_a_fold_without_an_elastic_mle_gives_nan() -> None:
     assert math.isnan(result.elastic_balance)
     assert math.isfinite(result.proportional)
     assert math.isfinite(result.proportional_balance)
+
+
+def test_a_fleet_without_claims_has_no_balance_out_of_fold() -> None:
+    result = cross_validate(range(10), [10.0] * 10, [0] * 10, [0.01 * (i + 1) for i in range(10)])
+    assert math.isnan(result.proportional_balance)
+    assert math.isnan(result.baseline_balance)
+    assert result.proportional == 0.0
