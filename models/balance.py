@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from models.chain import chain_bands
+from models.chain import chain_bands, row0_probabilities
 from models.counts import TransitionCounts
 from models.credibility import PARTS, FleetPrior, PartCounts
 from models.errors import InvalidParameterError
@@ -127,7 +127,7 @@ def h0_of_parts(
     alpha = gamma theta, beta = gamma (1 - theta), p0 the state-0 stay of frames that do not
     end the trip."""
     alpha, beta = gamma * theta, gamma * (1.0 - theta)
-    p1, p2 = (1.0 - p3) * p0, (1.0 - p3) * (1.0 - p0)  # as models.chain.row0_probabilities
+    p1, p2 = row0_probabilities(p0, p3)
     up, down, _ = chain_bands(space, alpha, beta, p1, p2, p3)
     return exit_probabilities_from_zero(up, down)
 

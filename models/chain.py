@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -127,7 +128,11 @@ class RiskChain:
         return matrix
 
 
-def row0_probabilities(p0: float, p3: float) -> tuple[float, float]:
+#: A probability, or an array of them (`row0_probabilities` takes either).
+Probability = TypeVar("Probability", float, NDArray[np.float64])
+
+
+def row0_probabilities(p0: Probability, p3: Probability) -> tuple[Probability, Probability]:
     """(p1, p2) of row 0: p1 = (1 - p3) p0(k) stays in free driving, p2 = (1 - p3)(1 - p0(k))
     moves to state 1 (eq. 10)."""
     return (1.0 - p3) * p0, (1.0 - p3) * (1.0 - p0)

@@ -3,11 +3,12 @@ paper's chain, the comparison of the model families, and behaviour drift."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 from app.schemas.common import ModelFamily
+from models import Dispersion
 
 CELLS = "(down, stay, up): toward state 0, staying, toward the crash"
 
@@ -101,6 +102,18 @@ class DispersionOut(BaseModel):
         description="The correlation of two trials of one trip, by the method of moments "
         "(clipped to [0, 1]): a trip of n trials is worth n / (1 + (n - 1) rho) of them."
     )
+
+    @classmethod
+    def of(cls, found: Dispersion, **more: int) -> Self:
+        """The output of the model's figures (`more`: a subclass's fields of its own)."""
+        return cls(
+            statistic=found.statistic,
+            df=found.degrees_of_freedom,
+            p_value=found.p_value,
+            ratio=found.ratio,
+            rho=found.rho,
+            **more,
+        )
 
 
 class BetweenTripsOut(BaseModel):

@@ -9,6 +9,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.schemas.common import ResolvedStateSpace, Strict
+from app.schemas.fit import DispersionOut
 
 
 class BetaParameters(Strict):
@@ -184,18 +185,11 @@ class PriorBalance(BaseModel):
     min_trips: int = Field(description="The trips a vehicle needed to be measured on.")
 
 
-class FleetDispersion(BaseModel):
+class FleetDispersion(DispersionOut):
     """A part's between-trip dispersion pooled over the fleet's vehicles, each about its own
-    rate (docs/model.md, section 10, "Between-trip dispersion")."""
+    rate (docs/model.md, section 10, "Between-trip dispersion"): Q and its moments summed over
+    them, one rho for all."""
 
-    statistic: float = Field(description="The pooled Q on the chi-square scale of df.")
-    df: float = Field(description="Satterthwaite's degrees of freedom.")
-    p_value: float = Field(description="P(chi-square(df) >= statistic) without dispersion.")
-    ratio: float = Field(description="Q over its mean without dispersion: about 1 without it.")
-    rho: float = Field(
-        description="The fleet's correlation of two trials of one trip (method of moments, "
-        "clipped to [0, 1])."
-    )
     vehicles: int = Field(
         description="The vehicles it was measured on: those whose part has trials in two or "
         "more trips and a rate strictly between 0 and 1."

@@ -166,15 +166,7 @@ def _between_trips(recorded: trip_history.RecordedTrips) -> BetweenTripsOut | No
 
     def part(name: str) -> DispersionOut | None:
         found = vehicle_dispersion(by_part[name])
-        if found is None:
-            return None
-        return DispersionOut(
-            statistic=found.statistic,
-            df=found.degrees_of_freedom,
-            p_value=found.p_value,
-            ratio=found.ratio,
-            rho=found.rho,
-        )
+        return None if found is None else DispersionOut.of(found)
 
     return BetweenTripsOut(
         trips=recorded.n_trips, gamma=part("gamma"), theta=part("theta"), p0=part("p0")

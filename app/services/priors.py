@@ -148,16 +148,7 @@ def _between_trips(vehicles: list[tuple[PartMoments, ...]]) -> PriorBetweenTrips
 
     def part(name: str) -> FleetDispersion | None:
         found = fleet_dispersion([moments[PARTS.index(name)] for moments in vehicles])
-        if found is None:
-            return None
-        return FleetDispersion(
-            statistic=found.statistic,
-            df=found.degrees_of_freedom,
-            p_value=found.p_value,
-            ratio=found.ratio,
-            rho=found.rho,
-            vehicles=found.vehicles,
-        )
+        return None if found is None else FleetDispersion.of(found, vehicles=found.vehicles)
 
     parts = {name: part(name) for name in DISPERSION_PARTS}
     if all(value is None for value in parts.values()):
