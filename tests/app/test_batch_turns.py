@@ -227,10 +227,12 @@ def test_a_job_alone_is_never_given_back(
 def test_two_tenants_long_jobs_take_turns_and_both_finish(
     client: TestClient, sessions: Sessions, turns: Settings, database_url: str
 ) -> None:
-    """Neither starves: they alternate, turn after turn, until each has finished."""
+    """Neither starves: they alternate, turn after turn, until each has finished. Each job is
+    long enough for three or four turns of a save's interval: with two, a first turn slowed
+    by the process's first batch (its lazy imports) let the other job finish in one turn."""
     read, write = sessions
     a, b = new_tenant(database_url), new_tenant(database_url)
-    body, expected = fleet_log(parts=1)
+    body, expected = fleet_log(parts=3)
     jobs = [upload(client, a, body), upload(client, b, body)]
     fail_other_jobs(write, *jobs)
     served = run_queue(sessions, turns.model_copy(update={"batch_trip_memory_mb": 16.0}))
