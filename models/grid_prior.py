@@ -27,7 +27,7 @@ from models.chain import chain_log_ratios
 from models.credibility import BetaPrior, PartCounts, fit_beta_binomial
 from models.errors import InvalidParameterError
 from models.exit import log_ruin_sum
-from models.log_spline import LogSpline, fit_log_spline
+from models.log_spline import FactoredUnits, LogSpline, fit_log_spline
 from models.npmle import fit_npmle
 from models.states import StateSpace
 
@@ -169,9 +169,6 @@ def fit_grid_prior(
     if kind not in ("npmle", "smooth"):
         raise InvalidParameterError("kind", kind, "must be 'npmle' or 'smooth'")
     grid = ParameterGrid.covering(space, data, points=points)
-    log_lik = grid.log_likelihoods(data)
-    flat = log_lik.reshape(log_lik.shape[0], -1)
-    likelihoods = np.exp(flat - flat.max(axis=1, keepdims=True))
     p3, p0 = (
         fit_beta_binomial(pairs[:, 0], pairs[:, 1]).prior
         for pairs in (
@@ -181,12 +178,28 @@ def fit_grid_prior(
     )
     shape = grid.log_s.shape
     if kind == "npmle":
+        log_lik = grid.log_likelihoods(data)
+        flat = log_lik.reshape(log_lik.shape[0], -1)
+        likelihoods = np.exp(flat - flat.max(axis=1, keepdims=True))
         fit = fit_npmle(likelihoods, gap=gap)
         return GridPrior(
             grid=grid, weights=fit.weights.reshape(shape), kind=kind, gap=fit.gap, p3=p3, p0=p0
         )
-    spline = fit_log_spline(grid.logit_gamma, grid.logit_theta, likelihoods.reshape(-1, *shape))
+    spline = fit_log_spline(grid.logit_gamma, grid.logit_theta, factored_units(grid, data))
     weights = special.softmax(spline.log_density(grid.logit_gamma, grid.logit_theta).ravel())
     return GridPrior(
         grid=grid, weights=weights.reshape(shape), kind=kind, spline=spline, p3=p3, p0=p0
     )
+
+
+def factored_units(grid: ParameterGrid, data: Sequence[PartCounts]) -> FactoredUnits:
+    """The vehicles' likelihoods on the grid as factors along each axis (each scaled to a
+    largest value of 1), vehicles with the same gamma and theta counts pooled into one unit
+    (their likelihoods are the same)."""
+    pairs = np.array([d.gamma + d.theta for d in data], dtype=np.int64).reshape(-1, 4)
+    unique, multiplicity = np.unique(pairs, axis=0, return_counts=True)
+    factors = []
+    for axis, columns in ((grid.logit_gamma, unique[:, :2]), (grid.logit_theta, unique[:, 2:])):
+        log_lik = binomial_log_likelihood(axis, columns)
+        factors.append(np.exp(log_lik - log_lik.max(axis=1, keepdims=True)))
+    return FactoredUnits(factors[0], factors[1], multiplicity.astype(np.float64))
