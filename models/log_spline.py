@@ -250,8 +250,8 @@ class _Problem:
             options={"maxiter": _MAX_ITERATIONS, "gtol": _GRADIENT_TOLERANCE * self.n},
         )
         c: NDArray[np.float64] = result.x.reshape(start.shape)
-        _, _, hessian, scores = self.evaluate(c, penalty)
-        return c, self.held_out(c, hessian, scores)
+        _, _, curvature, scores = self.evaluate(c, penalty)
+        return c, self.held_out(c, curvature, scores)
 
     def held_out(
         self, c: NDArray[np.float64], hessian: NDArray[np.float64], scores: NDArray[np.float64]
