@@ -67,9 +67,11 @@ from models.cross_validation import (
 )
 from models.dispersion import (
     DISPERSION_PARTS,
+    REJECT_AT,
     Dispersion,
-    effective_trials,
+    fleet_correlation,
     fleet_dispersion,
+    trip_trials,
     vehicle_dispersion,
 )
 from models.entropy import (
@@ -201,12 +203,14 @@ from models.telemetry import (
     time_to_accident,
     time_to_collision,
 )
+from models.trip_correlation import NO_TRIPS, PartCorrelation, TripTrials
 from models.trip_counter import SEGMENT_GAP_PERIODS, TripCounter, TripSummary
+from models.trip_effect import TripEffect
 from models.trip_history import Checkpoint, PartMoments, TripHistory, grid_index, halves_at
 from models.warmup import warm_up
 
 #: Version of the model's mathematics; quotes record it. Bump when any number can change.
-MODEL_VERSION = "1.1.0"
+MODEL_VERSION = "1.2.0"
 
 __all__ = [
     "BAND_DRAWS",
@@ -227,7 +231,9 @@ __all__ = [
     "MAX_RULE_POINTS",
     "MIN_UNITS",
     "MODEL_VERSION",
+    "NO_TRIPS",
     "PARTS",
+    "REJECT_AT",
     "ROW_SUM_TOLERANCE",
     "SECONDS_PER_HOUR",
     "SEGMENT_GAP_PERIODS",
@@ -270,6 +276,7 @@ __all__ = [
     "ModelError",
     "P0Model",
     "ParameterEstimate",
+    "PartCorrelation",
     "PartCounts",
     "PartMoments",
     "PerStateEstimate",
@@ -299,9 +306,11 @@ __all__ = [
     "TrafficExposure",
     "TransitionCounts",
     "TripCounter",
+    "TripEffect",
     "TripHalves",
     "TripHistory",
     "TripSummary",
+    "TripTrials",
     "Validation",
     "ValidationGroup",
     "VehiclePosterior",
@@ -327,7 +336,6 @@ __all__ = [
     "cross_validation_folds",
     "density_key",
     "direction_cells",
-    "effective_trials",
     "empirical_risk_entropy",
     "exit_analysis",
     "exit_log_odds_from_zero",
@@ -345,6 +353,7 @@ __all__ = [
     "fit_risk_model",
     "fit_severity",
     "fleet_balance",
+    "fleet_correlation",
     "fleet_dispersion",
     "fleet_mean_h0",
     "gamma_share_mle",
@@ -381,6 +390,7 @@ __all__ = [
     "to_money",
     "transitions_out_of_rows",
     "trip_part_counts",
+    "trip_trials",
     "trips_from_hours",
     "truncated_beta_jacobi",
     "validate_transition_matrix",

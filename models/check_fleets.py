@@ -10,6 +10,11 @@ is its exact h0 (`models.exit`). The laws:
 * "mixture": 70% careful drivers, alpha ~ U(0.03, 0.045), beta ~ U(0.18, 0.24), and 30%
   risky ones, alpha ~ U(0.11, 0.14), beta ~ U(0.30, 0.36);
 * "beta": gamma ~ Beta(12, 28), theta ~ Beta(6, 18): the Beta prior's own family.
+
+With a `trip_spread` s > 0 a driver's trips differ: each trip's alpha is
+expit(logit alpha + s z), z standard normal, beta the driver's; its truth is then its mean
+h0 over that trip law (Gauss-Hermite, `TRUTH_NODES` nodes), which convexity puts above h0 at
+its alpha. Each vehicle's between-trip moments come from its trips' own counts.
 """
 
 from __future__ import annotations
@@ -22,10 +27,12 @@ from numpy.typing import NDArray
 
 from models.chain import RiskChain
 from models.counts import TransitionCounts
+from models.credibility import trip_part_counts
 from models.errors import InvalidParameterError
 from models.exit import exit_analysis
-from models.simulate import simulate_trips
+from models.simulate import SimulatedTrips, simulate_trips
 from models.states import StateSpace
+from models.trip_history import PartMoments
 
 FleetLaw = Literal["uniform", "mixture", "beta"]
 FLEET_LAWS: tuple[FleetLaw, ...] = ("uniform", "mixture", "beta")
@@ -35,6 +42,8 @@ THIN = 300
 THICK = 100
 #: Every vehicle's p0.
 P0 = 0.8
+#: Gauss-Hermite nodes of a driver's mean h0 over its trips' alphas.
+TRUTH_NODES = 24
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,7 +58,10 @@ class CheckFleet:
     beta: NDArray[np.float64]
     p3: NDArray[np.float64]
     h0: NDArray[np.float64]
-    """Each vehicle's exact h0 at its true parameters."""
+    """Each vehicle's exact h0 at its true parameters (its mean over its trips' law)."""
+    moments: tuple[tuple[PartMoments, ...], ...]
+    """Each vehicle's between-trip moments, from its trips' counts."""
+    trip_spread: float = 0.0
 
     @property
     def thin(self) -> NDArray[np.bool_]:
@@ -82,8 +94,12 @@ def check_fleet(
     thin: int = THIN,
     thick: int = THICK,
     space: StateSpace | None = None,
+    trip_spread: float = 0.0,
 ) -> CheckFleet:
-    """The fleet of `law` drawn with `seed` (the same seed, the same fleet)."""
+    """The fleet of `law` drawn with `seed` (the same seed, the same fleet), its drivers'
+    trips varying by `trip_spread` in logit alpha (0: every trip of a driver alike)."""
+    if not 0.0 <= trip_spread <= 2.0:
+        raise InvalidParameterError("trip_spread", trip_spread, "must lie in [0, 2]")
     space = StateSpace.from_config() if space is None else space
     rng = np.random.default_rng([seed, FLEET_LAWS.index(law) if law in FLEET_LAWS else 0])
     n = thin + thick
@@ -91,13 +107,79 @@ def check_fleet(
     p3 = rng.beta(20.0, 180.0, n)
     trips = np.concatenate((rng.integers(1, 4, thin), rng.integers(20, 81, thick)))
     seeds = rng.integers(2**32, size=n)
-    counts, h0 = [], np.empty(n)
+    counts, moments, h0 = [], [], np.empty(n)
     for i in range(n):
-        chain = RiskChain.from_parameters(
-            space, alpha=float(alpha[i]), beta=float(beta[i]), p0=P0, p3=float(p3[i])
-        )
-        h0[i] = exit_analysis(chain).h0
-        counts.append(simulate_trips(chain, int(trips[i]), seed=int(seeds[i])).counts())
+        if trip_spread == 0.0:
+            chain = _chain(space, alpha[i], beta[i], p3[i])
+            h0[i] = exit_analysis(chain).h0
+            simulated = [simulate_trips(chain, int(trips[i]), seed=int(seeds[i]))]
+        else:
+            h0[i] = _mean_h0_over_trips(space, alpha[i], beta[i], p3[i], trip_spread)
+            simulated = _varying_trips(
+                space, alpha[i], beta[i], p3[i], trip_spread, int(trips[i]), int(seeds[i])
+            )
+        counts.append(TransitionCounts.total([trip.counts() for trip in simulated]))
+        matrices = np.concatenate([trip_matrices(trip) for trip in simulated])
+        moments.append(PartMoments.of_trips(trip_part_counts(matrices, space.conflict_state)))
     return CheckFleet(
-        law=law, seed=seed, counts=tuple(counts), trips=trips, alpha=alpha, beta=beta, p3=p3, h0=h0
+        law=law,
+        seed=seed,
+        counts=tuple(counts),
+        trips=trips,
+        alpha=alpha,
+        beta=beta,
+        p3=p3,
+        h0=h0,
+        moments=tuple(moments),
+        trip_spread=trip_spread,
     )
+
+
+def _chain(space: StateSpace, alpha: float, beta: float, p3: float) -> RiskChain:
+    return RiskChain.from_parameters(
+        space, alpha=float(alpha), beta=float(beta), p0=P0, p3=float(p3)
+    )
+
+
+def trip_matrices(trips: SimulatedTrips) -> NDArray[np.int64]:
+    """Each simulated trip's transition counts, m x n x n (their sum is `trips.counts()`'s
+    matrix)."""
+    n = trips.space.n_states
+    trip_of = np.repeat(np.arange(trips.n_trips), np.diff(trips.offsets))
+    pairs = np.ones(trips.states.size, dtype=np.bool_)
+    pairs[trips.offsets[1:] - 1] = False  # the last state of a trip starts no transition
+    sources = np.flatnonzero(pairs)
+    flat = (trip_of[sources] * n + trips.states[sources]) * n + trips.states[sources + 1]
+    counted = np.bincount(flat, minlength=trips.n_trips * n * n)
+    matrices: NDArray[np.int64] = counted.reshape(trips.n_trips, n, n).astype(np.int64)
+    return matrices
+
+
+def _trip_alphas(alpha: float, spread: float, z: NDArray[np.float64]) -> NDArray[np.float64]:
+    values: NDArray[np.float64] = 1.0 / (
+        1.0 + np.exp(-(np.log(alpha / (1.0 - alpha)) + spread * z))
+    )
+    return values
+
+
+def _varying_trips(
+    space: StateSpace, alpha: float, beta: float, p3: float, spread: float, n_trips: int, seed: int
+) -> list[SimulatedTrips]:
+    """n_trips trips, each with its own alpha drawn about the driver's."""
+    rng = np.random.default_rng(seed)
+    alphas = np.minimum(_trip_alphas(alpha, spread, rng.standard_normal(n_trips)), 0.999 - beta)
+    seeds = rng.integers(2**32, size=n_trips)
+    return [
+        simulate_trips(_chain(space, a, beta, p3), 1, seed=int(s))
+        for a, s in zip(alphas, seeds, strict=True)
+    ]
+
+
+def _mean_h0_over_trips(
+    space: StateSpace, alpha: float, beta: float, p3: float, spread: float
+) -> float:
+    """A driver's mean h0 over its trips' alphas (Gauss-Hermite in z)."""
+    z, w = np.polynomial.hermite_e.hermegauss(TRUTH_NODES)
+    alphas = np.minimum(_trip_alphas(alpha, spread, z), 0.999 - beta)
+    values = [exit_analysis(_chain(space, a, beta, p3)).h0 for a in alphas]
+    return float(np.dot(w, values) / w.sum())

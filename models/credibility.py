@@ -28,8 +28,8 @@ over the mean mu = a / (a + b) and the concentration s = a + b, with the score i
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +38,7 @@ from scipy import integrate, optimize, special
 from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
 from models.fitting import classify_trips
+from models.trip_correlation import INDEPENDENT, NO_TRIPS, PartCorrelation, TripTrials
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (docs/model.md, section 10).
 MAX_CONCENTRATION = 1e6
@@ -73,18 +74,19 @@ class BetaPrior:
         """a + b: how many observations the prior is worth."""
         return self.a + self.b
 
-    def posterior(self, successes: int, trials: int) -> BetaPrior:
-        """The conjugate update by `successes` out of `trials`."""
+    def posterior(self, successes: float, trials: float) -> BetaPrior:
+        """The conjugate update by `successes` out of `trials` (discounted trials are not
+        whole: `models.trip_correlation`)."""
         _check_counts(successes, trials)
         return BetaPrior(self.a + successes, self.b + trials - successes)
 
-    def credibility(self, trials: int) -> float:
+    def credibility(self, trials: float) -> float:
         """Z = n / (n + a + b): the weight of `trials` observations against the prior."""
         _check_counts(0, trials)
         return trials / (trials + self.concentration)
 
 
-def _check_counts(successes: int, trials: int) -> None:
+def _check_counts(successes: float, trials: float) -> None:
     if trials < 0:
         raise InvalidParameterError("trials", trials, "must be >= 0")
     if not 0 <= successes <= trials:
@@ -257,36 +259,55 @@ class PartCounts:
 
 @dataclass(frozen=True, slots=True)
 class FleetPrior:
-    """A Beta prior for each part: fitted to a fleet, or set by hand."""
+    """A Beta prior for each part, fitted to a fleet or set by hand, and the between-trip
+    correlation its parts are priced with (none by default: `models.trip_correlation`)."""
 
     gamma: BetaPrior
     theta: BetaPrior
     p3: BetaPrior
     p0: BetaPrior
+    correlation: Mapping[str, PartCorrelation] = field(default_factory=dict, hash=False)
+    """Per part, rho and the fleet's trials per trip; a part not named has rho = 0."""
 
     def part(self, name: str) -> BetaPrior:
         found: BetaPrior = getattr(self, name)
         return found
 
-    def posterior(self, counts: TransitionCounts) -> VehiclePosterior:
-        """Each part's conjugate posterior given a vehicle's counts, and its Z."""
+    def part_correlation(self, name: str) -> PartCorrelation:
+        return self.correlation.get(name, INDEPENDENT)
+
+    def posterior(
+        self, counts: TransitionCounts, recorded: Mapping[str, TripTrials] | None = None
+    ) -> VehiclePosterior:
+        """Each part's conjugate posterior given a vehicle's counts, and its Z, the trials
+        discounted for the between-trip correlation by the sizes of the vehicle's `recorded`
+        trips (per part; trials not in them are taken to come in trips of the fleet's size)."""
         data = PartCounts.of(counts)
-        posteriors = {name: self.part(name).posterior(*data.part(name)) for name in PARTS}
+        effective = {
+            name: self.part_correlation(name).effective_counts(
+                *data.part(name), (recorded or {}).get(name, NO_TRIPS)
+            )
+            for name in PARTS
+        }
         return VehiclePosterior(
-            **posteriors,
-            credibility={name: self.part(name).credibility(data.part(name)[1]) for name in PARTS},
+            **{name: self.part(name).posterior(*effective[name]) for name in PARTS},
+            credibility={name: self.part(name).credibility(effective[name][1]) for name in PARTS},
+            effective_trials={name: effective[name][1] for name in PARTS},
         )
 
 
 @dataclass(frozen=True, slots=True)
 class VehiclePosterior:
-    """A vehicle's posterior for each part, and each part's credibility factor Z."""
+    """A vehicle's posterior for each part, each part's credibility factor Z, and the
+    trials it was updated by (discounted for a between-trip correlation; empty when not
+    said)."""
 
     gamma: BetaPrior
     theta: BetaPrior
     p3: BetaPrior
     p0: BetaPrior
     credibility: dict[str, float]
+    effective_trials: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)
@@ -298,21 +319,41 @@ class FleetPriorFit:
 
 
 def fit_fleet_prior(
-    fleet: Sequence[TransitionCounts], *, min_units: int = MIN_UNITS
+    fleet: Sequence[TransitionCounts],
+    *,
+    min_units: int = MIN_UNITS,
+    correlation: Mapping[str, PartCorrelation] | None = None,
+    recorded: Sequence[Mapping[str, TripTrials]] | None = None,
 ) -> FleetPriorFit:
     """The empirical-Bayes prior of a fleet: each part fitted by `fit_beta_binomial`
-    to the vehicles with data for it. A part with fewer than `min_units` such vehicles is an
-    InvalidParameterError naming it."""
+    to the vehicles with data for it, their counts discounted for the between-trip
+    `correlation` by each vehicle's `recorded` trip sizes (one mapping per vehicle, in
+    `fleet`'s order; none: no vehicle has recorded trips), as its posterior will be. A part
+    with fewer than `min_units` such vehicles is an InvalidParameterError naming it."""
+    correlation = dict(correlation or {})
+    if recorded is not None and len(recorded) != len(fleet):
+        raise InvalidParameterError(
+            "recorded", len(recorded), f"must be one per vehicle ({len(fleet)})"
+        )
     data = [PartCounts.of(counts) for counts in fleet]
     fits: dict[str, BetaBinomialFit] = {}
     for name in PARTS:
-        pairs = np.array([d.part(name) for d in data], dtype=np.int64).reshape(-1, 2)
+        part = correlation.get(name, INDEPENDENT)
+        pairs = np.array(
+            [
+                part.effective_counts(
+                    *d.part(name), NO_TRIPS if recorded is None else recorded[i].get(name, NO_TRIPS)
+                )
+                for i, d in enumerate(data)
+            ],
+            dtype=np.float64,
+        ).reshape(-1, 2)
         k, n = pairs[:, 0], pairs[:, 1]
         try:
             fits[name] = fit_beta_binomial(k, n, min_units=min_units)
         except InvalidParameterError as exc:
             raise InvalidParameterError(name, exc.value, exc.reason) from exc
-    prior = FleetPrior(**{name: fit.prior for name, fit in fits.items()})
+    prior = FleetPrior(**{name: fit.prior for name, fit in fits.items()}, correlation=correlation)
     return FleetPriorFit(prior=prior, fits=fits)
 
 

@@ -14,7 +14,9 @@ two moments (for trips of equal size: (m - 1) degrees of freedom, Pearson's test
 trip-level random effect, Var k_t = n_t p q (1 + (n_t - 1) rho), rho the correlation of two
 trials of one trip, E Q grows by rho p q [(S2 - T)(1 + S2 / T^2) - 2 (S3 - S2) / T]; rho is
 estimated by the method of moments, for a vehicle or over a fleet at once. A vehicle's trials
-are then worth T / (1 + (S2 / T - 1) rho) independent ones (the design effect of its trips).
+are then worth T / (1 + (S2 / T - 1) rho) independent ones (the design effect of its trips,
+`models.trip_correlation`), and a fleet prior prices with its fleet's rho where the pooled
+test rejects (`fleet_correlation`).
 
 p3 has no such test: each trip ends once, so its successes per trip are not binomial draws.
 """
@@ -27,11 +29,15 @@ from fractions import Fraction
 
 from scipy import special
 
-from models.errors import InvalidParameterError
+from models.credibility import PARTS
+from models.trip_correlation import PartCorrelation, TripTrials
 from models.trip_history import PartMoments
 
 #: The parts whose between-trip dispersion is measured (p3's successes are one per trip).
 DISPERSION_PARTS = ("gamma", "theta", "p0")
+#: A fleet prior prices a part with its fleet's rho only where the pooled test's p-value is
+#: below this; else rho = 0 (the chain's independent trials).
+REJECT_AT = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,12 +124,28 @@ def fleet_dispersion(vehicles: Sequence[PartMoments]) -> Dispersion | None:
     return _dispersion(found) if found else None
 
 
-def effective_trials(moments: PartMoments, rho: float) -> float:
-    """The independent trials a vehicle's trials of one part are worth under a between-trip
-    correlation rho: T / (1 + (S2 / T - 1) rho), T / (1 + (n - 1) rho) for trips of n each."""
-    if not 0.0 <= rho <= 1.0:
-        raise InvalidParameterError("rho", rho, "must lie in [0, 1]")
-    total = moments.sum_n
-    if total == 0:
-        return 0.0
-    return total / (1.0 + (moments.sum_n2 / total - 1.0) * rho)
+def fleet_correlation(vehicles: Sequence[Sequence[PartMoments]]) -> dict[str, PartCorrelation]:
+    """The between-trip correlation a fleet prior prices each part with, from its vehicles'
+    moments (each in `PARTS` order): the fleet's method-of-moments rho where its pooled test
+    rejects at `REJECT_AT`, with the fleet's trials per trip (pooled S2 / T, what trials
+    without trips are taken to come in); parts where it does not reject are left out
+    (rho = 0)."""
+    correlation: dict[str, PartCorrelation] = {}
+    for name in DISPERSION_PARTS:
+        index = PARTS.index(name)
+        parts = [moments[index] for moments in vehicles]
+        found = fleet_dispersion(parts)
+        if found is None or found.p_value >= REJECT_AT or found.rho == 0.0:
+            continue
+        trials = sum(part.sum_n for part in parts)
+        squares = sum(part.sum_n2 for part in parts)
+        correlation[name] = PartCorrelation(rho=found.rho, trials_per_trip=squares / trials)
+    return correlation
+
+
+def trip_trials(moments: Sequence[PartMoments]) -> dict[str, TripTrials]:
+    """Each part's trials in a vehicle's recorded trips and the sum of their squares, from its
+    moments (`PARTS` order)."""
+    return {
+        name: TripTrials(part.sum_n, part.sum_n2) for name, part in zip(PARTS, moments, strict=True)
+    }

@@ -92,6 +92,7 @@ from models.quadrature import (
     truncated_beta_jacobi,
 )
 from models.states import StateSpace
+from models.trip_effect import TripEffect
 
 #: The relative numerical error of E[X] a quote aims at (docs/model.md, section 10).
 TARGET_RELATIVE_ERROR = 0.01
@@ -288,6 +289,10 @@ class PricingPosterior:
     rows: RowShrinkage | None = None
     """The per_state family's rows as a function of the shared (gamma, theta) (None: the
     paper family, every row at the shared alpha, beta)."""
+    trips: TripEffect | None = None
+    """How the vehicle's trips vary about its (gamma, theta) (`models.trip_effect`): X is then
+    the mean over the trip law of each point's accidents per trip. Paper family only, without
+    overrides of alpha or beta (which fix them for every trip)."""
     _shares: NDArray[np.float64] = field(init=False, repr=False, compare=False)
     _densities: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
@@ -362,6 +367,14 @@ class PricingPosterior:
                     f"are not of this state space's D = {self.space.n_intervals} and "
                     f"c = {self.space.conflict_state}",
                 )
+        fixed = self.rows is not None or self.alpha is not None or self.beta is not None
+        if self.trips is not None and self.trips.varies and fixed:
+            raise InvalidParameterError(
+                "trips",
+                self.trips,
+                "a trip law varies the shared (gamma, theta): not with per_state rows or an "
+                "override of alpha or beta",
+            )
         shares.flags.writeable = False
         densities.flags.writeable = False
         object.__setattr__(self, "_shares", shares)
@@ -417,8 +430,9 @@ class PricingPosterior:
         column stands for every item); and the Jacobi matrices the rule is made from, a
         Lanczos step per node and discretisation point (`discretised_points`): p3's and a Beta
         p0's, and where an override cuts the posterior, gamma's on each side of the cut and
-        one of theta's for each gamma node above it. (The rule with half the nodes, made with
-        it for the error estimate, adds a few per cent.)"""
+        one of theta's for each gamma node above it; with varying trips, times the trip law's
+        points. (The rule with half the nodes, made with it for the error estimate, adds a
+        few per cent.)"""
         post, n = self.posterior, nodes.gamma_theta
         both = self.alpha is not None and self.beta is not None
         p0 = nodes.p0 if self.p0_model is None else nodes.p0_logistic**2 * len(self.shares)
@@ -429,7 +443,9 @@ class PricingPosterior:
             lanczos += n**2 * (
                 2 * discretised_points(post.gamma) + n * discretised_points(post.theta)
             )
-        return (1 if both else n * n) * nodes.p3 * p0 + math.ceil(lanczos * _LANCZOS_POINT)
+        trips = 1 if self._varying_trips is None else self._varying_trips.nodes
+        points = (1 if both else n * n) * nodes.p3 * p0 * trips
+        return points + math.ceil(lanczos * _LANCZOS_POINT)
 
     def band(self, seed: int | Sequence[int], *, n_draws: int = BAND_DRAWS) -> PosteriorBand:
         """The 5%, 50% and 95% quantiles of X over `n_draws` seeded draws of the posterior
@@ -459,8 +475,13 @@ class PricingPosterior:
             if kept < n_draws:
                 alpha, beta = alpha[feasible], beta[feasible]
                 p3, row0 = p3[feasible], row0[feasible]
-        log_odds = (self._log_s(alpha, beta) + special.logit(p3))[:, None] + row0
-        per_trip = _accidents_per_trip(log_odds, self._shares)
+        if self._varying_trips is None:
+            log_odds = (self._log_s(alpha, beta) + special.logit(p3))[:, None] + row0
+            per_trip = _accidents_per_trip(log_odds, self._shares)
+        else:  # each draw's mean over its trip law (draws, trip points, items)
+            log_s, trip_weights = self._trip_log_s(alpha, beta)
+            log_odds = (log_s + special.logit(p3)[:, None])[:, :, None] + row0[:, None, :]
+            per_trip = _accidents_per_trip(log_odds, self._shares) @ trip_weights
         q05, q50, q95 = _quantiles(per_trip, BAND_LEVELS)
         return PosteriorBand(q05=q05, q50=q50, q95=q95, n_draws=n_draws, n_rejected=n_draws - kept)
 
@@ -485,6 +506,23 @@ class PricingPosterior:
         if self.rows is not None:
             return log_ruin_sum(per_state_log_ratios(self.space, alpha, beta))
         return _log_s(self.space, alpha, beta)
+
+    @property
+    def _varying_trips(self) -> TripEffect | None:
+        return self.trips if self.trips is not None and self.trips.varies else None
+
+    def _trip_log_s(
+        self, alpha: NDArray[np.float64], beta: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """log S at the trip law's points about each point (alpha, beta) of the paper family
+        (a last axis of K points) and their K weights."""
+        trips = self._varying_trips
+        assert trips is not None
+        scaled = alpha / self.alpha_scale
+        gamma = scaled + beta
+        gamma_t, theta_t, weights = trips.trip_points(gamma, scaled / gamma)
+        log_s = _log_s(self.space, self.alpha_scale * gamma_t * theta_t, gamma_t * (1.0 - theta_t))
+        return log_s, weights
 
     def _infeasible(self) -> InvalidParameterError:
         name = "alpha" if self.alpha is not None else "beta"
@@ -627,8 +665,19 @@ class PricingPosterior:
         # h on the grid (item, p0 node, gamma-theta node x p3 node), items first so that the
         # sums over them are whole-array steps; einsum, not BLAS, which on arrays this size
         # wakes OpenBLAS's threads for more than the sum costs (about 1.5 ms on two cores).
-        inner = (self._log_s(alpha, beta)[:, None] + u3[None, :]).ravel()
-        h = special.expit(-(row0[:, :, None] + inner[None, None, :]))
+        if self._varying_trips is None:
+            inner = (self._log_s(alpha, beta)[:, None] + u3[None, :]).ravel()
+            h = special.expit(-(row0[:, :, None] + inner[None, None, :]))
+        else:  # each point's mean over its trip law, the law's K points a last axis
+            log_s, trip_weights = self._trip_log_s(alpha, beta)
+            inner_k = log_s[:, None, :] + u3[None, :, None]
+            h = np.einsum(
+                "jpnk,k->jpn",
+                special.expit(
+                    -(row0[:, :, None, None] + inner_k.reshape(1, 1, -1, log_s.shape[-1]))
+                ),
+                trip_weights,
+            )
         w = np.multiply.outer(w0, np.multiply.outer(weights, w3).ravel())
         items = np.einsum("jpk,pk->j", h, w)
         if self.p0_model is None:

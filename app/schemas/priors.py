@@ -198,11 +198,37 @@ class FleetDispersion(DispersionOut):
 
 class PriorBetweenTrips(BaseModel):
     """Per part, the fleet's between-trip dispersion (null where no vehicle's trips say
-    anything of it). Reported only: quotes and the fit do not use it yet."""
+    anything of it). Where its test rejects at 1%, the prior prices with its rho
+    (`trip_correlation`)."""
 
     gamma: FleetDispersion | None = Field(description="gamma = alpha + beta's.")
     theta: FleetDispersion | None = Field(description="theta = alpha / gamma's.")
     p0: FleetDispersion | None = Field(description="p0's.")
+
+
+class PartTripCorrelation(Strict):
+    """The between-trip correlation a fleet prior prices a part with (docs/model.md,
+    section 10, "Between-trip dispersion")."""
+
+    rho: float = Field(
+        ge=0,
+        le=1,
+        description="The correlation of two trials of one trip: a vehicle's trials of the part "
+        "count as T / (1 + (S2 / T - 1) rho), S2 the sum of its trips' trials squared.",
+    )
+    trials_per_trip: float = Field(
+        ge=1,
+        description="The fleet's pooled S2 / T: the trip size assumed for trials that came "
+        "without recorded trips (state counts).",
+    )
+
+
+class PriorTripCorrelation(Strict):
+    """Per part, the between-trip correlation the prior prices with; null: none (rho = 0)."""
+
+    gamma: PartTripCorrelation | None = Field(None, description="gamma = alpha + beta's.")
+    theta: PartTripCorrelation | None = Field(None, description="theta = alpha / gamma's.")
+    p0: PartTripCorrelation | None = Field(None, description="p0's.")
 
 
 class PriorOut(PriorParts):
@@ -236,6 +262,12 @@ class PriorOut(PriorParts):
         description="A fleet prior's between-trip dispersion of its vehicles' recorded trips "
         "(null for a manual prior, a fleet whose trips say nothing of it, e.g. one fed by "
         "state counts only, and older priors).",
+    )
+    trip_correlation: PriorTripCorrelation | None = Field(
+        None,
+        description="The between-trip correlations the prior prices with: a fleet prior's, "
+        "for each part whose pooled dispersion test rejects at 1% (null when none does, for "
+        "a manual prior and for priors made before model 1.2.0: rho = 0).",
     )
     balance: PriorBalance | None = Field(
         None,
@@ -287,9 +319,20 @@ class PartPosterior(BaseModel):
     trials: int = Field(description="The vehicle's n (e.g. A+B+M+N for gamma).")
     estimate: float | None = Field(description="k / n, the vehicle's own; null when n = 0.")
     prior_mean: float = Field(description="a / (a + b) of the prior.")
-    posterior: BetaParameters = Field(description="Beta(a + k, b + n - k).")
+    effective_trials: float = Field(
+        description="The trials n_eff the posterior and Z use: n, discounted where the prior "
+        "has a between-trip correlation for the part (k is discounted by the same factor)."
+    )
+    trials_without_trips: int = Field(
+        description="Of n, the trials not in the vehicle's recorded trips (state counts, or a "
+        "profile fitted before model 1.2.0): discounted at the fleet's trials per trip."
+    )
+    posterior: BetaParameters = Field(
+        description="Beta(a + k n_eff / n, b + (n - k) n_eff / n): Beta(a + k, b + n - k) "
+        "without a correlation."
+    )
     posterior_mean: float = Field(description="Z estimate + (1 - Z) prior_mean.")
-    z: float = Field(description="Credibility factor n / (n + a + b).")
+    z: float = Field(description="Credibility factor n_eff / (n_eff + a + b).")
 
 
 class ProfileCredibility(BaseModel):

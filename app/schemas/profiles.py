@@ -44,6 +44,22 @@ class P0ModelOut(BaseModel):
     n_observations: int = Field(description="Transitions out of state 0 fitted on.")
 
 
+class PartTripTrials(BaseModel):
+    """A part's trials in the vehicle's recorded trips."""
+
+    trials: int = Field(description="T: their sum over the recorded trips.")
+    squares: int = Field(description="S2: the sum over those trips of each one's trials squared.")
+
+
+class ProfileTripTrials(BaseModel):
+    """Per part, the trials of the vehicle's recorded trips (docs/model.md, section 10)."""
+
+    gamma: PartTripTrials
+    theta: PartTripTrials
+    p3: PartTripTrials
+    p0: PartTripTrials
+
+
 class ProfileOut(BaseModel):
     """Risk profile of a vehicle: its counts, fitted parameters and what the chain says."""
 
@@ -104,6 +120,12 @@ class ProfileOut(BaseModel):
         None,
         description="Both model families' fits to the counts, the likelihood-ratio test and "
         "BIC, whichever family the tenant prices with (as `fit`, for older profiles).",
+    )
+    trip_trials: ProfileTripTrials | None = Field(
+        None,
+        description="How the vehicle's trials of each part fall into its recorded trips, "
+        "which a prior's between-trip correlation discounts them by (null: no recorded trips, "
+        "or a profile fitted before model 1.2.0).",
     )
     credibility: ProfileCredibility | None = Field(
         None,

@@ -27,7 +27,7 @@ from typing import Any
 from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
 from app.schemas.profiles import ProfileOut
 from app.services.memo import Memo
-from app.services.priors import fleet_prior_of, per_state_strength_of
+from app.services.priors import correlation_of, fleet_prior_of, per_state_strength_of
 from app.services.state_spaces import space_of
 from app.services.stored_profiles import p0_model_from, profile_counts
 from models import (
@@ -45,6 +45,8 @@ from models import (
     RowShrinkage,
     StateSpace,
     TransitionCounts,
+    TripEffect,
+    TripTrials,
     VehiclePosterior,
 )
 
@@ -86,7 +88,33 @@ def vehicle_posterior(profile: ProfileOut | None, prior: PriorOut) -> VehiclePos
         if profile is None
         else profile_counts(profile)
     )
-    return fleet_prior_of(prior).posterior(counts)
+    return fleet_prior_of(prior).posterior(counts, recorded_trials(profile))
+
+
+def recorded_trials(profile: ProfileOut | None) -> dict[str, TripTrials]:
+    """Per part, the trials of the profile's recorded trips (none: no trips, or a profile
+    fitted before they were stored, whose trials are then taken to come in trips of the
+    fleet's size)."""
+    if profile is None or profile.trip_trials is None:
+        return {}
+    return {
+        name: TripTrials(part.trials, part.squares)
+        for name in PARTS
+        if (part := getattr(profile.trip_trials, name)) is not None
+    }
+
+
+def trip_effect(prior: PriorOut) -> TripEffect | None:
+    """How the prior says a vehicle's trips vary (`models.TripEffect`, from its gamma and
+    theta correlations); None where they do not."""
+    correlation = correlation_of(prior)
+    gamma, theta = correlation.get("gamma"), correlation.get("theta")
+    if gamma is None and theta is None:
+        return None
+    return TripEffect(
+        gamma_rho=0.0 if gamma is None else gamma.rho,
+        theta_rho=0.0 if theta is None else theta.rho,
+    )
 
 
 def logistic_p0(profile: ProfileOut | None) -> LogisticP0 | None:
@@ -221,6 +249,7 @@ def _figures(
         beta=beta,
         alpha_scale=alpha_scale,
         rows=rows,
+        trips=trip_effect(prior) if rows is None and alpha is None and beta is None else None,
     )
     if _SHARE.get() is None:
         frequency = pricing.frequency()
@@ -231,7 +260,8 @@ def _figures(
             raise OffTheLoop
     band = None
     if seed is not None:
-        _spend(BAND_DRAWS * (1 if logistic is None else len(shares)))
+        trip_points = 1 if pricing.trips is None else pricing.trips.nodes
+        _spend(BAND_DRAWS * (1 if logistic is None else len(shares)) * trip_points)
         band = pricing.band(list(seed))
     p0 = point_p0(profile, posterior, densities)
     gamma, theta = posterior.gamma.mean, posterior.theta.mean
@@ -245,16 +275,24 @@ def _figures(
     )
 
 
-def _part(prior: BetaPrior, successes: int, trials: int) -> PartPosterior:
-    posterior = prior.posterior(successes, trials)
+def _part(
+    prior: BetaPrior,
+    successes: int,
+    trials: int,
+    posterior: BetaPrior,
+    effective_trials: float,
+    in_trips: int,
+) -> PartPosterior:
     return PartPosterior(
         successes=successes,
         trials=trials,
         estimate=successes / trials if trials else None,
         prior_mean=prior.mean,
+        effective_trials=effective_trials,
+        trials_without_trips=trials - min(in_trips, trials),
         posterior=BetaParameters(a=posterior.a, b=posterior.b),
         posterior_mean=posterior.mean,
-        z=prior.credibility(trials),
+        z=prior.credibility(effective_trials),
     )
 
 
@@ -276,7 +314,18 @@ def _credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibil
     space = space_of(prior.config if profile is None else profile.config)
     counts = TransitionCounts.zeros(space) if profile is None else profile_counts(profile)
     data = PartCounts.of(counts)
-    parts = {name: _part(fleet.part(name), *data.part(name)) for name in PARTS}
+    recorded = recorded_trials(profile)
+    vehicle = fleet.posterior(counts, recorded)
+    parts = {
+        name: _part(
+            fleet.part(name),
+            *data.part(name),
+            getattr(vehicle, name),
+            vehicle.effective_trials[name],
+            recorded[name].trials if name in recorded else 0,
+        )
+        for name in PARTS
+    }
     at_prior = posterior_figures(None, prior, space, [None], [1.0]).frequency
     posterior = posterior_figures(profile, prior, space, [None], [1.0]).frequency
     return ProfileCredibility(

@@ -24,6 +24,7 @@ from app.schemas.priors import (
     BetaParameters,
     FleetDispersion,
     PartCapped,
+    PartTripCorrelation,
     PartVehicles,
     PerStateFit,
     PerStateStrength,
@@ -31,6 +32,7 @@ from app.schemas.priors import (
     PriorBetweenTrips,
     PriorOut,
     PriorRequest,
+    PriorTripCorrelation,
 )
 from app.schemas.profiles import ProfileOut
 from app.services.state_spaces import resolved, space_from_json, space_to_json
@@ -44,13 +46,16 @@ from models import (
     BetaPrior,
     FleetPrior,
     InvalidParameterError,
+    PartCorrelation,
     PartMoments,
     StrengthFit,
     TransitionCounts,
     fit_fleet_prior,
     fit_per_state_strength,
     fleet_balance,
+    fleet_correlation,
     fleet_dispersion,
+    trip_trials,
 )
 from models import PerStateStrength as ModelPerStateStrength
 
@@ -67,9 +72,26 @@ PRIOR_ID_PATTERN = PRIORS.id_pattern
 
 
 def fleet_prior_of(prior: PriorOut) -> FleetPrior:
-    """The model's FleetPrior of a stored prior."""
+    """The model's FleetPrior of a stored prior, with its between-trip correlations (none for
+    priors made before they were fitted)."""
     parts: dict[str, BetaParameters] = {name: getattr(prior, name) for name in PARTS}
-    return FleetPrior(**{name: BetaPrior(part.a, part.b) for name, part in parts.items()})
+    return FleetPrior(
+        **{name: BetaPrior(part.a, part.b) for name, part in parts.items()},
+        correlation=correlation_of(prior),
+    )
+
+
+def correlation_of(prior: PriorOut) -> dict[str, PartCorrelation]:
+    """Per part, the between-trip correlation the prior prices with (parts without: rho = 0)."""
+    stored = prior.trip_correlation
+    if stored is None:
+        return {}
+    found = {name: getattr(stored, name) for name in type(stored).model_fields}
+    return {
+        name: PartCorrelation(rho=part.rho, trials_per_trip=part.trials_per_trip)
+        for name, part in found.items()
+        if part is not None
+    }
 
 
 @dataclass(frozen=True)
@@ -82,6 +104,7 @@ class FleetFit:
     per_state: PerStateStrength | None
     per_state_fit: PerStateFit | None
     between_trips: PriorBetweenTrips | None
+    trip_correlation: PriorTripCorrelation | None
     balance: PriorBalance | None
 
 
@@ -116,9 +139,18 @@ def fit_fleet(
         if orjson.loads(stored_space) == space
     ]
     fleet = [counts_from_json(state_space, orjson.loads(counts)) for counts, _ in under]
-    moments = [moments_from_json(orjson.loads(text)) for _, text in under if text is not None]
+    recorded = [
+        None if text is None else moments_from_json(orjson.loads(text)) for _, text in under
+    ]
+    moments = [found for found in recorded if found is not None]
+    correlation = fleet_correlation(moments)
     try:
-        fitted = fit_fleet_prior(fleet, min_units=min_vehicles)
+        fitted = fit_fleet_prior(
+            fleet,
+            min_units=min_vehicles,
+            correlation=correlation,
+            recorded=[{} if found is None else trip_trials(found) for found in recorded],
+        )
     except InvalidParameterError as exc:
         raise InvalidInputError(
             f"source: the fleet cannot give a prior for {exc.field}: {exc.reason} "
@@ -129,6 +161,7 @@ def fit_fleet(
     balance = fleet_balance(fitted.prior, state_space, fleet)
     return FleetFit(
         between_trips=_between_trips(moments),
+        trip_correlation=_correlation_out(correlation),
         parts={
             name: BetaParameters(a=fitted.prior.part(name).a, b=fitted.prior.part(name).b)
             for name in PARTS
@@ -154,6 +187,17 @@ def _between_trips(vehicles: list[tuple[PartMoments, ...]]) -> PriorBetweenTrips
     if all(value is None for value in parts.values()):
         return None
     return PriorBetweenTrips(**parts)
+
+
+def _correlation_out(correlation: dict[str, PartCorrelation]) -> PriorTripCorrelation | None:
+    if not correlation:
+        return None
+    return PriorTripCorrelation(
+        **{
+            name: PartTripCorrelation(rho=part.rho, trials_per_trip=part.trials_per_trip)
+            for name, part in correlation.items()
+        }
+    )
 
 
 def _balance_out(balance: Balance) -> PriorBalance:
@@ -190,11 +234,13 @@ def create_prior(
     per_state_fit: PerStateFit | None = None
     balance: PriorBalance | None = None
     between_trips: PriorBetweenTrips | None = None
+    trip_correlation: PriorTripCorrelation | None = None
     if fitted is not None:
         parts = fitted.parts
         n_vehicles, capped = fitted.n_vehicles, fitted.capped
         per_state, per_state_fit = fitted.per_state, fitted.per_state_fit
         balance, between_trips = fitted.balance, fitted.between_trips
+        trip_correlation = fitted.trip_correlation
     else:
         parts = {  # all four: the schema says
             name: BetaParameters(a=getattr(request, name).a, b=getattr(request, name).b)
@@ -213,6 +259,7 @@ def create_prior(
         per_state=per_state,
         per_state_fit=per_state_fit,
         between_trips=between_trips,
+        trip_correlation=trip_correlation,
         balance=balance,
         **parts,
     )

@@ -7,22 +7,31 @@ from operator import attrgetter
 from sqlalchemy.orm import Session
 
 from app.db import repositories, versioned
+from app.db import trip_history as trip_sums
 from app.db.base import utc_now
 from app.db.tables import Prior, RiskProfile, Vehicle
 from app.errors import NotFoundError
 from app.schemas.common import Page, finite_or_none
-from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
+from app.schemas.profiles import (
+    Interval,
+    P0ModelOut,
+    PartTripTrials,
+    ProfileOut,
+    ProfileTripTrials,
+)
 from app.services import priors
 from app.services.model_fit import fit_blocks, with_fit_blocks
 from app.services.pagination import read_page
 from app.services.posteriors import profile_credibility
 from app.services.state_spaces import resolved, space_from_json
-from app.services.stored_counts import counts_from_json
+from app.services.stored_counts import counts_from_json, moments_from_json
 from models import (
     MODEL_VERSION,
+    PARTS,
     InvalidParameterError,
     P0Model,
     ParameterEstimate,
+    PartMoments,
     TransitionCounts,
     empirical_risk_entropy,
     exit_analysis,
@@ -51,8 +60,26 @@ def _p0_out(model: P0Model) -> P0ModelOut:
     )
 
 
-def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -> ProfileOut:
-    """Fit `counts` and describe the result (the profile fields of `app.schemas.profiles`)."""
+def _trip_trials(moments: tuple[PartMoments, ...] | None) -> ProfileTripTrials | None:
+    if moments is None:
+        return None
+    return ProfileTripTrials(
+        **{
+            name: PartTripTrials(trials=part.sum_n, squares=part.sum_n2)
+            for name, part in zip(PARTS, moments, strict=True)
+        }
+    )
+
+
+def build_profile(
+    vehicle: Vehicle,
+    counts: TransitionCounts,
+    *,
+    version: int,
+    moments: tuple[PartMoments, ...] | None = None,
+) -> ProfileOut:
+    """Fit `counts` and describe the result (the profile fields of `app.schemas.profiles`),
+    with the between-trip `moments` of the vehicle's recorded trips (None: none)."""
     fit = fit_risk_model(counts)
     space = counts.space
     h0 = g0_s = trip_s = entropy_s = shannon = None
@@ -104,14 +131,22 @@ def build_profile(vehicle: Vehicle, counts: TransitionCounts, *, version: int) -
         empirical_shannon_entropy_bits=empirical_bits,
         fit=fit_block,
         families=families,
+        trip_trials=_trip_trials(moments),
     )
 
 
 def refit(session: Session, vehicle: Vehicle) -> ProfileOut:
-    """Fit the vehicle's current counts and store the result as its next profile version."""
+    """Fit the vehicle's current counts and store the result as its next profile version (with
+    its recorded trips' sizes, as the transaction has them)."""
     counts = counts_from_json(space_from_json(vehicle.state_space), vehicle.counts)
+    sums = trip_sums.get_sums(session, vehicle.id)
     vehicle.profile_version += 1
-    profile = build_profile(vehicle, counts, version=vehicle.profile_version)
+    profile = build_profile(
+        vehicle,
+        counts,
+        version=vehicle.profile_version,
+        moments=None if sums is None else moments_from_json(sums.moments),
+    )
     session.add(
         RiskProfile(
             vehicle_pk=vehicle.id,

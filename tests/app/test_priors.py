@@ -20,8 +20,10 @@ from models import (
     fit_fleet_prior,
     fit_per_state_strength,
     fleet_balance,
+    fleet_correlation,
     fleet_dispersion,
     simulate_trips,
+    trip_trials,
 )
 from tests.app.conftest import TenantKey
 from tests.app.trips import recorded_history, simulated_trips
@@ -354,4 +356,74 @@ def test_a_cursor_past_int32_pages_every_list(client: TestClient, tenant: Tenant
         assert answer.status_code == 200, (path, answer.text)
     assert (
         len(client.get(f"/v1/priors?cursor={cursor}", headers=tenant.headers).json()["items"]) == 1
+    )
+
+
+def test_a_fleet_whose_trips_vary_prices_with_its_between_trip_correlation(
+    client: TestClient, tenant: TenantKey
+) -> None:
+    """Each trip's alpha drawn about its driver's: the pooled test rejects, the prior stores
+    the model's rho (`models.fleet_correlation` of the same trips), fits on trials discounted
+    by it, and a profile's posterior and Z use the vehicle's own trip sizes; a state-counts
+    vehicle's trials are discounted at the fleet's trials per trip, and it says so."""
+    rng = np.random.default_rng(21)
+    moments, fleet, recorded = [], [], []
+    for index in range(24):
+        alpha = 0.07 * np.exp(0.5 * rng.standard_normal(4))
+        matrices = []
+        for trip, trip_alpha in enumerate(alpha):
+            (body,) = simulated_trips(1, seed=7000 + 10 * index + trip, alpha=float(trip_alpha))
+            body["trip_id"] = f"trip-{trip}"
+            answer = client.post(f"/v1/vehicles/h-{index}/trips", json=body, headers=tenant.headers)
+            assert answer.status_code == 201, answer.text
+            matrices.append(answer.json()["trip"]["transition_counts"])
+        history = recorded_history(matrices)[0]
+        moments.append(history.moments)
+        recorded.append(trip_trials(history.moments))
+        fleet.append(
+            TransitionCounts.total(
+                [
+                    TransitionCounts.from_matrix(StateSpace.from_config(), m, n_trips=1)
+                    for m in matrices
+                ]
+            )
+        )
+    correlation = fleet_correlation(moments)
+    assert "theta" in correlation
+    made = client.post(
+        "/v1/priors", json={"source": "fleet", "activate": True}, headers=tenant.headers
+    )
+    assert made.status_code == 201, made.text
+    stored = made.json()["trip_correlation"]
+    for name in ("gamma", "theta", "p0"):
+        if name in correlation:
+            assert stored[name]["rho"] == pytest.approx(correlation[name].rho, rel=1e-12)
+            assert stored[name]["trials_per_trip"] == pytest.approx(
+                correlation[name].trials_per_trip, rel=1e-12
+            )
+        else:
+            assert stored[name] is None
+    expected = fit_fleet_prior(fleet, correlation=correlation, recorded=recorded).prior
+    assert made.json()["theta"]["a"] == pytest.approx(expected.theta.a, rel=1e-9)
+    block = client.get("/v1/vehicles/h-0/profile", headers=tenant.headers).json()["credibility"]
+    posterior = expected.posterior(fleet[0], recorded[0])
+    theta = block["theta"]
+    assert theta["trials_without_trips"] == 0
+    assert theta["effective_trials"] == pytest.approx(posterior.effective_trials["theta"])
+    assert theta["effective_trials"] < theta["trials"]
+    assert theta["z"] == pytest.approx(posterior.credibility["theta"], rel=1e-12)
+    assert theta["posterior"]["a"] == pytest.approx(posterior.theta.a, rel=1e-12)
+    # The same counts posted as state counts have no trips of their own.
+    answer = client.post(
+        "/v1/vehicles/c-0/state-counts",
+        json={"config": {}, "transition_counts": fleet[0].matrix.tolist(), "n_trips": 4},
+        headers=tenant.headers,
+    )
+    assert answer.status_code == 201, answer.text
+    counted = client.get("/v1/vehicles/c-0/profile", headers=tenant.headers).json()
+    assert counted["trip_trials"] is None
+    theta = counted["credibility"]["theta"]
+    assert theta["trials_without_trips"] == theta["trials"]
+    assert theta["effective_trials"] == pytest.approx(
+        correlation["theta"].effective_trials(theta["trials"])
     )

@@ -23,6 +23,7 @@ from models.credibility import (
     fit_fleet_prior,
     product_median,
 )
+from models.trip_correlation import PartCorrelation, TripTrials
 
 
 def test_the_conjugate_update_by_hand() -> None:
@@ -209,6 +210,53 @@ def test_a_vehicles_posterior_and_credibility_by_hand() -> None:
     assert posterior.credibility == pytest.approx(
         {"gamma": 226 / 248, "theta": 31 / 33, "p3": 975 / 1075, "p0": 960 / 970}
     )
+
+
+def test_a_between_trip_correlation_discounts_the_posteriors_trials_by_hand() -> None:
+    """theta's 31 trials came in trips of sizes with sum of squares 341 (say 11, 10, 10):
+    with rho = 0.1 they are worth 31 / (1 + (341 / 31 - 1) 0.1) = 15.5; gamma's 226 came as
+    counts without trips, in trips of the fleet's 21 trials: 226 / (1 + 20 0.05) = 113."""
+    prior = FleetPrior(
+        gamma=BetaPrior(2.0, 20.0),
+        theta=BetaPrior(1.0, 1.0),
+        p3=BetaPrior(1.0, 99.0),
+        p0=BetaPrior(9.0, 1.0),
+        correlation={
+            "gamma": PartCorrelation(rho=0.05, trials_per_trip=21.0),
+            "theta": PartCorrelation(rho=0.1, trials_per_trip=5.0),
+        },
+    )
+    posterior = prior.posterior(sparse_counts(), {"theta": TripTrials(31, 341)})
+    assert posterior.effective_trials == pytest.approx(
+        {"gamma": 113.0, "theta": 15.5, "p3": 975.0, "p0": 960.0}
+    )
+    assert posterior.gamma.a == pytest.approx(2.0 + 81 / 2)
+    assert posterior.gamma.b == pytest.approx(20.0 + 145 / 2)
+    assert posterior.theta.a == pytest.approx(1.0 + 11 / 2)
+    assert posterior.theta.b == pytest.approx(1.0 + 20 / 2)
+    assert posterior.credibility["theta"] == pytest.approx(15.5 / 17.5)
+    assert posterior.p3 == BetaPrior(16.0, 1059.0)  # no correlation named: as before
+
+
+def test_without_a_correlation_the_fleet_fit_and_posterior_are_unchanged() -> None:
+    rng = np.random.default_rng(5)
+    fleet = [sparse_counts(int(scale)) for scale in rng.integers(1, 6, 30)]
+    recorded = [{"gamma": TripTrials(226, 226 * 20)} for _ in fleet]
+    plain = fit_fleet_prior(fleet)
+    again = fit_fleet_prior(fleet, correlation={}, recorded=recorded)
+    assert again.prior == plain.prior
+    assert plain.prior.posterior(fleet[0], recorded[0]) == plain.prior.posterior(fleet[0])
+
+
+def test_a_correlated_fleets_fit_is_the_beta_binomial_of_its_discounted_counts() -> None:
+    rng = np.random.default_rng(6)
+    fleet = [sparse_counts(int(scale)) for scale in rng.integers(1, 6, 30)]
+    correlation = {"theta": PartCorrelation(rho=0.2, trials_per_trip=4.0)}
+    fitted = fit_fleet_prior(fleet, correlation=correlation)
+    k = np.array([11.0 * c.n_trips / 15 for c in fleet]) / (1 + 3 * 0.2)
+    n = np.array([31.0 * c.n_trips / 15 for c in fleet]) / (1 + 3 * 0.2)
+    assert fitted.prior.theta == fit_beta_binomial(k, n).prior
+    assert fitted.prior.correlation == correlation
 
 
 def test_a_fleet_prior_is_each_parts_beta_binomial_fit() -> None:

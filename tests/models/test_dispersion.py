@@ -11,11 +11,12 @@ from models import RiskChain, StateSpace, simulate_trips
 from models.credibility import PARTS, trip_part_counts
 from models.dispersion import (
     DISPERSION_PARTS,
-    effective_trials,
+    fleet_correlation,
     fleet_dispersion,
     vehicle_dispersion,
 )
 from models.simulate import SimulatedTrips
+from models.trip_correlation import PartCorrelation, TripTrials
 from models.trip_history import PartMoments
 
 GAMMA = PARTS.index("gamma")
@@ -93,16 +94,55 @@ def test_trips_that_say_nothing_of_dispersion_give_none() -> None:
 
 
 def test_effective_trials_is_the_design_effect_of_the_trips() -> None:
-    equal = moments_of(np.array([10, 12, 9]), np.array([100, 100, 100]))
-    assert effective_trials(equal, 0.0) == 300
-    assert effective_trials(equal, 0.01) == pytest.approx(300 / (1 + 99 * 0.01))
-    assert effective_trials(equal, 1.0) == pytest.approx(3.0)  # a trip is one draw
+    equal = trip_trials_of(moments_of(np.array([10, 12, 9]), np.array([100, 100, 100])))
+    assert PartCorrelation(0.0).effective_trials(300, equal) == 300
+    assert PartCorrelation(0.01).effective_trials(300, equal) == pytest.approx(
+        300 / (1 + 99 * 0.01)
+    )
+    assert PartCorrelation(1.0).effective_trials(300, equal) == pytest.approx(3.0)  # one draw
     sizes = np.array([10, 200, 40])
-    mixed = moments_of(np.array([1, 50, 9]), sizes)
+    mixed = trip_trials_of(moments_of(np.array([1, 50, 9]), sizes))
     rho = 0.03
-    # Variance matching: Var(p^) = p q sum n_t (1 + (n_t - 1) rho) / T^2 = p q / n_eff.
-    expected = sizes.sum() ** 2 / float(np.sum(sizes * (1 + (sizes - 1) * rho)))
-    assert effective_trials(mixed, rho) == pytest.approx(expected, rel=1e-12)
+    # Kish's design effect for unequal trips: 1 + (sum n^2 / sum n - 1) rho.
+    expected = sizes.sum() / (1 + (float(np.sum(sizes**2)) / sizes.sum() - 1) * rho)
+    assert PartCorrelation(rho).effective_trials(250, mixed) == pytest.approx(expected, rel=1e-12)
+
+
+def trip_trials_of(moments: PartMoments) -> TripTrials:
+    return TripTrials(moments.sum_n, moments.sum_n2)
+
+
+def test_trials_without_trips_come_in_trips_of_the_fleets_size() -> None:
+    part = PartCorrelation(rho=0.02, trials_per_trip=50.0)
+    assert part.effective_trials(400) == pytest.approx(400 / (1 + 49 * 0.02))
+    recorded = TripTrials(trials=100, squares=2 * 50**2)  # two trips of 50
+    # 100 trials in the vehicle's two trips and 300 uploaded as counts: each its own factor.
+    assert part.effective_trials(400, recorded) == pytest.approx(
+        100 / (1 + 49 * 0.02) + 300 / (1 + 49 * 0.02)
+    )
+    k, n = part.effective_counts(40, 400, recorded)
+    assert k / n == pytest.approx(0.1)  # the estimate is kept, its weight falls
+    assert PartCorrelation().effective_counts(7, 30) == (7.0, 30.0)  # rho = 0: as they are
+
+
+def test_a_fleet_prices_with_its_rho_only_where_its_pooled_test_rejects() -> None:
+    rng = np.random.default_rng(11)
+    sizes = np.full(8, 100)
+
+    def fleet(rho: float) -> list[tuple[PartMoments, ...]]:
+        vehicles = []
+        for _ in range(60):
+            k, n = trips(rng, sizes, 0.2, rho)
+            parts = np.zeros((sizes.size, len(PARTS), 2), dtype=np.int64)
+            parts[:, GAMMA, 0], parts[:, GAMMA, 1] = k, n
+            vehicles.append(PartMoments.of_trips(parts))
+        return vehicles
+
+    assert fleet_correlation(fleet(0.0)) == {}
+    found = fleet_correlation(fleet(0.05))
+    assert set(found) == {"gamma"}
+    assert found["gamma"].rho == pytest.approx(0.05, rel=0.35)
+    assert found["gamma"].trials_per_trip == pytest.approx(100.0)
 
 
 def chain_trip_moments(chain: RiskChain, trips: int, seed: int) -> tuple[PartMoments, ...]:
