@@ -86,10 +86,11 @@ class Balance:
 
 def predictive_mean_h0(prior: FleetPrior, space: StateSpace) -> float:
     """E[h0] of a vehicle with no data under `prior`, by the quote's quadrature (p0 from its
-    Beta, as for any vehicle without a density model): what the prior prices a new vehicle
-    at."""
+    Beta, as for any vehicle without a density model; over the prior's trip law where its
+    trips vary): what the prior prices a new vehicle at."""
     posterior = prior.posterior(TransitionCounts.zeros(space))
-    return PricingPosterior(space, posterior, shares=[1.0]).frequency().mean
+    model = PricingPosterior(space, posterior, shares=[1.0], trips=prior.trip_effect())
+    return model.frequency().mean
 
 
 def fleet_balance(

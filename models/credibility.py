@@ -39,6 +39,7 @@ from models.counts import TransitionCounts
 from models.errors import InvalidParameterError
 from models.fitting import classify_trips
 from models.trip_correlation import INDEPENDENT, NO_TRIPS, PartCorrelation, TripTrials
+from models.trip_effect import TripEffect
 
 #: The largest prior concentration a + b an empirical-Bayes fit returns (docs/model.md, section 10).
 MAX_CONCENTRATION = 1e6
@@ -275,6 +276,15 @@ class FleetPrior:
 
     def part_correlation(self, name: str) -> PartCorrelation:
         return self.correlation.get(name, INDEPENDENT)
+
+    def trip_effect(self) -> TripEffect | None:
+        """How a vehicle's trips vary under this prior (from gamma's and theta's
+        correlations: `models.trip_effect`); None where they do not."""
+        effect = TripEffect(
+            gamma_rho=self.part_correlation("gamma").rho,
+            theta_rho=self.part_correlation("theta").rho,
+        )
+        return effect if effect.varies else None
 
     def posterior(
         self, counts: TransitionCounts, recorded: Mapping[str, TripTrials] | None = None

@@ -27,7 +27,7 @@ from typing import Any
 from app.schemas.priors import BetaParameters, PartPosterior, PriorOut, ProfileCredibility
 from app.schemas.profiles import ProfileOut
 from app.services.memo import Memo
-from app.services.priors import correlation_of, fleet_prior_of, per_state_strength_of
+from app.services.priors import fleet_prior_of, per_state_strength_of
 from app.services.state_spaces import space_of
 from app.services.stored_profiles import p0_model_from, profile_counts
 from models import (
@@ -45,7 +45,6 @@ from models import (
     RowShrinkage,
     StateSpace,
     TransitionCounts,
-    TripEffect,
     TripTrials,
     VehiclePosterior,
 )
@@ -102,19 +101,6 @@ def recorded_trials(profile: ProfileOut | None) -> dict[str, TripTrials]:
         for name in PARTS
         if (part := getattr(profile.trip_trials, name)) is not None
     }
-
-
-def trip_effect(prior: PriorOut) -> TripEffect | None:
-    """How the prior says a vehicle's trips vary (`models.TripEffect`, from its gamma and
-    theta correlations); None where they do not."""
-    correlation = correlation_of(prior)
-    gamma, theta = correlation.get("gamma"), correlation.get("theta")
-    if gamma is None and theta is None:
-        return None
-    return TripEffect(
-        gamma_rho=0.0 if gamma is None else gamma.rho,
-        theta_rho=0.0 if theta is None else theta.rho,
-    )
 
 
 def logistic_p0(profile: ProfileOut | None) -> LogisticP0 | None:
@@ -239,6 +225,7 @@ def _figures(
         if model is not None
         else None
     )
+    fixed = alpha is not None or beta is not None  # for every trip
     pricing = PricingPosterior(
         space=space,
         posterior=posterior,
@@ -249,7 +236,7 @@ def _figures(
         beta=beta,
         alpha_scale=alpha_scale,
         rows=rows,
-        trips=trip_effect(prior) if rows is None and alpha is None and beta is None else None,
+        trips=None if rows is not None or fixed else fleet_prior_of(prior).trip_effect(),
     )
     if _SHARE.get() is None:
         frequency = pricing.frequency()

@@ -77,11 +77,11 @@ def fleet_prior_of(prior: PriorOut) -> FleetPrior:
     parts: dict[str, BetaParameters] = {name: getattr(prior, name) for name in PARTS}
     return FleetPrior(
         **{name: BetaPrior(part.a, part.b) for name, part in parts.items()},
-        correlation=correlation_of(prior),
+        correlation=_correlation_of(prior),
     )
 
 
-def correlation_of(prior: PriorOut) -> dict[str, PartCorrelation]:
+def _correlation_of(prior: PriorOut) -> dict[str, PartCorrelation]:
     """Per part, the between-trip correlation the prior prices with (parts without: rho = 0)."""
     stored = prior.trip_correlation
     if stored is None:

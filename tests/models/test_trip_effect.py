@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy import special
 
-from models import PricingPosterior, StateSpace
-from models.balance import h0_of_parts
+from models import FleetPrior, PartCorrelation, PricingPosterior, StateSpace, TransitionCounts
+from models.balance import h0_of_parts, predictive_mean_h0
 from models.credibility import BetaPrior, VehiclePosterior
 from models.errors import InvalidParameterError
 from models.trip_effect import TripEffect
@@ -78,3 +78,22 @@ def test_a_trip_law_is_refused_with_an_override() -> None:
         PricingPosterior(SPACE, DRIVER, (1.0,), alpha=0.05, trips=VARYING)
     with pytest.raises(InvalidParameterError, match="theta_rho"):
         TripEffect(theta_rho=1.0)
+
+
+def test_a_priors_trip_law_is_its_gamma_and_theta_correlations() -> None:
+    parts = {"gamma": DRIVER.gamma, "theta": DRIVER.theta, "p3": DRIVER.p3, "p0": DRIVER.p0}
+    plain = FleetPrior(**parts)
+    assert plain.trip_effect() is None
+    varying = FleetPrior(
+        **parts,
+        correlation={
+            "theta": PartCorrelation(rho=0.012, trials_per_trip=90.0),
+            "p0": PartCorrelation(rho=0.5, trials_per_trip=900.0),  # p0 has no trip law
+        },
+    )
+    assert varying.trip_effect() == TripEffect(gamma_rho=0.0, theta_rho=0.012)
+    # A new vehicle is priced over the trip law too.
+    expected = PricingPosterior(
+        SPACE, varying.posterior(TransitionCounts.zeros(SPACE)), (1.0,), trips=varying.trip_effect()
+    ).frequency()
+    assert predictive_mean_h0(varying, SPACE) == expected.mean > predictive_mean_h0(plain, SPACE)
