@@ -10,6 +10,7 @@ from scipy import special
 from models import RiskChain, exit_analysis, simulate_trips
 from models.check_fleets import FLEET_LAWS, P0, check_fleet, trip_matrices
 from models.credibility import PARTS, PartCounts
+from models.dispersion import fleet_correlation
 from models.errors import InvalidParameterError
 
 
@@ -70,3 +71,11 @@ def test_a_drivers_truth_over_varying_trips_is_its_mean_h0_over_their_law() -> N
     )
     assert fleet.h0[0] > exit_analysis(point).h0  # convexity
     assert [c.n_trips for c in fleet.counts] == fleet.trips.tolist()
+
+
+def test_the_chains_own_trips_give_no_correlation_and_varying_trips_do() -> None:
+    """What a fleet prior prices with (`fleet_correlation`): nothing on a fleet of the paper's
+    chain (its figures unchanged), theta's rho on one whose trips' alphas vary."""
+    assert fleet_correlation(check_fleet("uniform", 1, thin=150, thick=50).moments) == {}
+    varying = check_fleet("uniform", 1, thin=150, thick=50, trip_spread=0.3)
+    assert "theta" in fleet_correlation(varying.moments)
