@@ -15,7 +15,17 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
-from app.api import batches, calibrations, health, model, priors, quotes, tenant, vehicles
+from app.api import (
+    batches,
+    calibrations,
+    health,
+    model,
+    portfolio,
+    priors,
+    quotes,
+    tenant,
+    vehicles,
+)
 from app.api.docs import install_docs
 from app.body_limits import BodyLimits
 from app.config import Settings, get_settings
@@ -194,6 +204,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         vehicles.router,
         priors.router,
         calibrations.router,
+        portfolio.router,
         tenant.router,
         model.router,
         batches.router,

@@ -11,6 +11,7 @@ from sqlalchemy import (
     BigInteger,
     Boolean,
     CheckConstraint,
+    Float,
     ForeignKey,
     Index,
     Integer,
@@ -72,6 +73,13 @@ class Vehicle(Base):
     profile_version: Mapped[int] = mapped_column(Integer, default=0)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    # The latest profile's figures a listing reads without its body (`listing_columns`),
+    # written with the profile (`profiles.refit`); null while the vehicle has none. latest_h0
+    # is the profile's h0, null where its data do not determine it.
+    latest_h0: Mapped[float | None] = mapped_column(Float, default=None)
+    latest_n_trips: Mapped[int | None] = mapped_column(BigInteger, default=None)
+    latest_n_frames: Mapped[int | None] = mapped_column(BigInteger, default=None)
+    latest_fitted_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)
 
 
 class Trip(Base):
@@ -204,10 +212,16 @@ class Calibration(VersionedRecord, Base):
 
 class Quote(Base):
     """An issued quote with its inputs, outputs, profile version and model version. A quote
-    of a vehicle not yet seen (`new_vehicle`) has no vehicle row: `vehicle_pk` is null."""
+    of a vehicle not yet seen (`new_vehicle`) has no vehicle row: `vehicle_pk` is null. What a
+    listing reads of its body is in columns of its own (`services.listing_columns`), written
+    with it."""
 
     __tablename__ = "quotes"
-    __table_args__ = (Index("ix_quotes_vehicle_pk_id", "vehicle_pk", "id"),)
+    __table_args__ = (
+        Index("ix_quotes_vehicle_pk_id", "vehicle_pk", "id"),
+        # A tenant's latest quote per vehicle (`db.portfolio`), from the index alone.
+        Index("ix_quotes_tenant_id_vehicle_pk_id", "tenant_id", "vehicle_pk", "id"),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     quote_id: Mapped[str] = mapped_column(String(40), unique=True)
@@ -219,6 +233,16 @@ class Quote(Base):
     model_version: Mapped[str] = mapped_column(String(32))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: The exposure the quote states: "trips" (`exposure.trips_per_year`) or "hours"
+    #: (`exposure.driving_hours_per_year`).
+    basis: Mapped[str] = mapped_column(String(8))
+    #: The quoted expected claims per unit of that exposure: `expected_claims_per_year` over
+    #: the exposure given (claims per trip, or per driving hour); null where it is 0.
+    frequency: Mapped[float | None] = mapped_column(Float, default=None)
+    #: The body's `basis`: "posterior_mean" or "mle" (the body's default for older quotes).
+    pricing_basis: Mapped[str] = mapped_column(String(16))
+    #: The renewal run that issued it (null: issued by a request).
+    run_id: Mapped[str | None] = mapped_column(String(40), default=None)
 
 
 #: The kinds of batch job (`BatchJob.kind`).

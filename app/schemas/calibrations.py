@@ -190,6 +190,40 @@ class SeverityOut(BaseModel):
     n_claims: int = Field(description="Amounts fitted on.")
 
 
+class CalibrationBalance(BaseModel):
+    """What the calibration prices a new vehicle at against what it prices its average vehicle
+    at, in claims per trip under the claim model quotes use (kappa h0^b; docs/service.md,
+    Priors, calibrations and the quote's basis). Claims in hours of driving were fitted as
+    trips (each vehicle's expected trip length), so every figure here is per trip."""
+
+    new_vehicle_h0: float | None = Field(
+        description="E[h0] of a vehicle with no data under the prior the calibration used, "
+        "at the prior's state space and no traffic given: the accidents per trip a "
+        "new-vehicle quote without traffic is priced at. Null on the mle basis: without a "
+        "prior a new vehicle has no h0."
+    )
+    new_vehicle_claims_per_trip: float | None = Field(
+        description="kappa x new_vehicle_h0^b: the claims per trip the calibration prices a "
+        "new vehicle at (null with new_vehicle_h0)."
+    )
+    average_vehicle_claims_per_trip: float = Field(
+        description="The mean over the calibration's vehicles (those fitted on) of each one's "
+        "calibrated claims per trip, kappa h0^b at the h0 it was fitted by, one vehicle one "
+        "weight."
+    )
+    ratio: float | None = Field(
+        description="new_vehicle_claims_per_trip / average_vehicle_claims_per_trip: 1 where a "
+        "new vehicle is priced as the average vehicle of the calibration; above 1, new "
+        "vehicles cost more than the average one. Null where the new vehicle's figure is."
+    )
+    cv_actual_over_expected: float | None = Field(
+        description="The out-of-fold actual over expected of the model quotes use (its "
+        "cv_actual_over_expected): whether it prices vehicles it was not fitted to at what "
+        "they claim. Null where that is (no claims in a training set)."
+    )
+    vehicles: int = Field(description="The vehicles averaged: those fitted on.")
+
+
 class ExcludedVehicle(BaseModel):
     """A vehicle left out of the fit, and why."""
 
@@ -263,6 +297,14 @@ class CalibrationOut(BaseModel):
                     "unknown_vehicles_count": 0,
                     "excluded_vehicles": [],
                     "excluded_vehicles_count": 0,
+                    "balance": {
+                        "new_vehicle_h0": 0.00351,
+                        "new_vehicle_claims_per_trip": 0.001449,
+                        "average_vehicle_claims_per_trip": 0.001275,
+                        "ratio": 1.1365,
+                        "cv_actual_over_expected": 0.9812,
+                        "vehicles": 60,
+                    },
                 }
             ]
         }
@@ -302,6 +344,12 @@ class CalibrationOut(BaseModel):
     )
     excluded_vehicles_count: int = Field(
         description="How many known vehicles were left out of the fit."
+    )
+    balance: CalibrationBalance | None = Field(
+        None,
+        description="A new vehicle's calibrated claims per trip against the average "
+        "vehicle's, and the out-of-fold balance of the model quotes use (null for "
+        "calibrations made before it was reported).",
     )
 
     @model_validator(mode="before")

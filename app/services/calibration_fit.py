@@ -13,6 +13,8 @@ just before.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -27,6 +29,7 @@ from app.schemas.calibrations import (
     MAX_EXCLUDED_VEHICLES_LISTED,
     MAX_UNKNOWN_VEHICLES_LISTED,
     BaselineOut,
+    CalibrationBalance,
     CalibrationOut,
     CalibrationRequest,
     ClaimRow,
@@ -42,7 +45,7 @@ from app.schemas.priors import PriorOut
 from app.schemas.profiles import Interval, ProfileOut
 from app.services import priors
 from app.services.field_errors import fields_under
-from app.services.frequency_basis import reference_frequency
+from app.services.frequency_basis import new_vehicle_h0, reference_frequency
 from app.services.tenants import TenantRef
 from models import Calibration as ModelCalibration
 from models import InvalidParameterError, calibrate, split_claim_rows, trips_from_hours
@@ -142,6 +145,12 @@ def fit_calibration(
             [FieldIssue("model", "the fitted b is negative")],
         )
     unknown = sorted(vehicle_id for vehicle_id in by_vehicle if vehicle_id not in basis)
+    fitted_vehicles = {request.rows[index].vehicle_id for index in fitted_rows}
+    balance = calibration_balance(
+        fitted,
+        new_h0=None if prior is None else new_vehicle_h0(prior, family),
+        vehicle_h0=[h for vehicle_id, (h, _) in basis.items() if vehicle_id in fitted_vehicles],
+    )
     calibration = _calibration_out(
         fitted,
         request,
@@ -149,8 +158,30 @@ def fit_calibration(
         model_family=family,
         unknown=unknown,
         excluded=excluded,
-    )
+    ).model_copy(update={"balance": balance})
     return FittedCalibration(calibration, prior_row.id if prior_row is not None else None)
+
+
+def calibration_balance(
+    fitted: ModelCalibration, *, new_h0: float | None, vehicle_h0: Sequence[float | None]
+) -> CalibrationBalance:
+    """The calibration's balance (`CalibrationBalance`): a new vehicle's claims per trip,
+    kappa new_h0^b under the model quotes use (None: no prior, no new vehicle), against the
+    mean of kappa h^b over the h0 of the vehicles fitted on, one each."""
+    kappa, b = fitted.kappa, fitted.b
+    per_vehicle = [kappa * h**b for h in vehicle_h0 if h is not None]
+    average = math.fsum(per_vehicle) / len(per_vehicle)
+    new = None if new_h0 is None else kappa * new_h0**b
+    cv = fitted.cross_validation
+    held_out = cv.proportional_balance if fitted.model == "proportional" else cv.elastic_balance
+    return CalibrationBalance(
+        new_vehicle_h0=new_h0,
+        new_vehicle_claims_per_trip=new,
+        average_vehicle_claims_per_trip=average,
+        ratio=None if new is None or not average > 0 else finite_or_none(new / average),
+        cv_actual_over_expected=finite_or_none(held_out),
+        vehicles=len(per_vehicle),
+    )
 
 
 def _interval(low: float, high: float) -> Interval:

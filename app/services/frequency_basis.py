@@ -456,6 +456,14 @@ def reference_frequency(
     return source.reference_frequency(FAMILIES[family_name], profile)
 
 
+def new_vehicle_h0(prior: PriorOut, family_name: ModelFamily) -> float:
+    """E[h0] of a vehicle with no data under `prior`, under its state space and at no given
+    traffic: the accidents per trip a new-vehicle quote without traffic is priced at (the same
+    figures, `Posterior` of no profile)."""
+    _, figures = Posterior(prior)._at_reference(FAMILIES[family_name], None)
+    return float(figures.frequency.mean)
+
+
 def _serving(profile: ProfileOut | None, prior: PriorOut | None) -> PriorOut | None:
     """The prior, where it serves the vehicle (a new vehicle has only it)."""
     if prior is not None and (profile is None or serves(prior, profile)):

@@ -13,6 +13,7 @@ from app.errors import NotFoundError
 from app.schemas.common import Page, finite_or_none
 from app.schemas.profiles import Interval, P0ModelOut, ProfileOut
 from app.services import priors
+from app.services.listing_columns import profile_columns
 from app.services.model_fit import fit_blocks, with_fit_blocks
 from app.services.pagination import read_page
 from app.services.posteriors import profile_credibility
@@ -121,6 +122,8 @@ def refit(session: Session, vehicle: Vehicle) -> ProfileOut:
             body=profile.model_dump(mode="json"),
         )
     )
+    for name, value in profile_columns(profile).items():
+        setattr(vehicle, name, value)
     return profile
 
 

@@ -18,12 +18,14 @@ from __future__ import annotations
 import uuid
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Any
 
 import orjson
 from pydantic import TypeAdapter
 
 from app.db.engine import strict_json
 from app.schemas.quotes import QuotePreview
+from app.services.listing_columns import quote_columns
 
 #: created_at as `QuotePreview` serialises it.
 _CREATED_AT: TypeAdapter[datetime] = TypeAdapter(datetime)
@@ -36,7 +38,7 @@ _CREATED_AT_MARK = orjson.dumps(f"created-at-{uuid.uuid4().hex}")
 
 @dataclass(frozen=True, slots=True)
 class QuoteBody:
-    """A priced quote's figures, dumped to JSON around its time, and the two of them a quote
+    """A priced quote's figures, dumped to JSON around its time, and those of them a quote
     row keeps in columns of their own."""
 
     before_created_at: bytes
@@ -45,6 +47,8 @@ class QuoteBody:
     """The rest of it, without its closing brace (quote_id follows)."""
     profile_version: int | None
     model_version: str
+    listing: dict[str, Any]
+    """Its listing columns (`listing_columns.quote_columns`): basis, frequency, pricing_basis."""
 
     @classmethod
     def of(cls, preview: QuotePreview) -> QuoteBody:
@@ -53,7 +57,8 @@ class QuoteBody:
         strict_json(figures)
         figures["created_at"] = orjson.Fragment(_CREATED_AT_MARK)
         before, after = orjson.dumps(figures).split(_CREATED_AT_MARK)
-        return cls(before, after[:-1], preview.profile_version, preview.model_version)
+        listing = quote_columns(figures)
+        return cls(before, after[:-1], preview.profile_version, preview.model_version, listing)
 
     def preview(self, created_at: datetime) -> bytes:
         """The JSON of the `QuotePreview` priced at `created_at` (a dry run's answer), as

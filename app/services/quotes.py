@@ -192,6 +192,8 @@ def issue_quote(
         "model_version": template.model_version,
         "created_at": created_at,
         "body": SerializedJSON(body.decode()),
+        **template.listing,
+        "run_id": None,
     }
     return IssuedQuote(quote_id, body, row)
 
