@@ -6,8 +6,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from collections.abc import Iterator
-from typing import Any
+from types import SimpleNamespace
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -21,6 +23,8 @@ from app.schemas.calibrations import (
     MAX_UNKNOWN_VEHICLES_LISTED,
     CalibrationOut,
 )
+from app.services.calibration_fit import calibration_balance
+from models import Calibration as ModelCalibration
 from models import calibrate
 from tests.app.conftest import TenantKey
 from tests.app.test_priors import MANUAL, fleet_counts, post_fleet
@@ -545,3 +549,122 @@ def test_an_idempotency_record_past_its_lifetime_frees_the_key_and_is_pruned(
         assert keys == ["claims-fresh"]
     finally:
         engine.dispose()
+
+
+def _fitted(
+    kappa: float, b: float, model: str, proportional: float, elastic: float
+) -> ModelCalibration:
+    """What `calibration_balance` reads of a calibration: kappa, b, the model and the
+    out-of-fold balances."""
+    cv = SimpleNamespace(proportional_balance=proportional, elastic_balance=elastic)
+    return cast(
+        ModelCalibration, SimpleNamespace(kappa=kappa, b=b, model=model, cross_validation=cv)
+    )
+
+
+def test_a_calibrations_balance_by_hand() -> None:
+    """Proportional, kappa 0.5: vehicles at h0 0.001, 0.002 and 0.006 claim 0.0005, 0.001 and
+    0.003 a trip, 0.0015 on average; a new vehicle at 0.004 claims 0.002, 4/3 of it. Elastic,
+    kappa 2 and b 0.5: h0 0.01 and 0.04 give 0.2 and 0.4, 0.3 on average; 0.0025 gives 0.1, a
+    third. Without a prior there is no new vehicle, and a NaN balance is null."""
+    balance = calibration_balance(
+        _fitted(0.5, 1.0, "proportional", 0.97, 1.5),
+        new_h0=0.004,
+        vehicle_h0=[0.001, 0.002, 0.006],
+    )
+    assert balance.new_vehicle_h0 == 0.004
+    assert balance.new_vehicle_claims_per_trip == pytest.approx(0.002, rel=1e-15)
+    assert balance.average_vehicle_claims_per_trip == pytest.approx(0.0015, rel=1e-15)
+    assert balance.ratio == pytest.approx(4 / 3, rel=1e-15)
+    assert (balance.cv_actual_over_expected, balance.vehicles) == (0.97, 3)
+    elastic = calibration_balance(
+        _fitted(2.0, 0.5, "elastic", 0.97, 1.04), new_h0=0.0025, vehicle_h0=[0.01, 0.04]
+    )
+    assert elastic.new_vehicle_claims_per_trip == pytest.approx(0.1, rel=1e-15)
+    assert elastic.average_vehicle_claims_per_trip == pytest.approx(0.3, rel=1e-15)
+    assert elastic.ratio == pytest.approx(1 / 3, rel=1e-15)
+    assert elastic.cv_actual_over_expected == 1.04
+    on_the_mle = calibration_balance(
+        _fitted(0.5, 1.0, "proportional", math.nan, 1.0), new_h0=None, vehicle_h0=[0.002]
+    )
+    assert on_the_mle.model_dump() == {
+        "new_vehicle_h0": None,
+        "new_vehicle_claims_per_trip": None,
+        "average_vehicle_claims_per_trip": pytest.approx(0.001, rel=1e-15),
+        "ratio": None,
+        "cv_actual_over_expected": None,
+        "vehicles": 1,
+    }
+
+
+def test_a_calibration_reports_its_balance_on_either_basis(
+    client: TestClient, tenant: TenantKey, fleet: list[dict[str, Any]]
+) -> None:
+    """On the mle: the average of kappa h0 over the vehicles' own h0, no new vehicle. On the
+    posterior: a new vehicle at the h0 a new-vehicle quote is priced at, the average over the
+    vehicles' posterior h0 (their profiles' credibility), the ratio, and the out-of-fold
+    balance of the proportional model; older calibrations read back with none."""
+    on_the_mle = client.post(
+        "/v1/calibrations", json={"currency": "EUR", "rows": fleet}, headers=tenant.headers
+    ).json()
+    kappa = on_the_mle["proportional"]["kappa"]
+    vehicles = sorted({row["vehicle_id"] for row in fleet})
+    profiles = [
+        client.get(f"/v1/vehicles/{vehicle}/profile", headers=tenant.headers).json()
+        for vehicle in vehicles
+    ]
+    balance = on_the_mle["balance"]
+    assert balance["average_vehicle_claims_per_trip"] == pytest.approx(
+        kappa * float(np.mean([profile["h0"] for profile in profiles])), rel=1e-12
+    )
+    assert (balance["new_vehicle_h0"], balance["ratio"], balance["vehicles"]) == (None, None, 30)
+    assert (
+        balance["cv_actual_over_expected"] == on_the_mle["proportional"]["cv_actual_over_expected"]
+    )
+    client.post("/v1/priors", json={**MANUAL, "activate": True}, headers=tenant.headers)
+    made = client.post(
+        "/v1/calibrations",
+        json={"currency": "EUR", "rows": fleet, "activate": True},
+        headers=tenant.headers,
+    ).json()
+    kappa, balance = made["proportional"]["kappa"], made["balance"]
+    request = {key: value for key, value in QUOTE.items() if key != "exposure"}
+    new = client.post(
+        "/v1/quotes?dry_run=true",
+        json={
+            **request,
+            "vehicle_id": "brand-new",
+            "new_vehicle": True,
+            "exposure": {"trips_per_year": 1000},
+        },
+        headers=tenant.headers,
+    ).json()
+    assert balance["new_vehicle_h0"] == pytest.approx(new["accidents_per_trip"], rel=1e-12)
+    assert balance["new_vehicle_claims_per_trip"] == pytest.approx(
+        new["expected_claims_per_year"] / 1000, rel=1e-12
+    )
+    posterior = [
+        client.get(f"/v1/vehicles/{vehicle}/profile", headers=tenant.headers).json()["credibility"][
+            "h0_posterior_mean"
+        ]
+        for vehicle in vehicles
+    ]
+    average = kappa * float(np.mean(posterior))
+    assert balance["average_vehicle_claims_per_trip"] == pytest.approx(average, rel=1e-12)
+    assert balance["ratio"] == pytest.approx(
+        balance["new_vehicle_claims_per_trip"] / average, rel=1e-12
+    )
+    assert balance["cv_actual_over_expected"] == made["proportional"]["cv_actual_over_expected"]
+    listed = client.get("/v1/portfolio", headers=tenant.headers).json()
+    assert listed["calibration"] == {
+        "calibration_id": made["calibration_id"],
+        "version": made["version"],
+        "stale": False,
+        "balance": balance,
+    }
+    older = {
+        key: value
+        for key, value in CalibrationOut.model_json_schema()["examples"][0].items()
+        if key != "balance"
+    }
+    assert CalibrationOut.model_validate(older).balance is None

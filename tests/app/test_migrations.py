@@ -18,6 +18,7 @@ from app.db.base import Base
 from app.db.engine import make_engine
 from app.db.migrate import alembic_config
 from app.main import create_app
+from app.services.listing_columns import quote_columns
 from app.services.stored_counts import moments_from_json
 from tests.app.conftest import TenantKey
 from tests.app.test_trip_history import stored
@@ -123,3 +124,102 @@ def test_trips_stored_before_0007_are_converted_and_converted_back(new_database_
                 "drift_unavailable"
             ]
         )
+
+
+QUOTE_COLUMNS = "SELECT quote_id, basis, frequency, pricing_basis, run_id FROM quotes ORDER BY id"
+VEHICLE_COLUMNS = (
+    "SELECT vehicle_id, latest_h0, latest_n_trips, latest_n_frames, latest_fitted_at "
+    "FROM vehicles ORDER BY id"
+)
+
+
+def test_quotes_and_profiles_stored_before_0009_get_their_listing_columns(
+    new_database_url: str,
+) -> None:
+    """Quotes (per trip, per hour, of exposure 0, of a new vehicle, on either basis) and
+    profiles written by the service, taken back to 0008 and upgraded again: the backfill
+    writes exactly what the service wrote with them, and the downgrade drops the columns."""
+    config = alembic_config(new_database_url)
+    settings = Settings(database_url=new_database_url, bootstrap_api_key=KEY)
+    headers = {"Authorization": f"Bearer {KEY}"}
+    quote = {"currency": "EUR", "severity": {"mean": 4500, "cv": 1.2}}
+    with TestClient(create_app(settings)) as service:
+        for index, body in enumerate(simulated_trips(6, seed=43, p3=0.01)):
+            posted = service.post(f"/v1/vehicles/car-{index % 3}/trips", json=body, headers=headers)
+            assert posted.status_code == 201, posted.text
+        exposures = [
+            {"trips_per_year": 1200},
+            {"driving_hours_per_year": 350},
+            {"trips_per_year": 0},
+        ]
+        bodies = []
+        for index, exposure in enumerate(exposures):
+            answer = service.post(
+                "/v1/quotes",
+                json={**quote, "vehicle_id": f"car-{index}", "exposure": exposure},
+                headers=headers,
+            )
+            assert answer.status_code == 201, answer.text
+            bodies.append(answer.json())
+        manual = {
+            "source": "manual",
+            "gamma": {"a": 3.0, "b": 7.0},
+            "theta": {"a": 2.0, "b": 4.0},
+            "p3": {"a": 2.0, "b": 198.0},
+            "p0": {"a": 90.0, "b": 10.0},
+            "activate": True,
+        }
+        assert service.post("/v1/priors", json=manual, headers=headers).status_code == 201
+        for vehicle, extra in (("car-0", {}), ("brand-new", {"new_vehicle": True})):
+            answer = service.post(
+                "/v1/quotes",
+                json={**quote, "vehicle_id": vehicle, "exposure": exposures[0], **extra},
+                headers=headers,
+            )
+            assert answer.status_code == 201, answer.text
+            bodies.append(answer.json())
+    engine = make_engine(new_database_url)
+    try:
+        with engine.connect() as connection:
+            quotes = connection.execute(text(QUOTE_COLUMNS)).all()
+            vehicles = connection.execute(text(VEHICLE_COLUMNS)).all()
+        # As the service wrote them: each quote's columns are its body's figures.
+        assert [tuple(row) for row in quotes] == [
+            (
+                body["quote_id"],
+                *quote_columns(body).values(),
+                None,
+            )
+            for body in bodies
+        ]
+        assert [row.basis for row in quotes] == ["trips", "hours", "trips", "trips", "trips"]
+        assert [row.pricing_basis for row in quotes] == [
+            "mle",
+            "mle",
+            "mle",
+            "posterior_mean",
+            "posterior_mean",
+        ]
+        assert quotes[2].frequency is None  # exposure 0
+        assert quotes[0].frequency == bodies[0]["expected_claims_per_year"] / 1200
+        assert all(row.latest_n_trips == 2 for row in vehicles)
+        command.downgrade(config, "0008")
+        assert not {"basis", "frequency", "pricing_basis", "run_id"} & {
+            c["name"] for c in inspect(engine).get_columns("quotes")
+        }
+        assert not {"latest_h0", "latest_fitted_at"} & {
+            c["name"] for c in inspect(engine).get_columns("vehicles")
+        }
+        command.upgrade(config, "head")
+        with engine.connect() as connection:
+            assert connection.execute(text(QUOTE_COLUMNS)).all() == quotes
+            assert connection.execute(text(VEHICLE_COLUMNS)).all() == vehicles
+        indexes = {index["name"] for index in inspect(engine).get_indexes("quotes")}
+        assert "ix_quotes_tenant_id_vehicle_pk_id" in indexes
+    finally:
+        engine.dispose()
+    with TestClient(create_app(settings)) as service:
+        listed = service.get("/v1/portfolio", headers=headers).json()
+        assert listed["vehicles_quoted"] == 3
+        assert listed["exposure_basis"] == "mixed"
+        assert listed["new_vehicle_quotes"] == 1
