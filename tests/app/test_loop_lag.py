@@ -559,6 +559,10 @@ LOOP_LAG_TABLE: dict[str, tuple[Heavy, ...] | Bounded] = {
         ),
     ),
     "read_calibration": Bounded("one row: its lists of vehicles hold at most 100 each"),
+    "read_portfolio": Bounded(
+        "counts, sums and one sort computed by the database, in a thread: an answer of a few "
+        "rows whatever the book"
+    ),
     "activate_calibration": Bounded(ONE_ROW),
     "create_quote": (
         Heavy(
