@@ -20,6 +20,7 @@ from app.schemas.profiles import (
     ProfileTripTrials,
 )
 from app.services import priors
+from app.services.listing_columns import profile_columns
 from app.services.model_fit import fit_blocks, with_fit_blocks
 from app.services.pagination import read_page
 from app.services.posteriors import profile_credibility
@@ -156,6 +157,8 @@ def refit(session: Session, vehicle: Vehicle) -> ProfileOut:
             body=profile.model_dump(mode="json"),
         )
     )
+    for name, value in profile_columns(profile).items():
+        setattr(vehicle, name, value)
     return profile
 
 
