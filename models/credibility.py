@@ -270,6 +270,21 @@ class FleetPrior:
     correlation: Mapping[str, PartCorrelation] = field(default_factory=dict, hash=False)
     """Per part, rho and the fleet's trials per trip; a part not named has rho = 0."""
 
+    @classmethod
+    def of(
+        cls,
+        parts: Mapping[str, BetaPrior],
+        correlation: Mapping[str, PartCorrelation] | None = None,
+    ) -> FleetPrior:
+        """The prior of each part in `PARTS` (by name) and its correlations (none: rho = 0)."""
+        return cls(
+            gamma=parts["gamma"],
+            theta=parts["theta"],
+            p3=parts["p3"],
+            p0=parts["p0"],
+            correlation=dict(correlation or {}),
+        )
+
     def part(self, name: str) -> BetaPrior:
         found: BetaPrior = getattr(self, name)
         return found
@@ -363,7 +378,7 @@ def fit_fleet_prior(
             fits[name] = fit_beta_binomial(k, n, min_units=min_units)
         except InvalidParameterError as exc:
             raise InvalidParameterError(name, exc.value, exc.reason) from exc
-    prior = FleetPrior(**{name: fit.prior for name, fit in fits.items()}, correlation=correlation)
+    prior = FleetPrior.of({name: fit.prior for name, fit in fits.items()}, correlation)
     return FleetPriorFit(prior=prior, fits=fits)
 
 

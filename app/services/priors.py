@@ -75,9 +75,8 @@ def fleet_prior_of(prior: PriorOut) -> FleetPrior:
     """The model's FleetPrior of a stored prior, with its between-trip correlations (none for
     priors made before they were fitted)."""
     parts: dict[str, BetaParameters] = {name: getattr(prior, name) for name in PARTS}
-    return FleetPrior(
-        **{name: BetaPrior(part.a, part.b) for name, part in parts.items()},
-        correlation=_correlation_of(prior),
+    return FleetPrior.of(
+        {name: BetaPrior(part.a, part.b) for name, part in parts.items()}, _correlation_of(prior)
     )
 
 

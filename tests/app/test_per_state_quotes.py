@@ -166,8 +166,8 @@ def test_with_the_priors_strengths_each_row_is_its_conjugate_update(
     assert body["row_parameters"]["alpha"] == pytest.approx(alpha, rel=1e-12)
     # The frequency is E[h0] over the shared posterior with the rows carried along, as
     # models.PricingPosterior integrates it (checked against a million draws there).
-    posterior = FleetPrior(
-        **{part: BetaPrior(MANUAL[part]["a"], MANUAL[part]["b"]) for part in PARTS}
+    posterior = FleetPrior.of(
+        {part: BetaPrior(MANUAL[part]["a"], MANUAL[part]["b"]) for part in PARTS}
     ).posterior(counts)
     strength = PerStateStrength(
         gamma=StrengthFit(STRENGTH["gamma"], math.nan, 0, 0, False),

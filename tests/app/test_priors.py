@@ -317,8 +317,8 @@ def test_a_profile_read_under_the_active_prior_shows_each_parts_credibility(
     block = profile["credibility"]
     assert block["prior_id"] == prior_id
     data = PartCounts.of(counts)
-    prior = FleetPrior(
-        **{
+    prior = FleetPrior.of(
+        {
             part: BetaPrior(MANUAL[part]["a"], MANUAL[part]["b"])
             for part in MANUAL
             if part != "source"

@@ -26,8 +26,8 @@ from tests.app.conftest import TenantKey
 from tests.app.test_priors import MANUAL, fleet_counts, post_fleet
 from tests.app.test_quotes import QUOTE
 
-PRIOR = FleetPrior(
-    **{
+PRIOR = FleetPrior.of(
+    {
         part: BetaPrior(MANUAL[part]["a"], MANUAL[part]["b"])
         for part in ("gamma", "theta", "p3", "p0")
     }

@@ -64,7 +64,8 @@ def test_the_mean_over_trips_is_the_mean_of_draws_priced_through_the_bands() -> 
     z = rng.standard_normal(n)  # one trip per draw: the same z moves gamma and theta
 
     def spread(p: np.ndarray, rho: float) -> np.ndarray:
-        return special.expit(special.logit(p) + np.sqrt(rho / (p * (1 - p))) * z)
+        moved: np.ndarray = special.expit(special.logit(p) + np.sqrt(rho / (p * (1 - p))) * z)
+        return moved
 
     h = h0_of_parts(SPACE, spread(gamma, 0.002), spread(theta, 0.012), p3, p0)
     model = PricingPosterior(SPACE, DRIVER, (1.0,), trips=VARYING).frequency()
@@ -82,11 +83,11 @@ def test_a_trip_law_is_refused_with_an_override() -> None:
 
 def test_a_priors_trip_law_is_its_gamma_and_theta_correlations() -> None:
     parts = {"gamma": DRIVER.gamma, "theta": DRIVER.theta, "p3": DRIVER.p3, "p0": DRIVER.p0}
-    plain = FleetPrior(**parts)
+    plain = FleetPrior.of(parts)
     assert plain.trip_effect() is None
-    varying = FleetPrior(
-        **parts,
-        correlation={
+    varying = FleetPrior.of(
+        parts,
+        {
             "theta": PartCorrelation(rho=0.012, trials_per_trip=90.0),
             "p0": PartCorrelation(rho=0.5, trials_per_trip=900.0),  # p0 has no trip law
         },
