@@ -122,7 +122,7 @@ def test_homogeneous_fleet_is_recovered(kind: str) -> None:
 @pytest.mark.xfail(
     reason="the smooth prior chosen by approximate leave-one-out misses two targets here: "
     "thin balance 0.794 (target 0.8..1.25) and 20+ squared error 1.25x the MLE's (1.1)",
-    strict=False,
+    strict=True,
 )
 def test_smooth_prior_balances_covers_and_beats_the_mle_on_the_uniform_fleet() -> None:
     # The uniform fleet, seed 1, of full size: the targets set for the smooth prior.
