@@ -24,6 +24,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import special
 
 from models.chain import RiskChain
 from models.counts import TransitionCounts
@@ -156,9 +157,7 @@ def trip_matrices(trips: SimulatedTrips) -> NDArray[np.int64]:
 
 
 def _trip_alphas(alpha: float, spread: float, z: NDArray[np.float64]) -> NDArray[np.float64]:
-    values: NDArray[np.float64] = 1.0 / (
-        1.0 + np.exp(-(np.log(alpha / (1.0 - alpha)) + spread * z))
-    )
+    values: NDArray[np.float64] = special.expit(special.logit(alpha) + spread * z)
     return values
 
 

@@ -29,6 +29,8 @@ from models.errors import InvalidParameterError
 
 #: Gauss-Hermite nodes of the trip law.
 TRIP_NODES = 6
+_TINY = float(np.finfo(np.float64).tiny)
+_EPSILON = float(np.finfo(np.float64).epsneg)
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,8 +45,8 @@ class TripEffect:
     def __post_init__(self) -> None:
         for name in ("gamma_rho", "theta_rho"):
             value = getattr(self, name)
-            if not 0.0 <= value < 1.0:
-                raise InvalidParameterError(name, value, "must lie in [0, 1)")
+            if not 0.0 <= value <= 1.0:
+                raise InvalidParameterError(name, value, "must lie in [0, 1]")
         if not (isinstance(self.nodes, int) and 1 <= self.nodes <= 64):
             raise InvalidParameterError("nodes", self.nodes, "must be an integer in 1..64")
 
@@ -68,9 +70,11 @@ class TripEffect:
 
 
 def _spread(p: NDArray[np.float64], rho: float, z: NDArray[np.float64]) -> NDArray[np.float64]:
-    """expit(logit p + s z), s^2 = rho / (p (1 - p)); p itself where rho = 0."""
+    """expit(logit p + s z), s^2 = rho / (p (1 - p)); p itself where rho = 0 (a draw of p
+    at 0 or 1, where s is infinite, is kept off them by the smallest steps there are)."""
     if rho == 0.0:
         return np.broadcast_to(p, p.shape[:-1] + z.shape)
+    p = np.clip(p, _TINY, 1.0 - _EPSILON)
     scale = np.sqrt(rho / (p * (1.0 - p)))
     values: NDArray[np.float64] = special.expit(special.logit(p) + scale * z)
     return values

@@ -74,11 +74,22 @@ def test_the_mean_over_trips_is_the_mean_of_draws_priced_through_the_bands() -> 
     assert band.q05 < model.mean < band.q95
 
 
+def test_a_correlation_of_one_or_a_draw_at_the_edge_still_prices() -> None:
+    """rho = 1 (every trial of a trip alike: the method of moments' clip) and a gamma drawn
+    at 0 give finite figures, not NaN."""
+    gamma_t, theta_t, _ = TripEffect(1.0, 1.0).trip_points(np.array([0.0, 0.3]), np.array(0.2))
+    for moved in (gamma_t, theta_t):
+        assert np.all(np.isfinite(moved))
+        assert np.all((moved >= 0) & (moved <= 1))
+    figures = PricingPosterior(SPACE, DRIVER, (1.0,), trips=TripEffect(1.0, 1.0)).frequency()
+    assert 0.0 < figures.mean < 1.0
+
+
 def test_a_trip_law_is_refused_with_an_override() -> None:
     with pytest.raises(InvalidParameterError, match="trips"):
         PricingPosterior(SPACE, DRIVER, (1.0,), alpha=0.05, trips=VARYING)
     with pytest.raises(InvalidParameterError, match="theta_rho"):
-        TripEffect(theta_rho=1.0)
+        TripEffect(theta_rho=1.5)
 
 
 def test_a_priors_trip_law_is_its_gamma_and_theta_correlations() -> None:
