@@ -31,6 +31,7 @@ from models.counts import TransitionCounts
 from models.credibility import trip_part_counts
 from models.errors import InvalidParameterError
 from models.exit import exit_analysis
+from models.normal_rule import standard_normal_rule
 from models.simulate import SimulatedTrips, simulate_trips
 from models.states import StateSpace
 from models.trip_history import PartMoments
@@ -120,7 +121,7 @@ def check_fleet(
                 space, alpha[i], beta[i], p3[i], trip_spread, int(trips[i]), int(seeds[i])
             )
         counts.append(TransitionCounts.total([trip.counts() for trip in simulated]))
-        matrices = np.concatenate([trip_matrices(trip) for trip in simulated])
+        matrices = np.concatenate([trip.trip_matrices() for trip in simulated])
         moments.append(PartMoments.of_trips(trip_part_counts(matrices, space.conflict_state)))
     return CheckFleet(
         law=law,
@@ -140,20 +141,6 @@ def _chain(space: StateSpace, alpha: float, beta: float, p3: float) -> RiskChain
     return RiskChain.from_parameters(
         space, alpha=float(alpha), beta=float(beta), p0=P0, p3=float(p3)
     )
-
-
-def trip_matrices(trips: SimulatedTrips) -> NDArray[np.int64]:
-    """Each simulated trip's transition counts, m x n x n (their sum is `trips.counts()`'s
-    matrix)."""
-    n = trips.space.n_states
-    trip_of = np.repeat(np.arange(trips.n_trips), np.diff(trips.offsets))
-    pairs = np.ones(trips.states.size, dtype=np.bool_)
-    pairs[trips.offsets[1:] - 1] = False  # the last state of a trip starts no transition
-    sources = np.flatnonzero(pairs)
-    flat = (trip_of[sources] * n + trips.states[sources]) * n + trips.states[sources + 1]
-    counted = np.bincount(flat, minlength=trips.n_trips * n * n)
-    matrices: NDArray[np.int64] = counted.reshape(trips.n_trips, n, n).astype(np.int64)
-    return matrices
 
 
 def _trip_alphas(alpha: float, spread: float, z: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -178,7 +165,7 @@ def _mean_h0_over_trips(
     space: StateSpace, alpha: float, beta: float, p3: float, spread: float
 ) -> float:
     """A driver's mean h0 over its trips' alphas (Gauss-Hermite in z)."""
-    z, w = np.polynomial.hermite_e.hermegauss(TRUTH_NODES)
+    z, w = standard_normal_rule(TRUTH_NODES)
     alphas = np.minimum(_trip_alphas(alpha, spread, z), 0.999 - beta)
     values = [exit_analysis(_chain(space, a, beta, p3)).h0 for a in alphas]
-    return float(np.dot(w, values) / w.sum())
+    return float(np.dot(w, values))

@@ -67,13 +67,11 @@ and densities); what a quote costs is in docs/model.md, section 10
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.polynomial import hermite_e
 from numpy.typing import NDArray
 from scipy import special
 
@@ -83,6 +81,7 @@ from models.errors import InvalidParameterError
 from models.exit import log_ruin_sum
 from models.families import RowShrinkage, per_state_log_ratios
 from models.fitting import P0Model
+from models.normal_rule import standard_normal_rule_2d
 from models.premium import SHARE_TOLERANCE
 from models.quadrature import (
     JacobiMatrix,
@@ -659,7 +658,7 @@ class PricingPosterior:
             row0 = np.logaddexp(0.0, logit0)[None, :]
             shares = np.array([self._shares.sum()])
         else:
-            z, w0 = _standard_normal_2d(nodes.p0_logistic)
+            z, w0 = standard_normal_rule_2d(nodes.p0_logistic)
             row0 = np.logaddexp(0.0, self.p0_model.logits(z, self._densities)).T
             shares = self._shares
         # h on the grid (item, p0 node, gamma-theta node x p3 node), items first so that the
@@ -761,19 +760,6 @@ def _weighted_items(h: NDArray[np.float64], shares: NDArray[np.float64]) -> NDAr
     else:
         per_trip = (h * shares).sum(axis=-1)
     return per_trip
-
-
-@functools.cache
-def _standard_normal_2d(nodes: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The tensor Gauss-Hermite rule for E[f(Z)], Z ~ N(0, I_2): points (n^2, 2), weights
-    (constants of n, kept read-only)."""
-    x, w = hermite_e.hermegauss(nodes)
-    w = w / w.sum()
-    points = np.column_stack((np.repeat(x, nodes), np.tile(x, nodes)))
-    weights = np.multiply.outer(w, w).ravel()
-    points.flags.writeable = False
-    weights.flags.writeable = False
-    return points, weights
 
 
 def _entropy(seed: int | Sequence[int]) -> list[int]:

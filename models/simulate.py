@@ -51,13 +51,28 @@ class SimulatedTrips:
         """Steps of each trip (transitions, the exit included)."""
         return np.diff(self.offsets) - 1
 
+    def _sources(self) -> NDArray[np.intp]:
+        """The positions of the states that start a transition (all but each trip's last)."""
+        pairs = np.ones(self.states.size, dtype=np.bool_)
+        pairs[self.offsets[1:] - 1] = False
+        return np.flatnonzero(pairs)
+
+    def trip_matrices(self) -> NDArray[np.int64]:
+        """Each trip's transition counts, n_trips x (D+3) x (D+3) (their sum is `counts`'s
+        matrix)."""
+        n = self.space.n_states
+        sources = self._sources()
+        trip_of = np.repeat(np.arange(self.n_trips), np.diff(self.offsets))[sources]
+        flat = (trip_of * n + self.states[sources]) * n + self.states[sources + 1]
+        counted = np.bincount(flat, minlength=self.n_trips * n * n)
+        matrices: NDArray[np.int64] = counted.reshape(self.n_trips, n, n).astype(np.int64)
+        return matrices
+
     def counts(self, *, density_veh_per_km: float | None = None) -> TransitionCounts:
         """The transition counts of all trips, state-0 observations at one density."""
         space = self.space
         n = space.n_states
-        pairs = np.ones(self.states.size, dtype=np.bool_)
-        pairs[self.offsets[1:] - 1] = False  # the last state of a trip starts no transition
-        sources = np.flatnonzero(pairs)
+        sources = self._sources()
         matrix = np.bincount(
             self.states[sources] * n + self.states[sources + 1], minlength=n * n
         ).reshape(n, n)

@@ -36,6 +36,11 @@ class TripTrials:
                 "squares", self.squares, f"must lie in trials..trials^2 ({self.trials})"
             )
 
+    def without_trips(self, trials: int) -> int:
+        """Of a vehicle's `trials` of the part, those not in its recorded trips (state
+        counts)."""
+        return trials - min(self.trials, trials)
+
 
 NO_TRIPS = TripTrials(0, 0)
 
@@ -62,8 +67,8 @@ class PartCorrelation:
             raise InvalidParameterError("trials", trials, "must be >= 0")
         if self.rho == 0.0:
             return float(trials)
-        in_trips = min(recorded.trials, trials)
-        rest = trials - in_trips
+        rest = recorded.without_trips(trials)
+        in_trips = trials - rest
         effective = rest / (1.0 + (self.trials_per_trip - 1.0) * self.rho)
         if in_trips:
             effective += in_trips / (1.0 + (recorded.squares / recorded.trials - 1.0) * self.rho)

@@ -17,15 +17,14 @@ Gauss-Hermite rule of `TRIP_NODES` nodes; its error against twice the nodes is i
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.polynomial import hermite_e
 from numpy.typing import NDArray
 from scipy import special
 
 from models.errors import InvalidParameterError
+from models.normal_rule import standard_normal_rule
 
 #: Gauss-Hermite nodes of the trip law.
 TRIP_NODES = 6
@@ -60,7 +59,7 @@ class TripEffect:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The trip law's nodes about each driver point (gamma, theta): gamma_t and theta_t
         with a last axis of the rule's K points, and the K weights (summing to 1)."""
-        z, weights = _hermite(self.nodes)
+        z, weights = standard_normal_rule(self.nodes)
         zg = zt = z
         g = np.asarray(gamma, dtype=np.float64)[..., None]
         t = np.asarray(theta, dtype=np.float64)[..., None]
@@ -78,13 +77,3 @@ def _spread(p: NDArray[np.float64], rho: float, z: NDArray[np.float64]) -> NDArr
     scale = np.sqrt(rho / (p * (1.0 - p)))
     values: NDArray[np.float64] = special.expit(special.logit(p) + scale * z)
     return values
-
-
-@functools.cache
-def _hermite(nodes: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Gauss-Hermite nodes and weights for E[f(Z)], Z ~ N(0, 1), read-only."""
-    z, w = hermite_e.hermegauss(nodes)
-    w = w / w.sum()
-    z.flags.writeable = False
-    w.flags.writeable = False
-    return z, w

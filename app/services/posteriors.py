@@ -32,6 +32,7 @@ from app.services.state_spaces import space_of
 from app.services.stored_profiles import p0_model_from, profile_counts
 from models import (
     BAND_DRAWS,
+    NO_TRIPS,
     PARTS,
     TARGET_RELATIVE_ERROR,
     BetaPrior,
@@ -263,23 +264,24 @@ def _figures(
 
 
 def _part(
+    name: str,
     prior: BetaPrior,
-    successes: int,
-    trials: int,
-    posterior: BetaPrior,
-    effective_trials: float,
-    in_trips: int,
+    data: PartCounts,
+    vehicle: VehiclePosterior,
+    recorded: TripTrials,
 ) -> PartPosterior:
+    successes, trials = data.part(name)
+    posterior: BetaPrior = getattr(vehicle, name)
     return PartPosterior(
         successes=successes,
         trials=trials,
         estimate=successes / trials if trials else None,
         prior_mean=prior.mean,
-        effective_trials=effective_trials,
-        trials_without_trips=trials - min(in_trips, trials),
+        effective_trials=vehicle.effective_trials[name],
+        trials_without_trips=recorded.without_trips(trials),
         posterior=BetaParameters(a=posterior.a, b=posterior.b),
         posterior_mean=posterior.mean,
-        z=prior.credibility(effective_trials),
+        z=vehicle.credibility[name],
     )
 
 
@@ -304,13 +306,7 @@ def _credibility(profile: ProfileOut | None, prior: PriorOut) -> ProfileCredibil
     recorded = recorded_trials(profile)
     vehicle = fleet.posterior(counts, recorded)
     parts = {
-        name: _part(
-            fleet.part(name),
-            *data.part(name),
-            getattr(vehicle, name),
-            vehicle.effective_trials[name],
-            recorded[name].trials if name in recorded else 0,
-        )
+        name: _part(name, fleet.part(name), data, vehicle, recorded.get(name, NO_TRIPS))
         for name in PARTS
     }
     at_prior = posterior_figures(None, prior, space, [None], [1.0]).frequency

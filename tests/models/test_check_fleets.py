@@ -8,7 +8,7 @@ import pytest
 from scipy import special
 
 from models import RiskChain, exit_analysis, simulate_trips
-from models.check_fleets import FLEET_LAWS, P0, check_fleet, trip_matrices
+from models.check_fleets import FLEET_LAWS, P0, check_fleet
 from models.credibility import PARTS, PartCounts
 from models.dispersion import fleet_correlation
 from models.errors import InvalidParameterError
@@ -46,7 +46,7 @@ def test_each_vehicles_moments_are_its_trips_counts() -> None:
     simulated = simulate_trips(
         RiskChain.from_parameters(space, alpha=0.08, beta=0.3, p0=P0, p3=0.1), 5, seed=9
     )
-    matrices = trip_matrices(simulated)
+    matrices = simulated.trip_matrices()
     assert matrices.shape[0] == 5
     assert np.array_equal(matrices.sum(axis=0), simulated.counts().matrix)
 

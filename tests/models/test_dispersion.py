@@ -15,7 +15,6 @@ from models.dispersion import (
     fleet_dispersion,
     vehicle_dispersion,
 )
-from models.simulate import SimulatedTrips
 from models.trip_correlation import PartCorrelation, TripTrials
 from models.trip_history import PartMoments
 
@@ -148,13 +147,8 @@ def test_a_fleet_prices_with_its_rho_only_where_its_pooled_test_rejects() -> Non
 def chain_trip_moments(chain: RiskChain, trips: int, seed: int) -> tuple[PartMoments, ...]:
     """Each part's moments over `trips` trips of the chain, counted trip by trip."""
     simulated = simulate_trips(chain, trips, seed=seed)
-    space = chain.space
-    per_trip = []
-    for index in range(simulated.n_trips):
-        states = simulated.trip(index)
-        one = SimulatedTrips(space=space, states=states, offsets=np.array([0, states.size]))
-        per_trip.append(trip_part_counts(one.counts().matrix[np.newaxis], space.conflict_state))
-    return PartMoments.of_trips(np.concatenate(per_trip))
+    matrices = simulated.trip_matrices()
+    return PartMoments.of_trips(trip_part_counts(matrices, chain.space.conflict_state))
 
 
 def test_on_the_chains_own_trips_the_test_is_near_its_level() -> None:
